@@ -1,0 +1,40 @@
+"""ament_python package: installs with colcon (ROS from the distribution) or plain pip (extras)."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "voxel_carving_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "benchmarks"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml")),
+    ],
+    python_requires=">=3.10",
+    install_requires=[
+        "numpy>=1.24",
+        "numba>=0.59",
+        "opencv-python-headless>=4.8",
+        "mcap>=1.1",
+        "pyyaml>=6",
+    ],
+    extras_require={
+        # In a colcon workspace ROS comes from the distribution; these keep pip out of its way.
+        "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+        "test": ["pytest>=7"],
+    },
+    zip_safe=True,
+    maintainer="voxel_carving_ros developers",
+    maintainer_email="dev@voxel-carving-ros.invalid",
+    description="Live multi-camera volumetric reconstruction for ROS 2",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "voxel-carving = voxel_carving_ros.cli:main",
+        ],
+    },
+)

@@ -1,0 +1,123 @@
+"""Calibrated pinhole camera with OpenCV lens distortion.
+
+Conventions (OpenCV/ROS): x_cam = R x_world + t, camera z forward, x right, y down. Pixel centres sit
+at integer coordinates, so a point projecting to (u, v) falls in pixel (col, row) = (round(u),
+round(v)) with round(x) = floor(x + 0.5). A point with z_cam <= 0 is never inside the image.
+Distortion is removed from images and masks with OpenCV remap maps built once per camera; every
+kernel then projects with the plain pinhole model K [R | t].
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class Camera:
+    """One calibrated view: intrinsics K, distortion D (plumb_bob, may be empty), pose R, t."""
+
+    name: str
+    width: int
+    height: int
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    D: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    image_topic: str | None = None
+    camera_info_topic: str | None = None
+    mask_topic: str | None = None
+    _maps: tuple | None = field(default=None, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.K = np.asarray(self.K, dtype=np.float64).reshape(3, 3)
+        self.R = np.asarray(self.R, dtype=np.float64).reshape(3, 3)
+        self.t = np.asarray(self.t, dtype=np.float64).reshape(3)
+        self.D = np.asarray(self.D, dtype=np.float64).reshape(-1)
+        self.width = int(self.width)
+        self.height = int(self.height)
+
+    # --- geometry -----------------------------------------------------------------------------
+    @property
+    def P(self) -> np.ndarray:
+        """3x4 projection matrix K [R | t] (pinhole, for undistorted pixels)."""
+        return self.K @ np.hstack([self.R, self.t[:, None]])
+
+    @property
+    def centre(self) -> np.ndarray:
+        """Optical centre in world coordinates, -R^T t."""
+        return -self.R.T @ self.t
+
+    @property
+    def T_world_camera(self) -> np.ndarray:
+        """4x4 pose of the camera in the world (camera -> world)."""
+        T = np.eye(4)
+        T[:3, :3] = self.R.T
+        T[:3, 3] = self.centre
+        return T
+
+    @property
+    def has_distortion(self) -> bool:
+        return self.D.size > 0 and bool(np.any(self.D != 0.0))
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pinhole projection of world points (N, 3): returns uv (N, 2) and depth z_cam (N,)."""
+        X = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        pc = X @ self.R.T + self.t
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = (pc @ self.K.T)[:, :2] / z[:, None]
+        return uv, z
+
+    def pixel_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixel (col, row) each world point falls in, and whether it is inside the image."""
+        uv, z = self.project(points)
+        ok = z > 0
+        uv = np.where(ok[:, None], uv, -1.0)
+        col = np.floor(np.clip(uv[:, 0], -2, self.width + 1) + 0.5).astype(np.int64)
+        row = np.floor(np.clip(uv[:, 1], -2, self.height + 1) + 0.5).astype(np.int64)
+        inside = ok & (col >= 0) & (col < self.width) & (row >= 0) & (row < self.height)
+        return col, row, inside
+
+    # --- images -------------------------------------------------------------------------------
+    def _undistort_maps(self) -> tuple:
+        if self._maps is None:
+            D = np.zeros(5) if self.D.size == 0 else self.D
+            self._maps = cv2.initUndistortRectifyMap(
+                self.K, D, None, self.K, (self.width, self.height), cv2.CV_16SC2
+            )
+        return self._maps
+
+    def undistort(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
+        """Remove lens distortion (maps built once); images keep size and K. No-op without D."""
+        if not self.has_distortion:
+            return image
+        m1, m2 = self._undistort_maps()
+        interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+        return cv2.remap(image, m1, m2, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def check_image(self, image: np.ndarray, what: str) -> None:
+        """Raise ValueError naming `what` when an image does not match this camera's size."""
+        h, w = image.shape[:2]
+        if (w, h) != (self.width, self.height):
+            raise ValueError(
+                f"{what}: image is {w}x{h}, camera '{self.name}' expects {self.width}x{self.height}"
+            )
+
+
+def look_at(name: str, eye, target, up, width: int, height: int, fov_deg: float) -> Camera:
+    """Camera at `eye` looking at `target` (OpenCV axes), square pixels, principal point centred."""
+    eye = np.asarray(eye, float)
+    z = np.asarray(target, float) - eye
+    z /= np.linalg.norm(z)
+    up = np.asarray(up, float)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:  # looking along `up`: pick any perpendicular
+        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    f = 0.5 * width / np.tan(np.radians(fov_deg) / 2)
+    K = np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1.0]])
+    return Camera(name=name, width=width, height=height, K=K, R=R, t=-R @ eye)

@@ -1,0 +1,175 @@
+"""Capture folders (contract): the offline input of `reconstruct` and the output of `synth`.
+
+    CAPTURE/rig.yaml
+    CAPTURE/images/<camera>/<frame>.png|.jpg   same frame name across cameras = one frame set
+    CAPTURE/masks/<camera>/<frame>.png         optional silhouettes
+    CAPTURE/background/<camera>.png            optional empty-scene image
+    CAPTURE/truth/<frame>.npz                  optional: occupancy, origin, voxel_size
+
+Images are returned as RGB uint8 (converted from OpenCV's BGR at this boundary).
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .grid import VoxelGrid
+from .rig import Rig
+
+IMAGE_EXTS = (".png", ".jpg", ".jpeg")
+
+
+class CaptureError(ValueError):
+    """A capture folder that does not follow the layout or does not match its rig."""
+
+
+def read_rgb(path: Path, what: str = "image") -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise CaptureError(f"{path}: unreadable {what} (expected a PNG or JPEG file)")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def read_mono(path: Path, what: str = "mask") -> np.ndarray:
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise CaptureError(f"{path}: unreadable {what} (expected an 8-bit PNG)")
+    return img
+
+
+def write_rgb(path: Path, rgb: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+        raise OSError(f"{path}: could not write image")
+
+
+def write_mono(path: Path, mono: np.ndarray) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(path), mono):
+        raise OSError(f"{path}: could not write image")
+
+
+def _frames_in(folder: Path) -> dict[str, Path]:
+    return {p.stem: p for p in sorted(folder.iterdir()) if p.suffix.lower() in IMAGE_EXTS and p.is_file()}
+
+
+class Capture:
+    """A capture folder opened for reading, checked against its rig."""
+
+    def __init__(self, root, rig: Rig | None = None, warn=None):
+        self.root = Path(root)
+        warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
+        if not self.root.is_dir():
+            raise CaptureError(f"{self.root}: capture folder not found")
+        if rig is None:
+            rig_path = self.root / "rig.yaml"
+            if not rig_path.is_file():
+                raise CaptureError(f"{rig_path}: missing rig file (every capture needs rig.yaml)")
+            rig = Rig.load(rig_path)
+        self.rig = rig
+        images = self.root / "images"
+        if not images.is_dir():
+            raise CaptureError(f"{images}: missing images folder (expected images/<camera>/<frame>.png)")
+        folders = {p.name for p in images.iterdir() if p.is_dir()}
+        missing = [n for n in rig.names if n not in folders]
+        if missing:
+            raise CaptureError(f"{images}: no folder for camera(s) {', '.join(missing)} of {rig.source} "
+                               f"(found: {', '.join(sorted(folders)) or 'none'})")
+        extra = sorted(folders - set(rig.names))
+        if extra:
+            warn(f"{images}: folder(s) {', '.join(extra)} are not cameras of {rig.source}; ignored")
+        self.image_paths = {n: _frames_in(images / n) for n in rig.names}
+        counts = {n: len(v) for n, v in self.image_paths.items()}
+        empty = [n for n, k in counts.items() if k == 0]
+        if empty:
+            raise CaptureError(f"{images}: no PNG/JPEG frames for camera(s) {', '.join(empty)}")
+        common = set.intersection(*(set(v) for v in self.image_paths.values()))
+        union = set.union(*(set(v) for v in self.image_paths.values()))
+        for f in sorted(union - common):
+            lacking = [n for n in rig.names if f not in self.image_paths[n]]
+            warn(f"{images}: frame '{f}' has no image for camera(s) {', '.join(lacking)}; skipped")
+        if not common:
+            raise CaptureError(f"{images}: no frame name is present for every camera")
+        self.frames = sorted(common)
+
+    def image(self, camera: str, frame: str) -> np.ndarray:
+        path = self.image_paths[camera][frame]
+        img = read_rgb(path)
+        self._check(img, camera, path)
+        return img
+
+    def mask_path(self, camera: str, frame: str) -> Path | None:
+        folder = self.root / "masks" / camera
+        for ext in IMAGE_EXTS:
+            p = folder / f"{frame}{ext}"
+            if p.is_file():
+                return p
+        return None
+
+    def mask(self, camera: str, frame: str) -> np.ndarray:
+        path = self.mask_path(camera, frame)
+        if path is None:
+            raise CaptureError(f"{self.root / 'masks' / camera}: no mask for frame '{frame}' "
+                               f"(silhouettes 'masks' needs masks/<camera>/<frame>.png)")
+        m = read_mono(path)
+        self._check(m, camera, path)
+        return m
+
+    def background(self, camera: str) -> np.ndarray:
+        folder = self.root / "background"
+        for ext in IMAGE_EXTS:
+            p = folder / f"{camera}{ext}"
+            if p.is_file():
+                img = read_rgb(p, "background image")
+                self._check(img, camera, p)
+                return img
+        raise CaptureError(f"{folder}: no background image for camera '{camera}' "
+                           f"(silhouettes 'background' needs background/<camera>.png)")
+
+    def truth(self, frame: str):
+        p = self.root / "truth" / f"{frame}.npz"
+        return load_truth(p) if p.is_file() else None
+
+    def _check(self, img: np.ndarray, camera: str, path: Path) -> None:
+        try:
+            self.rig.camera(camera).check_image(img, str(path))
+        except ValueError as e:
+            raise CaptureError(str(e)) from None
+
+
+def select_frames(frames: list[str], spec: str | None) -> list[str]:
+    """Python-style slice `A:B` (indices into the sorted frame list) or a single index."""
+    if not spec:
+        return frames
+    try:
+        if ":" in spec:
+            a, b = spec.split(":", 1)
+            return frames[slice(int(a) if a else None, int(b) if b else None)]
+        return [frames[int(spec)]]
+    except (ValueError, IndexError):
+        raise CaptureError(f"--frames: expected A:B or an index into {len(frames)} frames, got {spec!r}") from None
+
+
+def save_truth(path: Path, occupancy: np.ndarray, grid: VoxelGrid, **extra) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez_compressed(path, occupancy=occupancy.astype(np.uint8), origin=np.asarray(grid.origin),
+                        voxel_size=np.float64(grid.voxel_size), **extra)
+
+
+def load_truth(path: Path) -> tuple[np.ndarray, VoxelGrid, dict]:
+    """Occupancy, its grid, and any extra arrays of a truth (or result) npz."""
+    try:
+        with np.load(path) as z:
+            data = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as e:
+        raise CaptureError(f"{path}: unreadable npz ({e})") from None
+    for k in ("occupancy", "origin", "voxel_size"):
+        if k not in data:
+            raise CaptureError(f"{path}: missing array '{k}'")
+    occ = data.pop("occupancy")
+    grid = VoxelGrid(tuple(float(v) for v in data.pop("origin")), float(data.pop("voxel_size")),
+                     tuple(int(n) for n in occ.shape))
+    return occ, grid, data

@@ -1,0 +1,127 @@
+"""Reconstruction parameters: one dataclass, the single source of truth for CLI, node and tests.
+
+Each field carries its description and its valid range or choices in `metadata`; the CLI builds
+its options from them, the ROS layer its parameter descriptors, and `validate()` checks them with
+errors that name the parameter.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+
+class ParamError(ValueError):
+    """A parameter value outside its documented range or choices."""
+
+
+def _p(default, doc, *, lo=None, hi=None, choices=None, live=False):
+    meta = {"doc": doc, "lo": lo, "hi": hi, "choices": choices, "live": live}
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+METHODS = ("visual_hull",)
+SILHOUETTE_SOURCES = ("masks", "background", "threshold", "mask_topic")
+
+
+@dataclass
+class CarverParams:
+    # --- grid --------------------------------------------------------------------------------
+    voxel_size: float = _p(0.0, "voxel edge in metres; 0 = volume's longest edge / resolution", lo=0.0, hi=10.0)
+    resolution: int = _p(128, "voxels along the longest volume edge when voxel_size is 0", lo=1, hi=2048)
+    volume_min: list = _p([], "working volume min corner [x, y, z] in the rig frame; empty = rig's volume")
+    volume_max: list = _p([], "working volume max corner [x, y, z]; empty = rig's volume")
+    # --- carving -----------------------------------------------------------------------------
+    method: str = _p("visual_hull", "reconstruction method", choices=METHODS)
+    octree: bool = _p(True, "coarse-to-fine octree carving (identical result to dense, faster)")
+    outside: str = _p("carve", "voxels outside a camera's image: carve (object in every view) or keep",
+                      choices=("carve", "keep"))
+    # --- silhouettes -------------------------------------------------------------------------
+    silhouettes: str = _p("masks", "silhouette source", choices=SILHOUETTE_SOURCES)
+    mask_threshold: int = _p(127, "mask pixels above this are foreground", lo=0, hi=254, live=True)
+    bg_threshold: float = _p(30.0, "background subtraction: min RGB distance for foreground", lo=0.0,
+                             hi=442.0, live=True)
+    bg_noise_k: float = _p(4.0, "background subtraction: threshold at least k x robust noise sigma",
+                           lo=0.0, hi=100.0, live=True)
+    bg_shadow_min: float = _p(0.4, "darker pixels with brightness ratio >= this and the background's "
+                                   "chromaticity are shadows, not foreground (1 = no shadow test)",
+                              lo=0.0, hi=1.0, live=True)
+    bg_chroma_threshold: float = _p(15.0, "max chroma distortion (RGB units) of a shadow pixel", lo=0.0,
+                                    hi=442.0, live=True)
+    morph_open: int = _p(1, "opening radius in pixels (removes speckle)", lo=0, hi=50, live=True)
+    morph_close: int = _p(2, "closing radius in pixels (fills pinholes)", lo=0, hi=50, live=True)
+    dark_threshold: float = _p(0.19, "threshold silhouettes: max(R,G,B)/255 above this is foreground",
+                               lo=0.0, hi=1.0, live=True)
+    dark_dilate: int = _p(0, "threshold silhouettes: dilate radius in pixels", lo=0, hi=50, live=True)
+    dark_erode: int = _p(0, "threshold silhouettes: erode radius in pixels (after dilation)", lo=0,
+                         hi=50, live=True)
+    # --- output ------------------------------------------------------------------------------
+    output_voxels: str = _p("surface", "voxels written as points: surface or all occupied",
+                            choices=("surface", "all"), live=True)
+    colour: bool = _p(True, "colour voxels from the views that see them", live=True)
+
+    def validate(self) -> "CarverParams":
+        for f in dataclasses.fields(self):
+            check_value(f, getattr(self, f.name))
+        if bool(self.volume_min) != bool(self.volume_max):
+            raise ParamError("volume_min/volume_max: give both or neither")
+        if self.volume_min and any(a >= b for a, b in zip(self.volume_min, self.volume_max)):
+            raise ParamError(f"volume_min: {self.volume_min} must be below volume_max {self.volume_max} "
+                             f"on every axis")
+        return self
+
+    def replace(self, **changes) -> "CarverParams":
+        return dataclasses.replace(self, **changes).validate()
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "parameters") -> "CarverParams":
+        names = {f.name for f in dataclasses.fields(cls)}
+        extra = sorted(set(d) - names)
+        if extra:
+            raise ParamError(f"{source}: unknown parameter(s) {', '.join(extra)}")
+        return cls(**d).validate()
+
+    @classmethod
+    def from_yaml(cls, path) -> "CarverParams":
+        """Plain mapping, or a ROS params file (`node: {ros__parameters: {...}}`)."""
+        data = yaml.safe_load(Path(path).read_text()) or {}
+        if isinstance(data, dict) and len(data) == 1:
+            (inner,) = data.values()
+            if isinstance(inner, dict) and "ros__parameters" in inner:
+                data = inner["ros__parameters"]
+        names = {f.name for f in dataclasses.fields(cls)}
+        return cls.from_dict({k: v for k, v in data.items() if k in names}, source=str(path))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def check_value(f: dataclasses.Field, value) -> None:
+    """Raise ParamError naming the field when `value` breaks its type, range or choices."""
+    m, name = f.metadata, f.name
+    default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise ParamError(f"{name}: expected true or false, got {value!r}")
+        return
+    if isinstance(default, list):
+        if not isinstance(value, (list, tuple)) or len(value) not in (0, 3) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value):
+            raise ParamError(f"{name}: expected [] or three finite numbers, got {value!r}")
+        return
+    if isinstance(default, str):
+        if m["choices"] and value not in m["choices"]:
+            raise ParamError(f"{name}: expected one of {', '.join(m['choices'])}, got {value!r}")
+        return
+    if isinstance(default, int) and (not isinstance(value, int) or isinstance(value, bool)):
+        raise ParamError(f"{name}: expected an integer, got {value!r}")
+    if isinstance(default, float) and (not isinstance(value, (int, float)) or isinstance(value, bool)
+                                       or not math.isfinite(value)):
+        raise ParamError(f"{name}: expected a finite number, got {value!r}")
+    if (m["lo"] is not None and value < m["lo"]) or (m["hi"] is not None and value > m["hi"]):
+        raise ParamError(f"{name}: {value!r} is outside [{m['lo']}, {m['hi']}]")

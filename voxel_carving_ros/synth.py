@@ -1,0 +1,342 @@
+"""Synthetic calibrated captures with ground truth: analytic scenes rendered by sphere tracing.
+
+A scene is a list of primitives (signed distance functions) per frame: the object is the union of
+the additive primitives minus the subtractive ones. Surfaces are Lambertian under a fixed light with
+a solid (3-D) texture, so every point has one colour whatever the view: the photo-consistency
+assumption of voxel coloring and space carving holds exactly, up to pixel sampling and noise. The
+background (checkered floor, striped far sphere) is textured so background subtraction is not trivial.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numba as nb
+import numpy as np
+
+from .camera import Camera, look_at
+from .capture import save_truth, write_mono, write_rgb
+from .grid import VoxelGrid
+from .rig import Rig
+from .visual_hull import visual_hull_reference
+
+SPHERE, BOX, CAPSULE, CYL_Z, ELLIPSOID = 0, 1, 2, 3, 4
+NCOL = 13  # prim row: type, op, r g b, p0 (3), p1 (3), radius, spare
+ENV_RADIUS = 8.0
+
+
+def prim(kind: int, colour, p0, p1=(0.0, 0.0, 0.0), r: float = 0.0, subtract: bool = False) -> np.ndarray:
+    row = np.zeros(NCOL)
+    row[0], row[1] = kind, -1.0 if subtract else 1.0
+    row[2:5], row[5:8], row[8:11], row[11] = colour, p0, p1, r
+    return row
+
+
+@nb.njit(cache=True, inline="always")
+def _prim_sdf(pr, x, y, z):
+    kind = int(pr[0])
+    px, py, pz = x - pr[5], y - pr[6], z - pr[7]
+    if kind == SPHERE:
+        return np.sqrt(px * px + py * py + pz * pz) - pr[11]
+    if kind == BOX:
+        qx, qy, qz = abs(px) - pr[8], abs(py) - pr[9], abs(pz) - pr[10]
+        ox, oy, oz = max(qx, 0.0), max(qy, 0.0), max(qz, 0.0)
+        return np.sqrt(ox * ox + oy * oy + oz * oz) + min(max(qx, max(qy, qz)), 0.0) - pr[11]
+    if kind == CAPSULE:
+        bx, by, bz = pr[8] - pr[5], pr[9] - pr[6], pr[10] - pr[7]
+        h = (px * bx + py * by + pz * bz) / (bx * bx + by * by + bz * bz)
+        h = min(max(h, 0.0), 1.0)
+        dx, dy, dz = px - h * bx, py - h * by, pz - h * bz
+        return np.sqrt(dx * dx + dy * dy + dz * dz) - pr[11]
+    if kind == CYL_Z:
+        dr = np.sqrt(px * px + py * py) - pr[11]
+        dh = abs(pz) - pr[8]
+        return min(max(dr, dh), 0.0) + np.sqrt(max(dr, 0.0) ** 2 + max(dh, 0.0) ** 2)
+    # ELLIPSOID: Quilez's bound; its sign is exact, its magnitude a slight underestimate
+    k0 = np.sqrt((px / pr[8]) ** 2 + (py / pr[9]) ** 2 + (pz / pr[10]) ** 2)
+    k1 = np.sqrt((px / pr[8] ** 2) ** 2 + (py / pr[9] ** 2) ** 2 + (pz / pr[10] ** 2) ** 2)
+    if k1 < 1e-12:
+        return -min(pr[8], min(pr[9], pr[10]))
+    return k0 * (k0 - 1.0) / k1
+
+
+@nb.njit(cache=True)
+def _scene_sdf(prims, x, y, z):
+    """Distance to the object and the index of the nearest additive primitive (its colour)."""
+    d = 1e30
+    best = -1
+    for n in range(prims.shape[0]):
+        if prims[n, 1] > 0:
+            dn = _prim_sdf(prims[n], x, y, z)
+            if dn < d:
+                d = dn
+                best = n
+    for n in range(prims.shape[0]):
+        if prims[n, 1] < 0:
+            d = max(d, -_prim_sdf(prims[n], x, y, z))
+    return d, best
+
+
+@nb.njit(cache=True, parallel=True, nogil=True)
+def _occupancy_kernel(prims, origin, s, nx, ny, nz, occ):
+    for i in nb.prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                d, _ = _scene_sdf(prims, origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s,
+                                  origin[2] + (k + 0.5) * s)
+                occ[i, j, k] = d < 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _checker(x, y, z, a):
+    return (int(np.floor(x / a)) + int(np.floor(y / a)) + int(np.floor(z / a))) & 1
+
+
+@nb.njit(cache=True, parallel=True, nogil=True)
+def _render_kernel(prims, Kinv, Rt, eye, width, height, bcentre, bradius, floor, rgb, mask):
+    lx, ly, lz = 0.32, 0.48, 0.82
+    ln = np.sqrt(lx * lx + ly * ly + lz * lz)
+    lx, ly, lz = lx / ln, ly / ln, lz / ln
+    for row in nb.prange(height):
+        for col in range(width):
+            # ray through the pixel centre (col, row): d = R^T K^-1 [u, v, 1]
+            cx = Kinv[0, 0] * col + Kinv[0, 1] * row + Kinv[0, 2]
+            cy = Kinv[1, 0] * col + Kinv[1, 1] * row + Kinv[1, 2]
+            cz = Kinv[2, 0] * col + Kinv[2, 1] * row + Kinv[2, 2]
+            dx = Rt[0, 0] * cx + Rt[0, 1] * cy + Rt[0, 2] * cz
+            dy = Rt[1, 0] * cx + Rt[1, 1] * cy + Rt[1, 2] * cz
+            dz = Rt[2, 0] * cx + Rt[2, 1] * cy + Rt[2, 2] * cz
+            dn = np.sqrt(dx * dx + dy * dy + dz * dz)
+            dx, dy, dz = dx / dn, dy / dn, dz / dn
+            t_floor = 1e30
+            if floor and dz < -1e-9 and eye[2] > 0:
+                t_floor = -eye[2] / dz
+            # far-sphere (environment) intersection from inside
+            b = eye[0] * dx + eye[1] * dy + eye[2] * dz
+            cc = eye[0] ** 2 + eye[1] ** 2 + eye[2] ** 2 - ENV_RADIUS ** 2
+            t_env = -b + np.sqrt(max(b * b - cc, 0.0))
+            t_bg = min(t_floor, t_env)
+            # bounding sphere of the object: skip rays that miss it
+            ox, oy, oz = eye[0] - bcentre[0], eye[1] - bcentre[1], eye[2] - bcentre[2]
+            bb = ox * dx + oy * dy + oz * dz
+            disc = bb * bb - (ox * ox + oy * oy + oz * oz - bradius * bradius)
+            hit = -1
+            t = 0.0
+            if prims.shape[0] > 0 and disc > 0:
+                t = max(-bb - np.sqrt(disc), 0.0)
+                t_end = min(-bb + np.sqrt(disc), t_bg)
+                for _ in range(256):
+                    if t > t_end:
+                        break
+                    d, n = _scene_sdf(prims, eye[0] + t * dx, eye[1] + t * dy, eye[2] + t * dz)
+                    if d < 1e-5:
+                        hit = n
+                        break
+                    t += max(d * 0.9, 1e-5)
+            if hit >= 0:
+                px, py, pz = eye[0] + t * dx, eye[1] + t * dy, eye[2] + t * dz
+                e = 1e-4
+                gx = _scene_sdf(prims, px + e, py, pz)[0] - _scene_sdf(prims, px - e, py, pz)[0]
+                gy = _scene_sdf(prims, px, py + e, pz)[0] - _scene_sdf(prims, px, py - e, pz)[0]
+                gz = _scene_sdf(prims, px, py, pz + e)[0] - _scene_sdf(prims, px, py, pz - e)[0]
+                gn = np.sqrt(gx * gx + gy * gy + gz * gz) + 1e-12
+                shade = 0.35 + 0.65 * max(0.0, (gx * lx + gy * ly + gz * lz) / gn)
+                tex = 0.7 + 0.3 * _checker(px, py, pz, 0.04)
+                tex *= 0.85 + 0.15 * np.sin(40.0 * px + 23.0 * py + 31.0 * pz)
+                for ch in range(3):
+                    rgb[row, col, ch] = 255.0 * prims[hit, 2 + ch] * tex * shade
+                mask[row, col] = 255
+            elif t_floor < t_env:
+                px, py = eye[0] + t_floor * dx, eye[1] + t_floor * dy
+                c = _checker(px, py, 0.0, 0.25)
+                rgb[row, col, 0] = 90.0 + 60.0 * c
+                rgb[row, col, 1] = 80.0 + 50.0 * c
+                rgb[row, col, 2] = 70.0 + 30.0 * c
+            else:
+                px, py, pz = eye[0] + t_env * dx, eye[1] + t_env * dy, eye[2] + t_env * dz
+                stripe = 0.5 + 0.5 * np.sin(6.0 * np.arctan2(py, px) + 2.0 * pz)
+                rgb[row, col, 0] = 60.0 + 80.0 * stripe
+                rgb[row, col, 1] = 110.0 + 40.0 * stripe
+                rgb[row, col, 2] = 160.0 + 50.0 * (1.0 - stripe)
+
+
+@dataclass
+class Scene:
+    """An analytic scene: working volume, frame count default and primitives per frame."""
+
+    name: str
+    volume: tuple[tuple[float, float, float], tuple[float, float, float]]
+    frames: int
+    prims_at: Callable[[int, int], np.ndarray]  # (frame, n_frames) -> (N, NCOL)
+    doc: str
+
+
+def _concave(f, n):
+    # a cup: ring cameras cannot see into it, so its visual hull fills the hole (deep concavity)
+    return np.stack([
+        prim(CYL_Z, (0.85, 0.35, 0.25), (0.0, 0.0, 0.33), (0.3, 0, 0), r=0.25),
+        prim(CYL_Z, (0.0, 0.0, 0.0), (0.0, 0.0, 0.48), (0.3, 0, 0), r=0.19, subtract=True),
+        prim(BOX, (0.25, 0.55, 0.85), (0.0, -0.32, 0.12), (0.09, 0.06, 0.12), r=0.01),
+    ])
+
+
+def _thin(f, n):
+    # a stick figure: rods a few voxels thick, the test of the octree's conservative footprints
+    c = (0.3, 0.75, 0.35)
+    return np.stack([
+        prim(SPHERE, (0.9, 0.8, 0.3), (0.0, 0.0, 0.55), r=0.12),
+        prim(CAPSULE, c, (0.0, 0.0, 0.55), (0.0, 0.0, 0.05), r=0.015),
+        prim(CAPSULE, c, (0.0, 0.0, 0.6), (0.38, 0.1, 0.85), r=0.012),
+        prim(CAPSULE, c, (0.0, 0.0, 0.6), (-0.36, -0.12, 0.9), r=0.012),
+        prim(CAPSULE, c, (-0.3, 0.3, 0.05), (0.3, -0.3, 0.05), r=0.02),
+        prim(BOX, (0.8, 0.3, 0.6), (0.0, 0.0, 0.03), (0.15, 0.15, 0.03)),
+    ])
+
+
+def _moving(f, n):
+    # three bodies moving along known paths; the third appears halfway through the sequence
+    a = 2 * np.pi * f / max(n, 1)
+    rows = [
+        prim(SPHERE, (0.85, 0.3, 0.3), (0.25 * np.cos(a), 0.25 * np.sin(a), 0.25), r=0.13),
+        prim(BOX, (0.3, 0.45, 0.85), (-0.2 + 0.25 * f / max(n - 1, 1), 0.15, 0.1), (0.08, 0.1, 0.1), r=0.01),
+    ]
+    if f >= n // 2:
+        rows.append(prim(CAPSULE, (0.35, 0.8, 0.4), (0.0, -0.2, 0.45), (0.1, -0.1, 0.75), r=0.06))
+    return np.stack(rows)
+
+
+def _person(f, n):
+    # a person-sized blob in a 2 m volume (the benchmark's subject)
+    skin, cloth = (0.85, 0.65, 0.5), (0.25, 0.35, 0.7)
+    return np.stack([
+        prim(ELLIPSOID, cloth, (0.0, 0.0, 1.15), (0.22, 0.14, 0.35)),
+        prim(SPHERE, skin, (0.0, 0.0, 1.68), r=0.12),
+        prim(CAPSULE, cloth, (0.1, 0.0, 0.85), (0.14, 0.02, 0.05), r=0.075),
+        prim(CAPSULE, cloth, (-0.1, 0.0, 0.85), (-0.16, 0.05, 0.05), r=0.075),
+        prim(CAPSULE, skin, (0.22, 0.0, 1.4), (0.45, 0.15, 0.95), r=0.05),
+        prim(CAPSULE, skin, (-0.22, 0.0, 1.4), (-0.4, -0.2, 1.0), r=0.05),
+    ])
+
+
+SCENES: dict[str, Scene] = {
+    "concave": Scene("concave", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 1, _concave,
+                     "a cup with a deep hole and a box beside it"),
+    "thin": Scene("thin", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 1, _thin,
+                  "a ball on a pole with thin arms and a base plate"),
+    "moving": Scene("moving", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 8, _moving,
+                    "a ball on a circle, a sliding box, and a capsule that appears halfway"),
+    "person": Scene("person", ((-1.0, -1.0, 0.0), (1.0, 1.0, 2.0)), 1, _person,
+                    "a person-sized blob with arms and legs in a 2 m volume"),
+}
+
+
+def rig_for(volume, n_cameras: int, width: int, height: int, layout: str = "ring") -> Rig:
+    """Cameras around (`ring`, `dome`) or above (`above`) a volume, each framing all of it."""
+    lo, hi = np.asarray(volume[0], float), np.asarray(volume[1], float)
+    centre = (lo + hi) / 2
+    radius = np.linalg.norm(hi - lo) / 2
+    dist = 2.6 * radius
+    cams = []
+    for i in range(n_cameras):
+        if layout == "ring":
+            az, el = 2 * np.pi * i / n_cameras, np.radians(20.0)
+        elif layout == "dome":  # golden-angle spiral over elevations 15..75 degrees
+            az = i * np.pi * (3 - np.sqrt(5))
+            el = np.radians(15.0 + 60.0 * (i + 0.5) / n_cameras)
+        elif layout == "above":
+            az, el = 2 * np.pi * i / n_cameras, np.radians(65.0)
+        else:
+            raise ValueError(f"--layout: expected ring, dome or above, got {layout!r}")
+        eye = centre + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        fov_short = 2 * np.degrees(np.arcsin(radius / dist)) * 1.08
+        fov = np.degrees(2 * np.arctan(np.tan(np.radians(fov_short) / 2) * width / min(width, height)))
+        cams.append(look_at(f"cam{i}", eye, centre, (0, 0, 1), width, height, fov))
+    return Rig(cams, "world", (lo, hi))
+
+
+def render(prims: np.ndarray, camera: Camera, floor: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """RGB float image (H, W, 3) and mask (255 = object) of the scene seen by `camera`."""
+    rgb = np.zeros((camera.height, camera.width, 3), np.float64)
+    mask = np.zeros((camera.height, camera.width), np.uint8)
+    prims = np.ascontiguousarray(prims, dtype=np.float64).reshape(-1, NCOL)
+    bc, br = _bounding_sphere(prims)
+    _render_kernel(prims, np.linalg.inv(camera.K), np.ascontiguousarray(camera.R.T), camera.centre,
+                   camera.width, camera.height, bc, br, floor, rgb, mask)
+    return rgb, mask
+
+
+def _bounding_sphere(prims: np.ndarray) -> tuple[np.ndarray, float]:
+    pts, rad = [], []
+    for p in prims:
+        if p[1] < 0:
+            continue
+        kind = int(p[0])
+        if kind == CAPSULE:
+            pts += [p[5:8], p[8:11]]
+            rad += [p[11]] * 2
+        else:
+            ext = {SPHERE: p[11], BOX: np.linalg.norm(p[8:11]) + p[11], CYL_Z: np.hypot(p[11], p[8]),
+                   ELLIPSOID: p[8:11].max()}[kind]
+            pts.append(p[5:8])
+            rad.append(ext)
+    if not pts:
+        return np.zeros(3), 0.0
+    pts, rad = np.array(pts), np.array(rad)
+    c = (pts.min(0) + pts.max(0)) / 2
+    return c, float(np.max(np.linalg.norm(pts - c, axis=1) + rad) * 1.01 + 1e-3)
+
+
+def occupancy(prims: np.ndarray, grid: VoxelGrid) -> np.ndarray:
+    """Ground truth: 1 where a voxel centre lies inside the object (SDF < 0)."""
+    occ = np.zeros(grid.shape, np.uint8)
+    prims = np.ascontiguousarray(prims, dtype=np.float64).reshape(-1, NCOL)
+    if len(prims):
+        _occupancy_kernel(prims, np.asarray(grid.origin), grid.voxel_size, *grid.shape, occ)
+    return occ
+
+
+def to_uint8(rgb: np.ndarray, noise: float, rng: np.random.Generator) -> np.ndarray:
+    if noise > 0:
+        rgb = rgb + rng.normal(0.0, noise, rgb.shape)
+    return np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
+
+
+def synthesize(scene: str, out, n_cameras: int = 8, frames: int | None = None, size=(320, 240),
+               layout: str = "ring", resolution: int = 128, noise: float = 2.0, seed: int = 0,
+               progress=None) -> Path:
+    """Render a capture folder of `scene` with rig.yaml, images, masks, background and truth."""
+    if scene not in SCENES:
+        raise ValueError(f"scene: expected one of {', '.join(SCENES)}, got {scene!r}")
+    if n_cameras < 1:
+        raise ValueError(f"--cameras: need at least 1 camera, got {n_cameras}")
+    sc = SCENES[scene]
+    n_frames = sc.frames if frames is None else int(frames)
+    if n_frames < 1:
+        raise ValueError(f"--frames: need at least 1 frame, got {n_frames}")
+    out = Path(out)
+    rig = rig_for(sc.volume, n_cameras, int(size[0]), int(size[1]), layout)
+    for cam in rig.cameras:
+        cam.image_topic = f"/{cam.name}/image_raw"
+        cam.camera_info_topic = f"/{cam.name}/camera_info"
+    out.mkdir(parents=True, exist_ok=True)
+    rig.save(out / "rig.yaml")
+    rng = np.random.default_rng(seed)
+    grid = VoxelGrid.auto(*sc.volume, resolution=resolution)
+    empty = np.zeros((0, NCOL))
+    for cam in rig.cameras:
+        write_rgb(out / "background" / f"{cam.name}.png", to_uint8(render(empty, cam)[0], noise, rng))
+    for f in range(n_frames):
+        prims = sc.prims_at(f, n_frames)
+        name = f"{f:06d}"
+        masks = []
+        for cam in rig.cameras:
+            rgb, mask = render(prims, cam)
+            write_rgb(out / "images" / cam.name / f"{name}.png", to_uint8(rgb, noise, rng))
+            write_mono(out / "masks" / cam.name / f"{name}.png", mask)
+            masks.append(mask)
+        hull = visual_hull_reference(rig.projections(), masks, grid, "carve")
+        save_truth(out / "truth" / f"{name}.npz", occupancy(prims, grid), grid, visual_hull=hull)
+        if progress:
+            progress(f + 1, n_frames)
+    return out

@@ -1,0 +1,308 @@
+"""Shape from silhouettes: volume intersection (visual hull), dense and coarse-to-fine octree.
+
+A voxel is occupied when its centre falls inside the silhouette of every camera that sees it.
+Outside-image policy: `carve` (the object lies inside every view, so a centre outside an image or
+behind a camera is empty) or `keep` (such a camera does not vote). The octree (Szeliski 1993) makes
+the same decision for a whole cell at once from the bounding rectangle of the projected box of the
+cell's voxel centres: since rounding to pixels is monotonic, every centre lands in that rectangle, so
+a summed-area table of each mask tells whether all, none or some of those pixels are foreground.
+All -> the camera is satisfied for the cell and its children; none -> the cell is empty; some -> split.
+Leaves decide by centres with the same code as the dense kernel, so both give identical occupancy.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numba as nb
+import numpy as np
+
+from .grid import VoxelGrid
+
+CARVE, KEEP = 0, 1
+OUTSIDE_POLICIES = {"carve": CARVE, "keep": KEEP}
+MAX_CAMERAS = 63  # active-camera sets are bitmasks in an int64
+_EPS_PX = 1e-6    # widens cell rectangles against rounding; only ever makes a test more conservative
+_Z_MIN = 1e-12
+
+
+@dataclass
+class SilhouetteStack:
+    """Binary masks of all cameras packed for the kernels, with their summed-area tables."""
+
+    P: np.ndarray      # (C, 3, 4) float64
+    masks: np.ndarray  # (C, Hmax, Wmax) uint8 0/1
+    sat: np.ndarray    # (C, Hmax + 1, Wmax + 1) int32
+    sizes: np.ndarray  # (C, 2) int64 width, height
+
+    @classmethod
+    def build(cls, P: np.ndarray, masks: list[np.ndarray], with_sat: bool = True) -> "SilhouetteStack":
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        if P.ndim != 3 or P.shape[1:] != (3, 4):
+            raise ValueError(f"projections: expected (C, 3, 4), got {P.shape}")
+        if len(masks) != P.shape[0]:
+            raise ValueError(f"masks: {len(masks)} masks for {P.shape[0]} cameras")
+        if not 1 <= len(masks) <= MAX_CAMERAS:
+            raise ValueError(f"masks: between 1 and {MAX_CAMERAS} cameras supported, got {len(masks)}")
+        hmax = max(m.shape[0] for m in masks)
+        wmax = max(m.shape[1] for m in masks)
+        stack = np.zeros((len(masks), hmax, wmax), np.uint8)
+        sat = np.zeros((len(masks), hmax + 1, wmax + 1), np.int32) if with_sat else np.zeros((0, 1, 1), np.int32)
+        sizes = np.zeros((len(masks), 2), np.int64)
+        for c, m in enumerate(masks):
+            if m.ndim != 2:
+                raise ValueError(f"masks[{c}]: expected a 2-D mask, got shape {m.shape}")
+            h, w = m.shape
+            b = (m > 0).astype(np.uint8)
+            stack[c, :h, :w] = b
+            sizes[c] = (w, h)
+            if with_sat:
+                sat[c, : h + 1, : w + 1] = cv2.integral(b, sdepth=cv2.CV_32S)
+        return cls(P, stack, sat, sizes)
+
+
+@nb.njit(cache=True, inline="always")
+def _centre_votes(P, masks, sizes, c, x, y, z, policy):
+    """1 if camera c accepts a centre (foreground, or unseen under `keep`), else 0."""
+    zc = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
+    if zc <= _Z_MIN:
+        return policy == KEEP
+    u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
+    v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
+    w, h = sizes[c, 0], sizes[c, 1]
+    # clamp before the int conversion so far-off points cannot overflow
+    col = int(np.floor(min(max(u, -2.0), w + 1.0) + 0.5))
+    row = int(np.floor(min(max(v, -2.0), h + 1.0) + 0.5))
+    if col < 0 or col >= w or row < 0 or row >= h:
+        return policy == KEEP
+    return masks[c, row, col] != 0
+
+
+@nb.njit(cache=True, parallel=True, nogil=True)
+def _dense_kernel(P, masks, sizes, origin, s, nx, ny, nz, policy, occ):
+    C = P.shape[0]
+    for i in nb.prange(nx):
+        x = origin[0] + (i + 0.5) * s
+        for j in range(ny):
+            y = origin[1] + (j + 0.5) * s
+            for k in range(nz):
+                z = origin[2] + (k + 0.5) * s
+                ok = True
+                for c in range(C):
+                    if not _centre_votes(P, masks, sizes, c, x, y, z, policy):
+                        ok = False
+                        break
+                occ[i, j, k] = ok
+
+
+@nb.njit(cache=True, inline="always")
+def _rect_fg(sat, c, r0, r1, c0, c1):
+    return sat[c, r1 + 1, c1 + 1] - sat[c, r0, c1 + 1] - sat[c, r1 + 1, c0] + sat[c, r0, c0]
+
+
+@nb.njit(cache=True)
+def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
+    """Camera c on the box of centres [x0, x0+ex] x ...: 0 = rejects all, 1 = accepts all, 2 = mixed."""
+    zmin, zmax = 1e300, -1e300
+    umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
+    for a in range(2):
+        for b in range(2):
+            for d in range(2):
+                x = x0 + a * ex
+                y = y0 + b * ey
+                z = z0 + d * ez
+                zc = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
+                zmin = min(zmin, zc)
+                zmax = max(zmax, zc)
+                if zc > _Z_MIN:
+                    u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
+                    v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
+                    umin = min(umin, u)
+                    umax = max(umax, u)
+                    vmin = min(vmin, v)
+                    vmax = max(vmax, v)
+    if zmax <= _Z_MIN:  # the whole box is behind the camera (z is linear, the box convex)
+        return 1 if policy == KEEP else 0
+    if zmin <= _Z_MIN:
+        return 2
+    w, h = sizes[c, 0], sizes[c, 1]
+    # The rectangle is clamped to [-1, w] x [-1, h]: whether it reaches outside the image matters,
+    # not how far.
+    c0 = int(np.floor(min(max(umin - _EPS_PX, -1.5), w + 0.5) + 0.5))
+    c1 = int(np.floor(min(max(umax + _EPS_PX, -1.5), w + 0.5) + 0.5))
+    r0 = int(np.floor(min(max(vmin - _EPS_PX, -1.5), h + 0.5) + 0.5))
+    r1 = int(np.floor(min(max(vmax + _EPS_PX, -1.5), h + 0.5) + 0.5))
+    area = (c1 - c0 + 1) * (r1 - r0 + 1)
+    ic0, ic1, ir0, ir1 = max(c0, 0), min(c1, w - 1), max(r0, 0), min(r1, h - 1)
+    fg = 0
+    inside = 0
+    if ic0 <= ic1 and ir0 <= ir1:
+        fg = _rect_fg(sat, c, ir0, ir1, ic0, ic1)
+        inside = (ic1 - ic0 + 1) * (ir1 - ir0 + 1)
+    if policy == KEEP:
+        fg += area - inside  # unseen pixels vote yes
+    if fg == 0:
+        return 0
+    if fg == area:
+        return 1
+    return 2
+
+
+@nb.njit(cache=True, parallel=True, nogil=True)
+def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, occ, tested):
+    C = P.shape[0]
+    all_cams = (np.int64(1) << C) - 1
+    tx = (nx + top - 1) // top
+    ty = (ny + top - 1) // top
+    tz = (nz + top - 1) // top
+    for t in nb.prange(tx * ty * tz):
+        ti = t // (ty * tz)
+        tj = (t // tz) % ty
+        tk = t % tz
+        cap = 8 * levels + 8
+        st_i = np.empty(cap, np.int64)
+        st_j = np.empty(cap, np.int64)
+        st_k = np.empty(cap, np.int64)
+        st_b = np.empty(cap, np.int64)
+        st_m = np.empty(cap, np.int64)
+        st_i[0], st_j[0], st_k[0], st_b[0], st_m[0] = ti * top, tj * top, tk * top, top, all_cams
+        sp = 1
+        n_tested = 0
+        while sp > 0:
+            sp -= 1
+            i0, j0, k0, b, mask = st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp]
+            i1, j1, k1 = min(i0 + b, nx), min(j0 + b, ny), min(k0 + b, nz)
+            n_tested += 1
+            if b <= leaf:
+                for i in range(i0, i1):
+                    x = origin[0] + (i + 0.5) * s
+                    for j in range(j0, j1):
+                        y = origin[1] + (j + 0.5) * s
+                        for k in range(k0, k1):
+                            z = origin[2] + (k + 0.5) * s
+                            ok = True
+                            for c in range(C):
+                                if (mask >> c) & 1 and not _centre_votes(P, masks, sizes, c, x, y, z, policy):
+                                    ok = False
+                                    break
+                            occ[i, j, k] = ok
+                continue
+            x0 = origin[0] + (i0 + 0.5) * s
+            y0 = origin[1] + (j0 + 0.5) * s
+            z0 = origin[2] + (k0 + 0.5) * s
+            ex, ey, ez = (i1 - i0 - 1) * s, (j1 - j0 - 1) * s, (k1 - k0 - 1) * s
+            empty = False
+            for c in range(C):
+                if (mask >> c) & 1:
+                    r = _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy)
+                    if r == 0:
+                        empty = True
+                        break
+                    if r == 1:
+                        mask &= ~(np.int64(1) << c)
+            if empty:
+                continue
+            if mask == 0:
+                occ[i0:i1, j0:j1, k0:k1] = 1
+                continue
+            h = b // 2
+            for a in range(2):
+                ci = i0 + a * h
+                if ci >= nx:
+                    continue
+                for bb in range(2):
+                    cj = j0 + bb * h
+                    if cj >= ny:
+                        continue
+                    for d in range(2):
+                        ck = k0 + d * h
+                        if ck >= nz:
+                            continue
+                        st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp] = ci, cj, ck, h, mask
+                        sp += 1
+        tested[t] = n_tested
+
+
+@dataclass
+class CarveStats:
+    seconds: float
+    cells_tested: int
+
+
+def _policy(outside: str) -> int:
+    try:
+        return OUTSIDE_POLICIES[outside]
+    except KeyError:
+        raise ValueError(f"outside: expected carve or keep, got {outside!r}") from None
+
+
+def visual_hull_dense(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve",
+                      out: np.ndarray | None = None) -> tuple[np.ndarray, CarveStats]:
+    """Test every voxel centre in every camera (early exit on the first rejecting view)."""
+    occ = _out(out, grid)
+    t = time.perf_counter()
+    _dense_kernel(stack.P, stack.masks, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
+                  *grid.shape, _policy(outside), occ)
+    return occ, CarveStats(time.perf_counter() - t, grid.size)
+
+
+def octree_top_size(shape, min_top_cells: int = 8) -> int:
+    """Power-of-two top cell edge giving about `min_top_cells` cells along the longest axis."""
+    top = 1
+    while top * min_top_cells < max(shape):
+        top *= 2
+    return top
+
+
+def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve",
+                       leaf: int = 2, out: np.ndarray | None = None) -> tuple[np.ndarray, CarveStats]:
+    """Coarse-to-fine carving; `leaf` is the cell edge (voxels) below which centres are tested."""
+    if stack.sat.shape[0] != stack.P.shape[0]:
+        raise ValueError("visual_hull_octree: the silhouette stack was built without summed-area tables")
+    occ = _out(out, grid)
+    top = octree_top_size(grid.shape)
+    levels = max(1, int(np.log2(top)) + 1)
+    n_top = int(np.prod([(n + top - 1) // top for n in grid.shape]))
+    tested = np.zeros(n_top, np.int64)
+    t = time.perf_counter()
+    _octree_kernel(stack.P, stack.masks, stack.sat, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
+                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), occ, tested)
+    return occ, CarveStats(time.perf_counter() - t, int(tested.sum()))
+
+
+def _out(out, grid: VoxelGrid) -> np.ndarray:
+    if out is None:
+        return np.zeros(grid.shape, np.uint8)
+    if out.shape != grid.shape or out.dtype != np.uint8:
+        raise ValueError(f"out: expected uint8 {grid.shape}, got {out.dtype} {out.shape}")
+    out[...] = 0
+    return out
+
+
+def visual_hull(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve", octree: bool = True):
+    """Occupancy (uint8 [nx, ny, nz]) of the visual hull and carving statistics."""
+    if octree:
+        return visual_hull_octree(stack, grid, outside)
+    return visual_hull_dense(stack, grid, outside)
+
+
+def visual_hull_reference(P: np.ndarray, masks: list[np.ndarray], grid: VoxelGrid,
+                          outside: str = "carve") -> np.ndarray:
+    """Brute-force numpy reference: every centre projected in every view, no kernels, no octree."""
+    X = grid.all_centres()
+    occ = np.ones(len(X), bool)
+    Xh = np.hstack([X, np.ones((len(X), 1))])
+    for Pc, m in zip(P, masks):
+        p = Xh @ Pc.T
+        z = p[:, 2]
+        front = z > _Z_MIN
+        zs = np.where(front, z, 1.0)
+        h, w = m.shape
+        col = np.floor(np.clip(p[:, 0] / zs, -2, w + 1) + 0.5).astype(np.int64)
+        row = np.floor(np.clip(p[:, 1] / zs, -2, h + 1) + 0.5).astype(np.int64)
+        inside = front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        fg = np.zeros(len(X), bool)
+        fg[inside] = m[row[inside], col[inside]] > 0
+        occ &= fg | (~inside if outside == "keep" else False)
+    return occ.reshape(grid.shape).astype(np.uint8)
