@@ -1,0 +1,27 @@
+"""Shared fixtures: synthetic captures with ground truth (rendered once per session)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from voxel_carving_ros.synth import synthesize
+
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+
+@pytest.fixture(scope="session")
+def synth_capture(tmp_path_factory):
+    """Factory: synth_capture(scene, **kw) -> capture folder, cached per argument set."""
+    cache = {}
+
+    def make(scene: str, **kw) -> Path:
+        key = (scene, tuple(sorted(kw.items())))
+        if key not in cache:
+            out = tmp_path_factory.mktemp(f"cap_{scene}")
+            kw.setdefault("size", (160, 120))
+            kw.setdefault("resolution", 64)
+            cache[key] = synthesize(scene, out, **kw)
+        return cache[key]
+
+    return make

@@ -1,0 +1,232 @@
+"""`voxel-carving`: offline command line (synthesise, import, reconstruct, evaluate captures)."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .capture import Capture, CaptureError, load_truth, select_frames
+from .export import save_result, write_ply
+from .grid import GridError
+from .metrics import compare, resample
+from .params import CarverParams, ParamError
+from .pipeline import FrameSetError, Reconstructor
+from .progress import Progress
+from .rig import RigError
+
+USER_ERRORS = (CaptureError, RigError, ParamError, GridError, FrameSetError, FileNotFoundError, ValueError)
+
+
+def _params_from(args) -> CarverParams:
+    """Defaults <- --params FILE <- --set k=v <- dedicated flags; validated, errors name the parameter."""
+    base = CarverParams.from_yaml(args.params) if args.params else CarverParams()
+    changes = {}
+    for item in args.set or []:
+        if "=" not in item:
+            raise ParamError(f"--set: expected NAME=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        changes[k.strip()] = yaml.safe_load(v)
+    for flag, name in (("method", "method"), ("voxel_size", "voxel_size"), ("resolution", "resolution"),
+                       ("silhouettes", "silhouettes"), ("outside", "outside"), ("ply", "output_voxels")):
+        if getattr(args, flag, None) is not None:
+            changes[name] = getattr(args, flag)
+    if getattr(args, "bounds", None):
+        changes["volume_min"], changes["volume_max"] = list(args.bounds[:3]), list(args.bounds[3:])
+    if getattr(args, "dense", False):
+        changes["octree"] = False
+    names = {f.name for f in dataclasses.fields(CarverParams)}
+    unknown = sorted(set(changes) - names)
+    if unknown:
+        raise ParamError(f"--set: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(names))})")
+    return dataclasses.replace(base, **changes).validate()
+
+
+def cmd_synth(args) -> int:
+    from .synth import SCENES, synthesize
+
+    w, h = _size(args.size)
+    scene = SCENES.get(args.scene)
+    n = args.frames or (scene.frames if scene else 1)
+    bar = Progress(n, f"synth {args.scene}")
+    t = time.perf_counter()
+    synthesize(args.scene, args.out, n_cameras=args.cameras, frames=n, size=(w, h), layout=args.layout,
+               resolution=args.resolution, noise=args.noise, seed=args.seed, progress=bar.update)
+    print(f"wrote {args.out}: scene {args.scene}, {args.cameras} cameras ({args.layout}) at {w}x{h}, "
+          f"{n} frame(s) with truth, in {time.perf_counter() - t:.1f} s")
+    return 0
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+        if w > 0 and h > 0:
+            return w, h
+    except ValueError:
+        pass
+    raise ValueError(f"--size: expected WIDTHxHEIGHT such as 320x240, got {text!r}")
+
+
+def cmd_reconstruct(args) -> int:
+    params = _params_from(args)
+    cap = Capture(args.capture)
+    frames = select_frames(cap.frames, args.frames)
+    if not frames:
+        raise CaptureError(f"--frames {args.frames}: selects no frame of {len(cap.frames)}")
+    backgrounds = None
+    if params.silhouettes == "background":
+        backgrounds = {n: cap.background(n) for n in cap.rig.names}
+    if params.silhouettes == "mask_topic":
+        raise ParamError("silhouettes: mask_topic is for the ROS node; offline use masks")
+    rec = Reconstructor(cap.rig, params, backgrounds)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    g = rec.grid
+    print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
+          f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
+          f"{'octree' if params.octree else 'dense'}", file=sys.stderr)
+    print(f"numba start-up {rec.warmup():.2f} s (compile on first run, cache load after)", file=sys.stderr)
+    bar = Progress(len(frames), "reconstruct")
+    records = []
+    for n, frame in enumerate(frames, 1):
+        t0 = time.perf_counter()
+        images = {c: cap.image(c, frame) for c in cap.rig.names}
+        masks = {c: cap.mask(c, frame) for c in cap.rig.names} if params.silhouettes == "masks" else None
+        t_load = time.perf_counter() - t0
+        r = rec.reconstruct(images, masks)
+        t1 = time.perf_counter()
+        save_result(out / f"{frame}.npz", r.occupancy, r.grid, r.colours)
+        write_ply(out / f"{frame}.ply", *r.points(params.output_voxels))
+        ms = {k: round(v * 1e3, 3) for k, v in r.timings.items()}
+        ms["load"] = round(t_load * 1e3, 3)
+        ms["write"] = round((time.perf_counter() - t1) * 1e3, 3)
+        occupied = int(r.occupancy.sum())
+        records.append({"frame": frame, "occupied": occupied, "points": int(len(r.voxels(params.output_voxels))),
+                        "cells_tested": r.cells_tested, "ms": ms})
+        bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve']:.1f} ms")
+    carve = [r["ms"]["carve"] for r in records]
+    (out / "metrics.json").write_text(json.dumps({
+        "capture": str(cap.root), "grid": {"origin": list(g.origin), "voxel_size": g.voxel_size,
+                                           "shape": list(g.shape)},
+        "params": params.to_dict(), "frames": records,
+        "carve_ms_median": statistics.median(carve)}, indent=1))
+    print(f"wrote {len(records)} frame(s) to {out}: occupied voxels median "
+          f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    result_dir, cap_dir = Path(args.results), Path(args.truth)
+    files = sorted(result_dir.glob("*.npz"))
+    if not files:
+        raise CaptureError(f"{result_dir}: no <frame>.npz results (run `voxel-carving reconstruct` first)")
+    rows = []
+    for f in files:
+        truth_path = cap_dir / "truth" / f.name
+        if not truth_path.is_file():
+            print(f"warning: {truth_path}: no truth for frame '{f.stem}'; skipped", file=sys.stderr)
+            continue
+        occ, grid, _ = load_truth(f)
+        t_occ, t_grid, extra = load_truth(truth_path)
+        if args.key != "occupancy":
+            if args.key not in extra:
+                raise CaptureError(f"{truth_path}: no array '{args.key}' (has occupancy"
+                                   f"{''.join(', ' + k for k in extra if extra[k].ndim == 3)})")
+            t_occ = extra[args.key]
+        m = compare(occ, resample(t_occ, t_grid, grid))
+        rows.append({"frame": f.stem, **m})
+    if not rows:
+        raise CaptureError(f"{cap_dir}/truth: no truth matches any result in {result_dir}")
+    print(f"{'frame':>12} {'IoU':>7} {'precision':>9} {'recall':>7}   (against truth '{args.key}')")
+    for r in rows:
+        print(f"{r['frame']:>12} {r['iou']:7.4f} {r['precision']:9.4f} {r['recall']:7.4f}")
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("iou", "precision", "recall")}
+    print(f"{'mean':>12} {mean['iou']:7.4f} {mean['precision']:9.4f} {mean['recall']:7.4f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"key": args.key, "frames": rows, "mean": mean}, indent=1))
+    return 0
+
+
+def cmd_import_middlebury(args) -> int:
+    from .importers import import_middlebury
+
+    out = import_middlebury(args.src, args.out, pad=args.pad, masks=not args.no_masks, good_only=args.good_only)
+    cap = Capture(out)
+    print(f"wrote {out}: {len(cap.rig.cameras)} cameras, volume {cap.rig.volume[0].round(4).tolist()} .. "
+          f"{cap.rig.volume[1].round(4).tolist()}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="voxel-carving", description=__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("synth", help="render a synthetic calibrated capture with ground truth")
+    from .synth import SCENES
+
+    s.add_argument("scene", choices=sorted(SCENES), help="; ".join(f"{k}: {v.doc}" for k, v in SCENES.items()))
+    s.add_argument("out", help="capture folder to write")
+    s.add_argument("--cameras", type=int, default=8)
+    s.add_argument("--frames", type=int, default=None, help="frames (default: the scene's)")
+    s.add_argument("--size", default="320x240", help="image WIDTHxHEIGHT")
+    s.add_argument("--layout", default="ring", choices=("ring", "dome", "above"))
+    s.add_argument("--resolution", type=int, default=128, help="truth voxels along the longest volume edge")
+    s.add_argument("--noise", type=float, default=2.0, help="image noise sigma (8-bit units)")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=cmd_synth)
+
+    r = sub.add_parser("reconstruct", help="reconstruct every frame set of a capture folder")
+    r.add_argument("capture")
+    r.add_argument("--out", required=True, help="output folder for <frame>.npz/.ply and metrics.json")
+    r.add_argument("--method", choices=("visual_hull",), default=None)
+    r.add_argument("--voxel-size", dest="voxel_size", type=float, default=None, help="metres (default: auto)")
+    r.add_argument("--resolution", type=int, default=None, help="voxels along the longest edge when auto")
+    r.add_argument("--bounds", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
+    r.add_argument("--frames", default=None, help="A:B slice of the sorted frames")
+    r.add_argument("--silhouettes", choices=("masks", "background", "threshold"), default=None)
+    r.add_argument("--outside", choices=("carve", "keep"), default=None,
+                   help="voxels outside a camera's image: carve (default) or keep")
+    r.add_argument("--ply", choices=("surface", "all"), default=None, help="which voxels go to the PLY")
+    r.add_argument("--dense", action="store_true", help="dense kernel instead of the octree")
+    r.add_argument("--params", help="YAML parameter file (plain or ROS params file)")
+    r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override any parameter")
+    r.set_defaults(func=cmd_reconstruct)
+
+    e = sub.add_parser("eval", help="IoU, precision and recall of results against a capture's truth")
+    e.add_argument("results", help="folder written by reconstruct")
+    e.add_argument("--truth", required=True, help="capture folder with truth/<frame>.npz")
+    e.add_argument("--key", default="occupancy",
+                   help="truth array: occupancy (the object) or visual_hull (brute-force hull reference)")
+    e.add_argument("--json", help="also write the table as JSON here")
+    e.set_defaults(func=cmd_eval)
+
+    m = sub.add_parser("import-middlebury", help="capture folder from a Middlebury multi-view set (_par.txt)")
+    m.add_argument("src", help="folder with *_par.txt, images and README.txt")
+    m.add_argument("out", help="capture folder to write")
+    m.add_argument("--pad", type=float, default=0.1, help="pad the README bounding box by this fraction")
+    m.add_argument("--no-masks", action="store_true", help="do not threshold masks (README recipe)")
+    m.add_argument("--good-only", action="store_true", help="only views in *_good_silhouette_images.txt")
+    m.set_defaults(func=cmd_import_middlebury)
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except USER_ERRORS as e:
+        print(f"voxel-carving {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"voxel-carving {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,144 @@
+"""One frame set in, one reconstruction out: silhouettes/colours -> carving -> occupancy.
+
+`Reconstructor` is shared by the offline CLI and the ROS node: it owns the grid, the undistortion
+maps (built once per camera) and the background model, and validates every input against the rig.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import silhouette
+from .colour import colour_voxels
+from .grid import VoxelGrid, surface_voxels
+from .params import CarverParams
+from .rig import Rig
+from .visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
+
+
+class FrameSetError(ValueError):
+    """A frame set that does not fit the rig (missing camera, wrong image size, no silhouette source)."""
+
+
+def grid_for(rig: Rig, p: CarverParams) -> VoxelGrid:
+    """The working grid: the parameters' volume if given, else the rig's, at voxel_size or resolution."""
+    if p.volume_min:
+        lo, hi, what = np.asarray(p.volume_min, float), np.asarray(p.volume_max, float), "volume_min/volume_max"
+    elif rig.volume is not None:
+        lo, hi, what = rig.volume[0], rig.volume[1], f"{rig.source}: volume"
+    else:
+        raise FrameSetError(f"volume: {rig.source} has no 'volume' and no volume_min/volume_max was given "
+                            f"(use --bounds XMIN YMIN ZMIN XMAX YMAX ZMAX)")
+    if p.voxel_size > 0:
+        return VoxelGrid.from_bounds(lo, hi, p.voxel_size, what)
+    return VoxelGrid.auto(lo, hi, p.resolution, what)
+
+
+@dataclass
+class Reconstruction:
+    occupancy: np.ndarray                 # uint8 [nx, ny, nz]
+    grid: VoxelGrid
+    colours: np.ndarray | None = None     # uint8 [nx, ny, nz, 3] (set on surface voxels)
+    timings: dict = field(default_factory=dict)  # seconds per stage
+    cells_tested: int = 0
+
+    def voxels(self, which: str = "surface") -> np.ndarray:
+        """Indices (N, 3) of the surface or of all occupied voxels."""
+        sel = surface_voxels(self.occupancy) if which == "surface" else self.occupancy.astype(bool)
+        return np.argwhere(sel)
+
+    def points(self, which: str = "surface") -> tuple[np.ndarray, np.ndarray]:
+        """Voxel centres (N, 3) float32 and their RGB (N, 3) uint8 (grey without colours)."""
+        ijk = self.voxels(which)
+        xyz = self.grid.centres(ijk).astype(np.float32)
+        if self.colours is None:
+            rgb = np.full((len(ijk), 3), 200, np.uint8)
+        else:
+            rgb = self.colours[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+        return xyz, rgb
+
+
+class Reconstructor:
+    """Carves frame sets of one rig with one parameter set."""
+
+    def __init__(self, rig: Rig, params: CarverParams | None = None, backgrounds: dict | None = None):
+        self.rig = rig
+        self.params = (params or CarverParams()).validate()
+        self.grid = grid_for(rig, self.params)
+        self.backgrounds = {}
+        for name, bg in (backgrounds or {}).items():
+            self.set_background(name, bg)
+
+    def warmup(self) -> float:
+        """Run every kernel once on a tiny grid so numba's compile (or cache load) is not a frame's cost."""
+        t = time.perf_counter()
+        cams = self.rig.cameras
+        masks = [np.ones((c.height, c.width), np.uint8) for c in cams]
+        stack = SilhouetteStack.build(self.rig.projections(), masks)
+        tiny = VoxelGrid(self.grid.origin, self.grid.voxel_size, (2, 2, 2))
+        occ, _ = visual_hull_octree(stack, tiny, self.params.outside)
+        visual_hull_dense(stack, tiny, self.params.outside)
+        colour_voxels(occ, tiny, np.zeros((1, 3), np.int64), stack.P, np.stack([c.centre for c in cams]),
+                      [np.zeros((c.height, c.width, 3), np.uint8) for c in cams])
+        return time.perf_counter() - t
+
+    def set_background(self, camera: str, image: np.ndarray) -> None:
+        cam = self.rig.camera(camera)
+        cam.check_image(image, f"background of camera '{camera}'")
+        self.backgrounds[camera] = cam.undistort(image)
+
+    def silhouettes(self, images: dict, masks: dict | None = None) -> list[np.ndarray]:
+        """0/1 undistorted silhouettes, one per rig camera, from the configured source."""
+        p = self.params
+        out = []
+        for cam in self.rig.cameras:
+            if p.silhouettes in ("masks", "mask_topic"):
+                m = (masks or {}).get(cam.name)
+                if m is None:
+                    raise FrameSetError(f"camera '{cam.name}': no mask in this frame set "
+                                        f"(silhouettes: {p.silhouettes})")
+                cam.check_image(m, f"mask of camera '{cam.name}'")
+                sil = silhouette.from_mask(cam.undistort(m, nearest=True), p.mask_threshold)
+            else:
+                img = images.get(cam.name)
+                if img is None:
+                    raise FrameSetError(f"camera '{cam.name}': no image in this frame set")
+                img = cam.undistort(img)
+                if p.silhouettes == "background":
+                    bg = self.backgrounds.get(cam.name)
+                    if bg is None:
+                        raise FrameSetError(f"camera '{cam.name}': no background image "
+                                            f"(silhouettes: background needs one per camera)")
+                    sil = silhouette.from_background(img, bg, p)
+                else:
+                    sil = silhouette.from_threshold(img, p)
+            out.append(sil)
+        return out
+
+    def reconstruct(self, images: dict, masks: dict | None = None) -> Reconstruction:
+        """Visual hull of one frame set; `images` and `masks` map camera name -> array (RGB / mono)."""
+        for name, img in images.items():
+            self.rig.camera(name).check_image(img, f"image of camera '{name}'")
+        timings = {}
+        t0 = time.perf_counter()
+        sils = self.silhouettes(images, masks)
+        stack = SilhouetteStack.build(self.rig.projections(), sils, with_sat=self.params.octree)
+        t1 = time.perf_counter()
+        timings["silhouettes"] = t1 - t0
+        if self.params.octree:
+            occ, stats = visual_hull_octree(stack, self.grid, self.params.outside)
+        else:
+            occ, stats = visual_hull_dense(stack, self.grid, self.params.outside)
+        t2 = time.perf_counter()
+        timings["carve"] = t2 - t1
+        colours = None
+        if self.params.colour and all(n in images for n in self.rig.names):
+            ijk = np.argwhere(surface_voxels(occ))
+            rgb = colour_voxels(occ, self.grid, ijk, stack.P, np.stack([c.centre for c in self.rig.cameras]),
+                                [c.undistort(images[c.name]) for c in self.rig.cameras])
+            colours = np.zeros(occ.shape + (3,), np.uint8)
+            colours[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = rgb
+            timings["colour"] = time.perf_counter() - t2
+        return Reconstruction(occ, self.grid, colours, timings, stats.cells_tested)
