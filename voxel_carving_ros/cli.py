@@ -12,12 +12,13 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .capture import Capture, CaptureError, load_truth, select_frames
+from .capture import Capture, CaptureError, load_truth, select_frames, write_rgb
 from .export import save_result, write_ply
 from .grid import GridError
 from .metrics import compare, resample
 from .params import CarverParams, ParamError
-from .pipeline import FrameSetError, Reconstructor
+from .pipeline import FrameSetError, Reconstruction, Reconstructor
+from .preview import contact_sheet, estimate_up
 from .progress import Progress
 from .rig import RigError
 
@@ -103,6 +104,10 @@ def cmd_reconstruct(args) -> int:
         t1 = time.perf_counter()
         save_result(out / f"{frame}.npz", r.occupancy, r.grid, r.colours)
         write_ply(out / f"{frame}.ply", *r.points(params.output_voxels))
+        if args.preview:
+            write_rgb(out / f"{frame}_preview.png",
+                      contact_sheet(*r.points("surface"), r.grid, images[cap.rig.names[0]],
+                                    up=estimate_up(cap.rig.cameras)))
         ms = {k: round(v * 1e3, 3) for k, v in r.timings.items()}
         ms["load"] = round(t_load * 1e3, 3)
         ms["write"] = round((time.perf_counter() - t1) * 1e3, 3)
@@ -153,6 +158,22 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_preview(args) -> int:
+    occ, grid, extra = load_truth(Path(args.result))
+    r = Reconstruction(occ, grid, extra.get("colours"))
+    image, up = None, (0.0, 0.0, 1.0)
+    if args.capture:
+        cap = Capture(args.capture)
+        cam = args.camera or cap.rig.names[0]
+        frame = Path(args.result).stem
+        if frame not in cap.frames:
+            raise CaptureError(f"{cap.root}: no frame '{frame}' to show beside {args.result}")
+        image, up = cap.image(cam, frame), estimate_up(cap.rig.cameras)
+    write_rgb(Path(args.out), contact_sheet(*r.points("surface"), grid, image, n=args.views, up=up))
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_import_middlebury(args) -> int:
     from .importers import import_middlebury
 
@@ -194,6 +215,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="voxels outside a camera's image: carve (default) or keep")
     r.add_argument("--ply", choices=("surface", "all"), default=None, help="which voxels go to the PLY")
     r.add_argument("--dense", action="store_true", help="dense kernel instead of the octree")
+    r.add_argument("--preview", action="store_true", help="also write <frame>_preview.png renders")
     r.add_argument("--params", help="YAML parameter file (plain or ROS params file)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override any parameter")
     r.set_defaults(func=cmd_reconstruct)
@@ -205,6 +227,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="truth array: occupancy (the object) or visual_hull (brute-force hull reference)")
     e.add_argument("--json", help="also write the table as JSON here")
     e.set_defaults(func=cmd_eval)
+
+    v = sub.add_parser("preview", help="PNG of a result from a few viewpoints, beside an input image")
+    v.add_argument("result", help="a <frame>.npz written by reconstruct")
+    v.add_argument("-o", "--out", required=True, help="PNG to write")
+    v.add_argument("--capture", help="capture folder: show this frame's input image first")
+    v.add_argument("--camera", help="which camera's image to show (default: the first)")
+    v.add_argument("--views", type=int, default=3)
+    v.set_defaults(func=cmd_preview)
 
     m = sub.add_parser("import-middlebury", help="capture folder from a Middlebury multi-view set (_par.txt)")
     m.add_argument("src", help="folder with *_par.txt, images and README.txt")

@@ -160,7 +160,7 @@ def import_middlebury(src, out, pad: float = 0.1, masks: bool = True, good_only:
     src, out = Path(src), Path(out)
     if not src.is_dir():
         raise ImportFormatError(f"{src}: source folder not found")
-    par = _single(src, "*_par.txt", "calibration (*_par.txt)")
+    par = _single(src, "*_par.txt", "calibration")
     entries = read_middlebury_par(par)
 
     if volume is not None:

@@ -1,0 +1,149 @@
+"""End to end: synth -> reconstruct -> eval on every synthetic scene, and one-line errors for bad input."""
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from voxel_carving_ros.capture import load_truth
+from voxel_carving_ros.cli import main
+from voxel_carving_ros.export import read_ply
+from voxel_carving_ros.grid import surface_voxels
+from voxel_carving_ros.synth import SCENES
+
+
+@pytest.mark.parametrize("scene", sorted(SCENES))
+def test_synth_reconstruct_eval(scene, synth_capture, tmp_path, capsys):
+    frames = 3 if scene == "moving" else None
+    cap = synth_capture(scene, n_cameras=6, frames=frames)
+    out = tmp_path / "rec"
+    assert main(["reconstruct", str(cap), "--out", str(out), "--resolution", "64"]) == 0
+    assert main(["eval", str(out), "--truth", str(cap), "--key", "visual_hull", "--json", str(tmp_path / "vh.json")]) == 0
+    vh = json.loads((tmp_path / "vh.json").read_text())
+    assert len(vh["frames"]) == (frames or 1)
+    for row in vh["frames"]:  # octree hull vs the brute-force per-voxel reference
+        assert row["iou"] >= 0.99, row
+    assert main(["eval", str(out), "--truth", str(cap), "--json", str(tmp_path / "obj.json")]) == 0
+    obj = json.loads((tmp_path / "obj.json").read_text())
+    for row in obj["frames"]:
+        # the hull contains the object, up to centres that round off a mask edge: at 160x120 a thin
+        # arm is about a pixel wide, so a few percent of the thin scenes' truth is lost this way
+        assert row["recall"] >= 0.9, row
+    printed = capsys.readouterr().out
+    assert "mean" in printed and "IoU" in printed
+
+    first = sorted(out.glob("*.npz"))[0]
+    occ, grid, extra = load_truth(first)
+    assert occ.dtype == np.uint8 and extra["colours"].shape == occ.shape + (3,)
+    xyz, rgb = read_ply(first.with_suffix(".ply"))
+    assert len(xyz) == surface_voxels(occ).sum() > 0
+    ijk, inside = grid.index_of(xyz)
+    assert inside.all() and occ[tuple(ijk.T)].all()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert [f["frame"] for f in metrics["frames"]] == [p.stem for p in sorted(out.glob("*.npz"))]
+    assert all(f["occupied"] == int(load_truth(out / f"{f['frame']}.npz")[0].sum()) for f in metrics["frames"])
+
+
+def test_colours_come_from_the_object(synth_capture, tmp_path):
+    """Surface colours are the object's (red cup, blue box), not the background's."""
+    cap = synth_capture("concave", n_cameras=6)
+    out = tmp_path / "rec"
+    assert main(["reconstruct", str(cap), "--out", str(out), "--ply", "all", "--resolution", "64"]) == 0
+    xyz, rgb = read_ply(out / "000000.ply")
+    occ, grid, _ = load_truth(out / "000000.npz")
+    assert len(xyz) == occ.sum()
+    r = np.hypot(xyz[:, 0], xyz[:, 1])
+    cup = (r > 0.2) & (r < 0.27) & (xyz[:, 2] > 0.3) & (xyz[:, 2] < 0.55)  # the cup's outer wall
+    surf = rgb.astype(int).sum(1) > 0
+    reds = rgb[cup & surf]
+    assert len(reds) > 20
+    assert np.median(reds[:, 0]) > 1.5 * np.median(reds[:, 2])
+
+
+def test_background_and_threshold_silhouettes(synth_capture, tmp_path):
+    cap = synth_capture("thin", n_cameras=6)
+    out = tmp_path / "bg"
+    assert main(["reconstruct", str(cap), "--out", str(out), "--silhouettes", "background", "--resolution", "64"]) == 0
+    assert main(["eval", str(out), "--truth", str(cap), "--key", "visual_hull", "--json", str(tmp_path / "m.json")]) == 0
+    assert json.loads((tmp_path / "m.json").read_text())["mean"]["iou"] > 0.9
+
+
+def test_options_reach_the_grid(synth_capture, tmp_path):
+    cap = synth_capture("thin", n_cameras=4)
+    out = tmp_path / "o"
+    assert main(["reconstruct", str(cap), "--out", str(out), "--voxel-size", "0.025",
+                 "--bounds", "-0.5", "-0.5", "0", "0.5", "0.5", "0.5", "--dense"]) == 0
+    occ, grid, _ = load_truth(out / "000000.npz")
+    assert occ.shape == (40, 40, 20) and grid.voxel_size == 0.025
+    params = json.loads((out / "metrics.json").read_text())["params"]
+    assert params["octree"] is False and params["volume_max"] == [0.5, 0.5, 0.5]
+
+
+def _bad(capsys, argv):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if "error:" in line]
+    assert len(errors) == 1 and errors[0] == err[-1] and "Traceback" not in "".join(err)
+    return errors[0]
+
+
+def test_bad_captures_give_one_line_errors(synth_capture, tmp_path, capsys):
+    good = synth_capture("thin", n_cameras=3)
+    out = str(tmp_path / "out")
+
+    def copy(name):
+        dst = tmp_path / name
+        shutil.copytree(good, dst)
+        return dst
+
+    assert "not found" in _bad(capsys, ["reconstruct", str(tmp_path / "nowhere"), "--out", out])
+    no_rig = copy("no_rig")
+    (no_rig / "rig.yaml").unlink()
+    assert "missing rig file" in _bad(capsys, ["reconstruct", str(no_rig), "--out", out])
+
+    wrong_cam = copy("wrong_cam")
+    (wrong_cam / "images" / "cam1").rename(wrong_cam / "images" / "camX")
+    msg = _bad(capsys, ["reconstruct", str(wrong_cam), "--out", out])
+    assert "cam1" in msg and "no folder" in msg
+
+    garbage = copy("garbage")
+    (garbage / "images" / "cam0" / "000000.png").write_bytes(b"not a png")
+    msg = _bad(capsys, ["reconstruct", str(garbage), "--out", out])
+    assert "cam0" in msg and "000000.png" in msg and "unreadable" in msg
+
+    small = copy("small")
+    p = small / "images" / "cam2" / "000000.png"
+    cv2.imwrite(str(p), np.zeros((10, 20, 3), np.uint8))
+    msg = _bad(capsys, ["reconstruct", str(small), "--out", out])
+    assert "20x10" in msg and "cam2" in msg and "160x120" in msg
+
+    msg = _bad(capsys, ["reconstruct", str(good), "--out", out, "--bounds", "0", "0", "0", "1", "0", "1"])
+    assert "volume_min" in msg
+    msg = _bad(capsys, ["reconstruct", str(good), "--out", out, "--voxel-size", "5", "--bounds", "0", "0", "0",
+                        "1", "1", "1"])
+    assert "empty grid" in msg
+    msg = _bad(capsys, ["reconstruct", str(good), "--out", out, "--set", "bg_threshold=-3"])
+    assert "bg_threshold" in msg
+    msg = _bad(capsys, ["reconstruct", str(good), "--out", out, "--set", "voxels=3"])
+    assert "voxels" in msg and "unknown" in msg
+    msg = _bad(capsys, ["reconstruct", str(good), "--out", out, "--frames", "5:9"])
+    assert "selects no frame" in msg
+
+    no_masks = copy("no_masks")
+    shutil.rmtree(no_masks / "masks")
+    msg = _bad(capsys, ["reconstruct", str(no_masks), "--out", out])
+    assert "no mask" in msg and "cam0" in msg
+    msg = _bad(capsys, ["eval", str(tmp_path / "empty_dir"), "--truth", str(good)])
+    assert "no <frame>.npz" in msg
+
+
+def test_incomplete_frame_set_skipped_with_warning(synth_capture, tmp_path, capsys):
+    cap = synth_capture("moving", n_cameras=3, frames=2)
+    dst = tmp_path / "cap"
+    shutil.copytree(cap, dst)
+    (dst / "images" / "cam1" / "000001.png").unlink()
+    out = tmp_path / "out"
+    assert main(["reconstruct", str(dst), "--out", str(out)]) == 0
+    assert "frame '000001' has no image for camera(s) cam1; skipped" in capsys.readouterr().err
+    assert [p.stem for p in out.glob("*.npz")] == ["000000"]

@@ -1,0 +1,48 @@
+"""CarverParams: one source of truth; invalid values are refused with the parameter's name."""
+import dataclasses
+
+import pytest
+
+from voxel_carving_ros.params import CarverParams, ParamError
+
+
+def test_defaults_valid_and_documented():
+    p = CarverParams().validate()
+    for f in dataclasses.fields(p):
+        assert f.metadata["doc"], f.name
+    assert p.silhouettes == "masks" and p.outside == "carve" and p.octree
+
+
+@pytest.mark.parametrize("changes, name", [
+    ({"voxel_size": -0.1}, "voxel_size"),
+    ({"resolution": 0}, "resolution"),
+    ({"resolution": 2.5}, "resolution"),
+    ({"method": "magic"}, "method"),
+    ({"outside": "ignore"}, "outside"),
+    ({"silhouettes": "depth"}, "silhouettes"),
+    ({"octree": 1}, "octree"),
+    ({"mask_threshold": 300}, "mask_threshold"),
+    ({"bg_threshold": float("nan")}, "bg_threshold"),
+    ({"volume_min": [0, 0]}, "volume_min"),
+    ({"volume_min": [0, 0, 0]}, "volume_min/volume_max"),
+    ({"volume_min": [0, 0, 0], "volume_max": [1, -1, 1]}, "volume_min"),
+])
+def test_rejects_named(changes, name):
+    with pytest.raises(ParamError) as e:
+        CarverParams().replace(**changes)
+    assert str(e.value).startswith(name)
+
+
+def test_yaml_plain_and_ros_params_file(tmp_path):
+    plain = tmp_path / "p.yaml"
+    plain.write_text("voxel_size: 0.02\noutside: keep\n")
+    assert CarverParams.from_yaml(plain).outside == "keep"
+    ros = tmp_path / "ros.yaml"
+    ros.write_text("voxel_carver:\n  ros__parameters:\n    voxel_size: 0.03\n    rig_file: rig.yaml\n")
+    assert CarverParams.from_yaml(ros).voxel_size == 0.03
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("voxel_size: -1\n")
+    with pytest.raises(ParamError, match="voxel_size"):
+        CarverParams.from_yaml(bad)
+    with pytest.raises(ParamError, match="unknown parameter.*voxelsize"):
+        CarverParams.from_dict({"voxelsize": 1})

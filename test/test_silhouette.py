@@ -1,0 +1,58 @@
+"""Silhouette sources against known masks: given masks, background subtraction, dark threshold."""
+import cv2
+import numpy as np
+
+from voxel_carving_ros import silhouette
+from voxel_carving_ros.params import CarverParams
+
+
+def _scene(rng):
+    bg = rng.integers(40, 220, (120, 160, 3)).astype(np.uint8)
+    bg = cv2.GaussianBlur(bg, (9, 9), 3)  # textured background
+    truth = np.zeros((120, 160), np.uint8)
+    cv2.circle(truth, (80, 60), 30, 1, -1)
+    img = bg.copy()
+    img[truth > 0] = (200, 40, 40)
+    return bg, img, truth
+
+
+def _iou(a, b):
+    a, b = a.astype(bool), b.astype(bool)
+    return (a & b).sum() / (a | b).sum()
+
+
+def test_from_mask_threshold():
+    m = np.array([[0, 127, 128, 255]], np.uint8)
+    assert silhouette.from_mask(m).tolist() == [[0, 0, 1, 1]]
+    assert silhouette.from_mask(m, threshold=200).tolist() == [[0, 0, 0, 1]]
+
+
+def test_background_subtraction_noise_and_shadow():
+    rng = np.random.default_rng(1)
+    bg, img, truth = _scene(rng)
+    noisy = np.clip(img + rng.normal(0, 4, img.shape), 0, 255).astype(np.uint8)
+    # a cast shadow beside the object: the background darkened to 60 %, same chromaticity
+    shadow = np.zeros_like(truth)
+    cv2.ellipse(shadow, (125, 90), (25, 12), 0, 0, 360, 1, -1)
+    shadow &= 1 - truth
+    noisy[shadow > 0] = (noisy[shadow > 0] * 0.6).astype(np.uint8)
+    p = CarverParams()
+    fg = silhouette.from_background(noisy, bg, p)
+    assert _iou(fg, truth) > 0.97
+    assert fg[shadow > 0].mean() < 0.05  # the shadow is background
+    no_shadow_test = silhouette.from_background(noisy, bg, p.replace(bg_shadow_min=1.0))
+    assert no_shadow_test[shadow > 0].mean() > 0.5  # without the test it would have been foreground
+
+
+def test_dark_threshold_with_morphology():
+    img = np.zeros((100, 100, 3), np.uint8)
+    cv2.rectangle(img, (30, 30), (70, 70), (90, 90, 90), -1)
+    img[50, 50] = 0          # a dark pinhole inside the object
+    img[5, 5] = 255          # a bright speck outside
+    p = CarverParams(dark_threshold=0.19)
+    raw = silhouette.from_threshold(img, p)
+    assert raw[50, 50] == 0 and raw[5, 5] == 1
+    closed = silhouette.from_threshold(img, p.replace(dark_dilate=2, dark_erode=2))
+    assert closed[50, 50] == 1
+    assert abs(int(closed.sum()) - 41 * 41) < 60
+    assert silhouette.clean(raw, 1, 0)[5, 5] == 0  # opening removes the speck
