@@ -110,8 +110,8 @@ def test_dead_camera_degraded_continue():
     sync = ApproxTimeSync(chans, slop=0.010, queue_size=5, timeout=0.3, degraded="continue", clock=clock)
     ev = frames(chans, 30, skip={("c", f) for f in range(10, 30)})  # c dies after frame 9
     sets = feed(sync, ev, clock)
-    clock.t += 1.0
     sets += sync.poll()
+    assert sync.dead() == ["c"]
     full = [s for s in sets if not s.missing]
     degraded = [s for s in sets if s.missing]
     assert len(full) == 10
@@ -119,8 +119,8 @@ def test_dead_camera_degraded_continue():
     assert sync.stats["c"].drops["missing"] == len(degraded)
     assert len(sets) + sum(sync.stats["a"].drops.values()) == 30  # every message of a accounted for
     assert [s.stamp_ns for s in sets] == sorted(s.stamp_ns for s in sets)
-    assert sync.dead() == ["c"]
-    # c comes back: complete sets again
+    # the whole rig pauses, then all come back: complete sets again, none formed by the first back
+    clock.t += 5.0
     t0 = clock.t
     back = []
     for f in range(40, 43):

@@ -8,7 +8,7 @@ emits sets out of order, keeps stale messages and drops silently). The rules:
   nothing earlier) and is dropped;
 - every message is used at most once, and sets come out with strictly increasing stamps: a message
   no later than its channel's last one, or no later than the last set, is stale and dropped;
-- a channel silent for `timeout` seconds is dead: with degraded 'continue' sets are formed from the
+- a channel silent for `timeout` seconds while others publish is dead: with degraded 'continue' sets are formed from the
   other channels (the set lists what is missing), with 'wait' nothing is emitted until it returns.
 Every drop is counted per channel and cause. Pure Python, no ROS: the node and the tests feed it.
 Choose slop below half the frame period so that a camera's consecutive frames never compete.
@@ -69,6 +69,7 @@ class ApproxTimeSync:
         self._stamps = {c: [] for c in self.channels}    # sorted stamps per channel
         self._payloads = {c: [] for c in self.channels}  # parallel to _stamps
         self._last_arrival = {c: now for c in self.channels}
+        self._stream_start = now
         self._last_popped = {c: -1 for c in self.channels}
         self._last_set = -1
         if not hasattr(self, "stats"):
@@ -82,7 +83,12 @@ class ApproxTimeSync:
             raise KeyError(f"sync: unknown channel {channel!r}")
         st = self.stats[channel]
         st.received += 1
-        self._last_arrival[channel] = self.clock()
+        now = self.clock()
+        if now - max(self._last_arrival.values()) > self.timeout:
+            # the whole stream was silent (paused, replay restarted): give every camera a fresh
+            # timeout, so the first camera back does not form sets alone
+            self._stream_start = now
+        self._last_arrival[channel] = now
         stamps = self._stamps[channel]
         if stamp_ns <= self._last_popped[channel] or stamp_ns <= self._last_set or stamp_ns in stamps:
             st.drops["stale"] += 1
@@ -101,9 +107,9 @@ class ApproxTimeSync:
 
     # --- state -----------------------------------------------------------------------------
     def dead(self) -> list:
-        """Channels silent for longer than the timeout."""
+        """Channels silent for longer than the timeout (counted from the stream's (re)start at most)."""
         now = self.clock()
-        return [c for c in self.channels if now - self._last_arrival[c] > self.timeout]
+        return [c for c in self.channels if now - max(self._last_arrival[c], self._stream_start) > self.timeout]
 
     def queued(self, channel) -> int:
         return len(self._stamps[channel])
