@@ -31,12 +31,24 @@ class Camera:
     _maps: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        self.K = np.asarray(self.K, dtype=np.float64).reshape(3, 3)
+        # K None: intrinsics to come from CameraInfo (the node); width = height = 0 until then
+        self.K = np.full((3, 3), np.nan) if self.K is None else np.asarray(self.K, dtype=np.float64).reshape(3, 3)
         self.R = np.asarray(self.R, dtype=np.float64).reshape(3, 3)
         self.t = np.asarray(self.t, dtype=np.float64).reshape(3)
         self.D = np.asarray(self.D, dtype=np.float64).reshape(-1)
         self.width = int(self.width)
         self.height = int(self.height)
+
+    @property
+    def has_intrinsics(self) -> bool:
+        return self.width > 0 and self.height > 0 and bool(np.all(np.isfinite(self.K)))
+
+    def set_intrinsics(self, K, D, width: int, height: int) -> None:
+        """Adopt intrinsics (e.g. from CameraInfo); the undistortion maps are rebuilt on next use."""
+        self.K = np.asarray(K, dtype=np.float64).reshape(3, 3)
+        self.D = np.asarray(D, dtype=np.float64).reshape(-1)
+        self.width, self.height = int(width), int(height)
+        self._maps = None
 
     # --- geometry -----------------------------------------------------------------------------
     @property

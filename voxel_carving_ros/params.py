@@ -18,8 +18,11 @@ class ParamError(ValueError):
     """A parameter value outside its documented range or choices."""
 
 
-def _p(default, doc, *, lo=None, hi=None, choices=None, live=False):
-    meta = {"doc": doc, "lo": lo, "hi": hi, "choices": choices, "live": live}
+def _p(default, doc, *, lo=None, hi=None, choices=None, live=False, rebuild=False):
+    # how a running node applies a change: live (next frame set), rebuild (new grid/synchroniser,
+    # temporal state cleared) or neither (needs a restart: refused at runtime)
+    apply = "live" if live else "rebuild" if rebuild else "restart"
+    meta = {"doc": doc, "lo": lo, "hi": hi, "choices": choices, "apply": apply}
     if isinstance(default, (list, tuple)):
         return field(default_factory=lambda: list(default), metadata=meta)
     return field(default=default, metadata=meta)
@@ -32,15 +35,19 @@ SILHOUETTE_SOURCES = ("masks", "background", "threshold", "mask_topic")
 @dataclass
 class CarverParams:
     # --- grid --------------------------------------------------------------------------------
-    voxel_size: float = _p(0.0, "voxel edge in metres; 0 = volume's longest edge / resolution", lo=0.0, hi=10.0)
-    resolution: int = _p(128, "voxels along the longest volume edge when voxel_size is 0", lo=1, hi=2048)
-    volume_min: list = _p([], "working volume min corner [x, y, z] in the rig frame; empty = rig's volume")
-    volume_max: list = _p([], "working volume max corner [x, y, z]; empty = rig's volume")
+    voxel_size: float = _p(0.0, "voxel edge in metres; 0 = volume's longest edge / resolution", lo=0.0, hi=10.0,
+                          rebuild=True)
+    resolution: int = _p(128, "voxels along the longest volume edge when voxel_size is 0", lo=1, hi=2048,
+                         rebuild=True)
+    volume_min: list = _p([], "working volume min corner [x, y, z] in the rig frame; empty = rig's volume",
+                          rebuild=True)
+    volume_max: list = _p([], "working volume max corner [x, y, z]; empty = rig's volume", rebuild=True)
     # --- carving -----------------------------------------------------------------------------
-    method: str = _p("visual_hull", "reconstruction method", choices=METHODS)
-    octree: bool = _p(True, "coarse-to-fine octree carving (identical result to dense, faster)")
+    method: str = _p("visual_hull", "reconstruction method", choices=METHODS, rebuild=True)
+    octree: bool = _p(True, "coarse-to-fine octree carving (identical result to dense, faster)",
+                     live=True)
     outside: str = _p("carve", "voxels outside a camera's image: carve (object in every view) or keep",
-                      choices=("carve", "keep"))
+                      choices=("carve", "keep"), live=True)
     # --- silhouettes -------------------------------------------------------------------------
     silhouettes: str = _p("masks", "silhouette source", choices=SILHOUETTE_SOURCES)
     mask_threshold: int = _p(127, "mask pixels above this are foreground", lo=0, hi=254, live=True)
@@ -64,6 +71,29 @@ class CarverParams:
     output_voxels: str = _p("surface", "voxels written as points: surface or all occupied",
                             choices=("surface", "all"), live=True)
     colour: bool = _p(True, "colour voxels from the views that see them", live=True)
+    # --- live node (ROS); the offline CLI ignores these ----------------------------------------
+    rig_file: str = _p("", "rig YAML (cameras, topics, extrinsics, volume)")
+    sync_slop: float = _p(0.010, "max stamp spread within a frame set, seconds (keep < half the frame period)",
+                          lo=0.0, hi=10.0, rebuild=True)
+    camera_timeout: float = _p(1.0, "seconds of silence after which a camera counts as dead", lo=0.01,
+                               hi=3600.0, rebuild=True)
+    degraded_mode: str = _p("continue", "with a dead camera: carve with the others, or wait",
+                            choices=("continue", "wait"), rebuild=True)
+    queue_size: int = _p(10, "per-camera synchroniser queue (messages)", lo=1, hi=1000, rebuild=True)
+    image_transport: str = _p("raw", "camera images as sensor_msgs/Image (raw) or CompressedImage "
+                                     "(compressed, on <image_topic>/compressed)", choices=("raw", "compressed"))
+    image_reliability: str = _p("best_effort", "QoS reliability of camera subscriptions (sensor data = "
+                                               "best_effort; a reliable subscriber never matches a "
+                                               "best-effort publisher)", choices=("best_effort", "reliable"))
+    image_qos_depth: int = _p(5, "QoS history depth of camera subscriptions", lo=1, hi=1000)
+    background_frames: int = _p(10, "frame sets ~/capture_background takes the median of", lo=1, hi=1000,
+                                live=True)
+    background_dir: str = _p("", "folder of empty-scene images <camera>.png loaded at start")
+    publish_markers: bool = _p(True, "publish ~/markers (CUBE_LIST and the volume's box)", live=True)
+    max_marker_voxels: int = _p(250000, "at most this many cubes in ~/markers (evenly subsampled)", lo=1,
+                                hi=10_000_000, live=True)
+    publish_silhouettes: bool = _p(False, "publish ~/silhouette/<camera> debug masks", live=True)
+    diagnostics_period: float = _p(1.0, "seconds between /diagnostics messages", lo=0.1, hi=60.0)
 
     def validate(self) -> "CarverParams":
         for f in dataclasses.fields(self):

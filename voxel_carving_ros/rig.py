@@ -57,7 +57,7 @@ class Rig:
 
     # --- (de)serialisation --------------------------------------------------------------------
     @classmethod
-    def load(cls, path) -> "Rig":
+    def load(cls, path, require_intrinsics: bool = True) -> "Rig":
         path = Path(path)
         try:
             text = path.read_text()
@@ -67,10 +67,16 @@ class Rig:
             data = yaml.safe_load(text)
         except yaml.YAMLError as e:
             raise RigError(f"{path}: not valid YAML ({e})") from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(data, source=str(path), require_intrinsics=require_intrinsics)
+
+    @property
+    def has_intrinsics(self) -> bool:
+        return all(c.has_intrinsics for c in self.cameras)
 
     @classmethod
-    def from_dict(cls, data, source: str = "<rig>") -> "Rig":
+    def from_dict(cls, data, source: str = "<rig>", require_intrinsics: bool = True) -> "Rig":
+        """Parse and check a rig mapping. With require_intrinsics=False a camera may omit K, D, width
+        and height (all of them), to take them from its CameraInfo topic later."""
         if not isinstance(data, dict):
             raise RigError(f"{source}: expected a mapping with 'cameras', got {type(data).__name__}")
         _no_extra(data, _TOP_KEYS, source)
@@ -83,7 +89,7 @@ class Rig:
         cams = data.get("cameras")
         if not isinstance(cams, list) or not cams:
             raise RigError(f"{source}: 'cameras' must be a non-empty list")
-        cameras = [_parse_camera(c, i, source) for i, c in enumerate(cams)]
+        cameras = [_parse_camera(c, i, source, require_intrinsics) for i, c in enumerate(cams)]
         seen = set()
         for c in cameras:
             if c.name in seen:
@@ -97,9 +103,11 @@ class Rig:
             out["volume"] = {"min": _floats(self.volume[0]), "max": _floats(self.volume[1])}
         cams = []
         for c in self.cameras:
-            d = {"name": c.name, "width": c.width, "height": c.height, "K": _floats(c.K)}
-            if c.D.size:
-                d["D"] = _floats(c.D)
+            d = {"name": c.name}
+            if c.has_intrinsics:
+                d.update(width=c.width, height=c.height, K=_floats(c.K))
+                if c.D.size:
+                    d["D"] = _floats(c.D)
             d["R"] = _floats(c.R)
             d["t"] = _floats(c.t)
             for k in _TOPIC_KEYS:
@@ -185,7 +193,7 @@ def decompose_projection(P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     return K, R, -R @ C
 
 
-def _parse_camera(c, index: int, source: str) -> Camera:
+def _parse_camera(c, index: int, source: str, require_intrinsics: bool = True) -> Camera:
     if not isinstance(c, dict):
         raise RigError(f"{source}: cameras[{index}] must be a mapping")
     name = c.get("name")
@@ -193,6 +201,8 @@ def _parse_camera(c, index: int, source: str) -> Camera:
         raise RigError(f"{source}: cameras[{index}]: field 'name' must be a non-empty string")
     where = f"{source}: camera '{name}'"
     _no_extra(c, _CAMERA_KEYS, where)
+    if not require_intrinsics and not any(k in c for k in ("K", "P", "width", "height", "D")):
+        return _parse_pose_only(c, name, where)
     for key in ("width", "height"):
         if key not in c:
             raise RigError(f"{where}: missing field '{key}'")
@@ -210,35 +220,52 @@ def _parse_camera(c, index: int, source: str) -> Camera:
         if "K" not in c:
             raise RigError(f"{where}: missing field 'K' (or give 'P')")
         K = _numbers(c["K"], 9, where, "K").reshape(3, 3)
-        if "T_world_camera" in c:
-            clash = [k for k in ("R", "t") if k in c]
-            if clash:
-                raise RigError(f"{where}: field 'T_world_camera' conflicts with {', '.join(clash)}")
-            T = _numbers(c["T_world_camera"], 16, where, "T_world_camera").reshape(4, 4)
-            if np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
-                raise RigError(f"{where}: field 'T_world_camera' last row must be [0, 0, 0, 1]")
-            Rwc = check_rotation(T[:3, :3], where, "T_world_camera")
-            R, t = Rwc.T, -Rwc.T @ T[:3, 3]
-        else:
-            missing = [k for k in ("R", "t") if k not in c]
-            if missing:
-                raise RigError(f"{where}: missing field(s) {', '.join(missing)} (or give 'T_world_camera')")
-            R = check_rotation(_numbers(c["R"], 9, where, "R").reshape(3, 3), where, "R")
-            t = _numbers(c["t"], 3, where, "t")
+        R, t = _pose(c, where)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
         raise RigError(f"{where}: field 'K' must have positive focal lengths, got fx={K[0, 0]}, fy={K[1, 1]}")
     if abs(K[2, 2] - 1.0) > 1e-9 or abs(K[2, 0]) > 1e-9 or abs(K[2, 1]) > 1e-9 or abs(K[1, 0]) > 1e-9:
         raise RigError(f"{where}: field 'K' must be upper-triangular with last row [0, 0, 1]")
+    return Camera(name=name, width=width, height=height, K=K, R=R, t=t, D=_distortion(c, where),
+                  **_topics(c, where))
+
+
+def _pose(c: dict, where: str) -> tuple[np.ndarray, np.ndarray]:
+    """World -> camera R, t from either R and t or T_world_camera."""
+    if "T_world_camera" in c:
+        clash = [k for k in ("R", "t") if k in c]
+        if clash:
+            raise RigError(f"{where}: field 'T_world_camera' conflicts with {', '.join(clash)}")
+        T = _numbers(c["T_world_camera"], 16, where, "T_world_camera").reshape(4, 4)
+        if np.abs(T[3] - [0, 0, 0, 1]).max() > 1e-9:
+            raise RigError(f"{where}: field 'T_world_camera' last row must be [0, 0, 0, 1]")
+        Rwc = check_rotation(T[:3, :3], where, "T_world_camera")
+        return Rwc.T, -Rwc.T @ T[:3, 3]
+    missing = [k for k in ("R", "t") if k not in c]
+    if missing:
+        raise RigError(f"{where}: missing field(s) {', '.join(missing)} (or give 'T_world_camera')")
+    return check_rotation(_numbers(c["R"], 9, where, "R").reshape(3, 3), where, "R"), _numbers(c["t"], 3, where, "t")
+
+
+def _parse_pose_only(c: dict, name: str, where: str) -> Camera:
+    R, t = _pose(c, where)
+    return Camera(name=name, width=0, height=0, K=None, R=R, t=t, **_topics(c, where))
+
+
+def _distortion(c: dict, where: str) -> np.ndarray:
     D = np.zeros(0)
     if c.get("D") not in (None, []):
         if not isinstance(c["D"], (list, tuple)) or len(c["D"]) not in (4, 5, 8):
             raise RigError(f"{where}: field 'D' must list 5 plumb_bob coefficients [k1, k2, p1, p2, k3] "
                            f"(4 or 8 also accepted)")
         D = _numbers(c["D"], len(c["D"]), where, "D")
+    return D
+
+
+def _topics(c: dict, where: str) -> dict:
     topics = {}
     for k in _TOPIC_KEYS:
         if c.get(k) is not None:
             if not isinstance(c[k], str) or not c[k]:
                 raise RigError(f"{where}: field '{k}' must be a topic name string")
             topics[k] = c[k]
-    return Camera(name=name, width=width, height=height, K=K, R=R, t=t, D=D, **topics)
+    return topics

@@ -1,0 +1,90 @@
+"""Launch-free ROS test helpers: private contexts, a capture publisher, spinning until a condition."""
+from __future__ import annotations
+
+import os
+import time
+
+# Isolate ROS traffic before rclpy loads: discovery OFF keeps every test's nodes inside its process
+# and context, and a per-process domain id separates parallel CI runs on one machine.
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
+os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
+from std_msgs.msg import Header  # noqa: E402
+
+from voxel_carving_ros.capture import Capture  # noqa: E402
+from voxel_carving_ros.ros.convert import camera_info_msg, rgb_to_image_msg  # noqa: E402
+
+
+class RosEnv:
+    """A private context with an executor; nodes added here talk only to each other."""
+
+    def __init__(self):
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.nodes = []
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.executor.add_node(node)
+        return node
+
+    def spin_until(self, cond, timeout: float = 10.0, step: float = 0.01) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if cond():
+                return True
+            self.executor.spin_once(timeout_sec=step)
+        return cond()
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self):
+        for n in self.nodes:
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.shutdown()
+        rclpy.shutdown(context=self.context)
+
+
+def header(stamp_ns: int, frame_id: str = "camera") -> Header:
+    h = Header(frame_id=frame_id)
+    h.stamp.sec, h.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return h
+
+
+class CapturePublisher:
+    """Publishes a capture's frames (Image + CameraInfo per camera) with chosen stamps."""
+
+    def __init__(self, node, capture: Capture, qos=qos_profile_sensor_data, with_info: bool = True):
+        self.node, self.cap = node, capture
+        self.image_pubs = {c.name: node.create_publisher(Image, c.image_topic or f"/{c.name}/image_raw", qos)
+                           for c in capture.rig.cameras}
+        self.info_pubs = {c.name: node.create_publisher(CameraInfo, c.camera_info_topic or f"/{c.name}/camera_info",
+                                                        qos) for c in capture.rig.cameras} if with_info else {}
+        self.cache = {}
+
+    def image(self, cam: str, frame: str) -> np.ndarray:
+        key = (cam, frame)
+        if key not in self.cache:
+            self.cache[key] = self.cap.image(cam, frame)
+        return self.cache[key]
+
+    def publish(self, frame: str, stamp_ns: int, cameras=None, encoding="rgb8", jitter=None):
+        for c in self.cap.rig.cameras:
+            if cameras is not None and c.name not in cameras:
+                continue
+            s = stamp_ns + (jitter or {}).get(c.name, 0)
+            h = header(s, c.name)
+            if c.name in self.info_pubs:
+                self.info_pubs[c.name].publish(camera_info_msg(c, h))
+            self.image_pubs[c.name].publish(rgb_to_image_msg(self.image(c.name, frame), h, encoding))

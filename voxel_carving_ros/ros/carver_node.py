@@ -1,0 +1,450 @@
+"""carver_node: synchronised calibrated cameras in, occupancy out (PointCloud2, markers, diagnostics).
+
+Data flow: camera callbacks only queue messages in the synchroniser (cheap); complete frame sets go to
+a worker thread that holds just the latest one (older ones are dropped and counted, never queued), so
+subscriptions keep flowing while the numba kernels (nogil) carve. The worker converts, segments,
+carves and publishes. One bad message is logged with its topic and dropped; the node carries on.
+"""
+from __future__ import annotations
+
+import sys
+import threading
+import time
+import traceback
+from collections import Counter
+from pathlib import Path
+
+import cv2
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
+
+from ..background import BackgroundLearner
+from ..capture import CaptureError, read_rgb
+from ..params import CarverParams, ParamError
+from ..pipeline import FrameSetError, Reconstructor
+from ..rig import Rig, RigError
+from ..stats import RateMeter, Samples
+from ..sync import ApproxTimeSync, FrameSet
+from . import parameters
+from .convert import (ConversionError, box_lines, camera_info_to_intrinsics, compressed_to_mono, compressed_to_rgb,
+                      cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg)
+from .diagnostics import carver_diagnostics
+
+MASK = "/mask"  # channel suffix of a camera's mask topic in the synchroniser
+
+
+def stamp_ns(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def camera_qos(p: CarverParams) -> QoSProfile:
+    rel = ReliabilityPolicy.BEST_EFFORT if p.image_reliability == "best_effort" else ReliabilityPolicy.RELIABLE
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.image_qos_depth, reliability=rel)
+
+
+class CarverNode(Node):
+    """The live carver. `threaded=False` processes every set inline (deterministic, for bag processing)."""
+
+    def __init__(self, node_name: str = "voxel_carver", *, threaded: bool = True, rig: Rig | None = None,
+                 **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        self.params = parameters.declare(self)
+        self.rig = rig or self._load_rig(self.params.rig_file)
+        self.frame_id = self.rig.frame_id
+        self._lock = threading.RLock()
+        self._threaded = threaded
+        # which cameras take their intrinsics from CameraInfo (none in the rig file)
+        self._info_cameras = {c.name for c in self.rig.cameras if not c.has_intrinsics}
+        self._info_pending: dict = {}
+        self.backgrounds: dict = {}
+        self.learner: BackgroundLearner | None = None
+        self._reconstructors: dict = {}
+        self.state = "starting"
+        self.drops = Counter()           # set-level drops by cause
+        self.bad = Counter()             # per-camera rejected messages
+        self.rates = {c: RateMeter() for c in self.rig.names}
+        self.set_rate = RateMeter()
+        self.out_rate = RateMeter()
+        self.timing = {k: Samples() for k in ("convert", "silhouettes", "carve", "colour", "messages", "total",
+                                              "latency")}
+        self.occupied = 0
+        self.processed = 0
+        self._warned: dict = {}
+        if self.params.background_dir:
+            self._load_backgrounds(Path(self.params.background_dir))
+        self._make_sync()
+
+        p = self.params
+        qos = camera_qos(p)
+        self._subs = []
+        for cam in self.rig.cameras:
+            img_topic = cam.image_topic or f"/{cam.name}/image_raw"
+            want_image = p.silhouettes != "mask_topic" or p.colour
+            if want_image:
+                if p.image_transport == "compressed":
+                    self._subs.append(self.create_subscription(
+                        CompressedImage, img_topic + "/compressed", self._image_cb(cam.name, img_topic), qos))
+                else:
+                    self._subs.append(self.create_subscription(Image, img_topic, self._image_cb(cam.name, img_topic),
+                                                               qos))
+            if p.silhouettes == "mask_topic":
+                mtopic = cam.mask_topic or f"/{cam.name}/mask"
+                self._subs.append(self.create_subscription(Image, mtopic, self._image_cb(cam.name + MASK, mtopic), qos))
+            info_topic = cam.camera_info_topic or f"/{cam.name}/camera_info"
+            self._subs.append(self.create_subscription(CameraInfo, info_topic, self._info_cb(cam.name, info_topic), qos))
+
+        self.pub_cloud = self.create_publisher(PointCloud2, "~/occupancy", 2)
+        self.pub_markers = self.create_publisher(MarkerArray, "~/markers", 2)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._pub_sil: dict = {}
+        self.create_service(Trigger, "~/capture_background", self._srv_capture_background)
+        self.create_service(Trigger, "~/reset", self._srv_reset)
+        self.create_timer(0.05, self._poll)
+        self.create_timer(p.diagnostics_period, self._publish_diagnostics)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._pending: FrameSet | None = None
+        self._cond = threading.Condition()
+        self._stop = False
+        self._worker = None
+        if threaded:
+            self._worker = threading.Thread(target=self._work, name="voxel_carver_worker", daemon=True)
+            self._worker.start()
+        if self.rig.has_intrinsics:
+            t = Reconstructor(self.rig, self.params).warmup()
+            self.get_logger().info(f"numba kernels ready in {t:.2f} s")
+        self._update_state()
+        self.get_logger().info(
+            f"carving {len(self.rig.cameras)} cameras ({', '.join(self.rig.names)}) from {self.rig.source}, "
+            f"silhouettes from {p.silhouettes}, method {p.method}; {self.state}")
+
+    # --- set-up ------------------------------------------------------------------------------
+    @staticmethod
+    def _load_rig(path: str) -> Rig:
+        if not path:
+            raise ParamError("rig_file: not set (give the rig YAML: --ros-args -p rig_file:=rig.yaml)")
+        return Rig.load(path, require_intrinsics=False)
+
+    def _load_backgrounds(self, folder: Path) -> None:
+        for cam in self.rig.cameras:
+            for ext in (".png", ".jpg", ".jpeg"):
+                f = folder / f"{cam.name}{ext}"
+                if f.is_file():
+                    self.backgrounds[cam.name] = read_rgb(f, "background image")
+                    break
+            else:
+                raise CaptureError(f"background_dir: {folder} has no {cam.name}.png for camera '{cam.name}'")
+
+    def _channels(self) -> list[str]:
+        p = self.params
+        if p.silhouettes == "mask_topic":
+            return [c + MASK for c in self.rig.names] + (self.rig.names if p.colour else [])
+        return list(self.rig.names)
+
+    def _make_sync(self) -> None:
+        p = self.params
+        old = getattr(self, "sync", None)
+        self.sync = ApproxTimeSync(self._channels(), p.sync_slop, p.queue_size, p.camera_timeout, p.degraded_mode)
+        if old is not None:
+            self.sync.stats, self.sync.sets_emitted = old.stats, old.sets_emitted
+
+    # --- callbacks (executor thread): cheap ------------------------------------------------------
+    def _image_cb(self, channel: str, topic: str):
+        cam = channel[: -len(MASK)] if channel.endswith(MASK) else channel
+
+        def cb(msg):
+            if not channel.endswith(MASK):
+                self.rates[cam].tick()
+            with self._lock:
+                sets = self.sync.add(channel, stamp_ns(msg.header), (topic, msg))
+            for s in sets:
+                self._submit(s)
+        return cb
+
+    def _info_cb(self, cam: str, topic: str):
+        def cb(msg):
+            self._info_pending[cam] = (topic, msg)
+        return cb
+
+    def _poll(self) -> None:
+        with self._lock:
+            sets = self.sync.poll()
+        for s in sets:
+            self._submit(s)
+
+    def _submit(self, fs: FrameSet) -> None:
+        self.set_rate.tick()
+        if not self._threaded:
+            self._process_safely(fs)
+            return
+        with self._cond:
+            if self._pending is not None:
+                self.drops["busy"] += 1  # the worker is still on an older set: keep only the latest
+            self._pending = fs
+            self._cond.notify()
+
+    # --- worker -------------------------------------------------------------------------------
+    def _work(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None and not self._stop:
+                    self._cond.wait(0.5)
+                if self._stop:
+                    return
+                fs, self._pending = self._pending, None
+            self._process_safely(fs)
+
+    def _process_safely(self, fs: FrameSet) -> None:
+        try:
+            self.process(fs)
+        except Exception as e:  # one bad set must never kill the node
+            self.drops["error"] += 1
+            self._warn_once("error", f"frame set at {fs.stamp_ns} ns failed: {e}\n{traceback.format_exc()}",
+                            error=True)
+
+    def _warn_once(self, key, text: str, error: bool = False, period: float = 5.0) -> None:
+        """Log at most once per `period` seconds per key (a bad camera at 30 Hz must not flood)."""
+        now = time.monotonic()
+        if now - self._warned.get(key, -1e9) >= period:
+            self._warned[key] = now
+            (self.get_logger().error if error else self.get_logger().warning)(text)
+
+    def _adopt_camera_info(self, cam, image_shape) -> None:
+        """Take a pending CameraInfo for a camera without rig intrinsics, if it matches the image."""
+        item = self._info_pending.pop(cam.name, None)
+        if item is None:
+            return
+        topic, msg = item
+        try:
+            K, D, w, h = camera_info_to_intrinsics(msg, topic)
+        except ConversionError as e:
+            self.bad[cam.name] += 1
+            self._warn_once(("info", cam.name), str(e))
+            return
+        ih, iw = image_shape[:2]
+        if (w, h) != (iw, ih):
+            self._warn_once(("info", cam.name), f"{topic}: CameraInfo says {w}x{h} but camera '{cam.name}' "
+                                                f"images are {iw}x{ih}; not trusted")
+            return
+        if not cam.has_intrinsics or not np.allclose(cam.K, K) or not np.array_equal(cam.D, D):
+            with self._lock:
+                cam.set_intrinsics(K, D, w, h)
+                self._reconstructors.clear()
+            self.get_logger().info(f"camera '{cam.name}': intrinsics from {topic} (fx {K[0, 0]:.1f}, {w}x{h})")
+
+    def _convert(self, fs: FrameSet) -> tuple[dict, dict, list]:
+        """RGB images and mono masks by camera; cameras whose message was rejected are listed."""
+        images, masks, rejected = {}, {}, []
+        for channel, (topic, msg) in fs.items.items():
+            is_mask = channel.endswith(MASK)
+            cam_name = channel[: -len(MASK)] if is_mask else channel
+            cam = self.rig.camera(cam_name)
+            try:
+                if is_mask:
+                    arr = image_to_mono(msg, topic)
+                elif isinstance(msg, CompressedImage):
+                    arr = compressed_to_rgb(msg, topic)
+                else:
+                    arr = image_to_rgb(msg, topic)
+                if cam.name in self._info_cameras:
+                    self._adopt_camera_info(cam, arr.shape)
+                if cam.has_intrinsics and arr.shape[:2] != (cam.height, cam.width):
+                    if not is_mask and self.params.silhouettes == "mask_topic" and \
+                            abs(arr.shape[1] * cam.height - arr.shape[0] * cam.width) <= max(cam.width, cam.height):
+                        arr = cv2.resize(arr, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
+                    else:
+                        raise ConversionError(f"{topic}: image is {arr.shape[1]}x{arr.shape[0]}, camera "
+                                              f"'{cam.name}' is {cam.width}x{cam.height}")
+            except ConversionError as e:
+                self.bad[cam_name] += 1
+                self._warn_once(("bad", cam_name), f"{e}; message dropped")
+                rejected.append(cam_name)
+                continue
+            (masks if is_mask else images)[cam_name] = arr
+        return images, masks, rejected
+
+    def _update_state(self, extra: str | None = None) -> str:
+        p = self.params
+        no_info = [c.name for c in self.rig.cameras if not c.has_intrinsics]
+        if extra:
+            self.state = extra
+        elif no_info:
+            self.state = f"waiting for camera_info of {', '.join(no_info)}"
+        elif p.silhouettes == "background" and len(self.backgrounds) < len(self.rig.cameras):
+            missing = [n for n in self.rig.names if n not in self.backgrounds]
+            self.state = (f"no background for {', '.join(missing)}: call ~/capture_background with the scene "
+                          f"empty, or set background_dir")
+            if self.learner is not None:
+                got, n = self.learner.progress
+                self.state = f"learning background: {got}/{n} frame sets"
+        else:
+            self.state = "ok"
+        return self.state
+
+    def _reconstructor(self, names: tuple) -> Reconstructor:
+        with self._lock:
+            rec = self._reconstructors.get(names)
+            if rec is None:
+                bgs = {n: self.backgrounds[n] for n in names if n in self.backgrounds}
+                rec = Reconstructor(self.rig.subset(names), self.params,
+                                    bgs if self.params.silhouettes == "background" else None)
+                self._reconstructors[names] = rec
+            return rec
+
+    def process(self, fs: FrameSet) -> dict | None:
+        """Convert, segment, carve and publish one frame set; returns the outputs published (or None)."""
+        t0 = time.perf_counter()
+        p = self.params
+        images, masks, rejected = self._convert(fs)
+        t1 = time.perf_counter()
+        if self.learner is not None:
+            if self.learner.add(images):
+                bgs = self.learner.result()
+                with self._lock:
+                    self.backgrounds.update(bgs)
+                    self._reconstructors.clear()
+                    self.learner = None
+                self.get_logger().info(f"background learned for {', '.join(sorted(bgs))}")
+        present = [n for n in self.rig.names if n not in rejected and
+                   (n in masks if p.silhouettes == "mask_topic" else n in images)]
+        if len(present) < len(self.rig.names) and (p.degraded_mode == "wait" or not present):
+            self.drops["incomplete"] += 1
+            return None
+        if self._update_state() != "ok":
+            self.drops["not_ready"] += 1
+            return None
+        rec = self._reconstructor(tuple(present))
+        try:
+            r = rec.reconstruct({n: images[n] for n in present if n in images},
+                                {n: masks[n] for n in present} if masks else None)
+        except FrameSetError as e:
+            self.drops["invalid"] += 1
+            self._warn_once("invalid", str(e))
+            return None
+        t2 = time.perf_counter()
+        header = Header(frame_id=self.frame_id)
+        header.stamp.sec, header.stamp.nanosec = divmod(fs.stamp_ns, 1_000_000_000)
+        xyz, rgb = r.points(p.output_voxels)
+        cloud = pointcloud2_msg(xyz, rgb, header)
+        markers = None
+        if p.publish_markers and (not self._threaded or self.pub_markers.get_subscription_count() > 0):
+            markers = self.marker_bytes(r, header)
+        t3 = time.perf_counter()
+        self.pub_cloud.publish(cloud)
+        if markers is not None:
+            self.pub_markers.publish(markers)
+        if p.publish_silhouettes:
+            self._publish_silhouettes(rec, images, masks, header)
+        t4 = time.perf_counter()
+        self.out_rate.tick()
+        self.processed += 1
+        self.occupied = int(r.occupancy.sum())
+        tm = self.timing
+        tm["convert"].add(t1 - t0)
+        tm["silhouettes"].add(r.timings.get("silhouettes", 0.0))
+        tm["carve"].add(r.timings.get("carve", 0.0))
+        tm["colour"].add(r.timings.get("colour", 0.0))
+        tm["messages"].add(t3 - t2)
+        tm["total"].add(t4 - t0)
+        now = self.get_clock().now().nanoseconds
+        tm["latency"].add((now - fs.stamp_ns) / 1e9)
+        return {"cloud": cloud, "markers": markers, "reconstruction": r, "missing": fs.missing}
+
+    def marker_bytes(self, r, header) -> bytes:
+        """Serialized MarkerArray: a CUBE_LIST of the output voxels and the volume's box."""
+        xyz, rgb = r.points(self.params.output_voxels)
+        if len(xyz) > self.params.max_marker_voxels:
+            keep = np.linspace(0, len(xyz) - 1, self.params.max_marker_voxels).astype(np.int64)
+            xyz, rgb = xyz[keep], rgb[keep]
+        g = r.grid
+        return marker_array_cdr([
+            cube_list(header.frame_id, header.stamp, "voxels", 0, xyz, rgb, g.voxel_size),
+            box_lines(header.frame_id, header.stamp, "volume", 1, g.min, g.max, g.voxel_size * 0.5,
+                      (0.8, 0.8, 0.2, 1.0)),
+        ])
+
+    def _publish_silhouettes(self, rec: Reconstructor, images, masks, header) -> None:
+        sils = rec.silhouettes(images, masks)
+        for cam, sil in zip(rec.rig.cameras, sils):
+            pub = self._pub_sil.get(cam.name)
+            if pub is None:
+                pub = self._pub_sil[cam.name] = self.create_publisher(Image, f"~/silhouette/{cam.name}", 2)
+            pub.publish(mono_to_image_msg(sil * 255, header))
+
+    # --- services, parameters, diagnostics ------------------------------------------------------
+    def _srv_capture_background(self, request, response):
+        n = self.params.background_frames
+        with self._lock:
+            self.learner = BackgroundLearner(self.rig.names, n)
+        response.success = True
+        response.message = f"learning the empty scene from the next {n} frame sets (watch /diagnostics)"
+        self.get_logger().info(response.message)
+        return response
+
+    def _srv_reset(self, request, response):
+        with self._lock:
+            self.sync.reset()
+            self.learner = None
+            self._reconstructors.clear()
+        with self._cond:
+            self._pending = None
+        response.success = True
+        response.message = "synchroniser queues and temporal state cleared"
+        return response
+
+    def _on_set_parameters(self, params):
+        result, new, rebuild = parameters.check_change(self.params, params)
+        if result.successful:
+            with self._lock:
+                self.params = new
+                self._reconstructors.clear()
+                if "sync" in rebuild:
+                    self._make_sync()
+                if "grid" in rebuild:
+                    self.get_logger().info("grid parameters changed: grid rebuilt")
+        return result
+
+    def _publish_diagnostics(self) -> None:
+        self._update_state()
+        self.pub_diag.publish(carver_diagnostics(self))
+
+    def destroy_node(self):
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        if self._worker is not None:
+            self._worker.join(timeout=5.0)
+        return super().destroy_node()
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = CarverNode()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (RigError, ParamError, CaptureError, ValueError) as e:
+        print(f"carver_node: error: {e}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,59 @@
+"""The carver's /diagnostics: synchronisation per camera, and reconstruction health and timing."""
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+
+
+def _kv(key, value) -> KeyValue:
+    if isinstance(value, float):
+        value = f"{value:.4g}"
+    return KeyValue(key=str(key), value=str(value))
+
+
+def carver_diagnostics(node) -> DiagnosticArray:
+    name = node.get_name()
+    arr = DiagnosticArray()
+    arr.header.stamp = node.get_clock().now().to_msg()
+
+    sync = node.sync
+    dead = sync.dead()
+    s = DiagnosticStatus(name=f"{name}: synchronisation", hardware_id=node.rig.source)
+    s.level, s.message = OK, f"{sync.sets_emitted} frame sets"
+    for cam in node.rig.names:
+        s.values.append(_kv(f"{cam}.rate_hz", node.rates[cam].rate()))
+    for ch, st in sync.stats.items():
+        s.values.append(_kv(f"{ch}.received", st.received))
+        for cause, n in sorted(st.drops.items()):
+            s.values.append(_kv(f"{ch}.dropped.{cause}", n))
+    for cam, n in sorted(node.bad.items()):
+        s.values.append(_kv(f"{cam}.rejected_messages", n))
+    s.values.append(_kv("set_rate_hz", node.set_rate.rate()))
+    if dead:
+        s.level = WARN
+        mode = "carving without it" if node.params.degraded_mode == "continue" else "waiting for it"
+        s.message = f"no messages from {', '.join(dead)} for over {node.params.camera_timeout} s: {mode}"
+    elif node.bad:
+        s.level, s.message = WARN, f"rejected messages from {', '.join(sorted(node.bad))}"
+    arr.status.append(s)
+
+    r = DiagnosticStatus(name=f"{name}: reconstruction", hardware_id=node.rig.source)
+    r.level = OK if node.state == "ok" else WARN
+    r.message = node.state
+    r.values.append(_kv("processed", node.processed))
+    r.values.append(_kv("output_rate_hz", node.out_rate.rate()))
+    r.values.append(_kv("occupied_voxels", node.occupied))
+    for cause, n in sorted(node.drops.items()):
+        r.values.append(_kv(f"dropped.{cause}", n))
+    for key, samples in node.timing.items():
+        sm = samples.summary()
+        if sm["n"]:
+            r.values.append(_kv(f"{key}_ms.median", 1e3 * sm["median"]))
+            r.values.append(_kv(f"{key}_ms.max", 1e3 * sm["max"]))
+            if key == "latency":
+                r.values.append(_kv("latency_ms.p99", 1e3 * sm["p99"]))
+    if node.drops.get("error"):
+        r.level = ERROR
+    arr.status.append(r)
+    return arr

@@ -1,0 +1,88 @@
+"""CarverParams as ROS parameters: declared with descriptors (doc, ranges, choices) from the dataclass.
+
+Every field is declared with dynamic typing so that a YAML `voxel_size: 1` (an integer) is accepted
+for a float, and every value is checked by CarverParams itself: a rejection always names the
+parameter and the expected type, range or choices.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.parameter import Parameter
+
+from ..params import CarverParams, ParamError, check_value
+
+FIELDS = {f.name: f for f in dataclasses.fields(CarverParams)}
+
+
+def _default(f):
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+
+
+def descriptor(f: dataclasses.Field) -> ParameterDescriptor:
+    m = f.metadata
+    doc = m["doc"]
+    if m["choices"]:
+        doc += f" (one of: {', '.join(m['choices'])})"
+    doc += {"live": " [applied live]", "rebuild": " [applied by rebuilding the grid/synchroniser]",
+            "restart": " [needs a restart]"}[m["apply"]]
+    d = ParameterDescriptor(name=f.name, description=doc, dynamic_typing=True)
+    default = _default(f)
+    if isinstance(default, float) and m["lo"] is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(m["lo"]), to_value=float(m["hi"]), step=0.0)]
+    elif isinstance(default, int) and not isinstance(default, bool) and m["lo"] is not None:
+        d.integer_range = [IntegerRange(from_value=int(m["lo"]), to_value=int(m["hi"]), step=1)]
+    return d
+
+
+def coerce(name: str, value):
+    """ROS parameter value -> the dataclass field's Python type (ints for floats, tuples to lists)."""
+    default = _default(FIELDS[name])
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(default, list):
+        if value is None:
+            return []
+        return [float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value]
+    return value
+
+
+def declare(node) -> CarverParams:
+    """Declare every CarverParams field on `node`; return the validated start-up values."""
+    values = {}
+    for name, f in FIELDS.items():
+        default = _default(f)
+        p = node.declare_parameter(name, None if isinstance(default, list) else default, descriptor(f))
+        values[name] = coerce(name, p.value if p.type_ != Parameter.Type.NOT_SET else default)
+        check_value(f, values[name])
+    return CarverParams(**values).validate()
+
+
+def check_change(current: CarverParams, params: list[Parameter]) -> tuple[SetParametersResult, CarverParams, set]:
+    """Validate a set-parameters request: the result, the new CarverParams and what to rebuild."""
+    changes, rebuild = {}, set()
+    for p in params:
+        f = FIELDS.get(p.name)
+        if f is None:
+            continue  # not ours (e.g. use_sim_time)
+        value = coerce(p.name, p.value)
+        try:
+            check_value(f, value)
+        except ParamError as e:
+            return SetParametersResult(successful=False, reason=str(e)), current, set()
+        if value == getattr(current, p.name):
+            continue
+        apply = f.metadata["apply"]
+        if apply == "restart":
+            return SetParametersResult(successful=False, reason=f"{p.name}: cannot change while running "
+                                                                f"(restart the node with the new value)"), current, set()
+        if apply == "rebuild":
+            rebuild.add("sync" if p.name in ("sync_slop", "camera_timeout", "degraded_mode", "queue_size")
+                        else "grid")
+        changes[p.name] = value
+    try:
+        new = dataclasses.replace(current, **changes).validate()
+    except ParamError as e:
+        return SetParametersResult(successful=False, reason=str(e)), current, set()
+    return SetParametersResult(successful=True), new, rebuild

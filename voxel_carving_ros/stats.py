@@ -1,0 +1,54 @@
+"""Running statistics for diagnostics: rates over a time window, medians and tails of durations."""
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+
+import numpy as np
+
+
+class RateMeter:
+    """Events per second over the last `window` seconds."""
+
+    def __init__(self, window: float = 2.0, clock=time.monotonic):
+        self.window, self.clock = window, clock
+        self._t = deque()
+        self.count = 0
+
+    def tick(self) -> None:
+        now = self.clock()
+        self._t.append(now)
+        self.count += 1
+        self._trim(now)
+
+    def rate(self) -> float:
+        now = self.clock()
+        self._trim(now)
+        if len(self._t) < 2:
+            return 0.0
+        return (len(self._t) - 1) / max(self._t[-1] - self._t[0], 1e-9)
+
+    def _trim(self, now: float) -> None:
+        while self._t and now - self._t[0] > self.window:
+            self._t.popleft()
+
+
+class Samples:
+    """The last `n` values of a quantity: median, max, percentiles. Thread-safe appends."""
+
+    def __init__(self, n: int = 300):
+        self._v = deque(maxlen=n)
+        self._lock = threading.Lock()
+
+    def add(self, value: float) -> None:
+        with self._lock:
+            self._v.append(float(value))
+
+    def summary(self) -> dict:
+        with self._lock:
+            v = np.array(self._v)
+        if not len(v):
+            return {"n": 0, "median": float("nan"), "p99": float("nan"), "max": float("nan")}
+        return {"n": len(v), "median": float(np.median(v)), "p99": float(np.percentile(v, 99)),
+                "max": float(v.max())}
