@@ -25,7 +25,7 @@ setup(
     extras_require={
         # In a colcon workspace ROS comes from the distribution; these keep pip out of its way.
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=7"],
+        "test": ["pytest>=7", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
     },
     zip_safe=True,
     maintainer="voxel_carving_ros developers",
@@ -35,6 +35,8 @@ setup(
     entry_points={
         "console_scripts": [
             "voxel-carving = voxel_carving_ros.cli:main",
+            "carver_node = voxel_carving_ros.ros.carver_node:main",
+            "silhouette_node = voxel_carving_ros.ros.silhouette_node:main",
         ],
     },
 )

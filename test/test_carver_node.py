@@ -60,3 +60,274 @@ def test_end_to_end_against_truth(env, synth_capture):
         grid = node._reconstructor(tuple(cap.rig.names)).grid
         m = compare(occupancy_from_cloud(msg, grid), resample(extra["visual_hull"], tgrid, grid))
         assert m["iou"] > 0.95, (frame, m)
+
+
+# --- deterministic (threaded=False) node tests: every set is processed inside the callback -----------
+class Harness:
+    """A carver node plus a tester node publishing a capture and collecting the outputs."""
+
+    def __init__(self, env, cap_dir, rig_file=None, **params):
+        self.env, self.cap = env, Capture(cap_dir)
+        overrides = {"rig_file": str(rig_file or cap_dir / "rig.yaml"), "silhouettes": "background",
+                     "background_dir": str(cap_dir / "background"), "resolution": 48, "output_voxels": "all",
+                     "camera_timeout": 5.0}
+        overrides.update(params)
+        self.node = env.add(CarverNode(context=env.context, threaded=params.pop("threaded", False),
+                                       parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()
+                                                            if k != "threaded"]))
+        self.tester = env.add(Node("tester", context=env.context))
+        self.clouds = []
+        self.tester.create_subscription(PointCloud2, "/voxel_carver/occupancy", self.clouds.append, 50)
+        self.pub = CapturePublisher(self.tester, self.cap)
+        env.spin_for(0.15)
+
+    def frame(self, i, **kw):
+        self.pub.publish(self.cap.frames[i % len(self.cap.frames)], 10**9 + i * 33_000_000, **kw)
+
+    def wait(self, n, timeout=5.0):
+        return self.env.spin_until(lambda: len(self.clouds) >= n, timeout)
+
+    def occupancy(self, k=-1):
+        grid = self.node._reconstructor(tuple(self.cap.rig.names)).grid
+        return occupancy_from_cloud(self.clouds[k], grid)
+
+
+@pytest.fixture
+def small_capture(synth_capture):
+    return synth_capture("moving", n_cameras=4, frames=2)
+
+
+@pytest.mark.parametrize("encoding", ["bgr8", "rgba8", "bgra8"])
+def test_colour_encodings_give_same_occupancy(env, small_capture, encoding):
+    h = Harness(env, small_capture)
+    h.frame(0)
+    assert h.wait(1)
+    h.frame(1, encoding=encoding)
+    assert h.wait(2)
+    h.frame(2)  # frame index 2 = frame 0 again, rgb8
+    assert h.wait(3)
+    ref = h.occupancy(0)
+    assert ref.sum() > 100
+    np.testing.assert_array_equal(h.occupancy(2), ref)
+    c_ref, c_enc = read_pointcloud2(h.clouds[0])[1], read_pointcloud2(h.clouds[2])[1]
+    np.testing.assert_array_equal(c_ref, c_enc)
+    assert h.occupancy(1).sum() > 100 and not np.array_equal(h.occupancy(1), ref)  # frame 1 differs (moving)
+
+
+def test_mono8_with_learned_background(env, small_capture):
+    """mono8 cameras: ~/capture_background learns the empty scene from the live (grey) stream."""
+    from std_srvs.srv import Trigger
+
+    from voxel_carving_ros.ros.convert import rgb_to_image_msg
+
+    h = Harness(env, small_capture, background_dir="", background_frames=3, bg_threshold=12.0)
+    assert h.node.state.startswith("no background")
+    cli = h.tester.create_client(Trigger, "/voxel_carver/capture_background")
+    assert cli.wait_for_service(timeout_sec=5)
+    fut = cli.call_async(Trigger.Request())
+    env.spin_until(fut.done)
+    assert fut.result().success and "3 frame sets" in fut.result().message
+    bgs = {c: h.cap.background(c) for c in h.cap.rig.names}
+    for i in range(3):  # the empty scene
+        for c in h.cap.rig.cameras:
+            h.pub.image_pubs[c.name].publish(rgb_to_image_msg(bgs[c.name], header(10**9 + i * 33_000_000), "mono8"))
+        env.spin_for(0.05)
+    assert env.spin_until(lambda: len(h.node.backgrounds) == 4)
+    # nothing published while there was no background; the set that completed it is empty space
+    assert len(h.clouds) <= 1 and all(c.width == 0 for c in h.clouds)
+    n = len(h.clouds)
+    h.frame(3, encoding="mono8")
+    assert h.wait(n + 1)
+    truth = h.cap.truth(h.cap.frames[1])
+    grid = h.node._reconstructor(tuple(h.cap.rig.names)).grid
+    m = compare(h.occupancy(), resample(truth[2]["visual_hull"], truth[1], grid))
+    # grey loses the colour contrast between the red ball and the brown floor: IoU 0.83 measured
+    # against 0.95+ for colour; what matters here is that learned backgrounds work at all
+    assert m["iou"] > 0.78 and m["precision"] > 0.9, m
+
+
+def test_step_padding_and_compressed(env, small_capture):
+    from sensor_msgs.msg import CompressedImage, Image
+
+    from voxel_carving_ros.ros.convert import rgb_to_compressed_msg
+
+    h = Harness(env, small_capture)
+    h.frame(0)
+    assert h.wait(1)
+    # the same frame with 7 bytes of garbage padding per row
+    for c in h.cap.rig.cameras:
+        rgb = h.pub.image(c.name, h.cap.frames[0])
+        H, W, _ = rgb.shape
+        padded = np.full((H, W * 3 + 7), 0xAB, np.uint8)
+        padded[:, : W * 3] = rgb.reshape(H, -1)
+        msg = Image(header=header(2 * 10**9, c.name), height=H, width=W, encoding="rgb8", step=W * 3 + 7,
+                    data=padded.tobytes())
+        h.pub.image_pubs[c.name].publish(msg)
+    assert h.wait(2)
+    np.testing.assert_array_equal(h.occupancy(1), h.occupancy(0))
+
+    env2 = RosEnv()
+    try:
+        h2 = Harness(env2, small_capture, image_transport="compressed")
+        pubs = {c.name: h2.tester.create_publisher(CompressedImage, f"/{c.name}/image_raw/compressed",
+                                                   h2.pub.image_pubs[c.name].qos_profile)
+                for c in h2.cap.rig.cameras}
+        env2.spin_for(0.15)
+        for c in h2.cap.rig.cameras:
+            pubs[c.name].publish(rgb_to_compressed_msg(h2.pub.image(c.name, h2.cap.frames[0]),
+                                                       header(10**9, c.name), fmt="png"))
+        assert h2.wait(1)
+        np.testing.assert_array_equal(h2.occupancy(0), h.occupancy(0))  # png is lossless
+    finally:
+        env2.close()
+
+
+def test_camera_info_only_intrinsics(env, small_capture, tmp_path):
+    import yaml
+
+    rig = yaml.safe_load((small_capture / "rig.yaml").read_text())
+    for c in rig["cameras"]:
+        for k in ("K", "D", "width", "height"):
+            c.pop(k, None)
+    rig_file = tmp_path / "pose_only.yaml"
+    rig_file.write_text(yaml.safe_dump(rig))
+    h = Harness(env, small_capture, rig_file=rig_file)
+    assert h.node.state.startswith("waiting for camera_info of cam0")
+    # a CameraInfo that disagrees with the image size is reported, not trusted
+    from voxel_carving_ros.ros.convert import camera_info_msg, rgb_to_image_msg
+
+    cam0 = h.cap.rig.camera("cam0")
+    for c in h.cap.rig.cameras:
+        info = camera_info_msg(c, header(10**9, c.name))
+        if c.name == "cam0":
+            info.width, info.height = 320, 240
+        h.pub.info_pubs[c.name].publish(info)
+    env.spin_for(0.1)
+    for c in h.cap.rig.cameras:
+        h.pub.image_pubs[c.name].publish(rgb_to_image_msg(h.pub.image(c.name, h.cap.frames[0]), header(10**9, c.name)))
+    env.spin_for(0.3)
+    assert h.clouds == [] and "cam0" in h.node.state and not h.node.rig.camera("cam0").has_intrinsics
+    assert h.node.rig.camera("cam1").has_intrinsics
+    h.frame(1)  # proper CameraInfo for all
+    assert h.wait(1)
+    np.testing.assert_allclose(h.node.rig.camera("cam0").K, cam0.K)
+    assert h.occupancy().sum() > 100
+
+
+def test_jittered_out_of_order_lagging(env, small_capture):
+    h = Harness(env, small_capture, sync_slop=0.008)
+    rng = np.random.default_rng(3)
+    names = h.cap.rig.names
+    for i in range(6):
+        jitter = {c: int(rng.integers(-3_000_000, 3_000_000)) for c in names}
+        order = list(rng.permutation(names[1:]))
+        h.frame(i, cameras=order[:2], jitter=jitter)  # two cameras now, in shuffled order
+        env.spin_for(0.02)
+        h.frame(i, cameras=order[2:], jitter=jitter)
+        if i > 0:  # cam0 lags one frame behind everyone
+            h.frame(i - 1, cameras=[names[0]], jitter=jitter_prev)
+        jitter_prev = jitter
+        env.spin_for(0.05)
+    h.frame(5, cameras=[names[0]], jitter=jitter_prev)
+    assert h.wait(6)
+    stamps = [m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in h.clouds]
+    assert stamps == sorted(stamps) and len(stamps) == 6
+    for i, s in enumerate(stamps):
+        assert abs(s - (10**9 + i * 33_000_000)) <= 3_000_000
+    st = h.node.sync.stats
+    assert all(sum(st[c].drops.values()) == 0 for c in names)
+
+
+def test_dead_camera_continue_and_wait(env, small_capture):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    h = Harness(env, small_capture, camera_timeout=0.3, diagnostics_period=0.2)
+    diags = []
+    h.tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    h.frame(0)
+    assert h.wait(1)
+    alive = h.cap.rig.names[:3]
+    for i in range(1, 25):  # cam3 dies; the others go on at ~30 Hz
+        h.frame(i, cameras=alive)
+        env.spin_for(0.03)
+    assert h.wait(10)
+    assert h.node.sync.dead() == ["cam3"]
+    full, degraded = h.occupancy(0), h.occupancy(-1)
+    assert degraded.sum() >= full.sum()  # fewer views can only carve less
+    st = h.node.sync.stats
+    assert st["cam3"].drops["missing"] == len(h.clouds) - 1
+    assert env.spin_until(lambda: any("cam3" in s.message for d in diags for s in d.status), timeout=3)
+    warn = [s for d in diags for s in d.status if "cam3" in s.message][-1]
+    assert warn.level == b"\x01" and "carving without it" in warn.message
+
+    env2 = RosEnv()
+    try:
+        w = Harness(env2, small_capture, camera_timeout=0.3, degraded_mode="wait")
+        w.frame(0)
+        assert w.wait(1)
+        for i in range(1, 25):
+            w.frame(i, cameras=alive)
+            env2.spin_for(0.03)
+        assert len(w.clouds) == 1
+        assert w.node.sync.queued("cam0") == w.node.params.queue_size
+        assert w.node.sync.stats["cam0"].drops["overflow"] == 24 - w.node.params.queue_size
+    finally:
+        env2.close()
+
+
+def test_malformed_image_rejected_node_keeps_running(env, small_capture):
+    from sensor_msgs.msg import Image
+
+    h = Harness(env, small_capture)
+    for c in h.cap.rig.cameras:
+        if c.name == "cam1":
+            bad = Image(header=header(10**9, c.name), height=c.height, width=c.width, encoding="rgb8",
+                        step=c.width * 3, data=bytes(100))
+            h.pub.image_pubs[c.name].publish(bad)
+        else:
+            h.pub.image_pubs[c.name].publish(
+                __import__("voxel_carving_ros.ros.convert", fromlist=["x"]).rgb_to_image_msg(
+                    h.pub.image(c.name, h.cap.frames[0]), header(10**9, c.name)))
+    env.spin_for(0.3)
+    assert h.node.bad["cam1"] == 1
+    h.frame(1)
+    assert h.wait(1)  # the next good frame set is carved
+    assert h.occupancy().sum() > 100
+
+
+def test_parameters_live_rebuild_and_rejection(env, small_capture):
+    h = Harness(env, small_capture)
+    node = h.node
+    r = node.set_parameters([Parameter("voxel_size", value=-1.0)])[0]
+    assert not r.successful and "voxel_size" in r.reason
+    r = node.set_parameters([Parameter("silhouettes", value="depth")])[0]
+    assert not r.successful and r.reason.startswith("silhouettes")
+    r = node.set_parameters([Parameter("rig_file", value="/elsewhere.yaml")])[0]
+    assert not r.successful and "rig_file" in r.reason and "restart" in r.reason
+    r = node.set_parameters([Parameter("bg_threshold", value=45)])[0]  # an int for a float is fine
+    assert r.successful and node.params.bg_threshold == 45.0
+    h.frame(0)
+    assert h.wait(1)
+    n_before = len(read_pointcloud2(h.clouds[-1])[0])
+    r = node.set_parameters([Parameter("resolution", value=24)])[0]
+    assert r.successful
+    h.frame(1)
+    assert h.wait(2)
+    xyz = read_pointcloud2(h.clouds[-1])[0]
+    assert 0 < len(xyz) < n_before / 4  # half the resolution: about an eighth of the voxels
+    assert node._reconstructor(tuple(h.cap.rig.names)).grid.shape[0] == 24
+
+
+def test_reset_service_clears_queues(env, small_capture):
+    from std_srvs.srv import Trigger
+
+    h = Harness(env, small_capture)
+    h.frame(0, cameras=h.cap.rig.names[:2])
+    env.spin_for(0.1)
+    assert h.node.sync.queued("cam0") == 1
+    cli = h.tester.create_client(Trigger, "/voxel_carver/reset")
+    assert cli.wait_for_service(timeout_sec=5)
+    fut = cli.call_async(Trigger.Request())
+    env.spin_until(fut.done)
+    assert fut.result().success
+    assert h.node.sync.queued("cam0") == 0

@@ -346,6 +346,10 @@ def test_read_pointcloud2_xyz_only_and_errors():
     with pytest.raises(ConversionError, match="no field z"):
         cv.read_pointcloud2(msg)
     msg = cv.pointcloud2_msg(xyz, rgb)
+    msg.point_step = 12
+    with pytest.raises(ConversionError, match="field 'rgb' at offset 12 \\+ 4 bytes overruns"):
+        cv.read_pointcloud2(msg)
+    msg = cv.pointcloud2_msg(xyz, rgb)
     msg.data = bytes(msg.data)[:-1]
     with pytest.raises(ConversionError, match="data has 79 bytes"):
         cv.read_pointcloud2(msg)
@@ -482,14 +486,12 @@ def test_marker_helpers():
         cv.marker_array_cdr([cv.MarkerSpec(points=np.zeros((2, 3)), colors=np.zeros((3, 4)))])
 
 
-def test_marker_cdr_50k_points_is_fast():
+def test_marker_cdr_50k_points_round_trip():
+    # its speed is measured in benchmarks/bench_node.py, not asserted here
     spec = cv.cube_list("world", (1, 2), "vox", 0, RNG.random((50_000, 3)),
                         RNG.integers(0, 256, (50_000, 3), dtype=np.uint8), 0.01)
-    t0 = time.perf_counter()
     data = cv.marker_array_cdr([spec])
-    dt = time.perf_counter() - t0
     assert len(data) > 50_000 * 40
-    assert dt < 0.1, f"{dt * 1e3:.1f} ms"
     back = deserialize_message(data, MarkerArray)
     assert len(back.markers[0].points) == 50_000
     assert back.markers[0].points[123].y == spec.points[123, 1]

@@ -39,6 +39,8 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) 
     distance, the median pixel being background in any sensible framing). A pixel darker than the
     background by a ratio in [bg_shadow_min, 1) whose colour keeps the background's chromaticity
     (chroma distortion after scaling below bg_chroma_threshold) is a cast shadow (Horprasert 1999).
+    Grey images (mono cameras) carry no chromaticity, so there the shadow test is skipped: it would
+    take every darker object for a shadow.
     """
     if image.shape != background.shape:
         raise ValueError(f"background: image shape {image.shape} differs from background {background.shape}")
@@ -48,13 +50,17 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) 
     dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
     sigma = 1.4826 * float(np.median(dist))
     fg = dist > max(p.bg_threshold, p.bg_noise_k * sigma)
-    if p.bg_shadow_min < 1.0:
+    if p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background)):
         bb = np.einsum("ijk,ijk->ij", B, B)
         alpha = np.einsum("ijk,ijk->ij", I, B) / np.maximum(bb, 1.0)
         chroma = np.sqrt(np.einsum("ijk,ijk->ij", *(I - alpha[..., None] * B,) * 2))
         shadow = (alpha >= p.bg_shadow_min) & (alpha < 1.0) & (chroma < p.bg_chroma_threshold) & (bb > 300.0)
         fg &= ~shadow
     return clean(fg.astype(np.uint8), p.morph_open, p.morph_close)
+
+
+def _is_grey(img: np.ndarray) -> bool:
+    return img.ndim == 2 or (np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2]))
 
 
 def from_threshold(image: np.ndarray, p: CarverParams) -> np.ndarray:

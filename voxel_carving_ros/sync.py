@@ -8,7 +8,7 @@ emits sets out of order, keeps stale messages and drops silently). The rules:
   nothing earlier) and is dropped;
 - every message is used at most once, and sets come out with strictly increasing stamps: a message
   no later than its channel's last one, or no later than the last set, is stale and dropped;
-- a channel silent for `timeout` seconds while others publish is dead: with degraded 'continue' sets are formed from the
+- a channel silent for `timeout` seconds while others publish is dead (all silent = paused): with degraded 'continue' sets are formed from the
   other channels (the set lists what is missing), with 'wait' nothing is emitted until it returns.
 Every drop is counted per channel and cause. Pure Python, no ROS: the node and the tests feed it.
 Choose slop below half the frame period so that a camera's consecutive frames never compete.
@@ -107,8 +107,11 @@ class ApproxTimeSync:
 
     # --- state -----------------------------------------------------------------------------
     def dead(self) -> list:
-        """Channels silent for longer than the timeout (counted from the stream's (re)start at most)."""
+        """Channels silent for longer than the timeout while another channel is not. When every
+        channel is silent the stream is paused, not dead: nothing is flushed or formed."""
         now = self.clock()
+        if all(now - t > self.timeout for t in self._last_arrival.values()):
+            return []
         return [c for c in self.channels if now - max(self._last_arrival[c], self._stream_start) > self.timeout]
 
     def queued(self, channel) -> int:

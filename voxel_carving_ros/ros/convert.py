@@ -45,7 +45,8 @@ def _pixels(msg, what: str) -> np.ndarray:
     enc = msg.encoding
     if enc not in _ENCODINGS:
         raise ConversionError(
-            f"{what}: unsupported encoding '{enc}', expected one of {', '.join(SUPPORTED_ENCODINGS)}"
+            f"{what}: unsupported encoding '{enc}', expected one of "
+            + ", ".join(SUPPORTED_ENCODINGS)
         )
     ch, nb = _ENCODINGS[enc]
     w, h, step = int(msg.width), int(msg.height), int(msg.step)
@@ -117,7 +118,9 @@ def _decode(msg, what: str) -> tuple[np.ndarray, bool]:
     if img.dtype == np.uint16:
         img = _mono16_to_8(img)
     elif img.dtype != np.uint8:
-        raise ConversionError(f"{what}: decoded {img.dtype} image (format '{fmt}'), expected 8/16 bit")
+        raise ConversionError(
+            f"{what}: decoded {img.dtype} image (format '{fmt}'), expected 8 or 16 bit"
+        )
     # image_transport: "ORIG; CODEC compressed PIXFMT"; PIXFMT rgb* means the data was encoded
     # from RGB memory, so imdecode's "BGR" array is really RGB. Default (bgr8 or none) is BGR.
     return img, "compressed rgb" in fmt
@@ -155,22 +158,26 @@ def _as_uint8_image(arr: np.ndarray) -> np.ndarray:
 
 
 def _convert_for(arr: np.ndarray, encoding: str) -> np.ndarray:
-    """RGB or mono uint8 array -> the pixel layout of rgb8, bgr8 or mono8."""
+    """RGB or mono uint8 array -> the pixel layout of rgb8, bgr8, rgba8, bgra8 or mono8."""
     mono = arr.ndim == 2
+    if encoding in ("rgba8", "bgra8"):  # opaque alpha
+        rgb = cv2.cvtColor(arr, cv2.COLOR_GRAY2RGB) if mono else arr
+        return cv2.cvtColor(rgb, cv2.COLOR_RGB2RGBA if encoding == "rgba8" else cv2.COLOR_RGB2BGRA)
     if encoding == "rgb8":
         return cv2.cvtColor(arr, cv2.COLOR_GRAY2RGB) if mono else arr
     if encoding == "bgr8":
         return cv2.cvtColor(arr, cv2.COLOR_GRAY2BGR if mono else cv2.COLOR_RGB2BGR)
     if encoding == "mono8":
         return arr if mono else cv2.cvtColor(arr, cv2.COLOR_RGB2GRAY)
-    raise ValueError(f"encoding '{encoding}' not supported here, expected rgb8, bgr8 or mono8")
+    raise ValueError(f"encoding '{encoding}' not supported here, expected rgb8, bgr8, rgba8, bgra8 or mono8")
 
 
-def rgb_to_image_msg(rgb: np.ndarray, header: Header | None = None, encoding: str = "rgb8") -> Image:
-    """RGB (H, W, 3) or mono (H, W) uint8 -> sensor_msgs/Image in rgb8, bgr8 or mono8."""
+def rgb_to_image_msg(rgb: np.ndarray, header: Header | None = None,
+                     encoding: str = "rgb8") -> Image:
+    """RGB (H, W, 3) or mono (H, W) uint8 -> sensor_msgs/Image in rgb8, bgr8, rgba8, bgra8 or mono8."""
     px = _convert_for(_as_uint8_image(rgb), encoding)
     h, w = px.shape[:2]
-    ch = 1 if px.ndim == 2 else 3
+    ch = 1 if px.ndim == 2 else px.shape[2]
     msg = Image(header=header or Header(), height=h, width=w, encoding=encoding,
                 is_bigendian=0, step=w * ch)
     msg.data = np.ascontiguousarray(px).tobytes()  # bytes, never numpy (slow path)
@@ -190,7 +197,10 @@ def rgb_to_compressed_msg(rgb: np.ndarray, header: Header | None = None, fmt: st
         raise ValueError(f"compressed format '{fmt}' not supported, expected jpeg or png")
     mono = arr.ndim == 2
     px = arr if mono else cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
-    ext, params = (".jpg", [cv2.IMWRITE_JPEG_QUALITY, int(quality)]) if fmt == "jpeg" else (".png", [])
+    if fmt == "jpeg":
+        ext, params = ".jpg", [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
+    else:
+        ext, params = ".png", []
     ok, buf = cv2.imencode(ext, px, params)
     if not ok:
         raise ValueError(f"OpenCV could not encode a {arr.shape} image as {fmt}")
@@ -234,7 +244,7 @@ def camera_info_to_intrinsics(msg, what: str) -> tuple[np.ndarray, np.ndarray, i
 
 
 def camera_info_msg(camera, header: Header | None = None) -> CameraInfo:
-    """Camera -> CameraInfo: K, D (plumb_bob, or rational_polynomial for 8), R = I, P = K [I | 0]."""
+    """Camera -> CameraInfo: K, D (plumb_bob; rational_polynomial for 8), R = I, P = K [I | 0]."""
     D = np.asarray(camera.D, dtype=np.float64).reshape(-1)
     if D.size == 0:
         D = np.zeros(5)
@@ -292,14 +302,24 @@ def _cloud_rows(msg) -> np.ndarray:
     return buf.reshape(h * w, ps)
 
 
+def _check_inside(rows: np.ndarray, f, size: int) -> None:
+    """Refuse a field that does not fit inside point_step."""
+    if f.offset + size > rows.shape[1]:
+        raise ConversionError(
+            f"PointCloud2: field '{f.name}' at offset {f.offset} + {size} bytes overruns"
+            f" point_step {rows.shape[1]}"
+        )
+
+
 def _field_view(rows: np.ndarray, f, order: str) -> np.ndarray:
     """Zero-copy (N,) view of one scalar field of the point rows."""
     if f.datatype not in _PF_TYPES:
-        raise ConversionError(f"PointCloud2: field '{f.name}' has unsupported datatype {f.datatype}")
+        raise ConversionError(
+            f"PointCloud2: field '{f.name}' has unsupported datatype {f.datatype}"
+        )
     kind = _PF_TYPES[f.datatype]
     size = int(kind[1])
-    if f.offset + size > rows.shape[1]:
-        raise ConversionError(f"PointCloud2: field '{f.name}' at offset {f.offset} overruns point_step")
+    _check_inside(rows, f, size)
     return rows[:, f.offset: f.offset + size].view(order + kind)[:, 0]
 
 
@@ -317,6 +337,7 @@ def read_pointcloud2(msg) -> tuple[np.ndarray, np.ndarray | None]:
     fx, fy, fz = fields["x"], fields["y"], fields["z"]
     if (fx.datatype == fy.datatype == fz.datatype == PointField.FLOAT32 and order == "<"
             and fy.offset == fx.offset + 4 and fz.offset == fx.offset + 8):
+        _check_inside(rows, fx, 12)
         xyz = rows[:, fx.offset: fx.offset + 12].view("<f4")  # (N, 3) strided view, no copy
     else:
         xyz = np.stack([_field_view(rows, fields[k], order) for k in "xyz"], axis=1)
@@ -324,8 +345,7 @@ def read_pointcloud2(msg) -> tuple[np.ndarray, np.ndarray | None]:
     col = fields.get("rgb") or fields.get("rgba")
     if col is None:
         return xyz, None
-    if col.offset + 4 > rows.shape[1]:
-        raise ConversionError(f"PointCloud2: field '{col.name}' at offset {col.offset} overruns point_step")
+    _check_inside(rows, col, 4)
     # 0x(AA)RRGGBB packed in 4 bytes: little-endian memory B G R A, big-endian A R G B
     o = col.offset
     idx = [o + 2, o + 1, o] if order == "<" else [o + 1, o + 2, o + 3]

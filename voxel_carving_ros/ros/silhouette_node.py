@@ -1,0 +1,158 @@
+"""silhouette_node: one camera's images in, its mono8 silhouette (and optionally a small colour image) out.
+
+Runs next to a camera driver so that only masks cross the network to a carver with
+`silhouettes: mask_topic`. Same background model and services as the carver (~/capture_background,
+~/reset), same silhouette parameters (CarverParams), and /diagnostics.
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import cv2
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidTopicNameException, ParameterException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import CompressedImage, Image
+from std_srvs.srv import Trigger
+
+from .. import silhouette
+from ..background import BackgroundLearner
+from ..capture import CaptureError, read_rgb
+from ..params import ParamError
+from ..rig import Rig, RigError
+from ..stats import RateMeter, Samples
+from . import parameters
+from .carver_node import camera_qos
+from .convert import ConversionError, compressed_to_rgb, image_to_rgb, mono_to_image_msg, rgb_to_image_msg
+
+
+class SilhouetteNode(Node):
+    def __init__(self, node_name: str = "silhouette", **node_kwargs):
+        super().__init__(node_name, **node_kwargs)
+        self.params = parameters.declare(self)
+        camera = self.declare_parameter("camera", "", ParameterDescriptor(
+            description="camera name in rig_file (gives the topics and the background file name)")).value
+        colour_scale = self.declare_parameter("colour_scale", 0.0, ParameterDescriptor(
+            description="also publish ~/colour, the image scaled by this factor (0 = off)")).value
+        if not self.params.rig_file or not camera:
+            raise ParamError("rig_file/camera: both are needed (which camera of which rig this node serves)")
+        rig = Rig.load(self.params.rig_file, require_intrinsics=False)
+        self.cam = rig.camera(camera)
+        if not 0.0 <= float(colour_scale) <= 1.0:
+            raise ParamError(f"colour_scale: expected 0..1, got {colour_scale}")
+        self.colour_scale = float(colour_scale)
+        self.background = None
+        if self.params.background_dir:
+            f = f"{self.params.background_dir}/{self.cam.name}.png"
+            try:
+                self.background = read_rgb(f, "background image")
+            except CaptureError:
+                raise CaptureError(f"background_dir: no readable {f} for camera '{self.cam.name}'") from None
+        self.learner = None
+        self.rate, self.timing, self.rejected, self.published = RateMeter(), Samples(), 0, 0
+        self._last_warn = -1e9
+        p = self.params
+        topic = self.cam.image_topic or f"/{self.cam.name}/image_raw"
+        if p.image_transport == "compressed":
+            self.create_subscription(CompressedImage, topic + "/compressed", self._on_image, camera_qos(p))
+        else:
+            self.create_subscription(Image, topic, self._on_image, camera_qos(p))
+        self.topic = topic
+        self.pub_mask = self.create_publisher(Image, self.cam.mask_topic or f"/{self.cam.name}/mask", camera_qos(p))
+        self.pub_colour = self.create_publisher(Image, "~/colour", camera_qos(p)) if self.colour_scale > 0 else None
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_service(Trigger, "~/capture_background", self._srv_capture)
+        self.create_service(Trigger, "~/reset", self._srv_reset)
+        self.create_timer(p.diagnostics_period, self._diagnostics)
+        self.add_on_set_parameters_callback(self._on_set)
+
+    def _on_image(self, msg) -> None:
+        self.rate.tick()
+        t0 = time.perf_counter()
+        try:
+            rgb = compressed_to_rgb(msg, self.topic) if isinstance(msg, CompressedImage) else image_to_rgb(msg, self.topic)
+        except ConversionError as e:
+            self.rejected += 1
+            if time.monotonic() - self._last_warn > 5:
+                self._last_warn = time.monotonic()
+                self.get_logger().warning(f"{e}; message dropped")
+            return
+        p = self.params
+        if self.learner is not None and self.learner.add({self.cam.name: rgb}):
+            self.background = self.learner.result()[self.cam.name]
+            self.learner = None
+            self.get_logger().info("background learned")
+        if p.silhouettes == "threshold":
+            mask = silhouette.from_threshold(rgb, p)
+        elif self.background is not None and self.background.shape == rgb.shape:
+            mask = silhouette.from_background(rgb, self.background, p)
+        else:
+            return  # no background yet: publish nothing misleading (diagnostics say so)
+        self.pub_mask.publish(mono_to_image_msg(mask * np.uint8(255), msg.header))
+        if self.pub_colour is not None:
+            small = cv2.resize(rgb, None, fx=self.colour_scale, fy=self.colour_scale, interpolation=cv2.INTER_AREA)
+            self.pub_colour.publish(rgb_to_image_msg(small, msg.header))
+        self.published += 1
+        self.timing.add(time.perf_counter() - t0)
+
+    def _srv_capture(self, request, response):
+        self.learner = BackgroundLearner([self.cam.name], self.params.background_frames)
+        response.success, response.message = True, f"learning the empty scene from the next " \
+                                                   f"{self.params.background_frames} images"
+        return response
+
+    def _srv_reset(self, request, response):
+        self.learner = None
+        response.success, response.message = True, "background capture cancelled"
+        return response
+
+    def _on_set(self, params):
+        result, new, _ = parameters.check_change(self.params, params)
+        if result.successful:
+            self.params = new
+        return result
+
+    def _diagnostics(self) -> None:
+        s = DiagnosticStatus(name=f"{self.get_name()}: silhouettes", hardware_id=self.cam.name)
+        ready = self.params.silhouettes == "threshold" or self.background is not None
+        s.level = DiagnosticStatus.OK if ready else DiagnosticStatus.WARN
+        s.message = "ok" if ready else "no background: call ~/capture_background with the scene empty"
+        sm = self.timing.summary()
+        s.values = [KeyValue(key="input_rate_hz", value=f"{self.rate.rate():.3g}"),
+                    KeyValue(key="published", value=str(self.published)),
+                    KeyValue(key="rejected_messages", value=str(self.rejected)),
+                    KeyValue(key="processing_ms.median", value=f"{1e3 * sm['median']:.3g}")]
+        arr = DiagnosticArray(status=[s])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
+
+
+def main(args=None) -> int:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SilhouetteNode()
+        ex = SingleThreadedExecutor()
+        ex.add_node(node)
+        ex.spin()
+    except (RigError, ParamError, CaptureError, KeyError, ValueError, ParameterException,
+            InvalidTopicNameException) as e:
+        print(f"silhouette_node: error: {e}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
