@@ -69,7 +69,7 @@ class Harness:
     def __init__(self, env, cap_dir, rig_file=None, **params):
         self.env, self.cap = env, Capture(cap_dir)
         overrides = {"rig_file": str(rig_file or cap_dir / "rig.yaml"), "silhouettes": "background",
-                     "background_dir": str(cap_dir / "background"), "resolution": 48, "output_voxels": "all",
+                     "background_dir": str(cap_dir / "background"), "resolution": 64, "output_voxels": "all",
                      "camera_timeout": 5.0}
         overrides.update(params)
         self.node = env.add(CarverNode(context=env.context, threaded=params.pop("threaded", False),
@@ -141,9 +141,9 @@ def test_mono8_with_learned_background(env, small_capture):
     truth = h.cap.truth(h.cap.frames[1])
     grid = h.node._reconstructor(tuple(h.cap.rig.names)).grid
     m = compare(h.occupancy(), resample(truth[2]["visual_hull"], truth[1], grid))
-    # grey loses the colour contrast between the red ball and the brown floor: IoU 0.83 measured
-    # against 0.95+ for colour; what matters here is that learned backgrounds work at all
-    assert m["iou"] > 0.78 and m["precision"] > 0.9, m
+    # grey loses the colour contrast between the red ball and the brown floor: IoU 0.90 measured
+    # against 0.98 for colour; what matters here is that learned backgrounds work at all
+    assert m["iou"] > 0.85 and m["precision"] > 0.95, m
 
 
 def test_step_padding_and_compressed(env, small_capture):
@@ -314,7 +314,7 @@ def test_parameters_live_rebuild_and_rejection(env, small_capture):
     h.frame(1)
     assert h.wait(2)
     xyz = read_pointcloud2(h.clouds[-1])[0]
-    assert 0 < len(xyz) < n_before / 4  # half the resolution: about an eighth of the voxels
+    assert 0 < len(xyz) < n_before / 4  # 24 instead of 64 voxels an edge: far fewer voxels
     assert node._reconstructor(tuple(h.cap.rig.names)).grid.shape[0] == 24
 
 

@@ -1,0 +1,66 @@
+"""Scale-out pair in one process: silhouette_node per camera -> masks -> carver with mask_topic."""
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+import yaml  # noqa: E402
+from ros_util import CapturePublisher, RosEnv  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
+
+from voxel_carving_ros.capture import Capture  # noqa: E402
+from voxel_carving_ros.metrics import compare, resample  # noqa: E402
+from voxel_carving_ros.ros.carver_node import CarverNode  # noqa: E402
+from voxel_carving_ros.ros.silhouette_node import SilhouetteNode  # noqa: E402
+from test_carver_node import occupancy_from_cloud  # noqa: E402
+
+
+@pytest.fixture
+def env():
+    e = RosEnv()
+    yield e
+    e.close()
+
+
+def test_silhouette_nodes_feed_mask_topic_carver(env, synth_capture, tmp_path):
+    cap_dir = synth_capture("moving", n_cameras=4, frames=2)
+    cap = Capture(cap_dir)
+    # the carver reads masks from each silhouette node, and quarter-size colour from its ~/colour
+    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
+    for c in rig["cameras"]:
+        c["mask_topic"] = f"/{c['name']}/mask"
+        c["image_topic"] = f"/sil_{c['name']}/colour"
+    carver_rig = tmp_path / "carver_rig.yaml"
+    carver_rig.write_text(yaml.safe_dump(rig))
+    for c in cap.rig.names:
+        env.add(SilhouetteNode(f"sil_{c}", context=env.context, parameter_overrides=[
+            Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("camera", value=c),
+            Parameter("background_dir", value=str(cap_dir / "background")), Parameter("colour_scale", value=0.5)]))
+    carver = env.add(CarverNode(context=env.context, threaded=False, parameter_overrides=[
+        Parameter("rig_file", value=str(carver_rig)), Parameter("silhouettes", value="mask_topic"),
+        Parameter("resolution", value=64), Parameter("output_voxels", value="all")]))
+    tester = env.add(Node("tester", context=env.context))
+    clouds, masks = [], []
+    tester.create_subscription(PointCloud2, "/voxel_carver/occupancy", clouds.append, 10)
+    tester.create_subscription(Image, "/cam0/mask", masks.append, qos_profile_sensor_data)  # best effort
+    pub = CapturePublisher(tester, cap)
+    env.spin_for(0.2)
+    for i, frame in enumerate(cap.frames):
+        pub.publish(frame, 10**9 + i * 33_000_000)
+        assert env.spin_until(lambda: len(clouds) > i, timeout=10)
+    m0 = masks[0]
+    assert m0.encoding == "mono8" and (m0.width, m0.height) == (160, 120)
+    assert set(np.frombuffer(bytes(m0.data), np.uint8)) <= {0, 255}
+    grid = carver._reconstructor(tuple(cap.rig.names)).grid
+    for i, frame in enumerate(cap.frames):
+        truth = cap.truth(frame)
+        m = compare(occupancy_from_cloud(clouds[i], grid), resample(truth[2]["visual_hull"], truth[1], grid))
+        assert m["iou"] > 0.93, (frame, m)
+    # colours came through the half-size colour images: the red ball is red
+    from voxel_carving_ros.ros.convert import read_pointcloud2
+
+    xyz, rgb = read_pointcloud2(clouds[0])
+    assert rgb is not None and rgb.astype(int).sum() > 0
