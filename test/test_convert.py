@@ -168,7 +168,11 @@ def test_mono_to_image_msg_and_mono_into_rgb8():
     with pytest.raises(ValueError):
         cv.rgb_to_image_msg(RGB.astype(np.float32))
     with pytest.raises(ValueError):
-        cv.rgb_to_image_msg(RGB, encoding="rgba8")
+        cv.rgb_to_image_msg(RGB, encoding="yuv422")
+    for enc in ("rgba8", "bgra8"):  # opaque alpha added
+        msg = cv.rgb_to_image_msg(RGB, encoding=enc)
+        assert msg.step == 4 * W
+        np.testing.assert_array_equal(cv.image_to_rgb(msg, "x"), RGB)
 
 
 # --- compressed -----------------------------------------------------------------------------

@@ -102,7 +102,7 @@ def cmd_reconstruct(args) -> int:
         t_load = time.perf_counter() - t0
         r = rec.reconstruct(images, masks)
         t1 = time.perf_counter()
-        save_result(out / f"{frame}.npz", r.occupancy, r.grid, r.colours)
+        save_result(out / f"{frame}.npz", r.occupancy, r.grid, r.dense_colours())
         write_ply(out / f"{frame}.ply", *r.points(params.output_voxels))
         if args.preview:
             write_rgb(out / f"{frame}_preview.png",
@@ -160,7 +160,10 @@ def cmd_eval(args) -> int:
 
 def cmd_preview(args) -> int:
     occ, grid, extra = load_truth(Path(args.result))
-    r = Reconstruction(occ, grid, extra.get("colours"))
+    r = Reconstruction(occ, grid)
+    if "colours" in extra:
+        ijk = r.surface()
+        r.surface_rgb = extra["colours"][ijk[:, 0], ijk[:, 1], ijk[:, 2]]
     image, up = None, (0.0, 0.0, 1.0)
     if args.capture:
         cap = Capture(args.capture)

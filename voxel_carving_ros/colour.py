@@ -1,8 +1,10 @@
-"""Voxel colours from the views that see them: visibility by ray traversal through the occupancy.
+"""Voxel colours from the views that see them: visibility from per-camera depth (item) buffers.
 
-A voxel's colour is the mean of its centre's pixels over the cameras whose line of sight leaves the
-voxel without entering another occupied voxel (Amanatides-Woo traversal), i.e. the cameras that see
-it past the reconstruction itself. Voxels no camera sees get the mean over all views that image them.
+Each surface voxel is splatted into every camera's depth buffer over its projected footprint; a
+voxel is visible in a camera when its depth at its centre's pixel is within `tol` voxels of the
+nearest depth there. Its colour is the mean of its centre's pixels over those cameras (voxels no
+camera sees get the mean over all views that image them). Interior voxels never reach a buffer:
+a surface voxel always lies in front of them.
 """
 from __future__ import annotations
 
@@ -11,69 +13,43 @@ import numpy as np
 
 from .grid import VoxelGrid
 
-
-@nb.njit(cache=True, nogil=True)
-def _visible(occ, i, j, k, x, y, z, ex, ey, ez, origin, s):
-    """Does the segment from the centre (x, y, z) of voxel (i, j, k) to the eye leave the grid unblocked?"""
-    nx, ny, nz = occ.shape
-    dx, dy, dz = ex - x, ey - y, ez - z
-    step = np.empty(3, np.int64)
-    tmax = np.empty(3)
-    tdelta = np.empty(3)
-    d = (dx, dy, dz)
-    p = (x, y, z)
-    idx = (i, j, k)
-    for a in range(3):
-        if d[a] > 0:
-            step[a] = 1
-            tmax[a] = (origin[a] + (idx[a] + 1) * s - p[a]) / d[a]
-            tdelta[a] = s / d[a]
-        elif d[a] < 0:
-            step[a] = -1
-            tmax[a] = (origin[a] + idx[a] * s - p[a]) / d[a]
-            tdelta[a] = -s / d[a]
-        else:
-            step[a] = 0
-            tmax[a] = 1e300
-            tdelta[a] = 1e300
-    ci, cj, ck = i, j, k
-    while True:
-        if tmax[0] <= tmax[1] and tmax[0] <= tmax[2]:
-            a = 0
-        elif tmax[1] <= tmax[2]:
-            a = 1
-        else:
-            a = 2
-        if tmax[a] >= 1.0:  # reached the eye
-            return True
-        tmax[a] += tdelta[a]
-        if a == 0:
-            ci += step[0]
-        elif a == 1:
-            cj += step[1]
-        else:
-            ck += step[2]
-        if ci < 0 or ci >= nx or cj < 0 or cj >= ny or ck < 0 or ck >= nz:
-            return True
-        if occ[ci, cj, ck]:
-            return False
+_Z_MIN = 1e-9
 
 
-@nb.njit(cache=True, parallel=True, nogil=True)
-def _colour_kernel(occ, ijk, origin, s, P, eyes, images, sizes, out):
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _depth_kernel(centres, P, fx, sizes, half_s, zbuf):
+    for c in nb.prange(P.shape[0]):  # one camera per thread: no write races on its buffer
+        w, h = sizes[c, 0], sizes[c, 1]
+        for n in range(centres.shape[0]):
+            x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
+            zc = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
+            if zc <= _Z_MIN:
+                continue
+            u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
+            v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
+            hw = half_s * fx[c] / zc
+            c0 = int(np.floor(max(u - hw, -1.0) + 0.5))
+            c1 = int(np.floor(min(u + hw, w + 0.0) + 0.5))
+            r0 = int(np.floor(max(v - hw, -1.0) + 0.5))
+            r1 = int(np.floor(min(v + hw, h + 0.0) + 0.5))
+            for row in range(max(r0, 0), min(r1, h - 1) + 1):
+                for col in range(max(c0, 0), min(c1, w - 1) + 1):
+                    if zc < zbuf[c, row, col]:
+                        zbuf[c, row, col] = zc
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _colour_kernel(centres, P, sizes, zbuf, tol, images, out):
     C = P.shape[0]
-    for n in nb.prange(ijk.shape[0]):
-        i, j, k = ijk[n, 0], ijk[n, 1], ijk[n, 2]
-        x = origin[0] + (i + 0.5) * s
-        y = origin[1] + (j + 0.5) * s
-        z = origin[2] + (k + 0.5) * s
+    for n in nb.prange(centres.shape[0]):
+        x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
         acc = np.zeros(3)
         acc_all = np.zeros(3)
         nvis = 0
         nall = 0
         for c in range(C):
             zc = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
-            if zc <= 1e-12:
+            if zc <= _Z_MIN:
                 continue
             u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
             v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
@@ -84,7 +60,7 @@ def _colour_kernel(occ, ijk, origin, s, P, eyes, images, sizes, out):
             for ch in range(3):
                 acc_all[ch] += images[c, row, col, ch]
             nall += 1
-            if _visible(occ, i, j, k, x, y, z, eyes[c, 0], eyes[c, 1], eyes[c, 2], origin, s):
+            if zc <= zbuf[c, row, col] + tol:
                 for ch in range(3):
                     acc[ch] += images[c, row, col, ch]
                 nvis += 1
@@ -97,11 +73,21 @@ def _colour_kernel(occ, ijk, origin, s, P, eyes, images, sizes, out):
                 out[n, ch] = 128
 
 
-def colour_voxels(occupancy: np.ndarray, grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray,
-                  eyes: np.ndarray, images: list[np.ndarray]) -> np.ndarray:
-    """RGB uint8 (N, 3) for the voxels `ijk` (N, 3), from RGB images of the cameras P (C, 3, 4)."""
-    if len(images) != len(P) or len(eyes) != len(P):
-        raise ValueError(f"colour_voxels: {len(images)} images and {len(eyes)} eyes for {len(P)} cameras")
+def depth_buffers(centres: np.ndarray, voxel_size: float, P: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+    """(C, Hmax, Wmax) float32 nearest z_cam of the voxels (cubes of `voxel_size`) in each view."""
+    hmax, wmax = int(sizes[:, 1].max()), int(sizes[:, 0].max())
+    zbuf = np.full((len(P), hmax, wmax), np.inf, np.float32)
+    # focal length in pixels from P = lambda K R: |M0 x M2| / |M2|^2 = fx (for zero skew), any lambda
+    fx = np.array([np.linalg.norm(np.cross(Pc[0, :3], Pc[2, :3])) / np.dot(Pc[2, :3], Pc[2, :3]) for Pc in P])
+    _depth_kernel(centres, P, fx, sizes, 0.5 * voxel_size, zbuf)
+    return zbuf
+
+
+def colour_voxels(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, images: list[np.ndarray],
+                  tol_voxels: float = 0.75) -> np.ndarray:
+    """RGB uint8 (N, 3) for the surface voxels `ijk` (N, 3), from RGB images of the cameras P (C, 3, 4)."""
+    if len(images) != len(P):
+        raise ValueError(f"colour_voxels: {len(images)} images for {len(P)} cameras")
     hmax = max(im.shape[0] for im in images)
     wmax = max(im.shape[1] for im in images)
     stack = np.zeros((len(images), hmax, wmax, 3), np.uint8)
@@ -113,7 +99,8 @@ def colour_voxels(occupancy: np.ndarray, grid: VoxelGrid, ijk: np.ndarray, P: np
         sizes[c] = (im.shape[1], im.shape[0])
     out = np.zeros((len(ijk), 3), np.uint8)
     if len(ijk):
-        _colour_kernel(occupancy, np.ascontiguousarray(ijk, dtype=np.int64), np.asarray(grid.origin),
-                       grid.voxel_size, np.ascontiguousarray(P, dtype=np.float64),
-                       np.ascontiguousarray(eyes, dtype=np.float64), stack, sizes, out)
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        centres = np.ascontiguousarray(grid.centres(ijk), dtype=np.float64)
+        zbuf = depth_buffers(centres, grid.voxel_size, P, sizes)
+        _colour_kernel(centres, P, sizes, zbuf, tol_voxels * grid.voxel_size, stack, out)
     return out

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba as nb
 import numpy as np
 
 MAX_VOXELS = 2**31 - 1  # int32 indexing in the kernels; 2 GiB of uint8 occupancy
@@ -87,10 +88,57 @@ class VoxelGrid:
                 and np.allclose(self.origin, other.origin, atol=tol * max(1.0, self.voxel_size)))
 
 
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _surface_kernel(occ, out):
+    nx, ny, nz = occ.shape
+    for i in nb.prange(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if occ[i, j, k] == 0:
+                    out[i, j, k] = 0
+                elif i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1:
+                    out[i, j, k] = 1
+                else:
+                    out[i, j, k] = (occ[i - 1, j, k] == 0 or occ[i + 1, j, k] == 0 or occ[i, j - 1, k] == 0
+                                    or occ[i, j + 1, k] == 0 or occ[i, j, k - 1] == 0 or occ[i, j, k + 1] == 0)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _surface_index_kernel(surf):
+    nx, ny, nz = surf.shape
+    counts = np.zeros(nx, np.int64)
+    for i in nb.prange(nx):
+        n = 0
+        for j in range(ny):
+            for k in range(nz):
+                n += surf[i, j, k]
+        counts[i] = n
+    starts = np.zeros(nx + 1, np.int64)
+    for i in range(nx):
+        starts[i + 1] = starts[i] + counts[i]
+    out = np.empty((starts[nx], 3), np.int64)
+    for i in nb.prange(nx):
+        n = starts[i]
+        for j in range(ny):
+            for k in range(nz):
+                if surf[i, j, k]:
+                    out[n, 0], out[n, 1], out[n, 2] = i, j, k
+                    n += 1
+    return out
+
+
+def surface_indices(occ: np.ndarray) -> np.ndarray:
+    """Indices (N, 3) of the surface voxels, in C order (as np.argwhere would give, faster)."""
+    return _surface_index_kernel(surface_voxels(occ))
+
+
 def surface_voxels(occ: np.ndarray) -> np.ndarray:
     """Occupied voxels with at least one empty 6-neighbour (the grid's outside counts as empty)."""
-    o = occ.astype(bool)
-    p = np.pad(o, 1, constant_values=False)
-    interior = (p[:-2, 1:-1, 1:-1] & p[2:, 1:-1, 1:-1] & p[1:-1, :-2, 1:-1] & p[1:-1, 2:, 1:-1]
-                & p[1:-1, 1:-1, :-2] & p[1:-1, 1:-1, 2:])
-    return o & ~interior
+    occ = np.ascontiguousarray(occ)
+    if occ.ndim != 3:
+        raise ValueError(f"surface_voxels: expected a 3-D occupancy array, got shape {occ.shape}")
+    if occ.dtype != np.uint8:
+        occ = occ.astype(np.uint8)
+    out = np.empty(occ.shape, np.bool_)
+    _surface_kernel(occ, out)
+    return out

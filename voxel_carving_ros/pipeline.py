@@ -12,7 +12,7 @@ import numpy as np
 
 from . import silhouette
 from .colour import colour_voxels
-from .grid import VoxelGrid, surface_voxels
+from .grid import VoxelGrid, surface_indices, surface_voxels
 from .params import CarverParams
 from .rig import Rig
 from .visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
@@ -40,24 +40,40 @@ def grid_for(rig: Rig, p: CarverParams) -> VoxelGrid:
 class Reconstruction:
     occupancy: np.ndarray                 # uint8 [nx, ny, nz]
     grid: VoxelGrid
-    colours: np.ndarray | None = None     # uint8 [nx, ny, nz, 3] (set on surface voxels)
+    surface_rgb: np.ndarray | None = None  # uint8 (N, 3), the colours of surface() voxels
     timings: dict = field(default_factory=dict)  # seconds per stage
     cells_tested: int = 0
 
+    _surface: np.ndarray | None = field(default=None, repr=False)
+
+    def surface(self) -> np.ndarray:
+        """Indices (N, 3) of the surface voxels (computed once)."""
+        if self._surface is None:
+            self._surface = surface_indices(self.occupancy)
+        return self._surface
+
+    def dense_colours(self) -> np.ndarray | None:
+        """Colours as uint8 [nx, ny, nz, 3] (zero off the surface), the npz layout."""
+        if self.surface_rgb is None:
+            return None
+        out = np.zeros(self.occupancy.shape + (3,), np.uint8)
+        ijk = self.surface()
+        out[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = self.surface_rgb
+        return out
+
     def voxels(self, which: str = "surface") -> np.ndarray:
         """Indices (N, 3) of the surface or of all occupied voxels."""
-        sel = surface_voxels(self.occupancy) if which == "surface" else self.occupancy.astype(bool)
-        return np.argwhere(sel)
+        return self.surface() if which == "surface" else np.argwhere(self.occupancy)
 
     def points(self, which: str = "surface") -> tuple[np.ndarray, np.ndarray]:
         """Voxel centres (N, 3) float32 and their RGB (N, 3) uint8 (grey without colours)."""
         ijk = self.voxels(which)
         xyz = self.grid.centres(ijk).astype(np.float32)
-        if self.colours is None:
-            rgb = np.full((len(ijk), 3), 200, np.uint8)
-        else:
-            rgb = self.colours[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
-        return xyz, rgb
+        if self.surface_rgb is None:
+            return xyz, np.full((len(ijk), 3), 200, np.uint8)
+        if which == "surface":
+            return xyz, self.surface_rgb
+        return xyz, self.dense_colours()[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
 
 
 class Reconstructor:
@@ -80,8 +96,9 @@ class Reconstructor:
         tiny = VoxelGrid(self.grid.origin, self.grid.voxel_size, (2, 2, 2))
         occ, _ = visual_hull_octree(stack, tiny, self.params.outside)
         visual_hull_dense(stack, tiny, self.params.outside)
-        colour_voxels(occ, tiny, np.zeros((1, 3), np.int64), stack.P, np.stack([c.centre for c in cams]),
-                      [np.zeros((c.height, c.width, 3), np.uint8) for c in cams])
+        colour_voxels(tiny, np.zeros((1, 3), np.int64), stack.P, [np.zeros((c.height, c.width, 3), np.uint8)
+                                                                   for c in cams])
+        surface_voxels(occ)
         return time.perf_counter() - t
 
     def set_background(self, camera: str, image: np.ndarray) -> None:
@@ -133,12 +150,9 @@ class Reconstructor:
             occ, stats = visual_hull_dense(stack, self.grid, self.params.outside)
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
-        colours = None
+        result = Reconstruction(occ, self.grid, None, timings, stats.cells_tested)
         if self.params.colour and all(n in images for n in self.rig.names):
-            ijk = np.argwhere(surface_voxels(occ))
-            rgb = colour_voxels(occ, self.grid, ijk, stack.P, np.stack([c.centre for c in self.rig.cameras]),
-                                [c.undistort(images[c.name]) for c in self.rig.cameras])
-            colours = np.zeros(occ.shape + (3,), np.uint8)
-            colours[ijk[:, 0], ijk[:, 1], ijk[:, 2]] = rgb
+            result.surface_rgb = colour_voxels(self.grid, result.surface(), stack.P,
+                                               [c.undistort(images[c.name]) for c in self.rig.cameras])
             timings["colour"] = time.perf_counter() - t2
-        return Reconstruction(occ, self.grid, colours, timings, stats.cells_tested)
+        return result

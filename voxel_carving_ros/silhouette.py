@@ -7,6 +7,7 @@ brightness threshold for objects on black (turntables). Clean-up uses OpenCV mor
 from __future__ import annotations
 
 import cv2
+import numba as nb
 import numpy as np
 
 from .params import CarverParams
@@ -32,35 +33,67 @@ def from_mask(mask: np.ndarray, threshold: int = 127) -> np.ndarray:
     return (mask > threshold).astype(np.uint8)
 
 
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _bg_kernel(I, B, thr_min, noise_k, shadow_min, chroma_thr, shadow, out):
+    h, w = I.shape[0], I.shape[1]
+    # noise sigma from a strided sample of pixels: the median pixel is background in any sensible framing
+    step = 61  # ~5000 samples of a VGA image: plenty for a median, and 15x cheaper than every 7th
+    ns = (h * w + step - 1) // step
+    sample = np.empty(ns, np.float32)
+    for n in nb.prange(ns):
+        q = n * step
+        r, c = q // w, q % w
+        d0 = np.float32(I[r, c, 0]) - B[r, c, 0]
+        d1 = np.float32(I[r, c, 1]) - B[r, c, 1]
+        d2 = np.float32(I[r, c, 2]) - B[r, c, 2]
+        sample[n] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    thr = max(thr_min, noise_k * 1.4826 * np.median(sample))
+    thr2 = thr * thr
+    for r in nb.prange(h):
+        for c in range(w):
+            i0, i1, i2 = np.float32(I[r, c, 0]), np.float32(I[r, c, 1]), np.float32(I[r, c, 2])
+            b0, b1, b2 = np.float32(B[r, c, 0]), np.float32(B[r, c, 1]), np.float32(B[r, c, 2])
+            d0, d1, d2 = i0 - b0, i1 - b1, i2 - b2
+            fg = d0 * d0 + d1 * d1 + d2 * d2 > thr2
+            if fg and shadow:
+                bb = b0 * b0 + b1 * b1 + b2 * b2
+                if bb > 300.0:
+                    a = (i0 * b0 + i1 * b1 + i2 * b2) / bb
+                    if shadow_min <= a < 1.0:
+                        e0, e1, e2 = i0 - a * b0, i1 - a * b1, i2 - a * b2
+                        if e0 * e0 + e1 * e1 + e2 * e2 < chroma_thr * chroma_thr:
+                            fg = False
+            out[r, c] = fg
+    return thr
+
+
 def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) -> np.ndarray:
     """Foreground where the RGB image differs from the empty-scene image, shadows excluded.
 
     The threshold adapts to the image noise: at least `bg_noise_k` robust sigmas (1.4826 x median
-    distance, the median pixel being background in any sensible framing). A pixel darker than the
-    background by a ratio in [bg_shadow_min, 1) whose colour keeps the background's chromaticity
-    (chroma distortion after scaling below bg_chroma_threshold) is a cast shadow (Horprasert 1999).
-    Grey images (mono cameras) carry no chromaticity, so there the shadow test is skipped: it would
-    take every darker object for a shadow.
+    distance over a pixel sample). A pixel darker than the background by a ratio in
+    [bg_shadow_min, 1) whose colour keeps the background's chromaticity (chroma distortion after
+    scaling below bg_chroma_threshold) is a cast shadow (Horprasert 1999). Grey images (mono
+    cameras) carry no chromaticity, so there the shadow test is skipped: it would take every darker
+    object for a shadow.
     """
-    if image.shape != background.shape:
-        raise ValueError(f"background: image shape {image.shape} differs from background {background.shape}")
-    I = image.astype(np.float32)
-    B = background.astype(np.float32)
-    diff = I - B
-    dist = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
-    sigma = 1.4826 * float(np.median(dist))
-    fg = dist > max(p.bg_threshold, p.bg_noise_k * sigma)
-    if p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background)):
-        bb = np.einsum("ijk,ijk->ij", B, B)
-        alpha = np.einsum("ijk,ijk->ij", I, B) / np.maximum(bb, 1.0)
-        chroma = np.sqrt(np.einsum("ijk,ijk->ij", *(I - alpha[..., None] * B,) * 2))
-        shadow = (alpha >= p.bg_shadow_min) & (alpha < 1.0) & (chroma < p.bg_chroma_threshold) & (bb > 300.0)
-        fg &= ~shadow
-    return clean(fg.astype(np.uint8), p.morph_open, p.morph_close)
+    if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
+        raise ValueError(f"background: image shape {image.shape} differs from background {background.shape} "
+                         f"(both must be RGB)")
+    out = np.empty(image.shape[:2], np.uint8)
+    shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
+    _bg_kernel(np.ascontiguousarray(image), np.ascontiguousarray(background), np.float32(p.bg_threshold),
+               np.float32(p.bg_noise_k), np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out)
+    return clean(out, p.morph_open, p.morph_close)
 
 
 def _is_grey(img: np.ndarray) -> bool:
-    return img.ndim == 2 or (np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2]))
+    if img.ndim == 2:
+        return True
+    sub = img[::9, ::9]  # a colour image fails on the sample at once; only grey ones pay the full check
+    if not (np.array_equal(sub[..., 0], sub[..., 1]) and np.array_equal(sub[..., 1], sub[..., 2])):
+        return False
+    return np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2])
 
 
 def from_threshold(image: np.ndarray, p: CarverParams) -> np.ndarray:

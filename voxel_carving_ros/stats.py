@@ -45,6 +45,10 @@ class Samples:
         with self._lock:
             self._v.append(float(value))
 
+    def clear(self) -> None:
+        with self._lock:
+            self._v.clear()
+
     def summary(self) -> dict:
         with self._lock:
             v = np.array(self._v)

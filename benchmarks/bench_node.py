@@ -1,0 +1,166 @@
+#!/usr/bin/env python3
+"""Benchmark the live carver: 8 cameras, 640x480 rgb8 at 30 Hz from a second node in the same process.
+
+Prints sustained output rate, drops, stamp-to-publish latency (median, p99) and the node's time per
+frame set split into conversion, silhouettes, carving, colouring and message building. With
+--scaleout it also runs the distributed layout (a silhouette_node per camera publishing masks and a
+quarter-size colour image, the carver on mask_topic) and prints the bytes per frame set that cross
+the network in each layout. Run by hand: `python benchmarks/bench_node.py [--seconds 10] [--scaleout]`.
+"""
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
+
+import numpy as np  # noqa: E402
+import rclpy  # noqa: E402
+import yaml  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
+from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
+
+from voxel_carving_ros.capture import Capture  # noqa: E402
+from voxel_carving_ros.ros.carver_node import CarverNode  # noqa: E402
+from voxel_carving_ros.ros.convert import rgb_to_image_msg  # noqa: E402
+from voxel_carving_ros.ros.silhouette_node import SilhouetteNode  # noqa: E402
+from voxel_carving_ros.synth import synthesize  # noqa: E402
+
+
+class CameraRig(Node):
+    """Publishes pre-built frames of a capture on every camera at `rate` Hz, stamped now."""
+
+    def __init__(self, cap: Capture, rate: float, context):
+        super().__init__("camera_rig", context=context)
+        self.pubs = [self.create_publisher(Image, f"/{c}/image_raw", qos_profile_sensor_data) for c in cap.rig.names]
+        self.frames = [[rgb_to_image_msg(cap.image(c, f)) for c in cap.rig.names] for f in cap.frames]
+        self.bytes_per_set = sum(len(serialize_message(m)) for m in self.frames[0])
+        self.n = 0
+        self.create_timer(1.0 / rate, self.tick)
+
+    def tick(self):
+        stamp = self.get_clock().now().to_msg()
+        for pub, msg in zip(self.pubs, self.frames[self.n % len(self.frames)]):
+            msg.header.stamp = stamp
+            pub.publish(msg)
+        self.n += 1
+
+
+def run(cap_dir: Path, seconds: float, rate: float, scaleout: bool, resolution: int) -> dict:
+    cap = Capture(cap_dir)
+    ctx = Context()
+    rclpy.init(context=ctx)
+    ex = SingleThreadedExecutor(context=ctx) if os.environ.get("BENCH_EXECUTOR", "single") == "single" \
+        else MultiThreadedExecutor(num_threads=3, context=ctx)
+    nodes = [CameraRig(cap, rate, ctx)]
+    net_bytes = []
+    rig_file = cap_dir / "rig.yaml"
+    params = {"resolution": resolution, "background_dir": str(cap_dir / "background"), "silhouettes": "background"}
+    if scaleout:
+        rig = yaml.safe_load(rig_file.read_text())
+        for c in rig["cameras"]:
+            c["mask_topic"], c["image_topic"] = f"/{c['name']}/mask", f"/sil_{c['name']}/colour"
+        rig_file = cap_dir / "rig_scaleout.yaml"
+        rig_file.write_text(yaml.safe_dump(rig))
+        params["silhouettes"] = "mask_topic"
+        for c in cap.rig.names:
+            nodes.append(SilhouetteNode(f"sil_{c}", context=ctx, parameter_overrides=[
+                Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("camera", value=c),
+                Parameter("background_dir", value=str(cap_dir / "background")),
+                Parameter("colour_scale", value=0.25)]))
+        probe = Node("probe", context=ctx)
+        probe.create_subscription(Image, "/cam0/mask", lambda m: net_bytes.append(("mask", len(serialize_message(m)))),
+                                  qos_profile_sensor_data)
+        probe.create_subscription(Image, "/sil_cam0/colour",
+                                  lambda m: net_bytes.append(("colour", len(serialize_message(m)))),
+                                  qos_profile_sensor_data)
+        nodes.append(probe)
+    carver = CarverNode(context=ctx, parameter_overrides=[Parameter("rig_file", value=str(rig_file))] +
+                        [Parameter(k, value=v) for k, v in params.items()])
+    nodes.append(carver)
+    outputs = []
+    sink = Node("sink", context=ctx)
+    sink.create_subscription(PointCloud2, "/voxel_carver/occupancy", lambda m: outputs.append(time.monotonic()), 10)
+    nodes.append(sink)
+    for n in nodes:
+        ex.add_node(n)
+    end = time.monotonic() + 1.5  # warm-up: discovery, first sets
+    while time.monotonic() < end:
+        ex.spin_once(timeout_sec=0.01)
+    for k in carver.timing.values():
+        k.clear()
+    sets0, out0, pub0 = carver.sync.sets_emitted, len(outputs), nodes[0].n
+    drops0 = dict(carver.drops)
+    cpu0, t0 = time.process_time(), time.monotonic()
+    while time.monotonic() < t0 + seconds:
+        ex.spin_once(timeout_sec=0.01)
+    wall, cpu = time.monotonic() - t0, time.process_time() - cpu0
+    res = {
+        "published_sets": nodes[0].n - pub0, "sets": carver.sync.sets_emitted - sets0, "outputs": len(outputs) - out0,
+        "wall": wall, "cpu": cpu, "drops": {k: v - drops0.get(k, 0) for k, v in carver.drops.items()},
+        "sync_drops": {c: dict(s.drops) for c, s in carver.sync.stats.items() if s.drops},
+        "timing": {k: v.summary() for k, v in carver.timing.items()},
+        "raw_bytes_per_set": nodes[0].bytes_per_set, "net": net_bytes,
+    }
+    ex.shutdown()
+    for n in nodes:
+        n.destroy_node()
+    rclpy.shutdown(context=ctx)
+    return res
+
+
+def report(name: str, r: dict, n_cams: int) -> None:
+    ms = {k: 1e3 * v["median"] for k, v in r["timing"].items()}
+    handling = ms["convert"] + ms["messages"]
+    print(f"\n[{name}] {r['published_sets']} sets published in {r['wall']:.1f} s "
+          f"({r['published_sets'] / r['wall']:.1f} Hz), {r['sets']} synchronised, {r['outputs']} clouds out "
+          f"({r['outputs'] / r['wall']:.1f} Hz); process CPU {100 * r['cpu'] / r['wall']:.0f} % of one core")
+    print(f"  set drops: {r['drops'] or 'none'}; message drops in the synchroniser: {r['sync_drops'] or 'none'}")
+    print(f"  {'stage':<14}{'median ms':>10}{'max ms':>9}")
+    for k in ("convert", "silhouettes", "carve", "colour", "messages", "total", "latency"):
+        v = r["timing"][k]
+        print(f"  {k:<14}{1e3 * v['median']:>10.2f}{1e3 * v['max']:>9.2f}" +
+              (f"   p99 {1e3 * v['p99']:.2f}" if k == "latency" else ""))
+    print(f"  message handling (convert + messages) = {100 * handling / ms['total']:.1f} % of the node's time per set; "
+          f"latency / processing = {ms['latency'] / ms['total']:.2f}")
+    if r["net"]:
+        mask = np.median([b for k, b in r["net"] if k == "mask"])
+        colour = np.median([b for k, b in r["net"] if k == "colour"] or [0])
+        raw = r["raw_bytes_per_set"]
+        scale = n_cams * (mask + colour)
+        print(f"  network per frame set: raw images {raw / 1e6:.2f} MB; masks + quarter colour "
+              f"{scale / 1e6:.2f} MB ({raw / scale:.1f}x less); at 30 Hz {raw * 30 * 8 / 1e9:.2f} vs "
+              f"{scale * 30 * 8 / 1e9:.2f} Gbit/s; on 1 GbE that is {raw * 8 / 1e6:.1f} vs {scale * 8 / 1e6:.1f} ms "
+              f"of transfer per set")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--rate", type=float, default=30.0)
+    ap.add_argument("--cameras", type=int, default=8)
+    ap.add_argument("--resolution", type=int, default=128)
+    ap.add_argument("--scaleout", action="store_true", help="also run silhouette nodes + mask_topic carver")
+    ap.add_argument("--capture", help="reuse a capture folder (else a 640x480 `moving` capture is rendered)")
+    args = ap.parse_args()
+    cap_dir = Path(args.capture) if args.capture else Path(tempfile.mkdtemp()) / "cap"
+    if not args.capture:
+        t = time.perf_counter()
+        synthesize("moving", cap_dir, n_cameras=args.cameras, frames=4, size=(640, 480), resolution=64)
+        print(f"rendered {args.cameras} cameras x 4 frames at 640x480 in {time.perf_counter() - t:.1f} s")
+    print(f"{args.cameras} cameras 640x480 rgb8 at {args.rate:g} Hz, {args.resolution}^3 visual hull, "
+          f"background subtraction, {os.cpu_count()} CPUs")
+    report("raw images -> carver", run(cap_dir, args.seconds, args.rate, False, args.resolution), args.cameras)
+    if args.scaleout:
+        report("silhouette nodes -> masks -> carver", run(cap_dir, args.seconds, args.rate, True, args.resolution),
+               args.cameras)
+
+
+if __name__ == "__main__":
+    main()
