@@ -4,7 +4,7 @@
 Prints sustained output rate, drops, stamp-to-publish latency (median, p99) and the node's time per
 frame set split into conversion, silhouettes, carving, colouring and message building. With
 --scaleout it also runs the distributed layout (a silhouette_node per camera publishing masks and a
-quarter-size colour image, the carver on mask_topic) and prints the bytes per frame set that cross
+quarter-size colour image, PNG and JPEG compressed, the carver on mask_topic) and prints the bytes per frame set that cross
 the network in each layout. Run by hand: `python benchmarks/bench_node.py [--seconds 10] [--scaleout]`.
 """
 import argparse
@@ -24,7 +24,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
-from sensor_msgs.msg import Image, PointCloud2  # noqa: E402
+from sensor_msgs.msg import CompressedImage, Image, PointCloud2  # noqa: E402
 
 from voxel_carving_ros.capture import Capture  # noqa: E402
 from voxel_carving_ros.ros.carver_node import CarverNode  # noqa: E402
@@ -68,16 +68,16 @@ def run(cap_dir: Path, seconds: float, rate: float, scaleout: bool, resolution: 
             c["mask_topic"], c["image_topic"] = f"/{c['name']}/mask", f"/sil_{c['name']}/colour"
         rig_file = cap_dir / "rig_scaleout.yaml"
         rig_file.write_text(yaml.safe_dump(rig))
-        params["silhouettes"] = "mask_topic"
+        params.update(silhouettes="mask_topic", mask_transport="compressed", image_transport="compressed")
         for c in cap.rig.names:
             nodes.append(SilhouetteNode(f"sil_{c}", context=ctx, parameter_overrides=[
                 Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("camera", value=c),
                 Parameter("background_dir", value=str(cap_dir / "background")),
                 Parameter("colour_scale", value=0.25)]))
         probe = Node("probe", context=ctx)
-        probe.create_subscription(Image, "/cam0/mask", lambda m: net_bytes.append(("mask", len(serialize_message(m)))),
-                                  qos_profile_sensor_data)
-        probe.create_subscription(Image, "/sil_cam0/colour",
+        probe.create_subscription(CompressedImage, "/cam0/mask/compressed",
+                                  lambda m: net_bytes.append(("mask", len(serialize_message(m)))), qos_profile_sensor_data)
+        probe.create_subscription(CompressedImage, "/sil_cam0/colour/compressed",
                                   lambda m: net_bytes.append(("colour", len(serialize_message(m)))),
                                   qos_profile_sensor_data)
         nodes.append(probe)

@@ -25,7 +25,8 @@ def env():
     e.close()
 
 
-def test_silhouette_nodes_feed_mask_topic_carver(env, synth_capture, tmp_path):
+@pytest.mark.parametrize("transport", ["raw", "compressed"])
+def test_silhouette_nodes_feed_mask_topic_carver(env, synth_capture, tmp_path, transport):
     cap_dir = synth_capture("moving", n_cameras=4, frames=2)
     cap = Capture(cap_dir)
     # the carver reads masks from each silhouette node, and quarter-size colour from its ~/colour
@@ -41,7 +42,8 @@ def test_silhouette_nodes_feed_mask_topic_carver(env, synth_capture, tmp_path):
             Parameter("background_dir", value=str(cap_dir / "background")), Parameter("colour_scale", value=0.5)]))
     carver = env.add(CarverNode(context=env.context, threaded=False, parameter_overrides=[
         Parameter("rig_file", value=str(carver_rig)), Parameter("silhouettes", value="mask_topic"),
-        Parameter("resolution", value=64), Parameter("output_voxels", value="all")]))
+        Parameter("resolution", value=64), Parameter("output_voxels", value="all"),
+        Parameter("mask_transport", value=transport), Parameter("image_transport", value=transport)]))
     tester = env.add(Node("tester", context=env.context))
     clouds, masks = [], []
     tester.create_subscription(PointCloud2, "/voxel_carver/occupancy", clouds.append, 10)
@@ -58,7 +60,7 @@ def test_silhouette_nodes_feed_mask_topic_carver(env, synth_capture, tmp_path):
     for i, frame in enumerate(cap.frames):
         truth = cap.truth(frame)
         m = compare(occupancy_from_cloud(clouds[i], grid), resample(truth[2]["visual_hull"], truth[1], grid))
-        assert m["iou"] > 0.93, (frame, m)
+        assert m["iou"] > (0.93 if transport == "raw" else 0.9), (frame, m)  # JPEG colour: same masks
     # colours came through the half-size colour images: the red ball is red
     from voxel_carving_ros.ros.convert import read_pointcloud2
 

@@ -82,6 +82,9 @@ class CarverParams:
     queue_size: int = _p(10, "per-camera synchroniser queue (messages)", lo=1, hi=1000, rebuild=True)
     image_transport: str = _p("raw", "camera images as sensor_msgs/Image (raw) or CompressedImage "
                                      "(compressed, on <image_topic>/compressed)", choices=("raw", "compressed"))
+    mask_transport: str = _p("raw", "mask topics as sensor_msgs/Image (raw) or CompressedImage PNG "
+                                    "(compressed, on <mask_topic>/compressed: ~100x fewer bytes)",
+                             choices=("raw", "compressed"))
     image_reliability: str = _p("best_effort", "QoS reliability of camera subscriptions (sensor data = "
                                                "best_effort; a reliable subscriber never matches a "
                                                "best-effort publisher)", choices=("best_effort", "reliable"))

@@ -98,7 +98,10 @@ class CarverNode(Node):
                                                                qos))
             if p.silhouettes == "mask_topic":
                 mtopic = cam.mask_topic or f"/{cam.name}/mask"
-                self._subs.append(self.create_subscription(Image, mtopic, self._image_cb(cam.name + MASK, mtopic), qos))
+                if p.mask_transport == "compressed":
+                    mtopic += "/compressed"
+                mtype = CompressedImage if p.mask_transport == "compressed" else Image
+                self._subs.append(self.create_subscription(mtype, mtopic, self._image_cb(cam.name + MASK, mtopic), qos))
             info_topic = cam.camera_info_topic or f"/{cam.name}/camera_info"
             self._subs.append(self.create_subscription(CameraInfo, info_topic, self._info_cb(cam.name, info_topic), qos))
 
@@ -250,7 +253,7 @@ class CarverNode(Node):
             cam = self.rig.camera(cam_name)
             try:
                 if is_mask:
-                    arr = image_to_mono(msg, topic)
+                    arr = compressed_to_mono(msg, topic) if isinstance(msg, CompressedImage) else image_to_mono(msg, topic)
                 elif isinstance(msg, CompressedImage):
                     arr = compressed_to_rgb(msg, topic)
                 else:

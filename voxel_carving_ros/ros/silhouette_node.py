@@ -28,7 +28,8 @@ from ..rig import Rig, RigError
 from ..stats import RateMeter, Samples
 from . import parameters
 from .carver_node import camera_qos
-from .convert import ConversionError, compressed_to_rgb, image_to_rgb, mono_to_image_msg, rgb_to_image_msg
+from .convert import (ConversionError, compressed_to_rgb, image_to_rgb, mono_to_image_msg, rgb_to_compressed_msg,
+                      rgb_to_image_msg)
 
 
 class SilhouetteNode(Node):
@@ -63,8 +64,15 @@ class SilhouetteNode(Node):
         else:
             self.create_subscription(Image, topic, self._on_image, camera_qos(p))
         self.topic = topic
-        self.pub_mask = self.create_publisher(Image, self.cam.mask_topic or f"/{self.cam.name}/mask", camera_qos(p))
-        self.pub_colour = self.create_publisher(Image, "~/colour", camera_qos(p)) if self.colour_scale > 0 else None
+        # raw and compressed (PNG mask, JPEG colour) side by side, as image_transport does; each is
+        # encoded only while someone subscribes to it
+        mtopic = self.cam.mask_topic or f"/{self.cam.name}/mask"
+        self.pub_mask = self.create_publisher(Image, mtopic, camera_qos(p))
+        self.pub_mask_c = self.create_publisher(CompressedImage, mtopic + "/compressed", camera_qos(p))
+        self.pub_colour = self.pub_colour_c = None
+        if self.colour_scale > 0:
+            self.pub_colour = self.create_publisher(Image, "~/colour", camera_qos(p))
+            self.pub_colour_c = self.create_publisher(CompressedImage, "~/colour/compressed", camera_qos(p))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_service(Trigger, "~/capture_background", self._srv_capture)
         self.create_service(Trigger, "~/reset", self._srv_reset)
@@ -93,10 +101,17 @@ class SilhouetteNode(Node):
             mask = silhouette.from_background(rgb, self.background, p)
         else:
             return  # no background yet: publish nothing misleading (diagnostics say so)
-        self.pub_mask.publish(mono_to_image_msg(mask * np.uint8(255), msg.header))
+        mask255 = mask * np.uint8(255)
+        if self.pub_mask.get_subscription_count():
+            self.pub_mask.publish(mono_to_image_msg(mask255, msg.header))
+        if self.pub_mask_c.get_subscription_count():
+            self.pub_mask_c.publish(rgb_to_compressed_msg(mask255, msg.header, fmt="png"))
         if self.pub_colour is not None:
             small = cv2.resize(rgb, None, fx=self.colour_scale, fy=self.colour_scale, interpolation=cv2.INTER_AREA)
-            self.pub_colour.publish(rgb_to_image_msg(small, msg.header))
+            if self.pub_colour.get_subscription_count():
+                self.pub_colour.publish(rgb_to_image_msg(small, msg.header))
+            if self.pub_colour_c.get_subscription_count():
+                self.pub_colour_c.publish(rgb_to_compressed_msg(small, msg.header, fmt="jpeg", quality=90))
         self.published += 1
         self.timing.add(time.perf_counter() - t0)
 
