@@ -46,3 +46,25 @@ def test_yaml_plain_and_ros_params_file(tmp_path):
         CarverParams.from_yaml(bad)
     with pytest.raises(ParamError, match="unknown parameter.*voxelsize"):
         CarverParams.from_dict({"voxelsize": 1})
+
+
+def test_shipped_params_file_is_valid():
+    from pathlib import Path
+
+    cfg = Path(__file__).resolve().parents[1] / "config" / "carver.yaml"
+    p = CarverParams.from_yaml(cfg)
+    assert p.silhouettes == "background" and p.volume_max == [1.0, 1.0, 2.0]
+
+
+def test_params_command_lists_every_field(capsys):
+    from voxel_carving_ros.cli import main
+
+    assert main(["params"]) == 0
+    table = capsys.readouterr().out
+    for f in dataclasses.fields(CarverParams):
+        assert f"| `{f.name}` |" in table
+    assert main(["params", "--yaml"]) == 0
+    import yaml
+
+    data = yaml.safe_load(capsys.readouterr().out)
+    assert CarverParams.from_dict(data["voxel_carver"]["ros__parameters"]) == CarverParams()

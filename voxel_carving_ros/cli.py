@@ -177,6 +177,20 @@ def cmd_preview(args) -> int:
     return 0
 
 
+def cmd_params(args) -> int:
+    """Every parameter with its default, range or choices and how a running node applies a change."""
+    p = CarverParams()
+    if args.yaml:
+        print(yaml.safe_dump({"voxel_carver": {"ros__parameters": p.to_dict()}}, sort_keys=False), end="")
+        return 0
+    print("| parameter | default | range / choices | change at runtime | meaning |\n|---|---|---|---|---|")
+    for f in dataclasses.fields(p):
+        m = f.metadata
+        rng = ", ".join(m["choices"]) if m["choices"] else (f"{m['lo']} .. {m['hi']}" if m["lo"] is not None else "")
+        print(f"| `{f.name}` | `{getattr(p, f.name)!r}` | {rng} | {m['apply']} | {m['doc']} |")
+    return 0
+
+
 def cmd_import_middlebury(args) -> int:
     from .importers import import_middlebury
 
@@ -238,6 +252,10 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--camera", help="which camera's image to show (default: the first)")
     v.add_argument("--views", type=int, default=3)
     v.set_defaults(func=cmd_preview)
+
+    pp = sub.add_parser("params", help="list every parameter (Markdown table, or a ROS params file)")
+    pp.add_argument("--yaml", action="store_true", help="print a params file with the defaults")
+    pp.set_defaults(func=cmd_params)
 
     m = sub.add_parser("import-middlebury", help="capture folder from a Middlebury multi-view set (_par.txt)")
     m.add_argument("src", help="folder with *_par.txt, images and README.txt")
