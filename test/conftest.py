@@ -1,7 +1,13 @@
 """Shared fixtures: synthetic captures with ground truth (rendered once per session)."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
+
+# Isolate ROS traffic before any test initialises rclpy: discovery OFF keeps each test's nodes inside
+# its own process and context, and a per-process domain separates parallel CI runs on one machine.
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
+os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 
 import pytest
 

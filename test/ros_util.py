@@ -4,10 +4,7 @@ from __future__ import annotations
 import os
 import time
 
-# Isolate ROS traffic before rclpy loads: discovery OFF keeps every test's nodes inside its process
-# and context, and a per-process domain id separates parallel CI runs on one machine.
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
-os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")  # also set by conftest.py; here for scripts
 
 import numpy as np  # noqa: E402
 import rclpy  # noqa: E402

@@ -331,3 +331,45 @@ def test_reset_service_clears_queues(env, small_capture):
     env.spin_until(fut.done)
     assert fut.result().success
     assert h.node.sync.queued("cam0") == 0
+
+
+def test_markers_silhouettes_and_diagnostics(env, small_capture):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.qos import qos_profile_sensor_data  # noqa: F401
+    from sensor_msgs.msg import Image
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    h = Harness(env, small_capture, publish_silhouettes=True, output_voxels="surface", diagnostics_period=0.2)
+    markers, sils, diags = [], [], []
+    h.tester.create_subscription(MarkerArray, "/voxel_carver/markers", markers.append, 10)
+    h.tester.create_subscription(Image, "/voxel_carver/silhouette/cam2", sils.append, 10)
+    h.tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    env.spin_for(0.2)
+    h.frame(0)
+    assert h.wait(1) and env.spin_until(lambda: markers and sils and diags, timeout=5)
+    xyz, rgb = read_pointcloud2(h.clouds[0])
+    cubes, box = markers[0].markers
+    assert cubes.type == Marker.CUBE_LIST and box.type == Marker.LINE_LIST and len(box.points) == 24
+    assert cubes.header.frame_id == "world" and cubes.header.stamp == h.clouds[0].header.stamp
+    pts = np.array([(p.x, p.y, p.z) for p in cubes.points])
+    np.testing.assert_allclose(pts, xyz, atol=1e-6)
+    cols = np.array([(c.r, c.g, c.b) for c in cubes.colors])
+    np.testing.assert_allclose(cols * 255, rgb, atol=0.5)
+    grid = h.node._reconstructor(tuple(h.cap.rig.names)).grid
+    assert cubes.scale.x == pytest.approx(grid.voxel_size)
+    mask = np.frombuffer(bytes(sils[0].data), np.uint8).reshape(120, 160)
+    truth_mask = h.cap.mask("cam2", h.cap.frames[0]) > 127
+    inter = ((mask > 0) & truth_mask).sum()
+    assert inter / ((mask > 0) | truth_mask).sum() > 0.9
+    def processed(d):
+        return any(kv.key == "processed" and kv.value == "1" for s in d.status for kv in s.values)
+
+    assert env.spin_until(lambda: any(processed(d) for d in diags), timeout=3)
+    status = {s.name: s for s in [d for d in diags if processed(d)][-1].status}
+    rec = status["voxel_carver: reconstruction"]
+    values = {kv.key: kv.value for kv in rec.values}
+    assert rec.level == b"\x00" and rec.message == "ok"
+    assert int(values["processed"]) == 1 and int(values["occupied_voxels"]) > 0
+    assert "carve_ms.median" in values and "latency_ms.p99" in values
+    sync = {kv.key: kv.value for kv in status["voxel_carver: synchronisation"].values}
+    assert sync["cam0.received"] == "1"
