@@ -22,12 +22,12 @@ from .preview import contact_sheet, estimate_up
 from .progress import Progress
 from .rig import RigError
 
-USER_ERRORS = (CaptureError, RigError, ParamError, GridError, FrameSetError, FileNotFoundError, ValueError)
+USER_ERRORS = (CaptureError, RigError, ParamError, GridError, FrameSetError, FileNotFoundError, ValueError, OSError)
 
 
-def _params_from(args) -> CarverParams:
+def _params_from(args, **defaults) -> CarverParams:
     """Defaults <- --params FILE <- --set k=v <- dedicated flags; validated, errors name the parameter."""
-    base = CarverParams.from_yaml(args.params) if args.params else CarverParams()
+    base = CarverParams.from_yaml(args.params) if args.params else CarverParams(**defaults)
     changes = {}
     for item in args.set or []:
         if "=" not in item:
@@ -191,6 +191,161 @@ def cmd_params(args) -> int:
     return 0
 
 
+def _ros(what: str):
+    """Import the ROS layer for a command that needs it, with a one-line hint when it is missing."""
+    try:
+        import rclpy  # noqa: F401
+    except ImportError:
+        raise CaptureError(f"{what} needs ROS 2 (rclpy): pip install \".[ros]\" or source a ROS 2 Jazzy install") from None
+
+
+def cmd_capture_to_bag(args) -> int:
+    _ros("capture-to-bag")
+    from .ros.bagtools import capture_to_bag
+
+    bar = Progress(1, "capture-to-bag")
+    r = capture_to_bag(args.capture, args.out, rate=args.rate, compressed=args.compressed, masks=args.masks,
+                       compression=args.compression, progress=lambda i, n: (setattr(bar, "total", n), bar.update(i)))
+    size = Path(args.out).stat().st_size
+    print(f"wrote {args.out}: {r['frames']} frame sets, {r['messages']} messages, {size / 1e6:.2f} MB, "
+          f"rig attached")
+    return 0
+
+
+def cmd_bag_to_capture(args) -> int:
+    _ros("bag-to-capture")
+    from .ros.bagtools import bag_to_capture
+
+    r = bag_to_capture(args.bag, args.capture, rig_file=args.rig, slop=args.slop,
+                       report=lambda line: print(f"warning: {line}", file=sys.stderr))
+    print(f"wrote {args.capture}: {r['frames']} frame sets ({r['skipped_messages']} messages skipped)")
+    return 0
+
+
+def _params_for_bag(args) -> CarverParams:
+    return _params_from(args)
+
+
+def cmd_process(args) -> int:
+    _ros("process")
+    from .ros.bagtools import process_bag
+
+    params = _params_for_bag(args)
+    t = time.perf_counter()
+    st = process_bag(args.bag, args.out, params, rig_file=args.rig, copy_inputs=args.copy_inputs,
+                     report=lambda line: print(f"warning: {line}", file=sys.stderr))
+    _print_process_summary(st, args.out, time.perf_counter() - t)
+    return 0
+
+
+def _print_process_summary(st: dict, out, seconds: float) -> None:
+    carve = statistics.median(st["carve_ms"]) if st["carve_ms"] else float("nan")
+    total = statistics.median(st["total_ms"]) if st["total_ms"] else float("nan")
+    print(f"wrote {out}: {st['clouds']} occupancy clouds from {st['sets']} frame sets in {seconds:.1f} s; "
+          f"median per set: carve {carve:.1f} ms, silhouettes + carve + colour {total:.1f} ms")
+    for key, label in (("drops", "frame sets not carved"), ("sync_drops", "messages dropped by the synchroniser"),
+                       ("bad_messages", "messages rejected"), ("left_incomplete", "messages left in incomplete sets"),
+                       ("skipped", "messages on other topics skipped")):
+        if st.get(key):
+            print(f"  {label}: {st[key]}")
+
+
+def cmd_replay(args) -> int:
+    _ros("replay")
+    from .ros.replay import parse_remaps, replay
+
+    t = time.perf_counter()
+    try:
+        r = replay(args.bag, rate=args.rate, fast=args.fast, loop=args.loop, topics=args.topics,
+                   remap=parse_remaps(args.remap), report=lambda line: print(f"warning: {line}", file=sys.stderr))
+    except KeyboardInterrupt:
+        print("replay: stopped", file=sys.stderr)
+        return 0
+    n = sum(r["sent"].values())
+    print(f"replayed {n} messages on {len(r['sent'])} topics in {time.perf_counter() - t:.1f} s")
+    for topic, k in sorted(r["sent"].items()):
+        print(f"  {topic}: {k}")
+    for topic, why in sorted(r["skipped"].items()):
+        print(f"  {topic}: not replayed ({why})")
+    return 0
+
+
+def find_sample_bag() -> Path:
+    """The bundled sample: bags/ in a clone (or cwd), else the installed share folder."""
+    here = Path(__file__).resolve().parents[1] / "bags" / "sample.mcap"
+    for p in (Path("bags") / "sample.mcap", here, Path(sys.prefix) / "share" / "voxel_carving_ros" / "bags" / "sample.mcap"):
+        if p.is_file():
+            return p
+    raise CaptureError("demo: no bags/sample.mcap here or in the installed package (run from the repository, "
+                       "or give --bag)")
+
+
+def cmd_demo(args) -> int:
+    _ros("demo")
+    import cv2
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import CompressedImage, PointCloud2
+
+    from .bag import read_bag
+    from .ros.bagtools import bag_attachments, process_bag, resolve_silhouettes
+    from .ros.convert import compressed_to_rgb, read_pointcloud2
+
+    bag = Path(args.bag) if args.bag else find_sample_bag()
+    out_bag, out_dir = Path(f"{args.out}.mcap"), Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = bag_attachments(bag)
+    # every occupied voxel, not just the surface, so the table below scores volumes against the truth
+    params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96))
+    print(f"demo: {bag} ({bag.stat().st_size / 1e6:.1f} MB): {len(meta.rig.cameras)} cameras, "
+          f"{len(meta.frames) or '?'} frame sets; carving with silhouettes from {params.silhouettes}")
+    t = time.perf_counter()
+    st = process_bag(bag, out_bag, params, report=lambda line: print(f"warning: {line}", file=sys.stderr))
+    _print_process_summary(st, out_bag, time.perf_counter() - t)
+    # the results, read back from the output bag like any user would
+    first_cam = meta.rig.cameras[0]
+    inputs = {}
+    for bm in read_bag(bag, topics=[(first_cam.image_topic or f"/{first_cam.name}/image_raw") + "/compressed"]):
+        m = deserialize_message(bm.data, CompressedImage)
+        inputs[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = compressed_to_rgb(m, bm.topic)
+    names = {v: k for k, v in meta.frames.items()}
+    from .grid import VoxelGrid, surface_voxels
+    from .pipeline import grid_for
+
+    grid = grid_for(meta.rig, params)
+    rows, pngs = [], []
+    clouds = [deserialize_message(bm.data, PointCloud2) for bm in read_bag(out_bag, topics=["/voxel_carver/occupancy"])]
+    for k, cloud in enumerate(clouds):
+        stamp = cloud.header.stamp.sec * 10**9 + cloud.header.stamp.nanosec
+        xyz, rgb = read_pointcloud2(cloud)
+        name = names.get(stamp, f"{k:06d}")
+        if name in meta.truth:
+            occ = np.zeros(grid.shape, np.uint8)
+            ijk, inside = grid.index_of(xyz)
+            occ[tuple(ijk[inside].T)] = 1
+            import io as _io
+
+            with np.load(_io.BytesIO(meta.truth[name])) as z:
+                tgrid = VoxelGrid(tuple(z["origin"]), float(z["voxel_size"]), z["occupancy"].shape)
+                hull = resample(z["visual_hull"], tgrid, grid)
+            m = compare(occ, surface_voxels(hull).astype(np.uint8) if params.output_voxels == "surface" else hull)
+            rows.append((name, len(xyz), m["iou"]))
+        if k in (0, len(clouds) // 2, len(clouds) - 1) and stamp in inputs:
+            png = out_dir / f"frame_{name}.png"
+            ijk, inside = grid.index_of(xyz)
+            occ = np.zeros(grid.shape, np.uint8)
+            occ[tuple(ijk[inside].T)] = 1
+            shell = surface_voxels(occ)[tuple(ijk.clip(0, np.array(grid.shape) - 1).T)] & inside  # the visible ones
+            write_rgb(png, contact_sheet(xyz[shell], rgb[shell], grid, inputs[stamp], up=estimate_up(meta.rig.cameras)))
+            pngs.append(png)
+    if rows:
+        print(f"{'frame':>8} {'voxels':>8} {'IoU vs truth':>12}")
+        for name, n, iou in rows:
+            print(f"{name:>8} {n:>8} {iou:12.3f}")
+        print(f"{'mean':>8} {'':>8} {np.mean([r[2] for r in rows]):12.3f}")
+    print(f"renders: {', '.join(str(p) for p in pngs)}")
+    return 0
+
+
 def cmd_import_middlebury(args) -> int:
     from .importers import import_middlebury
 
@@ -256,6 +411,60 @@ def build_parser() -> argparse.ArgumentParser:
     pp = sub.add_parser("params", help="list every parameter (Markdown table, or a ROS params file)")
     pp.add_argument("--yaml", action="store_true", help="print a params file with the defaults")
     pp.set_defaults(func=cmd_params)
+
+    def carve_options(p):
+        p.add_argument("--params", help="YAML parameter file (plain or ROS params file)")
+        p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override any parameter")
+
+    b = sub.add_parser("capture-to-bag", help="capture folder -> rosbag2 MCAP (Image/CameraInfo, rig attached)")
+    b.add_argument("capture")
+    b.add_argument("-o", "--out", required=True)
+    b.add_argument("--rate", type=float, default=30.0, help="frame rate for the stamps (Hz)")
+    b.add_argument("--compressed", nargs="?", const="jpeg", choices=("jpeg", "png"), default=None,
+                   help="CompressedImage on <image_topic>/compressed (jpeg unless png)")
+    b.add_argument("--masks", action="store_true", help="also write masks on each camera's mask_topic")
+    b.add_argument("--compression", default="zstd", choices=("none", "lz4", "zstd"), help="MCAP chunk compression")
+    b.set_defaults(func=cmd_capture_to_bag)
+
+    c = sub.add_parser("bag-to-capture", help="rosbag2 MCAP -> capture folder")
+    c.add_argument("bag")
+    c.add_argument("capture")
+    c.add_argument("--rig", help="rig file (default: the bag's rig.yaml attachment)")
+    c.add_argument("--slop", type=float, default=0.01, help="max stamp spread of a frame set (s)")
+    c.set_defaults(func=cmd_bag_to_capture)
+
+    pr = sub.add_parser("process", help="run the carver node on every frame set of a bag (deterministic)")
+    pr.add_argument("bag")
+    pr.add_argument("-o", "--out", required=True, help="output MCAP: occupancy, markers, diagnostics")
+    pr.add_argument("--rig", help="rig file (default: the bag's rig.yaml attachment)")
+    pr.add_argument("--copy-inputs", action="store_true", help="copy the input topics through")
+    carve_options(pr)
+    pr.set_defaults(func=cmd_process)
+
+    rp = sub.add_parser("replay", help="publish a bag's messages with their timing")
+    rp.add_argument("bag")
+    rp.add_argument("--rate", type=float, default=1.0, help="speed factor")
+    rp.add_argument("--fast", action="store_true", help="no waiting between messages")
+    rp.add_argument("--loop", action="store_true")
+    rp.add_argument("--topics", nargs="+")
+    rp.add_argument("--remap", nargs="+", metavar="FROM:=TO", default=[])
+    rp.set_defaults(func=cmd_replay)
+
+    d = sub.add_parser("demo", help="process the bundled sample bag; write demo_out.mcap and PNG renders")
+    d.add_argument("--bag", help="another bag (default: bags/sample.mcap)")
+    d.add_argument("--out", default="demo_out", help="writes OUT.mcap and OUT/*.png")
+    carve_options(d)
+    d.set_defaults(func=cmd_demo)
+
+    for mod in ("recorder", "baginfo"):
+        try:
+            module = __import__(f"voxel_carving_ros.ros.{mod}", fromlist=["add_parser"])
+        except ImportError:
+            try:
+                module = __import__(f"voxel_carving_ros.{mod}", fromlist=["add_parser"])
+            except ImportError:
+                continue
+        module.add_parser(sub)
 
     m = sub.add_parser("import-middlebury", help="capture folder from a Middlebury multi-view set (_par.txt)")
     m.add_argument("src", help="folder with *_par.txt, images and README.txt")

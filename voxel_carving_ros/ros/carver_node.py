@@ -55,8 +55,13 @@ class CarverNode(Node):
     """The live carver. `threaded=False` processes every set inline (deterministic, for bag processing)."""
 
     def __init__(self, node_name: str = "voxel_carver", *, threaded: bool = True, rig: Rig | None = None,
-                 **node_kwargs):
+                 sync_clock=None, backgrounds: dict | None = None, **node_kwargs):
+        """`rig` replaces rig_file; `sync_clock` (seconds) replaces the wall clock of the camera
+        timeouts, e.g. with bag time when processing a recording; `backgrounds` (camera -> RGB)
+        are empty-scene images from elsewhere (a bag's attachments); background_dir overrides them."""
         super().__init__(node_name, **node_kwargs)
+        self._sync_clock = sync_clock or time.monotonic
+        self.on_output = None  # called with (frame set, outputs) after each publication
         self.params = parameters.declare(self)
         self.rig = rig or self._load_rig(self.params.rig_file)
         self.frame_id = self.rig.frame_id
@@ -65,7 +70,7 @@ class CarverNode(Node):
         # which cameras take their intrinsics from CameraInfo (none in the rig file)
         self._info_cameras = {c.name for c in self.rig.cameras if not c.has_intrinsics}
         self._info_pending: dict = {}
-        self.backgrounds: dict = {}
+        self.backgrounds: dict = dict(backgrounds or {})
         self.learner: BackgroundLearner | None = None
         self._reconstructors: dict = {}
         self.state = "starting"
@@ -156,7 +161,8 @@ class CarverNode(Node):
     def _make_sync(self) -> None:
         p = self.params
         old = getattr(self, "sync", None)
-        self.sync = ApproxTimeSync(self._channels(), p.sync_slop, p.queue_size, p.camera_timeout, p.degraded_mode)
+        self.sync = ApproxTimeSync(self._channels(), p.sync_slop, p.queue_size, p.camera_timeout, p.degraded_mode,
+                                   clock=self._sync_clock)
         if old is not None:
             self.sync.stats, self.sync.sets_emitted = old.stats, old.sets_emitted
 
@@ -360,7 +366,10 @@ class CarverNode(Node):
         tm["total"].add(t4 - t0)
         now = self.get_clock().now().nanoseconds
         tm["latency"].add((now - fs.stamp_ns) / 1e9)
-        return {"cloud": cloud, "markers": markers, "reconstruction": r, "missing": fs.missing}
+        outputs = {"cloud": cloud, "markers": markers, "reconstruction": r, "missing": fs.missing}
+        if self.on_output is not None:
+            self.on_output(fs, outputs)
+        return outputs
 
     def marker_bytes(self, r, header) -> bytes:
         """Serialized MarkerArray: a CUBE_LIST of the output voxels and the volume's box."""

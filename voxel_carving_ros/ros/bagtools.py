@@ -1,0 +1,325 @@
+"""Bags <-> capture folders, and offline processing of a bag through the carver node.
+
+capture_to_bag: Image (or CompressedImage) and CameraInfo per camera, stamped from the frame index
+and a rate, with the rig (and backgrounds, truth, frame names) stored as attachments.
+process_bag: the carver node in-process with no executor and no threads: every message of the bag
+goes straight into the node's callbacks in file order, every frame set is carved (none dropped for
+lack of time), and the outputs are written with the input stamps. Same bag in, same bag out.
+"""
+from __future__ import annotations
+
+import io
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import rclpy
+import yaml
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+
+from ..bag import RIG_ATTACHMENT, BagContents, BagError, BagWriter, qos_yaml, read_bag
+from ..capture import Capture, CaptureError, save_truth, write_mono, write_rgb
+from ..params import CarverParams
+from ..progress import Progress
+from ..rig import Rig
+from ..sync import ApproxTimeSync
+from .convert import (ConversionError, camera_info_msg, compressed_to_mono, compressed_to_rgb, image_to_mono,
+                      image_to_rgb, rgb_to_compressed_msg, rgb_to_image_msg)
+from .msgtypes import message_class, type_name
+
+FRAMES_ATTACHMENT = "frames.yaml"      # frame name -> stamp (ns): keeps names through a round trip
+DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so the same capture gives the same bag
+SENSOR_QOS = qos_yaml("best_effort", "volatile", 5)
+
+
+def _topics(cam) -> tuple[str, str, str]:
+    return (cam.image_topic or f"/{cam.name}/image_raw", cam.camera_info_topic or f"/{cam.name}/camera_info",
+            cam.mask_topic or f"/{cam.name}/mask")
+
+
+def _header(stamp_ns: int, frame_id: str):
+    from std_msgs.msg import Header
+
+    h = Header(frame_id=frame_id)
+    h.stamp.sec, h.stamp.nanosec = divmod(int(stamp_ns), 1_000_000_000)
+    return h
+
+
+def _png(rgb: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR) if rgb.ndim == 3 else rgb)
+    return buf.tobytes()
+
+
+def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = None, masks: bool = False,
+                   compression: str = "zstd", start_ns: int = DEFAULT_START_NS, progress=None) -> dict:
+    """Write a capture folder as a bag; returns counts. `compressed` is None, 'jpeg' or 'png'."""
+    cap = capture if isinstance(capture, Capture) else Capture(capture)
+    if rate <= 0:
+        raise ValueError(f"--rate: must be positive, got {rate}")
+    if compressed not in (None, "jpeg", "png"):
+        raise ValueError(f"--compressed: expected jpeg or png, got {compressed!r}")
+    frames = {}
+    with BagWriter(out, compression=compression) as w:
+        w.attach(RIG_ATTACHMENT, yaml.safe_dump(cap.rig.to_dict(), sort_keys=False).encode(), start_ns)
+        for cam in cap.rig.cameras:
+            try:
+                w.attach(f"background/{cam.name}.png", _png(cap.background(cam.name)), start_ns, "image/png")
+            except CaptureError:
+                pass
+        for i, frame in enumerate(cap.frames):
+            stamp = start_ns + int(round(i * 1e9 / rate))
+            frames[frame] = stamp
+            for cam in cap.rig.cameras:
+                img_topic, info_topic, mask_topic = _topics(cam)
+                h = _header(stamp, cam.name)
+                w.write(info_topic, "sensor_msgs/msg/CameraInfo", serialize_message(camera_info_msg(cam, h)), stamp,
+                        qos=SENSOR_QOS)
+                rgb = cap.image(cam.name, frame)
+                if compressed:
+                    msg = rgb_to_compressed_msg(rgb, h, fmt=compressed, quality=92)
+                    w.write(img_topic + "/compressed", "sensor_msgs/msg/CompressedImage", serialize_message(msg),
+                            stamp, qos=SENSOR_QOS)
+                else:
+                    w.write(img_topic, "sensor_msgs/msg/Image", serialize_message(rgb_to_image_msg(rgb, h)), stamp,
+                            qos=SENSOR_QOS)
+                if masks and cap.mask_path(cam.name, frame):
+                    w.write(mask_topic, "sensor_msgs/msg/Image",
+                            serialize_message(rgb_to_image_msg(cap.mask(cam.name, frame), h, "mono8")), stamp,
+                            qos=SENSOR_QOS)
+            truth = cap.root / "truth" / f"{frame}.npz"
+            if truth.is_file():
+                w.attach(f"truth/{frame}.npz", truth.read_bytes(), stamp, "application/x-npz")
+            if progress:
+                progress(i + 1, len(cap.frames))
+        w.attach(FRAMES_ATTACHMENT, yaml.safe_dump(frames).encode(), start_ns)
+        count = w.count
+    return {"frames": len(frames), "messages": count}
+
+
+@dataclass
+class BagRig:
+    """What a bag says about its rig: the rig, backgrounds, truth and frame names (attachments)."""
+
+    rig: Rig
+    backgrounds: dict = field(default_factory=dict)
+    truth: dict = field(default_factory=dict)   # frame name -> npz bytes
+    frames: dict = field(default_factory=dict)  # frame name -> stamp ns
+
+
+def bag_attachments(path, rig_file=None) -> BagRig:
+    contents = BagContents()
+    for _ in read_bag(path, topics=(), contents=contents):
+        pass
+    att = contents.attachments
+    if rig_file:
+        rig = Rig.load(rig_file, require_intrinsics=False)
+    elif RIG_ATTACHMENT in att:
+        rig = Rig.from_dict(yaml.safe_load(att[RIG_ATTACHMENT].decode()), source=f"{path}:{RIG_ATTACHMENT}",
+                            require_intrinsics=False)
+    else:
+        raise BagError(f"{path}: no {RIG_ATTACHMENT} attachment; give the rig file (--rig RIG.yaml)")
+    out = BagRig(rig)
+    for name, data in att.items():
+        if name.startswith("background/") and name.endswith(".png"):
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            if img is not None:
+                out.backgrounds[name[len("background/"):-4]] = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+        elif name.startswith("truth/") and name.endswith(".npz"):
+            out.truth[name[len("truth/"):-4]] = data
+    if FRAMES_ATTACHMENT in att:
+        out.frames = {str(k): int(v) for k, v in yaml.safe_load(att[FRAMES_ATTACHMENT].decode()).items()}
+    return out
+
+
+def _camera_topics(rig: Rig) -> dict:
+    """topic -> (camera, kind) for every topic a camera may be recorded on."""
+    m = {}
+    for cam in rig.cameras:
+        img, info, mask = _topics(cam)
+        m[img], m[img + "/compressed"] = (cam.name, "image"), (cam.name, "image")
+        m[info], m[mask], m[mask + "/compressed"] = (cam.name, "info"), (cam.name, "mask"), (cam.name, "mask")
+    return m
+
+
+def _decode(bm, cls, report, bad: dict):
+    try:
+        return deserialize_message(bm.data, cls)
+    except Exception as e:  # noqa: BLE001 (any CDR damage)
+        bad[bm.topic] = bad.get(bm.topic, 0) + 1
+        if bad[bm.topic] == 1:
+            report(f"{bm.topic}: message at {bm.log_time} ns does not deserialize as {bm.type_name} ({e}); skipped")
+        return None
+
+
+def bag_to_capture(path, out, rig_file=None, slop: float = 0.01, report=print) -> dict:
+    """Write a bag's camera images (and masks) as a capture folder; frame sets by stamp within `slop`."""
+    meta = bag_attachments(path, rig_file)
+    rig = meta.rig
+    out = Path(out)
+    topics = _camera_topics(rig)
+    sync = ApproxTimeSync(rig.names, slop, queue_size=100, timeout=1e9)
+    names_by_stamp = {v: k for k, v in meta.frames.items()}
+    masks_by_stamp: dict = {}
+    bad: dict = {}
+    n_sets = 0
+    contents = BagContents()
+
+    def write_set(fs):
+        nonlocal n_sets
+        name = names_by_stamp.get(fs.stamp_ns, f"{n_sets:06d}")
+        for cam, rgb in fs.items.items():
+            write_rgb(out / "images" / cam / f"{name}.png", rgb)
+            m = masks_by_stamp.pop((cam, fs.stamps[cam]), None)
+            if m is not None:
+                write_mono(out / "masks" / cam / f"{name}.png", m)
+        if name in meta.truth:
+            (out / "truth").mkdir(parents=True, exist_ok=True)
+            (out / "truth" / f"{name}.npz").write_bytes(meta.truth[name])
+        n_sets += 1
+
+    for bm in read_bag(path, topics=list(topics), contents=contents):
+        cam_name, kind = topics[bm.topic]
+        cls = message_class(bm.type_name)
+        if cls is None or kind == "info":
+            continue
+        msg = _decode(bm, cls, report, bad)
+        if msg is None:
+            continue
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        try:
+            if kind == "mask":
+                masks_by_stamp[(cam_name, stamp)] = (compressed_to_mono(msg, bm.topic) if isinstance(msg, CompressedImage)
+                                                     else image_to_mono(msg, bm.topic))
+                continue
+            rgb = compressed_to_rgb(msg, bm.topic) if isinstance(msg, CompressedImage) else image_to_rgb(msg, bm.topic)
+        except ConversionError as e:
+            report(f"{e}; skipped")
+            continue
+        for fs in sync.add(cam_name, stamp, rgb):
+            write_set(fs)
+    for p in contents.problems:
+        report(p)
+    if n_sets == 0:
+        raise BagError(f"{path}: no complete frame set of cameras {', '.join(rig.names)} on their image topics")
+    out.mkdir(parents=True, exist_ok=True)
+    rig.save(out / "rig.yaml")
+    for cam, bg in meta.backgrounds.items():
+        write_rgb(out / "background" / f"{cam}.png", bg)
+    return {"frames": n_sets, "skipped_messages": sum(bad.values())}
+
+
+def _has_mask_topics(path, rig: Rig) -> bool:
+    contents = BagContents()
+    for _ in read_bag(path, topics=(), contents=contents):
+        pass
+    masks = {t for t, (_, kind) in _camera_topics(rig).items() if kind == "mask"}
+    return any(ch.topic in masks for ch in contents.channels.values())
+
+
+def resolve_silhouettes(path, meta: BagRig, p: CarverParams) -> CarverParams:
+    """The offline default `masks` means, in a bag: its mask topics if it has them, else backgrounds."""
+    p = p.validate()
+    if p.silhouettes == "masks":
+        p = p.replace(silhouettes="mask_topic" if _has_mask_topics(path, meta.rig) else "background")
+    return p
+
+
+def process_bag(path, out, params: CarverParams | None = None, rig_file=None, copy_inputs: bool = False,
+                compression: str = "zstd", report=print, progress=None) -> dict:
+    """Run the carver on every frame set of a bag; write occupancy, markers and diagnostics."""
+    from .carver_node import CarverNode
+    from .diagnostics import carver_diagnostics
+
+    meta = bag_attachments(path, rig_file)
+    p = resolve_silhouettes(path, meta, params or CarverParams())
+    if p.silhouettes == "background" and not p.background_dir and len(meta.backgrounds) < len(meta.rig.cameras):
+        missing = [c for c in meta.rig.names if c not in meta.backgrounds]
+        raise BagError(f"{path}: silhouettes 'background' but no background attachment for {', '.join(missing)}; "
+                       f"set background_dir or use another silhouette source")
+    topics = _camera_topics(meta.rig)
+    overrides = [Parameter(k, value=v) for k, v in p.to_dict().items() if k != "rig_file"
+                 and not (isinstance(v, list) and not v)]
+    bag_now = [0.0]
+    ctx = Context()
+    rclpy.init(context=ctx)
+    writer = BagWriter(out, compression=compression)
+    stats = {"sets": 0, "clouds": 0, "skipped": {}, "carve_ms": [], "total_ms": []}
+    try:
+        node = CarverNode(context=ctx, threaded=False, rig=meta.rig, sync_clock=lambda: bag_now[0],
+                          backgrounds={c: bg for c, bg in meta.backgrounds.items() if c in meta.rig.names},
+                          parameter_overrides=overrides)
+        rig_yaml = yaml.safe_dump(meta.rig.to_dict(), sort_keys=False).encode()
+        writer.attach(RIG_ATTACHMENT, rig_yaml)
+        base = f"/{node.get_name()}"
+        cloud_qos = qos_yaml("reliable", "volatile", 2)
+
+        def on_output(fs, o):
+            stats["clouds"] += 1
+            r = o["reconstruction"]
+            stats["carve_ms"].append(1e3 * r.timings.get("carve", 0.0))
+            stats["total_ms"].append(1e3 * sum(r.timings.values()))
+            writer.write(f"{base}/occupancy", "sensor_msgs/msg/PointCloud2", serialize_message(o["cloud"]),
+                         fs.stamp_ns, qos=cloud_qos)
+            if o["markers"] is not None:
+                writer.write(f"{base}/markers", "visualization_msgs/msg/MarkerArray", o["markers"], fs.stamp_ns,
+                             qos=cloud_qos)
+
+        node.on_output = on_output
+        callbacks = {}
+        for topic, (cam, kind) in topics.items():
+            if kind == "info":
+                callbacks[topic] = node._info_cb(cam, topic)
+            elif kind == "mask" and p.silhouettes == "mask_topic":
+                callbacks[topic] = node._image_cb(cam + "/mask", topic)
+            elif kind == "image" and (p.silhouettes != "mask_topic" or p.colour):
+                callbacks[topic] = node._image_cb(cam, topic)
+        contents = BagContents()
+        bad: dict = {}
+        last_diag = None
+        total = None
+        bar = Progress(1, "process")
+        n = 0
+        for bm in read_bag(path, contents=contents):
+            if copy_inputs:
+                writer.write(bm.topic, bm.type_name, bm.data, bm.log_time, bm.publish_time,
+                             qos=bm.channel.metadata.get("offered_qos_profiles"))
+            cb = callbacks.get(bm.topic)
+            if cb is None:
+                continue
+            cls = message_class(bm.type_name)
+            if cls is None or cls not in (Image, CompressedImage, CameraInfo):
+                if bm.topic not in stats["skipped"]:
+                    report(f"{bm.topic}: type {bm.type_name!r} is not a camera message; skipped")
+                stats["skipped"][bm.topic] = stats["skipped"].get(bm.topic, 0) + 1
+                continue
+            msg = _decode(bm, cls, report, bad)
+            if msg is None:
+                continue
+            bag_now[0] = bm.log_time / 1e9
+            cb(msg)
+            n += 1
+            if last_diag is None or bm.log_time - last_diag >= p.diagnostics_period * 1e9:
+                last_diag = bm.log_time
+                writer.write("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",
+                             serialize_message(carver_diagnostics(node)), bm.log_time)
+            if progress and n % 50 == 0:
+                progress(n)
+        stats["left_incomplete"] = {c: node.sync.queued(c) for c in node.sync.channels if node.sync.queued(c)}
+        writer.write("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",
+                     serialize_message(carver_diagnostics(node)), int(bag_now[0] * 1e9))
+        for line in contents.problems:
+            report(line)
+        stats["sets"] = node.sync.sets_emitted
+        stats["drops"] = dict(node.drops)
+        stats["sync_drops"] = {c: dict(s.drops) for c, s in node.sync.stats.items() if s.drops}
+        stats["bad_messages"] = dict(node.bad) | {k: v for k, v in bad.items()}
+        node.destroy_node()
+    finally:
+        writer.close()
+        rclpy.shutdown(context=ctx)
+    return stats

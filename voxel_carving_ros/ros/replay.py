@@ -1,0 +1,95 @@
+"""Replay a bag: publish its messages with their original timing (or as fast as possible).
+
+Messages go out as the CDR bytes stored in the bag (Publisher.publish takes serialised messages),
+each checked once by deserialising it, so a damaged message is reported and skipped, not sent.
+"""
+from __future__ import annotations
+
+import time
+
+import rclpy
+from rclpy.context import Context
+from rclpy.node import Node
+from rclpy.serialization import deserialize_message
+
+from ..bag import BagContents, read_bag
+from ..progress import Progress
+from .msgtypes import message_class, qos_from_metadata
+
+
+def parse_remaps(items) -> dict:
+    out = {}
+    for item in items or []:
+        if ":=" not in item:
+            raise ValueError(f"--remap: expected FROM:=TO, got {item!r}")
+        a, b = item.split(":=", 1)
+        out[a.strip()] = b.strip()
+    return out
+
+
+def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topics=None, remap=None,
+           delay: float = 0.5, report=print, context=None, stop=lambda: False) -> dict:
+    """Publish the bag; returns per-topic counts. `stop()` ends a loop (Ctrl-C does too)."""
+    if not fast and rate <= 0:
+        raise ValueError(f"--rate: must be positive, got {rate}")
+    remap = remap or {}
+    own = context is None
+    ctx = context or Context()
+    if own:
+        rclpy.init(context=ctx)
+    node = Node("voxel_carving_replay", context=ctx)
+    pubs, skipped, sent, bad = {}, {}, {}, {}
+    try:
+        contents = BagContents()
+        total = 0
+        # first pass: channels and counts (cheap: no decompression of messages we skip? all are read)
+        for bm in read_bag(path, topics=topics, contents=contents):
+            total += 1
+        for line in contents.problems:
+            report(line)
+        for ch in contents.channels.values():
+            if topics is not None and ch.topic not in topics:
+                continue
+            schema = contents.schemas.get(ch.schema_id)
+            tname = schema.name if schema else ""
+            cls = message_class(tname) if ch.message_encoding == "cdr" else None
+            if cls is None:
+                skipped[ch.topic] = f"type {tname or '?'} ({ch.message_encoding}) not available here"
+                report(f"{ch.topic}: {skipped[ch.topic]}; not replayed")
+                continue
+            pubs[ch.topic] = (node.create_publisher(cls, remap.get(ch.topic, ch.topic),
+                                                    qos_from_metadata(ch.metadata.get("offered_qos_profiles"))), cls)
+        time.sleep(delay)  # let subscribers discover the publishers
+        bar = Progress(total, "replay")
+        while True:
+            t_wall0, t_bag0, n = time.monotonic(), None, 0
+            for bm in read_bag(path, topics=topics):
+                if stop():
+                    return {"sent": sent, "skipped": skipped, "bad": bad}
+                n += 1
+                entry = pubs.get(bm.topic)
+                if entry is None:
+                    continue
+                pub, cls = entry
+                try:
+                    deserialize_message(bm.data, cls)
+                except Exception as e:  # noqa: BLE001
+                    bad[bm.topic] = bad.get(bm.topic, 0) + 1
+                    if bad[bm.topic] == 1:
+                        report(f"{bm.topic}: message at {bm.log_time} ns does not deserialize ({e}); skipped")
+                    continue
+                if not fast:
+                    t_bag0 = bm.log_time if t_bag0 is None else t_bag0
+                    wait = t_wall0 + (bm.log_time - t_bag0) / 1e9 / rate - time.monotonic()
+                    if wait > 0:
+                        time.sleep(wait)
+                pub.publish(bm.data)
+                sent[bm.topic] = sent.get(bm.topic, 0) + 1
+                bar.update(n)
+            if not loop:
+                break
+    finally:
+        node.destroy_node()
+        if own:
+            rclpy.shutdown(context=ctx)
+    return {"sent": sent, "skipped": skipped, "bad": bad}
