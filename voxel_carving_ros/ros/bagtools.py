@@ -162,9 +162,10 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.01, report=print) -
     rig = meta.rig
     out = Path(out)
     topics = _camera_topics(rig)
-    sync = ApproxTimeSync(rig.names, slop, queue_size=100, timeout=1e9)
+    with_masks = _has_mask_topics(path, rig)
+    channels = rig.names + ([n + "/mask" for n in rig.names] if with_masks else [])
+    sync = ApproxTimeSync(channels, slop, queue_size=100, timeout=1e9)
     names_by_stamp = {v: k for k, v in meta.frames.items()}
-    masks_by_stamp: dict = {}
     bad: dict = {}
     n_sets = 0
     contents = BagContents()
@@ -172,11 +173,11 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.01, report=print) -
     def write_set(fs):
         nonlocal n_sets
         name = names_by_stamp.get(fs.stamp_ns, f"{n_sets:06d}")
-        for cam, rgb in fs.items.items():
-            write_rgb(out / "images" / cam / f"{name}.png", rgb)
-            m = masks_by_stamp.pop((cam, fs.stamps[cam]), None)
-            if m is not None:
-                write_mono(out / "masks" / cam / f"{name}.png", m)
+        for channel, arr in fs.items.items():
+            if channel.endswith("/mask"):
+                write_mono(out / "masks" / channel[:-5] / f"{name}.png", arr)
+            else:
+                write_rgb(out / "images" / channel / f"{name}.png", arr)
         if name in meta.truth:
             (out / "truth").mkdir(parents=True, exist_ok=True)
             (out / "truth" / f"{name}.npz").write_bytes(meta.truth[name])
@@ -191,16 +192,16 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.01, report=print) -
         if msg is None:
             continue
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        compressed = isinstance(msg, CompressedImage)
         try:
             if kind == "mask":
-                masks_by_stamp[(cam_name, stamp)] = (compressed_to_mono(msg, bm.topic) if isinstance(msg, CompressedImage)
-                                                     else image_to_mono(msg, bm.topic))
-                continue
-            rgb = compressed_to_rgb(msg, bm.topic) if isinstance(msg, CompressedImage) else image_to_rgb(msg, bm.topic)
+                arr = compressed_to_mono(msg, bm.topic) if compressed else image_to_mono(msg, bm.topic)
+            else:
+                arr = compressed_to_rgb(msg, bm.topic) if compressed else image_to_rgb(msg, bm.topic)
         except ConversionError as e:
             report(f"{e}; skipped")
             continue
-        for fs in sync.add(cam_name, stamp, rgb):
+        for fs in sync.add(cam_name + ("/mask" if kind == "mask" else ""), stamp, arr):
             write_set(fs)
     for p in contents.problems:
         report(p)

@@ -69,6 +69,7 @@ class Recorder(Node):
         self._subs: dict = {}          # topic -> Subscription
         self._types: dict = {}         # topic -> type name
         self._qos: dict = {}           # topic -> QoSProfile subscribed with
+        self._meta: dict = {}          # topic -> offered_qos_profiles YAML (all publishers at subscription)
         self._skipped: dict = {}       # topic -> reason (reported once)
         self._warned: set = set()
         self.received = collections.Counter()
@@ -149,9 +150,7 @@ class Recorder(Node):
         except Exception as e:  # noqa: BLE001 (rclpy refuses: bad name, type support missing)
             self._skip(topic, f"cannot subscribe ({type(e).__name__}: {e})")
             return
-        self._types[topic], self._qos[topic], self._subs[topic] = type_name, qos, sub
-        self._meta = getattr(self, "_meta", {})
-        self._meta[topic] = meta
+        self._meta[topic], self._types[topic], self._qos[topic], self._subs[topic] = meta, type_name, qos, sub
         self.get_logger().info(f"recording {topic} [{type_name}] "
                                f"({'best_effort' if qos.reliability == ReliabilityPolicy.BEST_EFFORT else 'reliable'}, "
                                f"{'transient_local' if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else 'volatile'})")
@@ -214,19 +213,19 @@ class Recorder(Node):
                 item = self._queue.popleft() if self._queue else None
             if item is not None:
                 data, topic, type_name, log_time, pub_time = item
+                ok = False
                 if self.error is None:
                     try:
                         self.writer.write(topic, type_name, data, log_time, pub_time, qos=self._meta.get(topic))
                         self.written[topic] += 1
                         self.written_bytes[topic] += len(data)
-                        dirty = True
+                        ok = dirty = True
                     except Exception as e:  # noqa: BLE001 (disk full, ...: stop writing, keep counting)
                         self._fail(e)
-                        self.drops[topic] += 1
-                else:
-                    self.drops[topic] += 1
                 with self._cond:
                     self._queued_bytes -= len(data)
+                    if not ok:
+                        self.drops[topic] += 1
             if dirty and time.monotonic() - last_flush >= self.flush_interval:
                 self._flush()
                 dirty = False

@@ -1,0 +1,160 @@
+"""Bags: capture <-> bag round trips, deterministic processing against truth, replay, the demo."""
+import threading
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from ros_util import RosEnv  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
+from sensor_msgs.msg import CameraInfo, Image, PointCloud2  # noqa: E402
+
+from voxel_carving_ros.bag import BagContents, read_bag  # noqa: E402
+from voxel_carving_ros.capture import Capture  # noqa: E402
+from voxel_carving_ros.cli import main  # noqa: E402
+from voxel_carving_ros.metrics import compare, resample  # noqa: E402
+from voxel_carving_ros.params import CarverParams  # noqa: E402
+from voxel_carving_ros.pipeline import grid_for  # noqa: E402
+from voxel_carving_ros.ros.bagtools import bag_to_capture, capture_to_bag, process_bag  # noqa: E402
+from voxel_carving_ros.ros.convert import read_pointcloud2  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def cap_dir(tmp_path_factory):
+    from voxel_carving_ros.synth import synthesize
+
+    return synthesize("moving", tmp_path_factory.mktemp("bagcap") / "cap", n_cameras=4, frames=4, size=(160, 120),
+                      resolution=64)
+
+
+@pytest.mark.parametrize("compressed", [None, "png"])
+def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
+    bag = tmp_path / "c.mcap"
+    r = capture_to_bag(cap_dir, bag, rate=15.0, compressed=compressed, masks=True)
+    assert r == {"frames": 4, "messages": 4 * 4 * 3}
+    contents = BagContents()
+    msgs = list(read_bag(bag, contents=contents))
+    assert contents.complete and not contents.problems and "rig.yaml" in contents.attachments
+    img_topic = "/cam0/image_raw" + ("/compressed" if compressed else "")
+    stamps = [m.log_time for m in msgs if m.topic == img_topic]
+    assert np.allclose(np.diff(stamps), 1e9 / 15.0, atol=1)
+    info = deserialize_message(next(m.data for m in msgs if m.topic == "/cam0/camera_info"), CameraInfo)
+    cap = Capture(cap_dir)
+    np.testing.assert_allclose(np.array(info.k).reshape(3, 3), cap.rig.camera("cam0").K)
+    out = tmp_path / "back"
+    assert bag_to_capture(bag, out)["frames"] == 4
+    back = Capture(out)
+    assert back.frames == cap.frames  # names kept through the frames attachment
+    for cam in cap.rig.names:
+        np.testing.assert_array_equal(back.image(cam, "000002"), cap.image(cam, "000002"))  # lossless
+        np.testing.assert_array_equal(back.mask(cam, "000002"), cap.mask(cam, "000002"))
+        np.testing.assert_array_equal(back.background(cam), cap.background(cam))
+    np.testing.assert_allclose(back.rig.camera("cam3").P, cap.rig.camera("cam3").P)
+    assert (out / "truth" / "000003.npz").is_file()
+
+
+def test_process_is_deterministic_and_matches_truth(cap_dir, tmp_path):
+    bag = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, bag, compressed="png")
+    p = CarverParams(resolution=64, output_voxels="all")
+    outs = []
+    for k in range(2):
+        out = tmp_path / f"out{k}.mcap"
+        st = process_bag(bag, out, p, report=lambda line: None)
+        assert st["clouds"] == 4 and st["sets"] == 4 and not st.get("drops")
+        outs.append([m for m in read_bag(out, topics=["/voxel_carver/occupancy"])])
+    a, b = outs
+    # same bag in, same bag out (compared decoded: rclpy leaves CDR padding bytes uninitialised)
+    for ma, mb in zip(a, b):
+        ca, cb = deserialize_message(ma.data, PointCloud2), deserialize_message(mb.data, PointCloud2)
+        assert ma.log_time == mb.log_time and ca.header == cb.header and bytes(ca.data) == bytes(cb.data)
+    assert len(a) == len(b)
+    cap = Capture(cap_dir)
+    grid = grid_for(cap.rig, p)
+    for m, frame in zip(a, cap.frames):
+        cloud = deserialize_message(m.data, PointCloud2)
+        stamp = cloud.header.stamp.sec * 10**9 + cloud.header.stamp.nanosec
+        assert m.log_time == stamp  # outputs carry the input stamps
+        xyz, _ = read_pointcloud2(cloud)
+        ijk, inside = grid.index_of(xyz)
+        occ = np.zeros(grid.shape, np.uint8)
+        occ[tuple(ijk[inside].T)] = 1
+        t_occ, t_grid, extra = cap.truth(frame)
+        assert compare(occ, resample(extra["visual_hull"], t_grid, grid))["iou"] > 0.95
+    topics = {m.topic for m in read_bag(tmp_path / "out0.mcap")}
+    assert {"/voxel_carver/occupancy", "/voxel_carver/markers", "/diagnostics"} <= topics
+
+
+def test_process_reports_bad_messages_and_carries_on(cap_dir, tmp_path):
+    from voxel_carving_ros.bag import BagWriter
+
+    src = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, src)
+    bad = tmp_path / "bad.mcap"
+    contents = BagContents()
+    with BagWriter(bad) as w:
+        for m in read_bag(src, contents=contents):
+            data = m.data
+            if m.topic == "/cam1/image_raw" and m.log_time == min(x.log_time for x in read_bag(src, topics=[m.topic])):
+                data = data[:100]  # a message that does not deserialize
+            w.write(m.topic, m.type_name, data, m.log_time)
+        for name, blob in contents.attachments.items():
+            w.attach(name, blob)
+    lines = []
+    st = process_bag(bad, tmp_path / "out.mcap", CarverParams(resolution=48), report=lines.append)
+    assert any("/cam1/image_raw" in line and "does not deserialize" in line for line in lines)
+    assert st["clouds"] == 3  # the other three frame sets are carved
+
+
+def test_replay_publishes_with_timing(cap_dir, tmp_path):
+    bag = tmp_path / "r.mcap"
+    capture_to_bag(cap_dir, bag, rate=20.0)
+    from voxel_carving_ros.ros.replay import replay
+
+    env = RosEnv()
+    try:
+        got = []
+        sub = env.add(Node("sub", context=env.context))
+        from rclpy.qos import qos_profile_sensor_data
+
+        sub.create_subscription(Image, "/renamed", lambda m: got.append(time.monotonic()), qos_profile_sensor_data)
+        done = {}
+
+        def run():
+            done["r"] = replay(bag, rate=1.0, topics=["/cam0/image_raw"], remap={"/cam0/image_raw": "/renamed"},
+                               context=env.context, report=lambda line: None)
+
+        th = threading.Thread(target=run)
+        th.start()
+        env.spin_until(lambda: not th.is_alive() and len(got) >= 4, timeout=10)
+        th.join()
+        assert done["r"]["sent"] == {"/cam0/image_raw": 4}
+        assert len(got) == 4
+        gaps = np.diff(got)
+        assert np.all(gaps > 0.03) and np.all(gaps < 0.2)  # 20 Hz in the bag: 50 ms apart
+    finally:
+        env.close()
+
+
+def test_cli_bag_commands(cap_dir, tmp_path, capsys):
+    bag = tmp_path / "x.mcap"
+    assert main(["capture-to-bag", str(cap_dir), "-o", str(bag), "--compressed"]) == 0
+    assert "rig attached" in capsys.readouterr().out
+    assert main(["process", str(bag), "-o", str(tmp_path / "y.mcap"), "--set", "resolution=32"]) == 0
+    assert "4 occupancy clouds from 4 frame sets" in capsys.readouterr().out
+    assert main(["process", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "z.mcap")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.mcap" in err[0]
+
+
+def test_demo_on_bundled_bag(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # writes demo_out.mcap and demo_out/ here
+    assert main(["demo"]) == 0
+    out = capsys.readouterr().out
+    assert "12 occupancy clouds from 12 frame sets" in out
+    mean = float([line for line in out.splitlines() if line.strip().startswith("mean")][0].split()[-1])
+    assert mean > 0.95  # the sample bag's ground truth, through JPEG images and background subtraction
+    assert (tmp_path / "demo_out.mcap").is_file() and len(list((tmp_path / "demo_out").glob("*.png"))) == 3
