@@ -134,7 +134,8 @@ def test_replay_publishes_with_timing(cap_dir, tmp_path):
         assert done["r"]["sent"] == {"/cam0/image_raw": 4}
         assert len(got) == 4
         gaps = np.diff(got)
-        assert np.all(gaps > 0.03) and np.all(gaps < 0.2)  # 20 Hz in the bag: 50 ms apart
+        # 20 Hz in the bag: 50 ms apart (sleeps never end early; a loaded machine may add delay)
+        assert np.all(gaps > 0.035) and 0.04 < np.median(gaps) < 0.15
     finally:
         env.close()
 

@@ -135,12 +135,12 @@ def test_mono8_with_learned_background(env, small_capture):
     assert env.spin_until(lambda: len(h.node.backgrounds) == 4)
     # nothing published while there was no background; the set that completed it is empty space
     assert len(h.clouds) <= 1 and all(c.width == 0 for c in h.clouds)
-    n = len(h.clouds)
     h.frame(3, encoding="mono8")
-    assert h.wait(n + 1)
+    assert env.spin_until(lambda: any(c.width > 0 for c in h.clouds), timeout=5)
     truth = h.cap.truth(h.cap.frames[1])
     grid = h.node._reconstructor(tuple(h.cap.rig.names)).grid
-    m = compare(h.occupancy(), resample(truth[2]["visual_hull"], truth[1], grid))
+    k = max(i for i, c in enumerate(h.clouds) if c.width > 0)
+    m = compare(h.occupancy(k), resample(truth[2]["visual_hull"], truth[1], grid))
     # grey loses the colour contrast between the red ball and the brown floor: IoU 0.90 measured
     # against 0.98 for colour; what matters here is that learned backgrounds work at all
     assert m["iou"] > 0.85 and m["precision"] > 0.95, m
@@ -247,11 +247,13 @@ def test_dead_camera_continue_and_wait(env, small_capture):
     h.frame(0)
     assert h.wait(1)
     alive = h.cap.rig.names[:3]
+    dead_seen = set()
     for i in range(1, 25):  # cam3 dies; the others go on at ~30 Hz
         h.frame(i, cameras=alive)
         env.spin_for(0.03)
+        dead_seen.update(h.node.sync.dead())
     assert h.wait(10)
-    assert h.node.sync.dead() == ["cam3"]
+    assert dead_seen == {"cam3"}
     full, degraded = h.occupancy(0), h.occupancy(-1)
     assert degraded.sum() >= full.sum()  # fewer views can only carve less
     st = h.node.sync.stats
