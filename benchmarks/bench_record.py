@@ -52,9 +52,9 @@ class CameraRig(Node):
         self.n += 1
 
 
-def load_frames(cameras: int, size, tmp: Path):
+def load_frames(cameras: int, size, tmp: Path, noise: float = 2.0):
     cap_dir = synthesize("person", tmp / "cap", n_cameras=cameras, frames=2, size=size,
-                         resolution=32, noise=2.0)
+                         resolution=32, noise=noise)
     cap = Capture(cap_dir)
     return [[rgb_to_image_msg(cap.image(c, f)) for c in cap.rig.names] for f in cap.frames]
 
@@ -122,15 +122,16 @@ def main():
     ap.add_argument("--cameras", type=int, default=8)
     ap.add_argument("--size", default="640x480")
     ap.add_argument("--compression", nargs="+", default=["none", "lz4", "zstd"])
+    ap.add_argument("--noise", type=float, default=2.0, help="sensor noise of the synthetic images (grey levels)")
     a = ap.parse_args()
     w, h = (int(v) for v in a.size.split("x"))
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        frames = load_frames(a.cameras, (w, h), tmp)
+        frames = load_frames(a.cameras, (w, h), tmp, a.noise)
         per_msg = len(serialize_message(frames[0][0]))
         print(f"{a.cameras} cameras {w}x{h} rgb8 at {a.rate:g} Hz: {per_msg / 1e6:.2f} MB per message, "
               f"{a.cameras * a.rate * per_msg / 1e6:.0f} MB/s offered; {a.seconds:g} s per run; "
-              f"{os.cpu_count()} CPUs")
+              f"noise {a.noise:g}; {os.cpu_count()} CPUs")
         rows = [run(frames, a.seconds, a.rate, None, tmp / "none.mcap")]
         for comp in a.compression:
             rows.append(run(frames, a.seconds, a.rate, comp, tmp / f"{comp}.mcap"))

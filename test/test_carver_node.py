@@ -1,6 +1,4 @@
 """The live carver node end to end, in-process: capture frames in, occupancy out, against truth."""
-import time
-
 import numpy as np
 import pytest
 
@@ -218,6 +216,7 @@ def test_jittered_out_of_order_lagging(env, small_capture):
     h = Harness(env, small_capture, sync_slop=0.008)
     rng = np.random.default_rng(3)
     names = h.cap.rig.names
+    jitter_prev = {}
     for i in range(6):
         jitter = {c: int(rng.integers(-3_000_000, 3_000_000)) for c in names}
         order = list(rng.permutation(names[1:]))
@@ -337,7 +336,6 @@ def test_reset_service_clears_queues(env, small_capture):
 
 def test_markers_silhouettes_and_diagnostics(env, small_capture):
     from diagnostic_msgs.msg import DiagnosticArray
-    from rclpy.qos import qos_profile_sensor_data  # noqa: F401
     from sensor_msgs.msg import Image
     from visualization_msgs.msg import Marker, MarkerArray
 

@@ -1,5 +1,4 @@
 """ROS message conversions: images, CameraInfo, PointCloud2 and MarkerArray CDR bytes."""
-import time
 
 import numpy as np
 import pytest

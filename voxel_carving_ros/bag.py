@@ -286,6 +286,10 @@ def _decompress(chunk: Chunk, zstd_cache: dict) -> bytes:
     raise UnsupportedCompressionError(chunk.compression)
 
 
+def _a(name: str) -> str:
+    return f"{'an' if name[:1] in 'AEIOU' else 'a'} {name}"
+
+
 def _why(e: Exception) -> str:
     text = str(e).strip().splitlines()[0] if str(e).strip() else ""
     return f"{type(e).__name__}: {text[:120]}" if text else type(e).__name__
@@ -413,8 +417,7 @@ class _Scan:
                 self.end_without_footer(pos)
                 break
             if size - pos < 9:
-                self.problem(pos, f"the file ends inside a record header ({size - pos} of 9 bytes); "
-                                  "stopped there" + self.lost_hint())
+                self.cut(pos, f"inside a record header ({size - pos} of 9 bytes)")
                 break
             op, length = struct.unpack_from("<BQ", mm, pos)
             end = pos + 9 + length
@@ -423,8 +426,7 @@ class _Scan:
                 what = _OPNAMES.get(op, f"opcode 0x{op:02x}")
                 if nxt is None:
                     if op in _OPNAMES and length <= _RECORD_LIMIT:
-                        self.problem(pos, f"the file ends inside a {what} record ({size - pos - 9} of {length} "
-                                          f"bytes there); stopped there" + self.lost_hint())
+                        self.cut(pos, f"inside {_a(what)} record ({size - pos - 9} of {length} bytes there)")
                     else:
                         self.problem(pos, f"damaged record header ({what}, length {length}); "
                                           "nothing readable after it")
@@ -465,6 +467,13 @@ class _Scan:
                 self.problem(None, f"{n} record(s) with unknown opcode 0x{op:02x}; skipped")
         if self.damaged or c.problems:
             c.complete = False
+
+    def cut(self, pos, where):
+        if self.c.data_end:
+            self.problem(pos, f"the file ends {where}, in the summary section: every message was read, "
+                              "only the index is missing")
+        else:
+            self.problem(pos, f"the file ends {where}; stopped there" + self.lost_hint())
 
     def end_without_footer(self, pos):
         if self.c.data_end:
@@ -544,7 +553,8 @@ class _Scan:
             for cid, k in sorted(counts.items()):
                 ch = self.c.channels.get(cid)
                 names.append(f"{ch.topic if ch else f'channel {cid}'}: {k}")
-            self.c.problems[idx] = f"{line} ({sum(counts.values())} messages: {', '.join(names)})"
+            total = sum(counts.values())
+            self.c.problems[idx] = f"{line} ({total} message{'s' if total != 1 else ''}: {', '.join(names)})"
 
     def handle(self, rec, pos):
         c = self.c

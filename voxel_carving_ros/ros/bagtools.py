@@ -8,8 +8,6 @@ lack of time), and the outputs are written with the input stamps. Same bag in, s
 """
 from __future__ import annotations
 
-import io
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -23,14 +21,13 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from ..bag import RIG_ATTACHMENT, BagContents, BagError, BagWriter, qos_yaml, read_bag
-from ..capture import Capture, CaptureError, save_truth, write_mono, write_rgb
+from ..capture import Capture, CaptureError, write_mono, write_rgb
 from ..params import CarverParams
-from ..progress import Progress
 from ..rig import Rig
 from ..sync import ApproxTimeSync
 from .convert import (ConversionError, camera_info_msg, compressed_to_mono, compressed_to_rgb, image_to_mono,
                       image_to_rgb, rgb_to_compressed_msg, rgb_to_image_msg)
-from .msgtypes import message_class, type_name
+from .msgtypes import message_class
 
 FRAMES_ATTACHMENT = "frames.yaml"      # frame name -> stamp (ns): keeps names through a round trip
 DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so the same capture gives the same bag
@@ -282,8 +279,6 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         contents = BagContents()
         bad: dict = {}
         last_diag = None
-        total = None
-        bar = Progress(1, "process")
         n = 0
         for bm in read_bag(path, contents=contents):
             if copy_inputs:

@@ -16,10 +16,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.exceptions import InvalidTopicNameException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
@@ -31,10 +28,11 @@ from ..background import BackgroundLearner
 from ..capture import CaptureError, read_rgb
 from ..params import CarverParams, ParamError
 from ..pipeline import FrameSetError, Reconstructor
-from ..rig import Rig, RigError
+from ..rig import Rig
 from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
 from . import parameters
+from .spin import run_node
 from .convert import (ConversionError, box_lines, camera_info_to_intrinsics, compressed_to_mono, compressed_to_rgb,
                       cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg)
 from .diagnostics import carver_diagnostics
@@ -439,24 +437,7 @@ class CarverNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = CarverNode()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (RigError, ParamError, CaptureError, ValueError, ParameterException, InvalidTopicNameException) as e:
-        print(f"carver_node: error: {e}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(CarverNode, "carver_node", args)
 
 
 if __name__ == "__main__":

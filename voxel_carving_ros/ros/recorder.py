@@ -57,9 +57,9 @@ class Recorder(Node):
         if int(chunk_size) <= 0:
             raise BagError(f"--chunk-size: expected a positive number of bytes, got {chunk_size!r}")
         super().__init__(node_name, **node_kwargs)
+        self.topics = [self._resolve(t) for t in topics]
         self.writer = BagWriter(output, compression=compression, chunk_size=int(chunk_size))
         self.path = Path(output)
-        self.topics = [self._resolve(t) for t in topics]
         self.all_topics = bool(all_topics)
         self.depth = int(depth)
         self.max_queue_bytes = int(max_queue_bytes)
@@ -76,7 +76,6 @@ class Recorder(Node):
         self.drops = collections.Counter()
         self.written = collections.Counter()
         self.written_bytes = collections.Counter()
-        self.write_errors = 0
         self.error: str | None = None  # first writer failure (disk full, ...)
 
         self._queue: collections.deque = collections.deque()
@@ -97,8 +96,8 @@ class Recorder(Node):
     def _resolve(self, topic: str) -> str:
         try:
             return self.resolve_topic_name(topic)
-        except Exception:  # noqa: BLE001 (invalid names are reported by create_subscription)
-            return topic
+        except Exception:  # noqa: BLE001 (rclpy raises RuntimeError or InvalidTopicNameException)
+            raise ValueError(f"--topics: {topic!r} is not a valid topic name") from None
 
     def _wanted(self, names_and_types) -> list:
         if self.all_topics:
@@ -151,9 +150,9 @@ class Recorder(Node):
             self._skip(topic, f"cannot subscribe ({type(e).__name__}: {e})")
             return
         self._meta[topic], self._types[topic], self._qos[topic], self._subs[topic] = meta, type_name, qos, sub
-        self.get_logger().info(f"recording {topic} [{type_name}] "
-                               f"({'best_effort' if qos.reliability == ReliabilityPolicy.BEST_EFFORT else 'reliable'}, "
-                               f"{'transient_local' if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else 'volatile'})")
+        rel = "best_effort" if qos.reliability == ReliabilityPolicy.BEST_EFFORT else "reliable"
+        dur = "transient_local" if qos.durability == DurabilityPolicy.TRANSIENT_LOCAL else "volatile"
+        self.get_logger().info(f"recording {topic} [{type_name}] ({rel}, {dur})")
 
     def _check_late_publishers(self, topic: str) -> None:
         """A best-effort publisher that appears after a reliable subscription is never matched: say so."""
@@ -193,7 +192,8 @@ class Recorder(Node):
                 return
             self.drops[topic] += 1
             why = (f"the writer failed ({self.error})" if self.error is not None else
-                   f"the write queue is full ({self._queued_bytes / 2**20:.0f} of {self.max_queue_bytes / 2**20:.0f} MiB)")
+                   f"the write queue is full ({self._queued_bytes / 2**20:.0f} of "
+                   f"{self.max_queue_bytes / 2**20:.0f} MiB)")
         self.get_logger().error(f"dropping messages: {why}; {sum(self.drops.values())} dropped so far "
                                 f"(latest on {topic})", throttle_duration_sec=1.0)
 
@@ -366,8 +366,10 @@ def run_record(args) -> int:
             rec = Recorder(args.output, args.topics, all_topics=args.all, compression=args.compression,
                            chunk_size=args.chunk_size, max_queue_bytes=int(args.max_queue_mb * 2**20),
                            context=ctx, report=lambda line: print(f"warning: {line}", file=sys.stderr))
-        except (OSError, BagError) as e:
-            return _error(f"{args.output}: cannot write ({getattr(e, 'strerror', None) or e})")
+        except OSError as e:
+            return _error(f"{args.output}: cannot write ({e.strerror or e})")
+        except ValueError as e:  # BagError too
+            return _error(str(e))
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(rec)
         what = "all topics" if args.all else ", ".join(rec.topics)

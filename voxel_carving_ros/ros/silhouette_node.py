@@ -11,11 +11,8 @@ import time
 
 import cv2
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import ParameterDescriptor
-from rclpy.exceptions import InvalidTopicNameException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from sensor_msgs.msg import CompressedImage, Image
 from std_srvs.srv import Trigger
@@ -24,9 +21,10 @@ from .. import silhouette
 from ..background import BackgroundLearner
 from ..capture import CaptureError, read_rgb
 from ..params import ParamError
-from ..rig import Rig, RigError
+from ..rig import Rig
 from ..stats import RateMeter, Samples
 from . import parameters
+from .spin import run_node
 from .carver_node import camera_qos
 from .convert import (ConversionError, compressed_to_rgb, image_to_rgb, mono_to_image_msg, rgb_to_compressed_msg,
                       rgb_to_image_msg)
@@ -148,25 +146,7 @@ class SilhouetteNode(Node):
 
 
 def main(args=None) -> int:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SilhouetteNode()
-        ex = SingleThreadedExecutor()
-        ex.add_node(node)
-        ex.spin()
-    except (RigError, ParamError, CaptureError, KeyError, ValueError, ParameterException,
-            InvalidTopicNameException) as e:
-        print(f"silhouette_node: error: {e}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+    return run_node(SilhouetteNode, "silhouette_node", args)
 
 
 if __name__ == "__main__":
