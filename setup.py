@@ -25,8 +25,11 @@ setup(
     ],
     extras_require={
         # In a colcon workspace ROS comes from the distribution; these keep pip out of its way.
-        "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
-        "test": ["pytest>=7", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+        # mcap-ros2-support decodes bag messages whose types are not installed, by their embedded schema
+        "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces", "mcap-ros2-support>=0.5"],
+        # rosbags: an independent rosbag2 reader, to prove the files we write are compatible
+        "test": ["pytest>=7", "rosbags>=0.9", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces",
+                 "mcap-ros2-support>=0.5"],
     },
     zip_safe=True,
     maintainer="voxel_carving_ros developers",
