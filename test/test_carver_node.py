@@ -256,7 +256,8 @@ def test_dead_camera_continue_and_wait(env, small_capture):
     full, degraded = h.occupancy(0), h.occupancy(-1)
     assert degraded.sum() >= full.sum()  # fewer views can only carve less
     st = h.node.sync.stats
-    assert st["cam3"].drops["missing"] == len(h.clouds) - 1
+    # every degraded set is carved and published (the last clouds may still be in flight)
+    assert env.spin_until(lambda: st["cam3"].drops["missing"] == len(h.clouds) - 1, timeout=3)
     assert env.spin_until(lambda: any("cam3" in s.message for d in diags for s in d.status), timeout=3)
     warn = [s for d in diags for s in d.status if "cam3" in s.message][-1]
     assert warn.level == b"\x01" and "carving without it" in warn.message
