@@ -36,7 +36,9 @@ from ..bag import COMPRESSION, BagError, BagWriter, schema_text
 from .msgtypes import message_class, qos_metadata
 
 PROG = "voxel-carving record"
-DEFAULT_COMPRESSION = "lz4"        # from benchmarks/bench_record.py: keeps up with 8x 640x480 rgb8 at 30 Hz
+# benchmarks/bench_record.py, 8x 640x480 rgb8 at 30 Hz (221 MB/s) with sensor noise, 2 cores, 30 s: none keeps
+# up (peak queue < 50 MB); lz4 saves ~5 % on noisy images and falls behind (drops); zstd drops from the start.
+DEFAULT_COMPRESSION = "none"
 DEFAULT_CHUNK_SIZE = 4 * 1024 * 1024
 DEFAULT_QUEUE_BYTES = 512 * 1024 * 1024
 IMPLICIT_EXCLUDED = ("/rosout", "/parameter_events")  # recorded only when named
