@@ -180,8 +180,15 @@ def test_cut_inside_the_magic_and_not_mcap(tmp_path):
         list(read_bag(p))
     with pytest.raises(BagError, match="cannot open"):
         list(read_bag(tmp_path / "missing.mcap"))
-    with pytest.raises(BagError, match="directory"):
+    with pytest.raises(BagError, match="not an MCAP file"):  # a rosbag2 folder resolves to its one .mcap
         list(read_bag(tmp_path))
+    (tmp_path / "y.mcap").write_bytes(b"")
+    with pytest.raises(BagError, match="split bag"):
+        list(read_bag(tmp_path))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(BagError, match="no .mcap"):
+        list(read_bag(empty))
 
 
 # --- corrupted chunks -------------------------------------------------------------------------------

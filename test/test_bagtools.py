@@ -159,3 +159,45 @@ def test_demo_on_bundled_bag(tmp_path, capsys, monkeypatch):
     mean = float([line for line in out.splitlines() if line.strip().startswith("mean")][0].split()[-1])
     assert mean > 0.95  # the sample bag's ground truth, through JPEG images and background subtraction
     assert (tmp_path / "demo_out.mcap").is_file() and len(list((tmp_path / "demo_out").glob("*.png"))) == 3
+
+
+def test_process_a_rosbag2_directory_written_by_another_implementation(cap_dir, tmp_path):
+    """A rosbag2 bag (directory + metadata.yaml + .mcap) written by the independent `rosbags` writer,
+    with no rig attachment, as `ros2 bag record -s mcap` leaves it: processed with --rig."""
+    pytest.importorskip("rosbags")
+    from rclpy.serialization import serialize_message
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from voxel_carving_ros.ros.convert import camera_info_msg, rgb_to_image_msg
+    from ros_util import header
+
+    cap = Capture(cap_dir)
+    store = get_typestore(Stores.ROS2_JAZZY)
+    bag_dir = tmp_path / "recorded"
+    with Writer(bag_dir, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {}
+        for c in cap.rig.names:
+            conns[c] = (w.add_connection(f"/{c}/image_raw", "sensor_msgs/msg/Image", typestore=store),
+                        w.add_connection(f"/{c}/camera_info", "sensor_msgs/msg/CameraInfo", typestore=store))
+        for i, frame in enumerate(cap.frames):
+            t = 5 * 10**9 + i * 50_000_000
+            for cam in cap.rig.cameras:
+                img_c, info_c = conns[cam.name]
+                h = header(t + 1_000_000 * int(cam.name[-1]), cam.name)  # stamps a few ms apart
+                w.write(info_c, t, serialize_message(camera_info_msg(cam, h)))
+                w.write(img_c, t, serialize_message(rgb_to_image_msg(cap.image(cam.name, frame), h, "bgr8")))
+    p = CarverParams(resolution=64, output_voxels="all", silhouettes="background",
+                     background_dir=str(cap_dir / "background"))
+    st = process_bag(bag_dir, tmp_path / "out.mcap", p, rig_file=cap_dir / "rig.yaml", report=lambda line: None)
+    assert st["clouds"] == 4
+    grid = grid_for(cap.rig, p)
+    clouds = [deserialize_message(m.data, PointCloud2) for m in read_bag(tmp_path / "out.mcap",
+                                                                         topics=["/voxel_carver/occupancy"])]
+    for cloud, frame in zip(clouds, cap.frames):
+        xyz, _ = read_pointcloud2(cloud)
+        ijk, inside = grid.index_of(xyz)
+        occ = np.zeros(grid.shape, np.uint8)
+        occ[tuple(ijk[inside].T)] = 1
+        _, t_grid, extra = cap.truth(frame)
+        assert compare(occ, resample(extra["visual_hull"], t_grid, grid))["iou"] > 0.95

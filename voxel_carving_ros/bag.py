@@ -295,6 +295,20 @@ def _why(e: Exception) -> str:
     return f"{type(e).__name__}: {text[:120]}" if text else type(e).__name__
 
 
+def resolve_bag(path) -> Path:
+    """A .mcap file, or a rosbag2 directory (metadata.yaml beside one .mcap) as `ros2 bag record` leaves it."""
+    path = Path(path)
+    if path.is_dir():
+        inside = sorted(path.glob("*.mcap"))
+        if len(inside) == 1:
+            return inside[0]
+        if not inside:
+            raise BagError(f"{path}: is a directory with no .mcap file in it")
+        raise BagError(f"{path}: holds {len(inside)} .mcap files (a split bag): give them one at a time "
+                       f"({', '.join(p.name for p in inside)})")
+    return path
+
+
 def read_bag(path, topics=None, contents: BagContents | None = None):
     """Yield every readable message of `path` in file order; `contents` collects what was skipped.
 
@@ -309,12 +323,8 @@ def read_bag(path, topics=None, contents: BagContents | None = None):
 
     Raises BagError only when the file cannot be opened or is not an MCAP file at all.
     """
-    path = Path(path)
+    path = resolve_bag(path)
     contents = contents if contents is not None else BagContents()
-    if path.is_dir():
-        inside = sorted(p.name for p in path.glob("*.mcap"))
-        hint = f"; the bag inside it is {path / inside[0]}" if len(inside) == 1 else ""
-        raise BagError(f"{path}: is a directory, not an MCAP file{hint}")
     try:
         f = open(path, "rb")
     except OSError as e:
