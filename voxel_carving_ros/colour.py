@@ -73,34 +73,55 @@ def _colour_kernel(centres, P, sizes, zbuf, tol, images, out):
                 out[n, ch] = 128
 
 
-def depth_buffers(centres: np.ndarray, voxel_size: float, P: np.ndarray, sizes: np.ndarray) -> np.ndarray:
+class ColourBuffers:
+    """Image stack and depth buffers kept between frame sets (allocating ~20 MB a frame costs more
+    than the colouring itself under load). One user at a time."""
+
+    def __init__(self):
+        self.images = None
+        self.zbuf = None
+
+    def get(self, n: int, hmax: int, wmax: int) -> tuple[np.ndarray, np.ndarray]:
+        if self.images is None or self.images.shape != (n, hmax, wmax, 3):
+            self.images = np.zeros((n, hmax, wmax, 3), np.uint8)
+            self.zbuf = np.empty((n, hmax, wmax), np.float32)
+        return self.images, self.zbuf
+
+
+def _focal_lengths(P: np.ndarray) -> np.ndarray:
+    # focal length in pixels from P = lambda K R: |M0 x M2| / |M2|^2 = fx (for zero skew), any lambda
+    return np.array([np.linalg.norm(np.cross(Pc[0, :3], Pc[2, :3])) / np.dot(Pc[2, :3], Pc[2, :3]) for Pc in P])
+
+
+def depth_buffers(centres: np.ndarray, voxel_size: float, P: np.ndarray, sizes: np.ndarray,
+                  out: np.ndarray | None = None) -> np.ndarray:
     """(C, Hmax, Wmax) float32 nearest z_cam of the voxels (cubes of `voxel_size`) in each view."""
     hmax, wmax = int(sizes[:, 1].max()), int(sizes[:, 0].max())
-    zbuf = np.full((len(P), hmax, wmax), np.inf, np.float32)
-    # focal length in pixels from P = lambda K R: |M0 x M2| / |M2|^2 = fx (for zero skew), any lambda
-    fx = np.array([np.linalg.norm(np.cross(Pc[0, :3], Pc[2, :3])) / np.dot(Pc[2, :3], Pc[2, :3]) for Pc in P])
-    _depth_kernel(centres, P, fx, sizes, 0.5 * voxel_size, zbuf)
+    zbuf = np.empty((len(P), hmax, wmax), np.float32) if out is None else out
+    zbuf.fill(np.inf)
+    _depth_kernel(centres, P, _focal_lengths(P), sizes, 0.5 * voxel_size, zbuf)
     return zbuf
 
 
 def colour_voxels(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, images: list[np.ndarray],
-                  tol_voxels: float = 0.75) -> np.ndarray:
+                  tol_voxels: float = 0.75, buffers: ColourBuffers | None = None) -> np.ndarray:
     """RGB uint8 (N, 3) for the surface voxels `ijk` (N, 3), from RGB images of the cameras P (C, 3, 4)."""
     if len(images) != len(P):
         raise ValueError(f"colour_voxels: {len(images)} images for {len(P)} cameras")
-    hmax = max(im.shape[0] for im in images)
-    wmax = max(im.shape[1] for im in images)
-    stack = np.zeros((len(images), hmax, wmax, 3), np.uint8)
-    sizes = np.zeros((len(images), 2), np.int64)
     for c, im in enumerate(images):
         if im.ndim != 3 or im.shape[2] != 3:
             raise ValueError(f"colour_voxels: images[{c}] must be RGB (H, W, 3), got {im.shape}")
+    hmax = max(im.shape[0] for im in images)
+    wmax = max(im.shape[1] for im in images)
+    stack, zbuf = (buffers or ColourBuffers()).get(len(images), hmax, wmax)
+    sizes = np.zeros((len(images), 2), np.int64)
+    for c, im in enumerate(images):
         stack[c, : im.shape[0], : im.shape[1]] = im
         sizes[c] = (im.shape[1], im.shape[0])
     out = np.zeros((len(ijk), 3), np.uint8)
     if len(ijk):
         P = np.ascontiguousarray(P, dtype=np.float64)
         centres = np.ascontiguousarray(grid.centres(ijk), dtype=np.float64)
-        zbuf = depth_buffers(centres, grid.voxel_size, P, sizes)
+        depth_buffers(centres, grid.voxel_size, P, sizes, out=zbuf)
         _colour_kernel(centres, P, sizes, zbuf, tol_voxels * grid.voxel_size, stack, out)
     return out

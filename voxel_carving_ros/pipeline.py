@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import silhouette
-from .colour import colour_voxels
+from .colour import ColourBuffers, colour_voxels
 from .grid import VoxelGrid, surface_indices, surface_voxels
 from .params import CarverParams
 from .rig import Rig
@@ -83,6 +83,9 @@ class Reconstructor:
         self.rig = rig
         self.params = (params or CarverParams()).validate()
         self.grid = grid_for(rig, self.params)
+        self._P = None      # projections, taken at the first frame set (intrinsics may come late)
+        self._stack = None
+        self._colour_buffers = ColourBuffers()
         self.backgrounds = {}
         for name, bg in (backgrounds or {}).items():
             self.set_background(name, bg)
@@ -141,7 +144,10 @@ class Reconstructor:
         timings = {}
         t0 = time.perf_counter()
         sils = self.silhouettes(images, masks)
-        stack = SilhouetteStack.build(self.rig.projections(), sils, with_sat=self.params.octree)
+        if self._P is None:
+            self._P = self.rig.projections()
+        # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
+        stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=self.params.octree, reuse=self._stack)
         t1 = time.perf_counter()
         timings["silhouettes"] = t1 - t0
         if self.params.octree:
@@ -153,6 +159,7 @@ class Reconstructor:
         result = Reconstruction(occ, self.grid, None, timings, stats.cells_tested)
         if self.params.colour and all(n in images for n in self.rig.names):
             result.surface_rgb = colour_voxels(self.grid, result.surface(), stack.P,
-                                               [c.undistort(images[c.name]) for c in self.rig.cameras])
+                                               [c.undistort(images[c.name]) for c in self.rig.cameras],
+                                               buffers=self._colour_buffers)
             timings["colour"] = time.perf_counter() - t2
         return result

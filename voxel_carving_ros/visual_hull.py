@@ -37,7 +37,10 @@ class SilhouetteStack:
     sizes: np.ndarray  # (C, 2) int64 width, height
 
     @classmethod
-    def build(cls, P: np.ndarray, masks: list[np.ndarray], with_sat: bool = True) -> "SilhouetteStack":
+    def build(cls, P: np.ndarray, masks: list[np.ndarray], with_sat: bool = True,
+              reuse: "SilhouetteStack | None" = None) -> "SilhouetteStack":
+        """Pack masks (nonzero = foreground). `reuse`: a previous stack of the same shape whose
+        buffers are overwritten instead of allocating (and page-faulting) 12 MB per frame set."""
         P = np.ascontiguousarray(P, dtype=np.float64)
         if P.ndim != 3 or P.shape[1:] != (3, 4):
             raise ValueError(f"projections: expected (C, 3, 4), got {P.shape}")
@@ -45,20 +48,30 @@ class SilhouetteStack:
             raise ValueError(f"masks: {len(masks)} masks for {P.shape[0]} cameras")
         if not 1 <= len(masks) <= MAX_CAMERAS:
             raise ValueError(f"masks: between 1 and {MAX_CAMERAS} cameras supported, got {len(masks)}")
-        hmax = max(m.shape[0] for m in masks)
-        wmax = max(m.shape[1] for m in masks)
-        stack = np.zeros((len(masks), hmax, wmax), np.uint8)
-        sat = np.zeros((len(masks), hmax + 1, wmax + 1), np.int32) if with_sat else np.zeros((0, 1, 1), np.int32)
-        sizes = np.zeros((len(masks), 2), np.int64)
         for c, m in enumerate(masks):
             if m.ndim != 2:
                 raise ValueError(f"masks[{c}]: expected a 2-D mask, got shape {m.shape}")
+        C = len(masks)
+        hmax = max(m.shape[0] for m in masks)
+        wmax = max(m.shape[1] for m in masks)
+        if reuse is not None and reuse.masks.shape == (C, hmax, wmax) and (reuse.sat.shape[0] == C) == with_sat:
+            stack, sat, sizes = reuse.masks, reuse.sat, reuse.sizes
+        else:
+            stack = np.empty((C, hmax, wmax), np.uint8)
+            sat = np.empty((C, hmax + 1, wmax + 1), np.int32) if with_sat else np.zeros((0, 1, 1), np.int32)
+            sizes = np.zeros((C, 2), np.int64)
+        for c, m in enumerate(masks):
             h, w = m.shape
-            b = (m > 0).astype(np.uint8)
-            stack[c, :h, :w] = b
+            if (h, w) != (hmax, wmax):
+                stack[c] = 0
+            np.minimum(m, 1, out=stack[c, :h, :w], casting="unsafe")  # any nonzero -> 1, in one pass
             sizes[c] = (w, h)
             if with_sat:
-                sat[c, : h + 1, : w + 1] = cv2.integral(b, sdepth=cv2.CV_32S)
+                if (h, w) == (hmax, wmax):
+                    cv2.integral(stack[c], sum=sat[c], sdepth=cv2.CV_32S)
+                else:
+                    sat[c] = 0
+                    sat[c, : h + 1, : w + 1] = cv2.integral(stack[c, :h, :w], sdepth=cv2.CV_32S)
         return cls(P, stack, sat, sizes)
 
 
