@@ -577,3 +577,34 @@ def test_info_on_a_recorder_that_was_killed(tmp_path, capsys):
     info = bag_info(p)
     assert info["messages"] == 5 and info["topics"][0]["rate_hz"] == pytest.approx(10.0)
     assert os.path.getsize(p) == info["size"]
+
+
+def test_replay_carries_on_past_unknown_types_and_bad_messages(tmp_path):
+    """A vendor type, foreign encodings and a garbage message: reported one line each, rest sent."""
+    import threading
+
+    from rclpy.node import Node
+    from ros_util import RosEnv
+
+    from voxel_carving_ros.ros.replay import replay
+
+    p = tmp_path / "mixed.mcap"
+    _write_mixed(p)
+    env = RosEnv()
+    try:
+        got = []
+        sub = env.add(Node("sub", context=env.context))
+        sub.create_subscription(String, "/chatter", got.append, 10)
+        lines, out = [], {}
+        th = threading.Thread(target=lambda: out.update(replay(p, fast=True, context=env.context,
+                                                                report=lines.append)))
+        th.start()
+        env.spin_until(lambda: not th.is_alive() and len(got) >= 4, timeout=10)
+        th.join()
+        assert [m.data for m in got] == ["s0", "s1", "s3", "s4"]  # the garbage one was not sent
+        assert out["sent"] == {"/chatter": 4} and out["bad"] == {"/chatter": 1}
+        assert set(out["skipped"]) == {"/thing", "/json", "/proto", "/cdr_unknown"}
+        assert sum("/chatter" in line and "does not deserialize" in line for line in lines) == 1
+        assert all(any(t in line for line in lines) for t in ("/thing", "/json", "/proto"))
+    finally:
+        env.close()

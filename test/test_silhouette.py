@@ -56,3 +56,16 @@ def test_dark_threshold_with_morphology():
     assert closed[50, 50] == 1
     assert abs(int(closed.sum()) - 41 * 41) < 60
     assert silhouette.clean(raw, 1, 0)[5, 5] == 0  # opening removes the speck
+
+
+def test_chroma_key_green_screen():
+    img = np.zeros((80, 100, 3), np.uint8)
+    img[:] = (40, 180, 50)
+    img[:, :30] = (20, 90, 25)          # the same green in shadow: still backdrop
+    truth = np.zeros((80, 100), np.uint8)
+    cv2.circle(truth, (60, 40), 15, 1, -1)
+    img[truth > 0] = (180, 120, 90)     # a skin-coloured object
+    p = CarverParams(dark_threshold=0.05, chroma_key=[40, 180, 50])
+    fg = silhouette.from_threshold(img, p)
+    np.testing.assert_array_equal(fg, truth)
+    assert silhouette.from_threshold(img, p.replace(chroma_key=[])).all()  # without the key: all bright

@@ -64,6 +64,10 @@ class CarverParams:
     morph_close: int = _p(2, "closing radius in pixels (fills pinholes)", lo=0, hi=50, live=True)
     dark_threshold: float = _p(0.19, "threshold silhouettes: max(R,G,B)/255 above this is foreground",
                                lo=0.0, hi=1.0, live=True)
+    chroma_key: list = _p([], "threshold silhouettes: backdrop colour [R, G, B] (0..255) whose chromaticity is "
+                              "background (green screen); empty = off", live=True)
+    chroma_threshold: float = _p(0.08, "threshold silhouettes: min (r, g) chromaticity distance from chroma_key "
+                                       "for foreground", lo=0.0, hi=1.0, live=True)
     dark_dilate: int = _p(0, "threshold silhouettes: dilate radius in pixels", lo=0, hi=50, live=True)
     dark_erode: int = _p(0, "threshold silhouettes: erode radius in pixels (after dilation)", lo=0,
                          hi=50, live=True)
@@ -101,6 +105,8 @@ class CarverParams:
     def validate(self) -> "CarverParams":
         for f in dataclasses.fields(self):
             check_value(f, getattr(self, f.name))
+        if self.chroma_key and not all(0 <= v <= 255 for v in self.chroma_key):
+            raise ParamError(f"chroma_key: expected [R, G, B] in 0..255, got {self.chroma_key}")
         if bool(self.volume_min) != bool(self.volume_max):
             raise ParamError("volume_min/volume_max: give both or neither")
         if self.volume_min and any(a >= b for a, b in zip(self.volume_min, self.volume_max)):

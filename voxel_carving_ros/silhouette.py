@@ -97,9 +97,18 @@ def _is_grey(img: np.ndarray) -> bool:
 
 
 def from_threshold(image: np.ndarray, p: CarverParams) -> np.ndarray:
-    """Foreground where max(R, G, B) / 255 > dark_threshold (HSV value), then dilate/erode."""
+    """Foreground where max(R, G, B) / 255 > dark_threshold (HSV value: objects on black) and, with a
+    chroma_key, where the (r, g) chromaticity differs from the backdrop's (green screen); then
+    dilate/erode. Chromaticity ignores brightness, so the backdrop's shading does not matter."""
     v = image.max(axis=2) if image.ndim == 3 else image
-    fg = (v > p.dark_threshold * 255.0).astype(np.uint8)
+    fg = v > p.dark_threshold * 255.0
+    if p.chroma_key and image.ndim == 3:
+        f = image.astype(np.float32)
+        s = f.sum(axis=2) + 1.0
+        key = np.asarray(p.chroma_key, np.float32)
+        kr, kg = key[0] / (key.sum() + 1.0), key[1] / (key.sum() + 1.0)
+        fg &= np.hypot(f[..., 0] / s - kr, f[..., 1] / s - kg) > p.chroma_threshold
+    fg = fg.astype(np.uint8)
     if p.dark_dilate > 0:
         fg = cv2.dilate(fg, _disk(p.dark_dilate))
     if p.dark_erode > 0:
