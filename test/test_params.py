@@ -68,3 +68,15 @@ def test_params_command_lists_every_field(capsys):
 
     data = yaml.safe_load(capsys.readouterr().out)
     assert CarverParams.from_dict(data["voxel_carver"]["ros__parameters"]) == CarverParams()
+
+
+def test_readme_parameter_table_is_current(capsys):
+    """README's table is `voxel-carving params` output: regenerate it when a parameter changes."""
+    from pathlib import Path
+
+    from voxel_carving_ros.cli import main
+
+    assert main(["params"]) == 0
+    table = capsys.readouterr().out.strip()
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert table in readme
