@@ -16,6 +16,16 @@ from voxel_carving_ros.synth import synthesize
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 
+@pytest.fixture
+def env():
+    """A private rclpy context with an executor (see ros_util.RosEnv), closed after the test."""
+    from ros_util import RosEnv
+
+    e = RosEnv()
+    yield e
+    e.close()
+
+
 @pytest.fixture(scope="session")
 def synth_capture(tmp_path_factory):
     """Factory: synth_capture(scene, **kw) -> capture folder, cached per argument set."""

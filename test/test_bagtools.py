@@ -22,6 +22,12 @@ from voxel_carving_ros.ros.bagtools import bag_to_capture, capture_to_bag, proce
 from voxel_carving_ros.ros.convert import read_pointcloud2  # noqa: E402
 
 
+def hull_iou(cloud, grid, cap, frame) -> float:
+    """IoU of a published cloud (all occupied voxels) with the capture's brute-force hull."""
+    _, t_grid, extra = cap.truth(frame)
+    return compare(grid.occupancy_of(read_pointcloud2(cloud)[0]), resample(extra["visual_hull"], t_grid, grid))["iou"]
+
+
 @pytest.fixture(scope="module")
 def cap_dir(tmp_path_factory):
     from voxel_carving_ros.synth import synthesize
@@ -78,12 +84,7 @@ def test_process_is_deterministic_and_matches_truth(cap_dir, tmp_path):
         cloud = deserialize_message(m.data, PointCloud2)
         stamp = cloud.header.stamp.sec * 10**9 + cloud.header.stamp.nanosec
         assert m.log_time == stamp  # outputs carry the input stamps
-        xyz, _ = read_pointcloud2(cloud)
-        ijk, inside = grid.index_of(xyz)
-        occ = np.zeros(grid.shape, np.uint8)
-        occ[tuple(ijk[inside].T)] = 1
-        t_occ, t_grid, extra = cap.truth(frame)
-        assert compare(occ, resample(extra["visual_hull"], t_grid, grid))["iou"] > 0.95
+        assert hull_iou(cloud, grid, cap, frame) > 0.95
     topics = {m.topic for m in read_bag(tmp_path / "out0.mcap")}
     assert {"/voxel_carver/occupancy", "/voxel_carver/markers", "/diagnostics"} <= topics
 
@@ -195,9 +196,4 @@ def test_process_a_rosbag2_directory_written_by_another_implementation(cap_dir, 
     clouds = [deserialize_message(m.data, PointCloud2) for m in read_bag(tmp_path / "out.mcap",
                                                                          topics=["/voxel_carver/occupancy"])]
     for cloud, frame in zip(clouds, cap.frames):
-        xyz, _ = read_pointcloud2(cloud)
-        ijk, inside = grid.index_of(xyz)
-        occ = np.zeros(grid.shape, np.uint8)
-        occ[tuple(ijk[inside].T)] = 1
-        _, t_grid, extra = cap.truth(frame)
-        assert compare(occ, resample(extra["visual_hull"], t_grid, grid))["iou"] > 0.95
+        assert hull_iou(cloud, grid, cap, frame) > 0.95

@@ -15,13 +15,6 @@ from voxel_carving_ros.ros.carver_node import CarverNode  # noqa: E402
 from voxel_carving_ros.ros.convert import read_pointcloud2  # noqa: E402
 
 
-@pytest.fixture
-def env():
-    e = RosEnv()
-    yield e
-    e.close()
-
-
 def make_node(env, cap_dir, threaded=True, **params):
     overrides = [Parameter("rig_file", value=str(cap_dir / "rig.yaml")),
                  Parameter("silhouettes", value=params.pop("silhouettes", "background")),
@@ -31,11 +24,7 @@ def make_node(env, cap_dir, threaded=True, **params):
 
 
 def occupancy_from_cloud(msg, grid):
-    xyz, _ = read_pointcloud2(msg)
-    ijk, inside = grid.index_of(xyz)
-    occ = np.zeros(grid.shape, np.uint8)
-    occ[tuple(ijk[inside].T)] = 1
-    return occ
+    return grid.occupancy_of(read_pointcloud2(msg)[0])
 
 
 def test_end_to_end_against_truth(env, synth_capture):

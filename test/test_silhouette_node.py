@@ -5,7 +5,7 @@ import pytest
 pytest.importorskip("rclpy")
 
 import yaml  # noqa: E402
-from ros_util import CapturePublisher, RosEnv  # noqa: E402
+from ros_util import CapturePublisher  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
@@ -16,13 +16,6 @@ from voxel_carving_ros.metrics import compare, resample  # noqa: E402
 from voxel_carving_ros.ros.carver_node import CarverNode  # noqa: E402
 from voxel_carving_ros.ros.silhouette_node import SilhouetteNode  # noqa: E402
 from test_carver_node import occupancy_from_cloud  # noqa: E402
-
-
-@pytest.fixture
-def env():
-    e = RosEnv()
-    yield e
-    e.close()
 
 
 @pytest.mark.parametrize("transport", ["raw", "compressed"])

@@ -317,10 +317,8 @@ def cmd_demo(args) -> int:
         stamp = cloud.header.stamp.sec * 10**9 + cloud.header.stamp.nanosec
         xyz, rgb = read_pointcloud2(cloud)
         name = names.get(stamp, f"{k:06d}")
+        occ = grid.occupancy_of(xyz)
         if name in meta.truth:
-            occ = np.zeros(grid.shape, np.uint8)
-            ijk, inside = grid.index_of(xyz)
-            occ[tuple(ijk[inside].T)] = 1
             import io as _io
 
             with np.load(_io.BytesIO(meta.truth[name])) as z:
@@ -331,8 +329,6 @@ def cmd_demo(args) -> int:
         if k in (0, len(clouds) // 2, len(clouds) - 1) and stamp in inputs:
             png = out_dir / f"frame_{name}.png"
             ijk, inside = grid.index_of(xyz)
-            occ = np.zeros(grid.shape, np.uint8)
-            occ[tuple(ijk[inside].T)] = 1
             shell = surface_voxels(occ)[tuple(ijk.clip(0, np.array(grid.shape) - 1).T)] & inside  # the visible ones
             write_rgb(png, contact_sheet(xyz[shell], rgb[shell], grid, inputs[stamp], up=estimate_up(meta.rig.cameras)))
             pngs.append(png)

@@ -83,6 +83,13 @@ class VoxelGrid:
         inside = np.all((ijk >= 0) & (ijk < np.asarray(self.shape)), axis=1)
         return ijk, inside
 
+    def occupancy_of(self, points: np.ndarray) -> np.ndarray:
+        """uint8 occupancy with the voxels holding `points` (N, 3) set (points outside are ignored)."""
+        ijk, inside = self.index_of(np.asarray(points).reshape(-1, 3))
+        occ = np.zeros(self.shape, np.uint8)
+        occ[tuple(ijk[inside].T)] = 1
+        return occ
+
     def same_as(self, other: "VoxelGrid", tol: float = 1e-9) -> bool:
         return (self.shape == other.shape and abs(self.voxel_size - other.voxel_size) <= tol * self.voxel_size
                 and np.allclose(self.origin, other.origin, atol=tol * max(1.0, self.voxel_size)))
