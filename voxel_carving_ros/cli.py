@@ -344,7 +344,8 @@ def cmd_demo(args) -> int:
 def cmd_import_middlebury(args) -> int:
     from .importers import import_middlebury
 
-    out = import_middlebury(args.src, args.out, pad=args.pad, masks=not args.no_masks, good_only=args.good_only)
+    out = import_middlebury(args.src, args.out, pad=args.pad, masks=not args.no_masks, good_only=args.good_only,
+                            threshold=args.threshold)
     cap = Capture(out)
     print(f"wrote {out}: {len(cap.rig.cameras)} cameras, volume {cap.rig.volume[0].round(4).tolist()} .. "
           f"{cap.rig.volume[1].round(4).tolist()}")
@@ -467,6 +468,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--pad", type=float, default=0.1, help="pad the README bounding box by this fraction")
     m.add_argument("--no-masks", action="store_true", help="do not threshold masks (README recipe)")
     m.add_argument("--good-only", action="store_true", help="only views in *_good_silhouette_images.txt")
+    m.add_argument("--threshold", type=float, default=0.19,
+                   help="mask threshold on max(R,G,B)/255 (README recipe 0.19; 0.3 drops the temple's backdrop cloth)")
     m.set_defaults(func=cmd_import_middlebury)
     return ap
 
