@@ -1,4 +1,4 @@
-"""Replay a bag: publish its messages with their original timing (or as fast as possible).
+"""Replay a bag: publish its messages with their original timing (or as fast as consumers take them).
 
 Messages go out as the CDR bytes stored in the bag (Publisher.publish takes serialised messages),
 each checked once by deserialising it, so a damaged message is reported and skipped, not sent.
@@ -9,6 +9,7 @@ import time
 
 import rclpy
 from rclpy.context import Context
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
@@ -84,6 +85,10 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
                     if wait > 0:
                         time.sleep(wait)
                 pub.publish(bm.data)
+                if fast:
+                    # as fast as the consumers take them: a reliable topic waits for its
+                    # subscribers' acknowledgement (best-effort ones return at once)
+                    pub.wait_for_all_acked(Duration(seconds=5))
                 sent[bm.topic] = sent.get(bm.topic, 0) + 1
                 bar.update(n)
             if not loop:
