@@ -195,7 +195,11 @@ def _ros(what: str):
     """Import the ROS layer for a command that needs it, with a one-line hint when it is missing."""
     import importlib.util
 
-    if importlib.util.find_spec("rclpy") is None:
+    try:
+        found = importlib.util.find_spec("rclpy") is not None
+    except (ImportError, ValueError):
+        found = False
+    if not found:
         raise CaptureError(f"{what} needs ROS 2 (rclpy): pip install \".[ros]\" or source a ROS 2 Jazzy install")
 
 

@@ -1,0 +1,43 @@
+"""The core is plain Python: every module outside voxel_carving_ros/ros imports, and the offline CLI
+runs, with ROS absent (rclpy made unimportable in a fresh interpreter)."""
+import subprocess
+import sys
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "voxel_carving_ros"
+
+BLOCK_ROS = """
+import sys
+class _NoRos:
+    def find_spec(self, name, path=None, target=None):
+        if name.split('.')[0] in ('rclpy', 'sensor_msgs', 'std_msgs', 'visualization_msgs', 'diagnostic_msgs',
+                                  'rosidl_runtime_py', 'builtin_interfaces'):
+            raise ImportError('ROS is not installed here: ' + name)
+sys.meta_path.insert(0, _NoRos())
+"""
+
+
+def _run(code: str):
+    return subprocess.run([sys.executable, "-c", BLOCK_ROS + code], capture_output=True, text=True, timeout=120)
+
+
+def test_core_modules_import_without_ros():
+    mods = sorted(p.stem for p in PKG.glob("*.py") if p.stem != "__init__")
+    r = _run("import importlib\n" + "".join(f"importlib.import_module('voxel_carving_ros.{m}')\n" for m in mods)
+             + "print('ok', len(%r))" % mods)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("ok")
+
+
+def test_offline_cli_without_ros(tmp_path):
+    cap, out = tmp_path / "cap", tmp_path / "out"
+    r = _run(f"""
+from voxel_carving_ros.cli import main
+assert main(['synth', 'thin', '{cap}', '--cameras', '3', '--size', '80x60', '--resolution', '24']) == 0
+assert main(['reconstruct', '{cap}', '--out', '{out}', '--resolution', '24']) == 0
+assert main(['eval', '{out}', '--truth', '{cap}', '--key', 'visual_hull']) == 0
+assert main(['demo']) == 2   # needs ROS: a one-line error, no traceback
+""")
+    assert r.returncode == 0, r.stderr
+    assert "demo needs ROS 2 (rclpy)" in r.stderr and "Traceback" not in r.stderr
+    assert "1.0000" in r.stdout  # the octree hull equals the brute-force reference
