@@ -49,7 +49,8 @@ class CarverParams:
     outside: str = _p("carve", "voxels outside a camera's image: carve (object in every view) or keep",
                       choices=("carve", "keep"), live=True)
     # --- silhouettes -------------------------------------------------------------------------
-    silhouettes: str = _p("masks", "silhouette source", choices=SILHOUETTE_SOURCES)
+    silhouettes: str = _p("masks", "silhouette source (the node and bag processing read masks from each "
+                                   "camera's mask_topic)", choices=SILHOUETTE_SOURCES)
     mask_threshold: int = _p(127, "mask pixels above this are foreground", lo=0, hi=254, live=True)
     bg_threshold: float = _p(30.0, "background subtraction: min RGB distance for foreground", lo=0.0,
                              hi=442.0, live=True)

@@ -61,6 +61,8 @@ class CarverNode(Node):
         self._sync_clock = sync_clock or time.monotonic
         self.on_output = None  # called with (frame set, outputs) after each publication
         self.params = parameters.declare(self)
+        if self.params.silhouettes == "masks":  # live, masks can only come from each camera's mask topic
+            self.params = self.params.replace(silhouettes="mask_topic")
         self.rig = rig or self._load_rig(self.params.rig_file)
         self.frame_id = self.rig.frame_id
         self._lock = threading.RLock()
@@ -95,7 +97,8 @@ class CarverNode(Node):
             if want_image:
                 if p.image_transport == "compressed":
                     self._subs.append(self.create_subscription(
-                        CompressedImage, img_topic + "/compressed", self._image_cb(cam.name, img_topic), qos))
+                        CompressedImage, img_topic + "/compressed", self._image_cb(cam.name, img_topic + "/compressed"),
+                        qos))
                 else:
                     self._subs.append(self.create_subscription(Image, img_topic, self._image_cb(cam.name, img_topic),
                                                                qos))
