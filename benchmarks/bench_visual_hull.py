@@ -14,7 +14,7 @@ import numpy as np
 
 from voxel_carving_ros.grid import VoxelGrid
 from voxel_carving_ros.synth import SCENES, render, rig_for
-from voxel_carving_ros.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
+from voxel_carving_ros.carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
 
 
 def main():

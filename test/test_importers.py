@@ -27,7 +27,7 @@ from voxel_carving_ros.importers import (
 )
 from voxel_carving_ros.reproject import reproject_mask, silhouette_iou
 from voxel_carving_ros.rig import Rig
-from voxel_carving_ros.visual_hull import SilhouetteStack, visual_hull_octree
+from voxel_carving_ros.carving.visual_hull import SilhouetteStack, visual_hull_octree
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 SETS = {

@@ -16,7 +16,7 @@ from .capture import Capture, CaptureError, load_truth, select_frames, write_rgb
 from .export import save_result, write_ply
 from .grid import GridError
 from .metrics import compare, resample
-from .params import CarverParams, ParamError
+from .params import METHODS, CarverParams, ParamError
 from .pipeline import FrameSetError, Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
 from .progress import Progress
@@ -112,10 +112,13 @@ def cmd_reconstruct(args) -> int:
         ms["load"] = round(t_load * 1e3, 3)
         ms["write"] = round((time.perf_counter() - t1) * 1e3, 3)
         occupied = int(r.occupancy.sum())
-        records.append({"frame": frame, "occupied": occupied, "points": int(len(r.voxels(params.output_voxels))),
-                        "cells_tested": r.cells_tested, "ms": ms})
-        bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve']:.1f} ms")
-    carve = [r["ms"]["carve"] for r in records]
+        record = {"frame": frame, "occupied": occupied, "points": int(len(r.voxels(params.output_voxels))),
+                  "cells_tested": r.cells_tested, "ms": ms}
+        if r.photo is not None:
+            record["photo"] = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved}
+        records.append(record)
+        bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve'] + ms.get('photo', 0.0):.1f} ms")
+    carve = [r["ms"]["carve"] + r["ms"].get("photo", 0.0) for r in records]  # hull + photo carving
     (out / "metrics.json").write_text(json.dumps({
         "capture": str(cap.root), "grid": {"origin": list(g.origin), "voxel_size": g.voxel_size,
                                            "shape": list(g.shape)},
@@ -361,14 +364,14 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="render a synthetic calibrated capture with ground truth")
-    from .synth import SCENES
+    from .synth import LAYOUTS, SCENES
 
     s.add_argument("scene", choices=sorted(SCENES), help="; ".join(f"{k}: {v.doc}" for k, v in SCENES.items()))
     s.add_argument("out", help="capture folder to write")
     s.add_argument("--cameras", type=int, default=8)
     s.add_argument("--frames", type=int, default=None, help="frames (default: the scene's)")
     s.add_argument("--size", default="320x240", help="image WIDTHxHEIGHT")
-    s.add_argument("--layout", default="ring", choices=("ring", "dome", "above"))
+    s.add_argument("--layout", default="ring", choices=LAYOUTS)
     s.add_argument("--resolution", type=int, default=128, help="truth voxels along the longest volume edge")
     s.add_argument("--noise", type=float, default=2.0, help="image noise sigma (8-bit units)")
     s.add_argument("--seed", type=int, default=0)
@@ -377,12 +380,12 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("reconstruct", help="reconstruct every frame set of a capture folder")
     r.add_argument("capture")
     r.add_argument("--out", required=True, help="output folder for <frame>.npz/.ply and metrics.json")
-    r.add_argument("--method", choices=("visual_hull",), default=None)
+    r.add_argument("--method", choices=METHODS, default=None)
     r.add_argument("--voxel-size", dest="voxel_size", type=float, default=None, help="metres (default: auto)")
     r.add_argument("--resolution", type=int, default=None, help="voxels along the longest edge when auto")
     r.add_argument("--bounds", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
     r.add_argument("--frames", default=None, help="A:B slice of the sorted frames")
-    r.add_argument("--silhouettes", choices=("masks", "background", "threshold"), default=None)
+    r.add_argument("--silhouettes", choices=("masks", "background", "threshold", "none"), default=None)
     r.add_argument("--outside", choices=("carve", "keep"), default=None,
                    help="voxels outside a camera's image: carve (default) or keep")
     r.add_argument("--ply", choices=("surface", "all"), default=None, help="which voxels go to the PLY")

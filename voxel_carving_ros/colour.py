@@ -11,29 +11,17 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from .carving.projection import depth, focal_lengths, footprint, pixel_of
 from .grid import VoxelGrid
-
-_Z_MIN = 1e-9
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _depth_kernel(centres, P, fx, sizes, half_s, zbuf):
     for c in nb.prange(P.shape[0]):  # one camera per thread: no write races on its buffer
-        w, h = sizes[c, 0], sizes[c, 1]
         for n in range(centres.shape[0]):
-            x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
-            zc = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
-            if zc <= _Z_MIN:
-                continue
-            u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
-            v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
-            hw = half_s * fx[c] / zc
-            c0 = int(np.floor(max(u - hw, -1.0) + 0.5))
-            c1 = int(np.floor(min(u + hw, w + 0.0) + 0.5))
-            r0 = int(np.floor(max(v - hw, -1.0) + 0.5))
-            r1 = int(np.floor(min(v + hw, h + 0.0) + 0.5))
-            for row in range(max(r0, 0), min(r1, h - 1) + 1):
-                for col in range(max(c0, 0), min(c1, w - 1) + 1):
+            c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, centres[n, 0], centres[n, 1], centres[n, 2], half_s)
+            for row in range(r0, r1 + 1):
+                for col in range(c0, c1 + 1):
                     if zc < zbuf[c, row, col]:
                         zbuf[c, row, col] = zc
 
@@ -48,19 +36,13 @@ def _colour_kernel(centres, P, sizes, zbuf, tol, images, out):
         nvis = 0
         nall = 0
         for c in range(C):
-            zc = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
-            if zc <= _Z_MIN:
-                continue
-            u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
-            v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
-            col = int(np.floor(min(max(u, -2.0), sizes[c, 0] + 1.0) + 0.5))
-            row = int(np.floor(min(max(v, -2.0), sizes[c, 1] + 1.0) + 0.5))
-            if col < 0 or col >= sizes[c, 0] or row < 0 or row >= sizes[c, 1]:
+            col, row, inside = pixel_of(P, sizes, c, x, y, z)
+            if not inside:
                 continue
             for ch in range(3):
                 acc_all[ch] += images[c, row, col, ch]
             nall += 1
-            if zc <= zbuf[c, row, col] + tol:
+            if depth(P, c, x, y, z) <= zbuf[c, row, col] + tol:
                 for ch in range(3):
                     acc[ch] += images[c, row, col, ch]
                 nvis += 1
@@ -88,18 +70,13 @@ class ColourBuffers:
         return self.images, self.zbuf
 
 
-def _focal_lengths(P: np.ndarray) -> np.ndarray:
-    # focal length in pixels from P = lambda K R: |M0 x M2| / |M2|^2 = fx (for zero skew), any lambda
-    return np.array([np.linalg.norm(np.cross(Pc[0, :3], Pc[2, :3])) / np.dot(Pc[2, :3], Pc[2, :3]) for Pc in P])
-
-
 def depth_buffers(centres: np.ndarray, voxel_size: float, P: np.ndarray, sizes: np.ndarray,
                   out: np.ndarray | None = None) -> np.ndarray:
     """(C, Hmax, Wmax) float32 nearest z_cam of the voxels (cubes of `voxel_size`) in each view."""
     hmax, wmax = int(sizes[:, 1].max()), int(sizes[:, 0].max())
     zbuf = np.empty((len(P), hmax, wmax), np.float32) if out is None else out
     zbuf.fill(np.inf)
-    _depth_kernel(centres, P, _focal_lengths(P), sizes, 0.5 * voxel_size, zbuf)
+    _depth_kernel(centres, P, focal_lengths(P), sizes, 0.5 * voxel_size, zbuf)
     return zbuf
 
 

@@ -28,8 +28,11 @@ def _p(default, doc, *, lo=None, hi=None, choices=None, live=False, rebuild=Fals
     return field(default=default, metadata=meta)
 
 
-METHODS = ("visual_hull",)
-SILHOUETTE_SOURCES = ("masks", "background", "threshold", "mask_topic")
+PHOTO_THRESHOLD, F_THRESHOLD = 8.0, 16.0  # defaults, chosen on the synthetic scenes and real sets (README)
+METHODS = ("visual_hull", "voxel_coloring", "space_carving", "gvc")
+PHOTO_METHODS = METHODS[1:]
+CONSISTENCY_TESTS = ("stddev", "ftest", "r_consistent")
+SILHOUETTE_SOURCES = ("masks", "background", "threshold", "mask_topic", "none")
 
 
 @dataclass
@@ -43,14 +46,35 @@ class CarverParams:
                           rebuild=True)
     volume_max: list = _p([], "working volume max corner [x, y, z]; empty = rig's volume", rebuild=True)
     # --- carving -----------------------------------------------------------------------------
-    method: str = _p("visual_hull", "reconstruction method", choices=METHODS, rebuild=True)
+    method: str = _p("visual_hull", "reconstruction method: visual_hull (silhouettes only), or the photo hull by "
+                                    "voxel_coloring (one depth-ordered pass; cameras on one side of the volume), "
+                                    "space_carving (plane sweeps) or gvc (exact visibility)", choices=METHODS,
+                     rebuild=True)
+    consistency: str = _p("stddev", "photo methods: consistency test: stddev (spread of the views' colours "
+                                    "against photo_threshold), ftest (variance ratio against the image noise), "
+                                    "r_consistent (stddev, each view's footprint may shift by r_pixels)",
+                          choices=CONSISTENCY_TESTS, live=True)
+    photo_threshold: float = _p(PHOTO_THRESHOLD, "photo methods: max std-dev of a voxel's colour across the views "
+                                                 "that see it, 8-bit RGB units (stddev, r_consistent)",
+                                lo=0.0, hi=255.0, live=True)
+    f_threshold: float = _p(F_THRESHOLD, "photo methods: max ratio of a voxel's colour variance across views to "
+                                         "the image noise variance (ftest)", lo=0.0, hi=1e6, live=True)
+    photo_noise: float = _p(0.0, "photo methods: image noise sigma (8-bit units) for ftest; 0 = estimate from "
+                                 "the background images, else from the first frame set", lo=0.0, hi=100.0,
+                            live=True)
+    r_pixels: int = _p(1, "photo methods: r_consistent: how far (pixels) a view's footprint may shift to absorb "
+                          "calibration error", lo=0, hi=10, live=True)
+    photo_outliers: int = _p(1, "photo methods: views ignored per voxel before the test (the most discordant: "
+                                "highlights, segmentation or calibration errors); at least two views stay",
+                             lo=0, hi=8, live=True)
     octree: bool = _p(True, "coarse-to-fine octree carving (identical result to dense, faster)",
                      live=True)
     outside: str = _p("carve", "voxels outside a camera's image: carve (object in every view) or keep",
                       choices=("carve", "keep"), live=True)
     # --- silhouettes -------------------------------------------------------------------------
     silhouettes: str = _p("masks", "silhouette source (the node and bag processing read masks from each "
-                                   "camera's mask_topic)", choices=SILHOUETTE_SOURCES)
+                                   "camera's mask_topic; none: photo methods carve from the whole volume)",
+                          choices=SILHOUETTE_SOURCES)
     mask_threshold: int = _p(127, "mask pixels above this are foreground", lo=0, hi=254, live=True)
     bg_threshold: float = _p(30.0, "background subtraction: min RGB distance for foreground", lo=0.0,
                              hi=442.0, live=True)
@@ -108,6 +132,9 @@ class CarverParams:
             check_value(f, getattr(self, f.name))
         if self.chroma_key and not all(0 <= v <= 255 for v in self.chroma_key):
             raise ParamError(f"chroma_key: expected [R, G, B] in 0..255, got {self.chroma_key}")
+        if self.silhouettes == "none" and self.method not in PHOTO_METHODS:
+            raise ParamError(f"silhouettes: none needs a photo method (method: {', '.join(PHOTO_METHODS)}); "
+                             f"visual_hull carves by silhouettes only")
         if bool(self.volume_min) != bool(self.volume_max):
             raise ParamError("volume_min/volume_max: give both or neither")
         if self.volume_min and any(a >= b for a, b in zip(self.volume_min, self.volume_max)):

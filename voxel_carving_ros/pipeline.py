@@ -1,5 +1,7 @@
 """One frame set in, one reconstruction out: silhouettes/colours -> carving -> occupancy.
 
+The visual hull (or, without silhouettes, the whole volume) is where the photo methods start.
+
 `Reconstructor` is shared by the offline CLI and the ROS node: it owns the grid, the undistortion
 maps (built once per camera) and the background model, and validates every input against the rig.
 """
@@ -15,7 +17,11 @@ from .colour import ColourBuffers, colour_voxels
 from .grid import VoxelGrid, surface_indices, surface_voxels
 from .params import CarverParams
 from .rig import Rig
-from .visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
+from .carving import photo_method
+from .carving.consistency import estimate_noise
+from .carving.photo import PhotoTest, PhotoViews
+from .carving.voxel_coloring import check_ordinal_visibility
+from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
 
 
 class FrameSetError(ValueError):
@@ -43,6 +49,7 @@ class Reconstruction:
     surface_rgb: np.ndarray | None = None  # uint8 (N, 3), the colours of surface() voxels
     timings: dict = field(default_factory=dict)  # seconds per stage
     cells_tested: int = 0
+    photo: object = None  # CarveResult of a photo method (rounds, voxels tested, carved, timings)
 
     _surface: np.ndarray | None = field(default=None, repr=False)
 
@@ -83,9 +90,12 @@ class Reconstructor:
         self.rig = rig
         self.params = (params or CarverParams()).validate()
         self.grid = grid_for(rig, self.params)
+        if self.params.method == "voxel_coloring":  # refuse a rig without a depth order now, not per frame
+            check_ordinal_visibility(np.array([c.centre for c in rig.cameras]), self.grid)
         self._P = None      # projections, taken at the first frame set (intrinsics may come late)
         self._stack = None
         self._colour_buffers = ColourBuffers()
+        self._noise = None  # image noise sigma for ftest, estimated once
         self.backgrounds = {}
         for name, bg in (backgrounds or {}).items():
             self.set_background(name, bg)
@@ -102,6 +112,10 @@ class Reconstructor:
         colour_voxels(tiny, np.zeros((1, 3), np.int64), stack.P, [np.zeros((c.height, c.width, 3), np.uint8)
                                                                    for c in cams])
         surface_voxels(occ)
+        if self.params.method != "visual_hull":
+            images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
+            test = PhotoTest.from_params(self.params, 1.0)
+            photo_method(self.params.method)(PhotoViews.build(stack.P, images, masks), tiny, occ, test)
         return time.perf_counter() - t
 
     def set_background(self, camera: str, image: np.ndarray) -> None:
@@ -109,9 +123,11 @@ class Reconstructor:
         cam.check_image(image, f"background of camera '{camera}'")
         self.backgrounds[camera] = cam.undistort(image)
 
-    def silhouettes(self, images: dict, masks: dict | None = None) -> list[np.ndarray]:
-        """0/1 undistorted silhouettes, one per rig camera, from the configured source."""
+    def silhouettes(self, images: dict, masks: dict | None = None) -> list[np.ndarray] | None:
+        """0/1 undistorted silhouettes, one per rig camera, from the configured source (None: none)."""
         p = self.params
+        if p.silhouettes == "none":
+            return None
         out = []
         for cam in self.rig.cameras:
             if p.silhouettes in ("masks", "mask_topic"):
@@ -137,28 +153,54 @@ class Reconstructor:
             out.append(sil)
         return out
 
+    def photo_test(self, undistorted: list[np.ndarray]) -> PhotoTest:
+        """The consistency test; the image noise for ftest is estimated once (backgrounds, else images)."""
+        p = self.params
+        if p.photo_noise > 0:
+            return PhotoTest.from_params(p, p.photo_noise)
+        if self._noise is None:
+            self._noise = estimate_noise(list(self.backgrounds.values()) or undistorted)
+        return PhotoTest.from_params(p, max(self._noise, 0.5))
+
     def reconstruct(self, images: dict, masks: dict | None = None) -> Reconstruction:
-        """Visual hull of one frame set; `images` and `masks` map camera name -> array (RGB / mono)."""
+        """One frame set; `images` and `masks` map camera name -> array (RGB / mono)."""
+        p = self.params
         for name, img in images.items():
             self.rig.camera(name).check_image(img, f"image of camera '{name}'")
+        photo = p.method != "visual_hull"
+        if photo:
+            missing = [n for n in self.rig.names if n not in images]
+            if missing:
+                raise FrameSetError(f"camera '{missing[0]}': no image in this frame set (method {p.method} "
+                                    f"tests colours in every view)")
         timings = {}
         t0 = time.perf_counter()
         sils = self.silhouettes(images, masks)
         if self._P is None:
             self._P = self.rig.projections()
-        # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
-        stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=self.params.octree, reuse=self._stack)
         t1 = time.perf_counter()
         timings["silhouettes"] = t1 - t0
-        if self.params.octree:
-            occ, stats = visual_hull_octree(stack, self.grid, self.params.outside)
+        if sils is None:
+            occ, cells = np.ones(self.grid.shape, np.uint8), 0
         else:
-            occ, stats = visual_hull_dense(stack, self.grid, self.params.outside)
+            # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
+            stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree, reuse=self._stack)
+            carve = visual_hull_octree if p.octree else visual_hull_dense
+            occ, stats = carve(stack, self.grid, p.outside)
+            cells = stats.cells_tested
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
-        result = Reconstruction(occ, self.grid, None, timings, stats.cells_tested)
-        if self.params.colour and all(n in images for n in self.rig.names):
-            result.surface_rgb = colour_voxels(self.grid, result.surface(), stack.P,
+        result = Reconstruction(occ, self.grid, None, timings, cells)
+        if photo:
+            undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
+            views = PhotoViews.build(self._P, undistorted, sils)
+            carved = photo_method(p.method)(views, self.grid, occ, self.photo_test(undistorted))
+            result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
+            timings["photo"] = time.perf_counter() - t2
+            if not p.colour:
+                result.surface_rgb = None
+        elif p.colour and all(n in images for n in self.rig.names):
+            result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
                                                [c.undistort(images[c.name]) for c in self.rig.cameras],
                                                buffers=self._colour_buffers)
             timings["colour"] = time.perf_counter() - t2

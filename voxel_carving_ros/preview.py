@@ -8,18 +8,18 @@ import numba as nb
 import numpy as np
 
 from .camera import Camera, look_at
+from .carving.projection import Z_MIN, project
 from .grid import VoxelGrid
 
 
 @nb.njit(cache=True, nogil=True)
 def _splat(xyz, rgb, P, f, half_size, width, height, image, depth):
+    # P: (1, 3, 4)
     for n in range(xyz.shape[0]):
         x, y, z = xyz[n, 0], xyz[n, 1], xyz[n, 2]
-        zc = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
-        if zc <= 1e-9:
+        u, v, zc = project(P, 0, x, y, z)
+        if zc <= Z_MIN:
             continue
-        u = (P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / zc
-        v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / zc
         r = max(0, int(np.ceil(half_size * f / zc - 0.5)))
         cu, cv = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
         for row in range(max(cv - r, 0), min(cv + r + 1, height)):
@@ -38,7 +38,7 @@ def render_points(xyz: np.ndarray, rgb: np.ndarray, voxel_size: float, camera: C
     depth = np.full((camera.height, camera.width), np.inf)
     if len(xyz):
         _splat(np.ascontiguousarray(xyz, dtype=np.float64), np.ascontiguousarray(rgb, dtype=np.uint8),
-               camera.P, float(camera.K[0, 0]), 0.5 * voxel_size, camera.width, camera.height, image, depth)
+               np.ascontiguousarray(camera.P)[None], float(camera.K[0, 0]), 0.5 * voxel_size, camera.width, camera.height, image, depth)
     # depth cue: darken with distance so the shape reads without lighting
     hit = np.isfinite(depth)
     if hit.any():

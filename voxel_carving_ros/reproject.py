@@ -15,22 +15,20 @@ import numba as nb
 import numpy as np
 
 from .camera import Camera
+from .carving.projection import Z_MIN, project
 from .grid import VoxelGrid, surface_voxels
 
-_Z_MIN = 1e-12
 
 
 @nb.njit(cache=True, nogil=True)
 def _splat_kernel(P, centres, half_x, half_y, out):
-    """Fill, for every centre in front of the camera, the square of half-width ceil(half / z) pixels."""
+    """P: (1, 3, 4). Fill, for every centre in front of the camera, the square of half-width ceil(half / z) pixels."""
     h, w = out.shape
     for n in range(centres.shape[0]):
         x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
-        zc = P[2, 0] * x + P[2, 1] * y + P[2, 2] * z + P[2, 3]
-        if zc <= _Z_MIN:
+        u, v, zc = project(P, 0, x, y, z)
+        if zc <= Z_MIN:
             continue
-        u = (P[0, 0] * x + P[0, 1] * y + P[0, 2] * z + P[0, 3]) / zc
-        v = (P[1, 0] * x + P[1, 1] * y + P[1, 2] * z + P[1, 3]) / zc
         rx = math.ceil(half_x / zc)
         ry = math.ceil(half_y / zc)
         if not (abs(u) < 1e9 and abs(v) < 1e9 and rx < 1e9 and ry < 1e9):
@@ -56,7 +54,7 @@ def reproject_mask(occupancy: np.ndarray, grid: VoxelGrid, camera: Camera) -> np
     out = np.zeros((camera.height, camera.width), np.uint8)
     # K [R | t]: the depth row of P is the camera's z, so half-width = 0.5 s fx / z_cam.
     half = 0.5 * grid.voxel_size
-    _splat_kernel(np.ascontiguousarray(camera.P), centres, half * camera.K[0, 0], half * camera.K[1, 1], out)
+    _splat_kernel(np.ascontiguousarray(camera.P)[None], centres, half * camera.K[0, 0], half * camera.K[1, 1], out)
     return out
 
 

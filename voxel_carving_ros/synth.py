@@ -19,7 +19,7 @@ from .camera import Camera, look_at
 from .capture import save_truth, write_mono, write_rgb
 from .grid import VoxelGrid
 from .rig import Rig
-from .visual_hull import visual_hull_reference
+from .carving.visual_hull import visual_hull_reference
 
 SPHERE, BOX, CAPSULE, CYL_Z, ELLIPSOID = 0, 1, 2, 3, 4
 NCOL = 13  # prim row: type, op, r g b, p0 (3), p1 (3), radius, spare
@@ -206,6 +206,25 @@ def _moving(f, n):
     return np.stack(rows)
 
 
+def _bowl(f, n):
+    # an open bowl with a ball in it, for cameras above at ~45 degrees: they see into the bowl, which
+    # its visual hull fills to the rim
+    return np.stack([
+        prim(CYL_Z, (0.8, 0.45, 0.2), (0.0, 0.0, 0.16), (0.16, 0, 0), r=0.34),
+        prim(CYL_Z, (0.0, 0.0, 0.0), (0.0, 0.0, 0.36), (0.28, 0, 0), r=0.28, subtract=True),
+        prim(SPHERE, (0.3, 0.5, 0.85), (0.08, 0.05, 0.17), r=0.09),
+    ])
+
+
+def _pair(f, n):
+    # two bodies a few voxels apart: the visual hull bridges the gap where few views look along it
+    return np.stack([
+        prim(SPHERE, (0.85, 0.35, 0.3), (-0.17, 0.0, 0.4), r=0.16),
+        prim(ELLIPSOID, (0.3, 0.7, 0.45), (0.17, 0.02, 0.4), (0.14, 0.2, 0.3)),
+        prim(BOX, (0.6, 0.55, 0.3), (0.0, 0.0, 0.04), (0.4, 0.3, 0.04)),
+    ])
+
+
 def _person(f, n):
     # a person-sized blob in a 2 m volume (the benchmark's subject)
     skin, cloth = (0.85, 0.65, 0.5), (0.25, 0.35, 0.7)
@@ -226,13 +245,21 @@ SCENES: dict[str, Scene] = {
                   "a ball on a pole with thin arms and a base plate"),
     "moving": Scene("moving", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 8, _moving,
                     "a ball on a circle, a sliding box, and a capsule that appears halfway"),
+    "bowl": Scene("bowl", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 1, _bowl,
+                  "an open bowl with a ball inside, for cameras looking down at 45 degrees (--layout oblique)"),
+    "pair": Scene("pair", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 1, _pair,
+                  "a ball and an ellipsoid a few voxels apart on a plate"),
     "person": Scene("person", ((-1.0, -1.0, 0.0), (1.0, 1.0, 2.0)), 1, _person,
                     "a person-sized blob with arms and legs in a 2 m volume"),
 }
 
 
+LAYOUTS = ("ring", "dome", "above", "oblique")
+
+
 def rig_for(volume, n_cameras: int, width: int, height: int, layout: str = "ring") -> Rig:
-    """Cameras around (`ring`, `dome`) or above (`above`) a volume, each framing all of it."""
+    """Cameras around (`ring` at 20 degrees, `dome`) or above (`oblique` at 45, `above` at 65 degrees) a
+    volume, each framing all of it."""
     lo, hi = np.asarray(volume[0], float), np.asarray(volume[1], float)
     centre = (lo + hi) / 2
     radius = np.linalg.norm(hi - lo) / 2
@@ -246,8 +273,10 @@ def rig_for(volume, n_cameras: int, width: int, height: int, layout: str = "ring
             el = np.radians(15.0 + 60.0 * (i + 0.5) / n_cameras)
         elif layout == "above":
             az, el = 2 * np.pi * i / n_cameras, np.radians(65.0)
+        elif layout == "oblique":
+            az, el = 2 * np.pi * i / n_cameras, np.radians(45.0)
         else:
-            raise ValueError(f"--layout: expected ring, dome or above, got {layout!r}")
+            raise ValueError(f"--layout: expected one of {', '.join(LAYOUTS)}, got {layout!r}")
         eye = centre + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         fov_short = 2 * np.degrees(np.arcsin(radius / dist)) * 1.08
         fov = np.degrees(2 * np.arctan(np.tan(np.radians(fov_short) / 2) * width / min(width, height)))

@@ -18,13 +18,13 @@ import cv2
 import numba as nb
 import numpy as np
 
-from .grid import VoxelGrid
+from ..grid import VoxelGrid
+from .projection import Z_MIN, pixel_of, project
 
 CARVE, KEEP = 0, 1
 OUTSIDE_POLICIES = {"carve": CARVE, "keep": KEEP}
 MAX_CAMERAS = 63  # active-camera sets are bitmasks in an int64
 _EPS_PX = 1e-6    # widens cell rectangles against rounding; only ever makes a test more conservative
-_Z_MIN = 1e-12
 
 
 @dataclass
@@ -78,16 +78,8 @@ class SilhouetteStack:
 @nb.njit(cache=True, inline="always")
 def _centre_votes(P, masks, sizes, c, x, y, z, policy):
     """1 if camera c accepts a centre (foreground, or unseen under `keep`), else 0."""
-    zc = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
-    if zc <= _Z_MIN:
-        return policy == KEEP
-    u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
-    v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
-    w, h = sizes[c, 0], sizes[c, 1]
-    # clamp before the int conversion so far-off points cannot overflow
-    col = int(np.floor(min(max(u, -2.0), w + 1.0) + 0.5))
-    row = int(np.floor(min(max(v, -2.0), h + 1.0) + 0.5))
-    if col < 0 or col >= w or row < 0 or row >= h:
+    col, row, inside = pixel_of(P, sizes, c, x, y, z)
+    if not inside:
         return policy == KEEP
     return masks[c, row, col] != 0
 
@@ -125,19 +117,17 @@ def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
                 x = x0 + a * ex
                 y = y0 + b * ey
                 z = z0 + d * ez
-                zc = P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
+                u, v, zc = project(P, c, x, y, z)
                 zmin = min(zmin, zc)
                 zmax = max(zmax, zc)
-                if zc > _Z_MIN:
-                    u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
-                    v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
+                if zc > Z_MIN:
                     umin = min(umin, u)
                     umax = max(umax, u)
                     vmin = min(vmin, v)
                     vmax = max(vmax, v)
-    if zmax <= _Z_MIN:  # the whole box is behind the camera (z is linear, the box convex)
+    if zmax <= Z_MIN:  # the whole box is behind the camera (z is linear, the box convex)
         return 1 if policy == KEEP else 0
-    if zmin <= _Z_MIN:
+    if zmin <= Z_MIN:
         return 2
     w, h = sizes[c, 0], sizes[c, 1]
     # The rectangle is clamped to [-1, w] x [-1, h]: whether it reaches outside the image matters,
@@ -309,7 +299,7 @@ def visual_hull_reference(P: np.ndarray, masks: list[np.ndarray], grid: VoxelGri
     for Pc, m in zip(P, masks):
         p = Xh @ Pc.T
         z = p[:, 2]
-        front = z > _Z_MIN
+        front = z > Z_MIN
         zs = np.where(front, z, 1.0)
         h, w = m.shape
         col = np.floor(np.clip(p[:, 0] / zs, -2, w + 1) + 0.5).astype(np.int64)

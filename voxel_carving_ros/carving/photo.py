@@ -1,0 +1,86 @@
+"""What the photo-consistency methods share: the views of one frame set, the test settings, results.
+
+`PhotoViews` packs undistorted RGB images (C, Hmax, Wmax, 3) uint8 with their projections and a gate
+(C, Hmax, Wmax) uint8: pixels outside the gate never count in a footprint. With silhouettes the gate
+is the silhouette, so footprints at a silhouette edge do not take in the background behind it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .consistency import test_code
+from .projection import focal_lengths
+
+
+@dataclass
+class PhotoTest:
+    """The consistency test and its thresholds, as the kernels take them."""
+
+    test: int
+    tau2: float      # photo_threshold^2 (stddev, r_consistent)
+    noise2: float    # image noise variance (ftest)
+    fmax: float      # f_threshold (ftest)
+    outliers: int
+    r_pixels: int
+
+    @classmethod
+    def from_params(cls, params, noise: float) -> "PhotoTest":
+        return cls(test_code(params.consistency), float(params.photo_threshold) ** 2, float(noise) ** 2,
+                   float(params.f_threshold), int(params.photo_outliers),
+                   int(params.r_pixels) if params.consistency == "r_consistent" else 0)
+
+    def args(self) -> tuple:
+        return self.test, self.tau2, self.noise2, self.fmax, self.outliers, self.r_pixels
+
+
+@dataclass
+class PhotoViews:
+    P: np.ndarray       # (C, 3, 4) float64
+    sizes: np.ndarray   # (C, 2) int64 width, height
+    images: np.ndarray  # (C, Hmax, Wmax, 3) uint8
+    gate: np.ndarray    # (C, Hmax, Wmax) uint8 0/1
+    fx: np.ndarray = field(init=False)
+
+    def __post_init__(self):
+        self.fx = focal_lengths(self.P)
+
+    @classmethod
+    def build(cls, P: np.ndarray, images: list[np.ndarray], gates: list[np.ndarray] | None = None) -> "PhotoViews":
+        """images: list of (H, W, 3) uint8 RGB; gates: list of (H, W), nonzero = may count (None: all)."""
+        P = np.ascontiguousarray(P, dtype=np.float64)
+        if P.ndim != 3 or P.shape[1:] != (3, 4) or len(images) != len(P):
+            raise ValueError(f"photo views: {len(images)} images for projections of shape {P.shape}")
+        for c, im in enumerate(images):
+            if im.ndim != 3 or im.shape[2] != 3 or im.dtype != np.uint8:
+                raise ValueError(f"images[{c}]: expected (H, W, 3) uint8 RGB, got {im.dtype} {im.shape}")
+            if gates is not None and gates[c].shape != im.shape[:2]:
+                raise ValueError(f"gates[{c}]: shape {gates[c].shape} differs from its image {im.shape[:2]}")
+        hmax = max(im.shape[0] for im in images)
+        wmax = max(im.shape[1] for im in images)
+        stack = np.zeros((len(images), hmax, wmax, 3), np.uint8)
+        gate = np.zeros((len(images), hmax, wmax), np.uint8)
+        sizes = np.zeros((len(images), 2), np.int64)
+        for c, im in enumerate(images):
+            h, w = im.shape[:2]
+            stack[c, :h, :w] = im
+            if gates is None:
+                gate[c, :h, :w] = 1
+            else:
+                np.minimum(gates[c], 1, out=gate[c, :h, :w], casting="unsafe")
+            sizes[c] = (w, h)
+        return cls(P, sizes, stack, gate)
+
+
+@dataclass
+class CarveResult:
+    """Occupancy of a photo method, the colours of its surface voxels and what the carving did."""
+
+    occupancy: np.ndarray                  # uint8 [nx, ny, nz]
+    surface_rgb: np.ndarray | None = None  # uint8 (N, 3), for grid.surface_indices(occupancy)
+    rounds: int = 0                        # sweeps rounds (space carving) or iterations (GVC)
+    tested: int = 0                        # voxel tests
+    carved: int = 0
+    timings: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)  # GVC: linear indices carved per iteration

@@ -1,0 +1,111 @@
+"""The one owner of the projection and pixel rule, inlined by every kernel (hull, colour, photo, splats).
+
+A world point (x, y, z) projects with a 3x4 matrix P (pinhole, undistorted pixels) to depth
+zc = P[2] . (x, y, z, 1) and pixel coordinates (u, v) = (P[0] . X, P[1] . X) / zc; only zc > Z_MIN is
+in front of the camera. Pixel centres sit at integer coordinates, so (u, v) falls in pixel
+(col, row) = (floor(u + 0.5), floor(v + 0.5)). Coordinates are clamped before the int conversion so
+that far-off points cannot overflow; the clamp keeps outside points outside.
+
+A voxel's footprint in a view, for the photo-consistency tests, is the square of half-width
+0.5 s f / zc pixels around its centre's pixel (the area its cube covers, seen face on), at least that
+pixel. Its cover, for visibility buffers, is the bounding rectangle of the projections of its eight
+corners: every pixel whose ray passes through the cube lies in that rectangle.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+Z_MIN = 1e-9
+
+
+@nb.njit(cache=True, inline="always")
+def depth(P, c, x, y, z):
+    """Depth z_cam of a world point in camera c (in P's third-row units)."""
+    return P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]
+
+
+@nb.njit(cache=True, inline="always")
+def project(P, c, x, y, z):
+    """(u, v, zc) of a world point in camera c; u = v = -1e9 when it is not in front (zc <= Z_MIN)."""
+    zc = depth(P, c, x, y, z)
+    if zc <= Z_MIN:
+        return -1e9, -1e9, zc
+    u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
+    v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
+    return u, v, zc
+
+
+@nb.njit(cache=True, inline="always")
+def pixel_index(u, n):
+    """Pixel column (or row) that coordinate u falls in, for an image n pixels wide (or high).
+    Results outside [0, n) mean outside the image."""
+    return int(np.floor(min(max(u, -2.0), n + 1.0) + 0.5))
+
+
+@nb.njit(cache=True, inline="always")
+def pixel_of(P, sizes, c, x, y, z):
+    """(col, row, inside): the pixel of camera c a world point falls in, and whether it is in the image."""
+    u, v, zc = project(P, c, x, y, z)
+    w, h = sizes[c, 0], sizes[c, 1]
+    if zc <= Z_MIN:
+        return -1, -1, False
+    col = pixel_index(u, w)
+    row = pixel_index(v, h)
+    return col, row, (0 <= col < w) and (0 <= row < h)
+
+
+@nb.njit(cache=True, inline="always")
+def footprint(P, sizes, fx, c, x, y, z, half_s):
+    """Footprint square (c0, c1, r0, r1, zc) of the voxel of half-edge half_s centred at (x, y, z),
+    clipped to the image; c0 > c1 when the centre is not in front or the square misses the image."""
+    u, v, zc = project(P, c, x, y, z)
+    if zc <= Z_MIN:
+        return 1, 0, 1, 0, zc
+    w, h = sizes[c, 0], sizes[c, 1]
+    hw = half_s * fx[c] / zc
+    c0 = max(pixel_index(u - hw, w), 0)
+    c1 = min(pixel_index(u + hw, w), w - 1)
+    r0 = max(pixel_index(v - hw, h), 0)
+    r1 = min(pixel_index(v + hw, h), h - 1)
+    return c0, c1, r0, r1, zc
+
+
+@nb.njit(cache=True, inline="always")
+def cover(P, sizes, c, x, y, z, half_s):
+    """Cover rectangle (c0, c1, r0, r1, zmin) of the cube of half-edge half_s at (x, y, z) in camera c:
+    the pixels whose centres fall within the projections of its corners' bounding box, clipped to the
+    image, and the nearest corner depth. c0 > c1 when a corner is behind the camera or it misses."""
+    umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
+    zmin = 1e300
+    for a in range(2):
+        for b in range(2):
+            for d in range(2):
+                u, v, zc = project(P, c, x + (2 * a - 1) * half_s, y + (2 * b - 1) * half_s,
+                                   z + (2 * d - 1) * half_s)
+                if zc <= Z_MIN:
+                    return 1, 0, 1, 0, zc
+                umin, umax = min(umin, u), max(umax, u)
+                vmin, vmax = min(vmin, v), max(vmax, v)
+                zmin = min(zmin, zc)
+    w, h = sizes[c, 0], sizes[c, 1]
+    # pixel centres inside [umin, umax]: ceil(umin) .. floor(umax); widened by one for rounding
+    c0 = max(pixel_index(umin, w), 0)
+    c1 = min(pixel_index(umax, w), w - 1)
+    r0 = max(pixel_index(vmin, h), 0)
+    r1 = min(pixel_index(vmax, h), h - 1)
+    return c0, c1, r0, r1, zmin
+
+
+def focal_lengths(P: np.ndarray) -> np.ndarray:
+    """Focal length in pixels of each P = lambda K [R | t]: |M0 x M2| / |M2|^2 = fx (zero skew), any lambda."""
+    return np.array([np.linalg.norm(np.cross(Pc[0, :3], Pc[2, :3])) / np.dot(Pc[2, :3], Pc[2, :3]) for Pc in P])
+
+
+def ray_frames(P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Camera centres (C, 3) and inverse matrices M^-1 (C, 3, 3) of P = [M | p]: the ray of pixel (u, v)
+    is centre + t M^-1 (u, v, 1), and t is then exactly the depth zc that `project` gives."""
+    M = np.ascontiguousarray(P[:, :, :3])
+    Minv = np.linalg.inv(M)
+    centres = -np.einsum("cij,cj->ci", Minv, P[:, :, 3])
+    return np.ascontiguousarray(centres), np.ascontiguousarray(Minv)

@@ -1,0 +1,180 @@
+"""Exact visibility for photo carving: per-camera item buffers made by casting every pixel's ray.
+
+owner[c, row, col] is the linear index of the first occupied voxel that the ray through the centre of
+pixel (col, row) of camera c meets (-1: none, or the pixel is gated out), tent[c, row, col] the ray
+parameter where it enters that voxel; with rays centre + t M^-1 (u, v, 1), t is the depth zc of the
+projection rule. A voxel's visible pixels in a view are the pixels it owns.
+
+Carving only removes voxels, so the space in front of an owner stays empty: when owners are carved,
+their pixels are re-cast from tent onward, and only those pixels change hands, always to voxels
+behind. That makes visibility incremental: each iteration of GVC costs what it carves, not the image
+size (Culbertson et al. refresh whole item buffers; this is the same visibility, exactly).
+
+The first cast starts each ray at a depth bound taken from a splat of the surface voxels' cover
+rectangles (nearest corner depth): the first occupied voxel along a ray from empty space is a surface
+voxel, its cover contains the pixel, and no point of it is nearer than its nearest corner, so rays
+start close to their hit, and pixels no cover reaches are empty without a cast.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .projection import cover, ray_frames
+
+NONE = -1
+
+
+@nb.njit(cache=True, inline="always")
+def march(ox, oy, oz, dx, dy, dz, t0, origin, s, occ):
+    """First occupied voxel (linear index, entry t) along o + t d from t >= t0 (Amanatides & Woo);
+    (-1, 0) when the ray leaves the grid first."""
+    nx, ny, nz = occ.shape
+    tmin, tmax = t0, 1e300
+    o3 = (ox, oy, oz)
+    d3 = (dx, dy, dz)
+    n3 = (nx, ny, nz)
+    for a in range(3):
+        lo = origin[a]
+        hi = origin[a] + n3[a] * s
+        if abs(d3[a]) < 1e-300:
+            if o3[a] < lo or o3[a] > hi:
+                return NONE, 0.0
+            continue
+        ta, tb = (lo - o3[a]) / d3[a], (hi - o3[a]) / d3[a]
+        if ta > tb:
+            ta, tb = tb, ta
+        tmin, tmax = max(tmin, ta), min(tmax, tb)
+    if tmin >= tmax:
+        return NONE, 0.0
+    t = tmin
+    i = min(max(int(np.floor((ox + t * dx - origin[0]) / s)), 0), nx - 1)
+    j = min(max(int(np.floor((oy + t * dy - origin[1]) / s)), 0), ny - 1)
+    k = min(max(int(np.floor((oz + t * dz - origin[2]) / s)), 0), nz - 1)
+    si, sj, sk = (1 if dx > 0 else -1), (1 if dy > 0 else -1), (1 if dz > 0 else -1)
+    inf = 1e300
+    tx = (origin[0] + (i + (si > 0)) * s - ox) / dx if dx != 0 else inf
+    ty = (origin[1] + (j + (sj > 0)) * s - oy) / dy if dy != 0 else inf
+    tz = (origin[2] + (k + (sk > 0)) * s - oz) / dz if dz != 0 else inf
+    ddx = s / abs(dx) if dx != 0 else inf
+    ddy = s / abs(dy) if dy != 0 else inf
+    ddz = s / abs(dz) if dz != 0 else inf
+    while True:
+        if occ[i, j, k]:
+            return (i * ny + j) * nz + k, t
+        if tx <= ty and tx <= tz:
+            i += si
+            t = tx
+            tx += ddx
+            if i < 0 or i >= nx:
+                return NONE, 0.0
+        elif ty <= tz:
+            j += sj
+            t = ty
+            ty += ddy
+            if j < 0 or j >= ny:
+                return NONE, 0.0
+        else:
+            k += sk
+            t = tz
+            tz += ddz
+            if k < 0 or k >= nz:
+                return NONE, 0.0
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _near_kernel(surf, P, sizes, origin, s, zstart):
+    half = 0.5 * s
+    for c in nb.prange(P.shape[0]):  # one camera per thread: no races on its buffer
+        for n in range(surf.shape[0]):
+            x = origin[0] + (surf[n, 0] + 0.5) * s
+            y = origin[1] + (surf[n, 1] + 0.5) * s
+            z = origin[2] + (surf[n, 2] + 0.5) * s
+            c0, c1, r0, r1, zmin = cover(P, sizes, c, x, y, z, half)
+            for row in range(r0, r1 + 1):
+                for col in range(c0, c1 + 1):
+                    if zmin < zstart[c, row, col]:
+                        zstart[c, row, col] = zmin
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _cast_kernel(centres, Minv, sizes, gate, zstart, origin, s, occ, owner, tent):
+    C, H = owner.shape[0], owner.shape[1]
+    for q in nb.prange(C * H):
+        c, row = q // H, q % H
+        if row >= sizes[c, 1]:
+            continue
+        for col in range(sizes[c, 0]):
+            owner[c, row, col] = NONE
+            z0 = zstart[c, row, col]
+            if gate[c, row, col] == 0 or z0 == np.inf:
+                continue
+            dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
+            dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
+            dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
+            v, t = march(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, max(z0 * (1 - 1e-7), 0.0),
+                         origin, s, occ)
+            owner[c, row, col] = v
+            tent[c, row, col] = t
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent, gained):
+    # Each pixel has one owner, so threads working on different carved voxels touch disjoint pixels;
+    # the carved voxels are already empty in occ, so no ray stops at one of them.
+    nx, ny, nz = occ.shape
+    half = 0.5 * s
+    for n in nb.prange(carved.shape[0]):
+        v = carved[n]
+        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
+        x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+        for c in range(P.shape[0]):
+            c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, half)
+            for row in range(r0, r1 + 1):
+                for col in range(c0, c1 + 1):
+                    if owner[c, row, col] != v:
+                        continue
+                    dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
+                    dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
+                    dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
+                    w, t = march(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, tent[c, row, col],
+                                 origin, s, occ)
+                    owner[c, row, col] = w
+                    tent[c, row, col] = t
+                    if w >= 0:
+                        gained[w] = 1
+
+
+class ItemBuffers:
+    """owner/tent buffers (C, Hmax, Wmax) of one frame set, kept exact while voxels are carved."""
+
+    def __init__(self, P: np.ndarray, sizes: np.ndarray, gate: np.ndarray, origin: np.ndarray, voxel_size: float):
+        self.P = np.ascontiguousarray(P, dtype=np.float64)
+        self.sizes = sizes
+        self.gate = gate
+        self.origin = np.asarray(origin, np.float64)
+        self.s = float(voxel_size)
+        self.centres, self.Minv = ray_frames(self.P)
+        C, H, W = gate.shape
+        self.owner = np.full((C, H, W), NONE, np.int32)
+        self.tent = np.zeros((C, H, W), np.float32)
+
+    def cast(self, occ: np.ndarray, surface_ijk: np.ndarray) -> None:
+        """Cast every gated pixel against the occupancy `occ` (uint8 [nx, ny, nz])."""
+        zstart = np.full(self.owner.shape, np.inf, np.float32)
+        if len(surface_ijk):
+            _near_kernel(np.ascontiguousarray(surface_ijk, np.int64), self.P, self.sizes, self.origin, self.s, zstart)
+        _cast_kernel(self.centres, self.Minv, self.sizes, self.gate, zstart, self.origin, self.s, occ,
+                     self.owner, self.tent)
+
+    def recast(self, occ: np.ndarray, carved: np.ndarray, gained: np.ndarray) -> None:
+        """After `carved` (linear indices) were emptied in `occ`: re-cast their pixels; new owners get
+        gained[v] = 1 (a flat uint8 array over the grid)."""
+        if len(carved):
+            _recast_kernel(carved, self.centres, self.Minv, self.P, self.sizes, self.origin, self.s, occ,
+                           self.owner, self.tent, gained)
+
+    def owners(self) -> np.ndarray:
+        """Linear indices of the voxels that own at least one pixel (sorted)."""
+        o = self.owner[self.owner >= 0]
+        return np.unique(o).astype(np.int64)

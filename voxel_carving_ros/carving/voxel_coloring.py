@@ -1,0 +1,111 @@
+"""Voxel coloring (Seitz & Dyer): one pass in a depth order that no camera's occlusions contradict.
+
+The ordinal visibility constraint: there is an order of the scene's points such that a point can hide
+another in some view only if it comes first. It holds when the working volume lies outside the convex
+hull of the camera centres, and then (both being convex) a plane separates them: with its normal n
+pointing to the cameras, a point P between camera c and a point Q has n.P > n.Q (P lies on the segment
+from c, where n.c > n.Q, to Q). Layers of equal n.x, nearest the cameras first, are that order. Each
+voxel of the start shape is tested with the pixels that no voxel of an earlier layer claimed; the
+consistent ones are kept and claim their pixels. Voxels that see no unclaimed pixel are kept (unseen
+space belongs to the photo hull).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..grid import VoxelGrid, surface_indices
+from .gvc import surface_colours
+from .photo import CarveResult, PhotoTest, PhotoViews
+from .projection import ray_frames
+from .sweep import bucket_order, layers_kernel
+from .visibility import ItemBuffers
+
+
+class OrdinalVisibilityError(ValueError):
+    """The rig and volume do not allow voxel coloring's single depth-ordered pass."""
+
+
+def separating_plane(centres: np.ndarray, lo, hi) -> np.ndarray | None:
+    """Unit normal n with min_c n.c > max over the box [lo, hi] of n.x, or None when none exists.
+
+    Axis directions are tried first (their layers are voxel slices); otherwise the nearest points of
+    the two convex hulls give the normal (Frank-Wolfe on their Minkowski difference), checked exactly."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    corners = np.array([[(lo, hi)[a][0], (lo, hi)[b][1], (lo, hi)[d][2]] for a in (0, 1) for b in (0, 1) for d in (0, 1)])
+
+    def separates(n):
+        return float(np.min(centres @ n)) > float(np.max(corners @ n)) + 1e-9 * max(1.0, float(np.abs(hi - lo).max()))
+
+    best = None
+    for axis in range(3):
+        for sign in (1.0, -1.0):
+            n = np.zeros(3)
+            n[axis] = sign
+            gap = float(np.min(centres @ n) - np.max(corners @ n))
+            if separates(n) and (best is None or gap > best[0]):
+                best = (gap, n)
+    if best is not None:
+        return best[1]
+    diff = (centres[:, None, :] - corners[None, :, :]).reshape(-1, 3)
+    x = diff.mean(0)
+    for it in range(4000):  # min-norm point of conv(diff): its direction separates when it is not 0
+        d = diff[np.argmin(diff @ x)] - x
+        dd = float(d @ d)
+        if dd < 1e-30:
+            break
+        step = min(max(-float(x @ d) / dd, 0.0), 1.0)
+        if step == 0.0:
+            break
+        x = x + step * d
+    norm = float(np.linalg.norm(x))
+    if norm > 0 and separates(x / norm):
+        return x / norm
+    return None
+
+
+def check_ordinal_visibility(centres: np.ndarray, grid: VoxelGrid) -> np.ndarray:
+    """The separating plane's normal, or OrdinalVisibilityError saying why voxel coloring cannot run."""
+    n = separating_plane(centres, grid.min, grid.max)
+    if n is None:
+        inside = np.all((centres >= grid.min) & (centres <= grid.max), axis=1)
+        why = (f"{int(inside.sum())} camera(s) inside the working volume" if inside.any() else
+               "the working volume intersects the convex hull of the camera centres (cameras around it)")
+        raise OrdinalVisibilityError(
+            f"method voxel_coloring: the ordinal visibility constraint does not hold for this rig: {why}, so no "
+            f"single depth order agrees with every view's occlusions; use space_carving or gvc, or put all "
+            f"cameras on one side of a plane that does not cut the volume")
+    return n
+
+
+def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest) -> CarveResult:
+    """One pass over `start` (uint8 occupancy, not modified) in the rig's depth order."""
+    if start.shape != grid.shape:
+        raise ValueError(f"voxel_coloring: start occupancy {start.shape} does not match the grid {grid.shape}")
+    t0 = time.perf_counter()
+    centres, _ = ray_frames(views.P)
+    n = check_ordinal_visibility(centres, grid)
+    occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
+    ijk = np.argwhere(occ).astype(np.int64)
+    # layer = voxel slab of n.x, nearest the cameras (largest n.x) first
+    key = grid.centres(ijk) @ n
+    top = float(key.max()) if len(key) else 0.0
+    layer = np.floor((top - key) / grid.voxel_size + 1e-9).astype(np.int64)
+    n_layers = int(layer.max()) + 1 if len(layer) else 0
+    order, starts = bucket_order(layer, n_layers)
+    marks = np.zeros(views.gate.shape, np.uint8)
+    counts = np.zeros(2, np.int64)
+    all_cams = np.full(n_layers, (np.int64(1) << len(views.P)) - 1, np.int64)
+    no_buffers = np.zeros((0, 1, 1), np.int32), np.zeros((0, 1, 1), np.float32), np.zeros(len(views.P))
+    layers_kernel(ijk, order, starts, np.arange(n_layers), all_cams, False, occ, marks, *no_buffers, views.images,
+                  views.gate,
+                  views.P, views.sizes, views.fx, np.asarray(grid.origin), grid.voxel_size, test.test, test.tau2,
+                  test.noise2, test.fmax, test.outliers, 2, counts)
+    t1 = time.perf_counter()
+    # colours with exact visibility on the result
+    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+    bufs.cast(occ, surface_indices(occ))
+    rgb = surface_colours(views, grid, bufs, occ, test)
+    return CarveResult(occ, rgb, rounds=1, tested=int(counts[0]), carved=int(counts[1]),
+                       timings={"sweep": t1 - t0, "colour": time.perf_counter() - t1})
