@@ -26,7 +26,7 @@ from visualization_msgs.msg import MarkerArray
 
 from ..background import BackgroundLearner
 from ..capture import CaptureError, read_rgb
-from ..params import CarverParams, ParamError
+from ..params import PHOTO_METHODS, CarverParams, ParamError
 from ..pipeline import FrameSetError, Reconstructor
 from ..rig import Rig
 from ..stats import RateMeter, Samples
@@ -93,7 +93,7 @@ class CarverNode(Node):
         self._subs = []
         for cam in self.rig.cameras:
             img_topic = cam.image_topic or f"/{cam.name}/image_raw"
-            want_image = p.silhouettes != "mask_topic" or p.colour
+            want_image = self._wants_images(p)
             if want_image:
                 if p.image_transport == "compressed":
                     self._subs.append(self.create_subscription(
@@ -153,10 +153,15 @@ class CarverNode(Node):
             else:
                 raise CaptureError(f"background_dir: {folder} has no {cam.name}.png for camera '{cam.name}'")
 
+    @staticmethod
+    def _wants_images(p: CarverParams) -> bool:
+        """Camera images are needed for silhouettes from images, for colour and for the photo methods."""
+        return p.silhouettes != "mask_topic" or p.colour or p.method in PHOTO_METHODS
+
     def _channels(self) -> list[str]:
         p = self.params
         if p.silhouettes == "mask_topic":
-            return [c + MASK for c in self.rig.names] + (self.rig.names if p.colour else [])
+            return [c + MASK for c in self.rig.names] + (self.rig.names if self._wants_images(p) else [])
         return list(self.rig.names)
 
     def _make_sync(self) -> None:
@@ -416,6 +421,15 @@ class CarverNode(Node):
 
     def _on_set_parameters(self, params):
         result, new, rebuild = parameters.check_change(self.params, params)
+        if result.successful and self._wants_images(new) and not self._wants_images(self.params):
+            result.successful = False
+            result.reason = (f"method {new.method} needs the camera images, which this node does not subscribe "
+                             f"to (silhouettes: mask_topic, colour: false): restart it with the new values")
+        if result.successful and new.method != self.params.method and self.rig.has_intrinsics:
+            try:  # a method the rig cannot run (voxel_coloring around the volume) is refused here
+                Reconstructor(self.rig, new)
+            except ValueError as e:
+                result.successful, result.reason = False, str(e)
         if result.successful:
             with self._lock:
                 self.params = new

@@ -1,0 +1,224 @@
+"""Photo-consistency carving against analytic truth, and a certificate checked by plain numpy code.
+
+The truth is the scene's analytic occupancy (`synth.occupancy`), not a hull from the code under test.
+The certificate test re-derives, with its own ray/box intersections and statistics, that every voxel
+GVC carved was inconsistent in the shape it was carved from, and every surface voxel left is
+consistent with the views that see it.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from voxel_carving_ros.capture import Capture
+from voxel_carving_ros.carving.gvc import gvc
+from voxel_carving_ros.carving.photo import PhotoTest, PhotoViews
+from voxel_carving_ros.carving.visual_hull import SilhouetteStack, visual_hull_octree
+from voxel_carving_ros.carving.voxel_coloring import OrdinalVisibilityError
+from voxel_carving_ros.metrics import compare, resample
+from voxel_carving_ros.params import CarverParams, ParamError
+from voxel_carving_ros.pipeline import Reconstructor
+
+
+@pytest.fixture(scope="module")
+def bowl(tmp_path_factory):
+    """An open bowl with a ball in it, 8 cameras looking down at 45 degrees: they see into the bowl."""
+    from voxel_carving_ros.synth import synthesize
+
+    return synthesize("bowl", tmp_path_factory.mktemp("bowl"), n_cameras=8, size=(320, 240), layout="oblique",
+                      resolution=48)
+
+
+def run(cap_dir, **params):
+    cap = Capture(cap_dir)
+    frame = cap.frames[0]
+    rec = Reconstructor(cap.rig, CarverParams(silhouettes="masks", resolution=48, **params))
+    r = rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names}, {c: cap.mask(c, frame) for c in cap.rig.names})
+    truth, tgrid, _ = cap.truth(frame)
+    return r, compare(r.occupancy, resample(truth, tgrid, r.grid))
+
+
+@pytest.fixture(scope="module")
+def hull_score(bowl):
+    return run(bowl, method="visual_hull")[1]
+
+
+@pytest.mark.parametrize("method", ["gvc", "space_carving", "voxel_coloring"])
+def test_photo_hull_sees_into_the_bowl(bowl, hull_score, method):
+    r, m = run(bowl, method=method)
+    assert hull_score["iou"] < 0.45  # the hull fills the bowl to its rim
+    assert m["recall"] >= 0.96, m    # the true surface is kept (0.97+ at 64 voxels and up: README)
+    gain = 0.1 if method != "voxel_coloring" else 0.0
+    assert m["iou"] >= hull_score["iou"] + gain, (m, hull_score)
+    assert r.surface_rgb is not None and len(r.surface_rgb) == len(r.surface())
+    assert r.photo.carved > 0 and r.photo.tested >= r.photo.carved
+
+
+@pytest.mark.parametrize("consistency,key", [("stddev", "photo_threshold"), ("ftest", "f_threshold"),
+                                             ("r_consistent", "photo_threshold")])
+def test_threshold_range_does_not_collapse(bowl, hull_score, consistency, key):
+    default = getattr(CarverParams(), key)
+    scores = [run(bowl, method="gvc", consistency=consistency, **{key: default * f})[1] for f in (0.5, 1.0, 2.0)]
+    for f, m in zip((0.5, 1.0, 2.0), scores):
+        assert m["iou"] >= hull_score["iou"] - 0.01, (consistency, f, m)  # never worse than the hull
+        assert m["recall"] >= 0.85, (consistency, f, m)                     # never eaten away
+    assert scores[0]["recall"] <= scores[2]["recall"] + 1e-9  # a looser threshold keeps at least as much
+
+
+def test_voxel_coloring_refuses_a_ring():
+    from voxel_carving_ros.camera import look_at
+    from voxel_carving_ros.rig import Rig
+
+    def rig(z):  # six cameras on a circle at height z around the unit box
+        cams = [look_at(f"c{i}", (2.5 * np.cos(a), 2.5 * np.sin(a), z), (0, 0, 0.5), (0, 0, 1), 64, 48, 50)
+                for i, a in enumerate(np.linspace(0, 2 * np.pi, 6, endpoint=False))]
+        return Rig(cams, "world", (np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 1.0])))
+
+    with pytest.raises(OrdinalVisibilityError, match="ordinal visibility.*space_carving or gvc"):
+        Reconstructor(rig(0.5), CarverParams(method="voxel_coloring", resolution=16))
+    Reconstructor(rig(1.6), CarverParams(method="voxel_coloring", resolution=16))  # all above: a plane separates
+
+
+def test_no_silhouettes_needs_a_photo_method():
+    with pytest.raises(ParamError, match="silhouettes: none"):
+        CarverParams(silhouettes="none", method="visual_hull").validate()
+
+
+def test_reconstruct_cli_photo_method(bowl, tmp_path):
+    from voxel_carving_ros.cli import main
+
+    assert main(["reconstruct", str(bowl), "--out", str(tmp_path), "--method", "space_carving",
+                 "--resolution", "32"]) == 0
+    record = json.loads((tmp_path / "metrics.json").read_text())["frames"][0]
+    assert record["photo"]["carved"] > 0 and record["ms"]["photo"] > 0
+
+
+# --- certificate: plain numpy, no code shared with the kernels ----------------------------------------
+def _plain_stats(occ, grid, P, images, gates, ijk):
+    """Per-view mean colours and within-footprint variances of voxel ijk in the shape occ, and whether
+    any pixel's visibility is within rounding of the tolerance (ambiguous)."""
+    s = grid.voxel_size
+    boxes_lo = grid.min + np.argwhere(occ) * s
+    boxes_hi = boxes_lo + s
+    x = grid.min + (np.asarray(ijk) + 0.5) * s
+    means, within, ambiguous = [], [], False
+    for Pc, image, gate in zip(P, images, gates):
+        M = Pc[:, :3]
+        Minv = np.linalg.inv(M)
+        centre = -Minv @ Pc[:, 3]
+        p = Pc @ np.append(x, 1.0)
+        zc = p[2]
+        if zc <= 0:
+            continue
+        u, v = p[0] / zc, p[1] / zc
+        fx = np.linalg.norm(np.cross(M[0], M[2])) / (M[2] @ M[2])
+        hw = 0.5 * s * fx / zc
+        h, w = gate.shape
+        cols = range(max(int(np.floor(u - hw + 0.5)), 0), min(int(np.floor(u + hw + 0.5)), w - 1) + 1)
+        rows = range(max(int(np.floor(v - hw + 0.5)), 0), min(int(np.floor(v + hw + 0.5)), h - 1) + 1)
+        tol = s * np.linalg.norm(M[2])
+        pixels = []
+        for row in rows:
+            for col in cols:
+                if not gate[row, col]:
+                    continue
+                d = Minv @ np.array([col, row, 1.0])
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    t1, t2 = (boxes_lo - centre) / d, (boxes_hi - centre) / d
+                near = np.max(np.minimum(t1, t2), axis=1)
+                far = np.min(np.maximum(t1, t2), axis=1)
+                hit = (near <= far) & (far > 0)
+                if not hit.any():
+                    continue
+                gap = abs(abs(near[hit].min() - zc) - tol)
+                ambiguous |= gap < 1e-4 * tol
+                if abs(near[hit].min() - zc) <= tol:
+                    pixels.append(image[row, col].astype(np.float64))
+        if pixels:
+            px = np.array(pixels)
+            means.append(px.mean(0))
+            within.append(float(np.mean(px.var(0))))
+    return np.array(means).reshape(-1, 3), np.array(within), ambiguous
+
+
+def _plain_consistent(means, within, tau2, outliers):
+    keep = list(range(len(means)))
+    if len(keep) < 2:
+        return True, False
+
+    def spread(idx):
+        m = means[idx]
+        return float(((m - m.mean(0)) ** 2).sum() / (3 * (len(idx) - 1)))
+
+    for _ in range(outliers):
+        if len(keep) <= 2:
+            break
+        keep.remove(min(keep, key=lambda c: spread([k for k in keep if k != c])))
+    sigma2, limit = spread(keep), tau2 + 0.5 * float(np.mean(within[keep]))
+    return sigma2 <= limit, abs(sigma2 - limit) < 1e-9 * max(limit, 1.0)
+
+
+def test_gvc_certificate(synth_capture):
+    cap_dir = synth_capture("bowl", n_cameras=6, size=(120, 90), layout="oblique", resolution=24)
+    cap = Capture(cap_dir)
+    frame = cap.frames[0]
+    truth, grid, _ = cap.truth(frame)
+    P = cap.rig.projections()
+    masks = [(cap.mask(c, frame) > 127).astype(np.uint8) for c in cap.rig.names]
+    images = [cap.image(c, frame) for c in cap.rig.names]
+    hull, _ = visual_hull_octree(SilhouetteStack.build(P, masks), grid)
+    tau = 8.0
+    test = PhotoTest(test=0, tau2=tau * tau, noise2=4.0, fmax=16.0, outliers=1, r_pixels=0)
+    r = gvc(PhotoViews.build(P, images, masks), grid, hull, test, keep_history=True)
+    assert len(r.history) >= 2 and r.carved == sum(len(h) for h in r.history)
+    rng = np.random.default_rng(0)
+    checked = ambiguous = 0
+    # every carved voxel was inconsistent in the shape of its iteration
+    for k in sorted({0, len(r.history) // 2, len(r.history) - 1}):
+        shape = r.occupancy.copy().reshape(-1)
+        for later in r.history[k:]:
+            shape[later] = 1
+        shape = shape.reshape(grid.shape)
+        for v in rng.choice(r.history[k], size=min(25, len(r.history[k])), replace=False):
+            means, within, amb = _plain_stats(shape, grid, P, images, masks, np.unravel_index(v, grid.shape))
+            ok, near = _plain_consistent(means, within, tau * tau, 1)
+            if amb or near:
+                ambiguous += 1
+                continue
+            assert not ok, f"voxel {np.unravel_index(v, grid.shape)} carved in iteration {k} is consistent"
+            checked += 1
+    # every surface voxel left is consistent in the views that see it
+    from voxel_carving_ros.grid import surface_indices
+
+    surf = surface_indices(r.occupancy)
+    for ijk in surf[rng.choice(len(surf), size=min(80, len(surf)), replace=False)]:
+        means, within, amb = _plain_stats(r.occupancy, grid, P, images, masks, ijk)
+        ok, near = _plain_consistent(means, within, tau * tau, 1)
+        if amb or near:
+            ambiguous += 1
+            continue
+        assert ok, f"surface voxel {tuple(ijk)} is inconsistent"
+        checked += 1
+    assert checked >= 60 and ambiguous <= checked // 10, (checked, ambiguous)
+
+
+# --- the node: method parameter at runtime --------------------------------------------------------------
+def test_node_photo_method_live(env, synth_capture):
+    pytest.importorskip("rclpy")
+    from rclpy.parameter import Parameter
+    from test_carver_node import Harness
+
+    from voxel_carving_ros.ros.convert import read_pointcloud2
+
+    h = Harness(env, synth_capture("moving", n_cameras=4, frames=2), method="gvc", resolution=32)
+    h.frame(0)
+    assert h.wait(1)
+    n_gvc = len(read_pointcloud2(h.clouds[-1])[0])
+    r = h.node.set_parameters([Parameter("method", value="carving")])[0]
+    assert not r.successful and "method" in r.reason
+    r = h.node.set_parameters([Parameter("method", value="visual_hull")])[0]
+    assert r.successful
+    h.frame(1)
+    assert h.wait(2)
+    n_hull = len(read_pointcloud2(h.clouds[-1])[0])
+    assert 0 < n_gvc <= n_hull * 1.05  # the photo hull lies inside the visual hull (other frame: some slack)
