@@ -1,9 +1,9 @@
 """Generalized voxel coloring (Culbertson, Malzbender & Slabaugh): carving with exact visibility.
 
-Every voxel that owns pixels in the item buffers (visibility.py) is tested with the pixels it owns in
-every view; all inconsistent ones are carved at once, their pixels re-cast, and the voxels that gained
-pixels are tested again, until an iteration carves nothing. The result is photo-consistent with exact
-visibility: every voxel that some pixel sees passed the test with exactly the pixels that see it.
+Every surface voxel is tested with the footprint pixels that see it in every view (item buffers,
+visibility.py); all inconsistent ones are carved at once, their pixels re-cast, and the voxels near
+what changed are tested again, until a pass over every surface voxel carves nothing. The result is
+photo-consistent with exact visibility: every voxel left passed the test with the pixels that see it.
 Voxels no pixel sees are kept: unseen space belongs to the photo hull by definition.
 """
 from __future__ import annotations
