@@ -91,6 +91,18 @@ def test_reconstruct_cli_photo_method(bowl, tmp_path):
                  "--resolution", "32"]) == 0
     record = json.loads((tmp_path / "metrics.json").read_text())["frames"][0]
     assert record["photo"]["carved"] > 0 and record["ms"]["photo"] > 0
+    png = tmp_path / "view.png"
+    assert main(["preview", str(tmp_path / f"{record['frame']}.npz"), "-o", str(png), "--capture", str(bowl),
+                 "--camera", "cam3", "--from-camera", "--views", "2"]) == 0
+    from voxel_carving_ros.capture import read_rgb
+
+    sheet = read_rgb(png, "preview")
+    assert sheet.shape == (240, 4 * 320, 3)  # input, the model from cam3's pose, two free views
+    # drawn from cam3's pose, the model covers what cam3's mask covers
+    cap = Capture(bowl)
+    drawn = np.any(sheet[:, 320:640] != (30, 30, 36), axis=2)
+    mask = cap.mask("cam3", record["frame"]) > 127
+    assert (drawn & mask).sum() / (drawn | mask).sum() > 0.8
 
 
 # --- certificate: plain numpy, no code shared with the kernels ----------------------------------------

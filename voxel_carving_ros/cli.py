@@ -167,7 +167,9 @@ def cmd_preview(args) -> int:
     if "colours" in extra:
         ijk = r.surface()
         r.surface_rgb = extra["colours"][ijk[:, 0], ijk[:, 1], ijk[:, 2]]
-    image, up = None, (0.0, 0.0, 1.0)
+    image, up, from_cameras = None, (0.0, 0.0, 1.0), []
+    if args.from_camera and not args.capture:
+        raise CaptureError("preview --from-camera: needs --capture (the rig the camera belongs to)")
     if args.capture:
         cap = Capture(args.capture)
         cam = args.camera or cap.rig.names[0]
@@ -175,7 +177,10 @@ def cmd_preview(args) -> int:
         if frame not in cap.frames:
             raise CaptureError(f"{cap.root}: no frame '{frame}' to show beside {args.result}")
         image, up = cap.image(cam, frame), estimate_up(cap.rig.cameras)
-    write_rgb(Path(args.out), contact_sheet(*r.points("surface"), grid, image, n=args.views, up=up))
+        if args.from_camera:
+            from_cameras = [cap.rig.camera(cam)]
+    write_rgb(Path(args.out), contact_sheet(*r.points("surface"), grid, image, n=args.views, up=up,
+                                            from_cameras=from_cameras))
     print(f"wrote {args.out}")
     return 0
 
@@ -408,7 +413,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("-o", "--out", required=True, help="PNG to write")
     v.add_argument("--capture", help="capture folder: show this frame's input image first")
     v.add_argument("--camera", help="which camera's image to show (default: the first)")
-    v.add_argument("--views", type=int, default=3)
+    v.add_argument("--from-camera", action="store_true",
+                   help="also draw the model from that camera's own pose, beside its image")
+    v.add_argument("--views", type=int, default=3, help="free viewpoints around the model")
     v.set_defaults(func=cmd_preview)
 
     pp = sub.add_parser("params", help="list every parameter (Markdown table, or a ROS params file)")

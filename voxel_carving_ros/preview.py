@@ -80,13 +80,16 @@ def orbit_cameras(lo, hi, n: int = 3, size=(320, 240), elevation_deg: float = 25
 
 
 def contact_sheet(xyz, rgb, grid: VoxelGrid, input_image: np.ndarray | None = None, n: int = 3,
-                  size=(320, 240), up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """One row: an input image (scaled to `size`) then the model from `n` viewpoints."""
+                  size=(320, 240), up=(0.0, 0.0, 1.0), from_cameras=()) -> np.ndarray:
+    """One row: an input image, the model seen from each of `from_cameras` (rig cameras, at their pose:
+    compare with the input), then from `n` free viewpoints; every tile scaled to `size`."""
     import cv2
 
     tiles = []
     if input_image is not None:
         tiles.append(cv2.resize(input_image, size, interpolation=cv2.INTER_AREA))
+    for cam in from_cameras:
+        tiles.append(cv2.resize(render_points(xyz, rgb, grid.voxel_size, cam), size, interpolation=cv2.INTER_AREA))
     if len(xyz):  # frame the model, not the whole working volume
         lo, hi = xyz.min(0) - grid.voxel_size, xyz.max(0) + grid.voxel_size
     else:
