@@ -335,9 +335,12 @@ def cmd_demo(args) -> int:
 
             with np.load(_io.BytesIO(meta.truth[name])) as z:
                 tgrid = VoxelGrid(tuple(z["origin"]), float(z["voxel_size"]), z["occupancy"].shape)
-                hull = resample(z["visual_hull"], tgrid, grid)
-            m = compare(occ, surface_voxels(hull).astype(np.uint8) if params.output_voxels == "surface" else hull)
-            rows.append((name, len(xyz), m["iou"]))
+                scores = []
+                for key in ("occupancy", "visual_hull"):  # the object itself, and its visual hull
+                    t = resample(z[key], tgrid, grid)
+                    scores.append(compare(occ, surface_voxels(t).astype(np.uint8)
+                                          if params.output_voxels == "surface" else t)["iou"])
+            rows.append((name, len(xyz), *scores))
         if k in (0, len(clouds) // 2, len(clouds) - 1) and stamp in inputs:
             png = out_dir / f"frame_{name}.png"
             ijk, inside = grid.index_of(xyz)
@@ -345,10 +348,10 @@ def cmd_demo(args) -> int:
             write_rgb(png, contact_sheet(xyz[shell], rgb[shell], grid, inputs[stamp], up=estimate_up(meta.rig.cameras)))
             pngs.append(png)
     if rows:
-        print(f"{'frame':>8} {'voxels':>8} {'IoU vs truth':>12}")
-        for name, n, iou in rows:
-            print(f"{name:>8} {n:>8} {iou:12.3f}")
-        print(f"{'mean':>8} {'':>8} {np.mean([r[2] for r in rows]):12.3f}")
+        print(f"{'frame':>8} {'voxels':>8} {'IoU vs object':>13} {'IoU vs hull':>11}   (method {params.method})")
+        for name, n, iou, iou_hull in rows:
+            print(f"{name:>8} {n:>8} {iou:13.3f} {iou_hull:11.3f}")
+        print(f"{'mean':>8} {'':>8} {np.mean([r[2] for r in rows]):13.3f} {np.mean([r[3] for r in rows]):11.3f}")
     print(f"renders: {', '.join(str(p) for p in pngs)}")
     return 0
 
