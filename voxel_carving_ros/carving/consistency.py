@@ -50,13 +50,19 @@ def _spread(means, active, k):
 def consistent(means, within, active, test, tau2, noise2, fmax, outliers, min_views=2):
     """True when the views' means (C, 3) agree; `active` (C,) bool marks the seeing views (modified).
     Fewer than `min_views` seeing views cannot refute a voxel."""
+    return inconsistency(means, within, active, test, tau2, noise2, fmax, outliers, min_views) <= 1.0
+
+
+@nb.njit(cache=True)
+def inconsistency(means, within, active, test, tau2, noise2, fmax, outliers, min_views=2):
+    """The test's statistic over its limit: <= 1 is consistent (0 when too few views see the voxel)."""
     k = 0
     wsum = 0.0
     for c in range(means.shape[0]):
         if active[c]:
             k += 1
     if k < max(min_views, 2):
-        return True
+        return 0.0
     # drop the most outlying views, greedily, keeping at least two
     for _ in range(outliers):
         if k <= 2:
@@ -77,8 +83,11 @@ def consistent(means, within, active, test, tau2, noise2, fmax, outliers, min_vi
     w = wsum / k
     sigma2 = _spread(means, active, k)
     if test == FTEST:
-        return sigma2 <= fmax * (noise2 + 0.5 * w)
-    return sigma2 <= tau2 + 0.5 * w
+        limit = fmax * (noise2 + 0.5 * w)
+        return sigma2 / limit if limit > 0 else (np.inf if sigma2 > 0 else 0.0)
+    if tau2 > 0:
+        return (sigma2 - 0.5 * w) / tau2
+    return np.inf if sigma2 > 0.5 * w else 0.0
 
 
 @nb.njit(cache=True, inline="always")

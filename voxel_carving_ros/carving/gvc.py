@@ -14,9 +14,9 @@ import numba as nb
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
-from .consistency import add_pixel, consistent, finish
+from .consistency import add_pixel, consistent, finish, inconsistency
 from .photo import CarveResult, PhotoTest, PhotoViews
-from .projection import footprint, pixel_of
+from .projection import cover, footprint, pixel_of
 from .visibility import ItemBuffers
 
 
@@ -84,7 +84,7 @@ def _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _test_kernel(voxels, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, test, tau2, noise2, fmax,
-                 outliers, r, inconsistent):
+                 outliers, r, ratio):
     C = P.shape[0]
     for n in nb.prange(voxels.shape[0]):
         acc = np.empty((C, 7))
@@ -96,7 +96,7 @@ def _test_kernel(voxels, P, sizes, fx, dz, images, gate, owner, tent, origin, s,
         finish(acc, means, within, active)
         if r > 0:
             _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, r, means, active)
-        inconsistent[n] = not consistent(means, within, active, test, tau2, noise2, fmax, outliers)
+        ratio[n] = inconsistency(means, within, active, test, tau2, noise2, fmax, outliers)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -142,13 +142,107 @@ def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: 
     return out
 
 
+def changed_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, carved: np.ndarray,
+                   flags: np.ndarray) -> np.ndarray:
+    """After a carve and its re-cast: the voxels whose visible pixels may have changed (the new owners
+    of re-cast pixels, their neighbours, the carved voxels' neighbours), occupied, each once."""
+    new_owners = _new_owners(carved, views.P, views.sizes, bufs.origin, bufs.s, bufs.owner, occ, flags)
+    return with_neighbours(np.concatenate([new_owners, carved]), occ, flags)
+
+
+def test_voxels(views: PhotoViews, bufs: ItemBuffers, dz: np.ndarray, voxels: np.ndarray, test: PhotoTest) -> np.ndarray:
+    """Inconsistency (statistic / limit; > 1 carves) of each voxel (linear indices) under the buffers."""
+    ratio = np.zeros(len(voxels))
+    if len(voxels):
+        _, ny, nz = bufs.shape
+        _test_kernel(voxels, views.P, views.sizes, views.fx, dz, views.images, views.gate, bufs.owner, bufs.tent,
+                     bufs.origin, bufs.s, ny, nz, *test.args(), ratio)
+    return ratio
+
+
+# Calibration: raise the limit until 90 % of the rim voxels pass. A rim voxel projects onto silhouette
+# edges in at least three views: the hull is pinned to the object there (one edge alone also lines
+# ghost volume the hull adds between few views). Fewer than 20 of them: no calibration.
+CALIBRATION_QUANTILE = 0.9
+RIM_VIEWS = 3
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _rim_kernel(ijk, P, sizes, origin, s, edge, rim):
+    for n in nb.prange(ijk.shape[0]):
+        x, y, z = origin[0] + (ijk[n, 0] + 0.5) * s, origin[1] + (ijk[n, 1] + 0.5) * s, origin[2] + (ijk[n, 2] + 0.5) * s
+        for c in range(P.shape[0]):
+            col, row, inside = pixel_of(P, sizes, c, x, y, z)
+            if inside and edge[c, row, col]:
+                rim[n] += 1
+
+
+def calibrated(views: PhotoViews, grid: VoxelGrid, occ: np.ndarray, bufs: ItemBuffers, test: PhotoTest,
+               quantile: float = CALIBRATION_QUANTILE) -> PhotoTest:
+    """The test with its threshold raised (never lowered) so that `quantile` of the visual hull's rim
+    voxels that two views see pass. Rim voxels project onto silhouette edges in RIM_VIEWS views, where
+    the hull touches the object: their inconsistency is what this rig's lighting (view-dependent
+    shading on the Middlebury sets), noise and calibration make of true surface. A no-op without
+    silhouettes or when test.calibrate is off."""
+    if not test.calibrate or not views.has_silhouettes:
+        return test
+    import cv2
+
+    edge = np.zeros_like(views.gate)
+    for c in range(len(edge)):
+        edge[c] = views.gate[c] & ~cv2.erode(views.gate[c], np.ones((3, 3), np.uint8)) & 1
+    ijk = surface_indices(occ)
+    rim = np.zeros(len(ijk), np.int64)
+    if len(ijk):
+        _rim_kernel(ijk, views.P, views.sizes, np.asarray(grid.origin), grid.voxel_size, edge, rim)
+    rim = rim >= RIM_VIEWS
+    if rim.sum() < 20:
+        return test
+    lin = np.ravel_multi_index(tuple(ijk[rim].T), grid.shape).astype(np.int64)
+    ratio = test_voxels(views, bufs, depth_tolerance(views.P, grid.voxel_size), lin, test)
+    ratio = ratio[ratio != 0.0]  # 0: seen by fewer than two views, no evidence
+    if len(ratio) < 20:
+        return test
+    scale = float(np.quantile(ratio, quantile))
+    return test.scaled(scale) if scale > 1.0 else test
+
+
 def depth_tolerance(P: np.ndarray, voxel_size: float) -> np.ndarray:
     """A voxel's edge in each camera's depth units (|P[2, :3]| = the scale of P's third row)."""
     return voxel_size * np.linalg.norm(P[:, 2, :3], axis=1)
 
 
 @nb.njit(cache=True, nogil=True)
-def _with_neighbours(voxels, occ, flags):
+def _new_owners(carved, P, sizes, origin, s, owner, occ, flags):
+    """The voxels that own a pixel inside a carved voxel's cover rectangle (where every re-cast pixel
+    lies), each once; flags (uint8 over the grid, zeroed) is left zeroed."""
+    nx, ny, nz = occ.shape
+    n = 0
+    out = np.empty(16, np.int64)
+    for q in range(carved.shape[0]):
+        v = carved[q]
+        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
+        x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+        for c in range(P.shape[0]):
+            c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, 0.5 * s)
+            for row in range(r0, r1 + 1):
+                for col in range(c0, c1 + 1):
+                    w = owner[c, row, col]
+                    if w >= 0 and not flags[w]:
+                        flags[w] = 1
+                        if n == out.shape[0]:
+                            grown = np.empty(2 * n, np.int64)
+                            grown[:n] = out
+                            out = grown
+                        out[n] = w
+                        n += 1
+    for q in range(n):
+        flags[out[q]] = 0
+    return out[:n]
+
+
+@nb.njit(cache=True, nogil=True)
+def with_neighbours(voxels, occ, flags):
     """The occupied voxels among `voxels` (linear) and their 26-neighbours, each once (flags: a zeroed
     uint8 scratch array over the grid, left zeroed)."""
     nx, ny, nz = occ.shape
@@ -187,8 +281,9 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
     bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
     bufs.cast(occ, surface_indices(occ))
     dz = depth_tolerance(views.P, grid.voxel_size)
+    test = calibrated(views, grid, occ, bufs, test)
     timings = {"cast": time.perf_counter() - t0, "test": 0.0, "recast": 0.0}
-    gained = np.zeros(grid.size, np.uint8)
+    flags = np.zeros(grid.size, np.uint8)  # scratch for the kernels that list voxels once
     result = CarveResult(occ)
     _, ny, nz = grid.shape
     todo, final_pass = None, False
@@ -200,11 +295,8 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
             todo = np.ravel_multi_index(tuple(ijk.T), grid.shape).astype(np.int64) if len(ijk) else ijk[:, 0]
             final_pass = True
         t1 = time.perf_counter()
-        bad = np.zeros(len(todo), np.bool_)
-        _test_kernel(todo, views.P, views.sizes, views.fx, dz, views.images, views.gate, bufs.owner, bufs.tent,
-                     bufs.origin, bufs.s, ny, nz, *test.args(), bad)
+        carved = todo[test_voxels(views, bufs, dz, todo, test) > 1.0]
         result.tested += len(todo)
-        carved = todo[bad]
         t2 = time.perf_counter()
         timings["test"] += t2 - t1
         if not len(carved):
@@ -216,14 +308,13 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
         result.rounds += 1
         if keep_history:
             result.history.append(carved)
-        bufs.recast(occ, carved, gained)
-        new_owners = np.flatnonzero(gained)
-        gained[new_owners] = 0
-        todo = _with_neighbours(np.concatenate([new_owners, carved]), occ, gained)
+        bufs.recast(occ, carved)
+        todo = changed_voxels(views, bufs, occ, carved, flags)
         timings["recast"] += time.perf_counter() - t2
     t3 = time.perf_counter()
     result.surface_rgb = surface_colours(views, grid, bufs, occ, test)
     timings["colour"] = time.perf_counter() - t3
     result.timings = timings
     result.buffers = bufs
+    result.test = test
     return result

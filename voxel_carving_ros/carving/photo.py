@@ -6,6 +6,7 @@ is the silhouette, so footprints at a silhouette edge do not take in the backgro
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,12 +25,18 @@ class PhotoTest:
     fmax: float      # f_threshold (ftest)
     outliers: int
     r_pixels: int
+    calibrate: bool = False  # raise the thresholds to what the hull's rim voxels need (gvc.calibrated)
+    scale: float = 1.0       # how much calibration raised them
 
     @classmethod
     def from_params(cls, params, noise: float) -> "PhotoTest":
         return cls(test_code(params.consistency), float(params.photo_threshold) ** 2, float(noise) ** 2,
                    float(params.f_threshold), int(params.photo_outliers),
-                   int(params.r_pixels) if params.consistency == "r_consistent" else 0)
+                   int(params.r_pixels) if params.consistency == "r_consistent" else 0, bool(params.photo_calibrate))
+
+    def scaled(self, factor: float) -> "PhotoTest":
+        """The same test with its limit (tau^2 or fmax) times `factor`."""
+        return dataclasses.replace(self, tau2=self.tau2 * factor, fmax=self.fmax * factor, scale=self.scale * factor)
 
     def args(self) -> tuple:
         return self.test, self.tau2, self.noise2, self.fmax, self.outliers, self.r_pixels
@@ -41,6 +48,7 @@ class PhotoViews:
     sizes: np.ndarray   # (C, 2) int64 width, height
     images: np.ndarray  # (C, Hmax, Wmax, 3) uint8
     gate: np.ndarray    # (C, Hmax, Wmax) uint8 0/1
+    has_silhouettes: bool = False  # the gate is silhouettes (not just the image area)
     fx: np.ndarray = field(init=False)
 
     def __post_init__(self):
@@ -70,7 +78,7 @@ class PhotoViews:
             else:
                 np.minimum(gates[c], 1, out=gate[c, :h, :w], casting="unsafe")
             sizes[c] = (w, h)
-        return cls(P, sizes, stack, gate)
+        return cls(P, sizes, stack, gate, gates is not None)
 
 
 @dataclass
@@ -84,3 +92,4 @@ class CarveResult:
     carved: int = 0
     timings: dict = field(default_factory=dict)
     history: list = field(default_factory=list)  # GVC: linear indices carved per iteration
+    test: PhotoTest | None = None  # the test as applied (after calibration)

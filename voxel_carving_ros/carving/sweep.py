@@ -44,13 +44,14 @@ def _is_surface(occ, i, j, k):
 
 @nb.njit(cache=True, nogil=True)
 def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, marks, owner, tent, dz, images, gate,
-                  P, sizes, fx, origin, s, test, tau2, noise2, fmax, outliers, min_views, counts):
+                  P, sizes, fx, origin, s, test, tau2, noise2, fmax, outliers, min_views, counts, carved):
     """Visit layers layer_ids in order; layer b holds ijk[order[starts[b]:starts[b + 1]]] and is seen by
     the cameras in bitmask camsets[b]. surface_only: test only surface voxels (re-testing those a carve
     in the same layer exposes). With item buffers (owner, tent; owner.shape[0] == 0: none) a pixel also
     needs its first hit within dz[c] of the voxel's depth: what the sweep's marks cannot see (voxels of
     the same layer) hides it, and a pixel whose ray passes beside the voxel does not see it.
-    counts[0] += voxels tested, counts[1] += voxels carved."""
+    counts[0] += voxels tested, counts[1] += voxels carved; carved[...] lists them (linear indices)."""
+    nx, ny, nz = occ.shape
     depth_test = owner.shape[0] > 0
     C = P.shape[0]
     acc = np.empty((C, 7))
@@ -91,6 +92,7 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
                 counts[0] += 1
                 if not consistent(means, within, active, test, tau2, noise2, fmax, outliers, min_views):
                     occ[i, j, k] = 0
+                    carved[counts[1]] = (i * ny + j) * nz + k
                     counts[1] += 1
                     again = surface_only  # neighbours in this layer may now be surface
         for q in range(starts[b], starts[b + 1]):

@@ -119,7 +119,7 @@ def _cast_kernel(centres, Minv, sizes, gate, zstart, origin, s, occ, owner, tent
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent, gained):
+def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent):
     # Each pixel has one owner, so threads working on different carved voxels touch disjoint pixels;
     # the carved voxels are already empty in occ, so no ray stops at one of them.
     nx, ny, nz = occ.shape
@@ -141,8 +141,6 @@ def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent,
                                  origin, s, occ)
                     owner[c, row, col] = w
                     tent[c, row, col] = t
-                    if w >= 0:
-                        gained[w] = 1
 
 
 class ItemBuffers:
@@ -156,23 +154,25 @@ class ItemBuffers:
         self.s = float(voxel_size)
         self.centres, self.Minv = ray_frames(self.P)
         C, H, W = gate.shape
+        self.shape = None  # the grid's, set by cast
         self.owner = np.full((C, H, W), NONE, np.int32)
         self.tent = np.zeros((C, H, W), np.float32)
 
     def cast(self, occ: np.ndarray, surface_ijk: np.ndarray) -> None:
         """Cast every gated pixel against the occupancy `occ` (uint8 [nx, ny, nz])."""
+        self.shape = occ.shape
         zstart = np.full(self.owner.shape, np.inf, np.float32)
         if len(surface_ijk):
             _near_kernel(np.ascontiguousarray(surface_ijk, np.int64), self.P, self.sizes, self.origin, self.s, zstart)
         _cast_kernel(self.centres, self.Minv, self.sizes, self.gate, zstart, self.origin, self.s, occ,
                      self.owner, self.tent)
 
-    def recast(self, occ: np.ndarray, carved: np.ndarray, gained: np.ndarray) -> None:
-        """After `carved` (linear indices) were emptied in `occ`: re-cast their pixels; new owners get
-        gained[v] = 1 (a flat uint8 array over the grid)."""
+    def recast(self, occ: np.ndarray, carved: np.ndarray) -> None:
+        """After `carved` (linear indices) were emptied in `occ`: re-cast the pixels they owned. Those
+        pixels all lie in the carved voxels' cover rectangles."""
         if len(carved):
             _recast_kernel(carved, self.centres, self.Minv, self.P, self.sizes, self.origin, self.s, occ,
-                           self.owner, self.tent, gained)
+                           self.owner, self.tent)
 
     def owners(self) -> np.ndarray:
         """Linear indices of the voxels that own at least one pixel (sorted)."""

@@ -16,7 +16,7 @@ import time
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
-from .gvc import surface_colours
+from .gvc import calibrated, surface_colours
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import ray_frames
 from .sweep import bucket_order, layers_kernel
@@ -87,6 +87,9 @@ def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: 
     centres, _ = ray_frames(views.P)
     n = check_ordinal_visibility(centres, grid)
     occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
+    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+    bufs.cast(occ, surface_indices(occ))
+    test = calibrated(views, grid, occ, bufs, test)
     ijk = np.argwhere(occ).astype(np.int64)
     # layer = voxel slab of n.x, nearest the cameras (largest n.x) first
     key = grid.centres(ijk) @ n
@@ -101,11 +104,12 @@ def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: 
     layers_kernel(ijk, order, starts, np.arange(n_layers), all_cams, False, occ, marks, *no_buffers, views.images,
                   views.gate,
                   views.P, views.sizes, views.fx, np.asarray(grid.origin), grid.voxel_size, test.test, test.tau2,
-                  test.noise2, test.fmax, test.outliers, 2, counts)
+                  test.noise2, test.fmax, test.outliers, 2, counts, np.empty(len(ijk), np.int64))
     t1 = time.perf_counter()
     # colours with exact visibility on the result
-    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
     bufs.cast(occ, surface_indices(occ))
     rgb = surface_colours(views, grid, bufs, occ, test)
-    return CarveResult(occ, rgb, rounds=1, tested=int(counts[0]), carved=int(counts[1]),
-                       timings={"sweep": t1 - t0, "colour": time.perf_counter() - t1})
+    result = CarveResult(occ, rgb, rounds=1, tested=int(counts[0]), carved=int(counts[1]),
+                         timings={"sweep": t1 - t0, "colour": time.perf_counter() - t1})
+    result.test = test
+    return result
