@@ -28,7 +28,7 @@ def _p(default, doc, *, lo=None, hi=None, choices=None, live=False, rebuild=Fals
     return field(default=default, metadata=meta)
 
 
-PHOTO_THRESHOLD, F_THRESHOLD = 8.0, 16.0  # defaults, chosen on the synthetic scenes and real sets (README)
+PHOTO_THRESHOLD, F_THRESHOLD = 8.0, 2.0  # defaults, chosen on the synthetic scenes and real sets (README)
 METHODS = ("visual_hull", "voxel_coloring", "space_carving", "gvc")
 PHOTO_METHODS = METHODS[1:]
 CONSISTENCY_TESTS = ("stddev", "ftest", "r_consistent")

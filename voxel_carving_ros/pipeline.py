@@ -153,13 +153,17 @@ class Reconstructor:
             out.append(sil)
         return out
 
-    def photo_test(self, undistorted: list[np.ndarray]) -> PhotoTest:
-        """The consistency test; the image noise for ftest is estimated once (backgrounds, else images)."""
+    def photo_test(self, undistorted: list[np.ndarray], sils: list[np.ndarray] | None) -> PhotoTest:
+        """The consistency test; the image noise for ftest is estimated once: from the background images,
+        else from the object's pixels (silhouettes) of the first frame set, else from whole images."""
         p = self.params
         if p.photo_noise > 0:
             return PhotoTest.from_params(p, p.photo_noise)
         if self._noise is None:
-            self._noise = estimate_noise(list(self.backgrounds.values()) or undistorted)
+            if self.backgrounds:
+                self._noise = estimate_noise(list(self.backgrounds.values()))
+            else:
+                self._noise = estimate_noise(undistorted, sils)
         return PhotoTest.from_params(p, max(self._noise, 0.5))
 
     def reconstruct(self, images: dict, masks: dict | None = None) -> Reconstruction:
@@ -194,7 +198,7 @@ class Reconstructor:
         if photo:
             undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
             views = PhotoViews.build(self._P, undistorted, sils)
-            carved = photo_method(p.method)(views, self.grid, occ, self.photo_test(undistorted))
+            carved = photo_method(p.method)(views, self.grid, occ, self.photo_test(undistorted, sils))
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2
             if not p.colour:

@@ -124,16 +124,22 @@ def test_code(name: str) -> int:
         raise ValueError(f"consistency: expected one of {', '.join(TESTS)}, got {name!r}") from None
 
 
-def estimate_noise(images: list[np.ndarray]) -> float:
+def estimate_noise(images: list[np.ndarray], masks: list[np.ndarray] | None = None) -> float:
     """Image noise sigma (8-bit units): median over views of Immerkaer's estimate, made robust to edges
-    with the median absolute response of the 3x3 noise-Laplacian (sum of squared taps 36)."""
+    with the median absolute response of the 3x3 noise-Laplacian (sum of squared taps 36), over the
+    pixels of each mask (nonzero) when given: a black backdrop would say the noise is 0."""
     import cv2
 
     kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
     sig = []
-    for im in images:
+    for n, im in enumerate(images):
+        where = None if masks is None else (masks[n] != 0)[1:-1, 1:-1]
+        if where is not None and where.sum() < 100:
+            continue
         planes = [im[..., ch] for ch in range(im.shape[2])] if im.ndim == 3 else [im]
-        per_channel = [1.4826 * float(np.median(np.abs(cv2.filter2D(p.astype(np.float32), cv2.CV_32F, kernel)
-                                                       [1:-1, 1:-1]))) / 6.0 for p in planes]
+        per_channel = []
+        for plane in planes:
+            resp = np.abs(cv2.filter2D(plane.astype(np.float32), cv2.CV_32F, kernel)[1:-1, 1:-1])
+            per_channel.append(1.4826 * float(np.median(resp if where is None else resp[where])) / 6.0)
         sig.append(float(np.mean(per_channel)))
     return float(np.median(sig)) if sig else 0.0

@@ -2,7 +2,8 @@
 
 Voxels are visited layer by layer, nearest layer to the active cameras first. A voxel is tested with
 the footprint pixels of the active cameras that no voxel of an earlier layer has claimed (marks); after
-a layer, the cover rectangles of its remaining voxels are claimed in those cameras. When every active
+a layer, the cover rectangles of its remaining voxels are claimed in those cameras. Space carving
+passes exact item buffers instead (visibility.py), which say the same and more. When every active
 camera lies in front of the layers already visited (voxel coloring's ordinal visibility; the cameras
 in front of a space-carving plane), whatever hides a voxel lies in an earlier layer, so the marks are
 its visibility.
@@ -53,6 +54,10 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
     counts[0] += voxels tested, counts[1] += voxels carved; carved[...] lists them (linear indices)."""
     nx, ny, nz = occ.shape
     depth_test = owner.shape[0] > 0
+    # With exact buffers of the shape at the sweep's start the marks add nothing: a voxel kept in an
+    # earlier layer still owns its pixels, one carved in this sweep too (until the re-cast after it),
+    # and either fails the depth test for what lies behind. So marks are kept only without buffers.
+    use_marks = not depth_test
     C = P.shape[0]
     acc = np.empty((C, 7))
     means = np.zeros((C, 3))
@@ -85,7 +90,7 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
                         for col in range(c0, c1 + 1):
                             if depth_test and (owner[c, row, col] < 0 or abs(tent[c, row, col] - zc) > dz[c]):
                                 continue
-                            if marks[c, row, col] == 0 and gate[c, row, col]:
+                            if gate[c, row, col] and (not use_marks or marks[c, row, col] == 0):
                                 add_pixel(acc, c, np.float64(images[c, row, col, 0]),
                                           np.float64(images[c, row, col, 1]), np.float64(images[c, row, col, 2]))
                 finish(acc, means, within, active)
@@ -95,7 +100,7 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
                     carved[counts[1]] = (i * ny + j) * nz + k
                     counts[1] += 1
                     again = surface_only  # neighbours in this layer may now be surface
-        for q in range(starts[b], starts[b + 1]):
+        for q in range(starts[b], starts[b + 1] if use_marks else starts[b]):
             n = order[q]
             i, j, k = ijk[n, 0], ijk[n, 1], ijk[n, 2]
             if occ[i, j, k] == 0 or (surface_only and not _is_surface(occ, i, j, k)):
