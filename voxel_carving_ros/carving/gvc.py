@@ -150,7 +150,8 @@ def changed_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, carved
     return with_neighbours(np.concatenate([new_owners, carved]), occ, flags)
 
 
-def test_voxels(views: PhotoViews, bufs: ItemBuffers, dz: np.ndarray, voxels: np.ndarray, test: PhotoTest) -> np.ndarray:
+def test_voxels(views: PhotoViews, bufs: ItemBuffers, dz: np.ndarray, voxels: np.ndarray,
+                test: PhotoTest) -> np.ndarray:
     """Inconsistency (statistic / limit; > 1 carves) of each voxel (linear indices) under the buffers."""
     ratio = np.zeros(len(voxels))
     if len(voxels):
@@ -170,7 +171,9 @@ RIM_VIEWS = 3
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _rim_kernel(ijk, P, sizes, origin, s, edge, rim):
     for n in nb.prange(ijk.shape[0]):
-        x, y, z = origin[0] + (ijk[n, 0] + 0.5) * s, origin[1] + (ijk[n, 1] + 0.5) * s, origin[2] + (ijk[n, 2] + 0.5) * s
+        x = origin[0] + (ijk[n, 0] + 0.5) * s
+        y = origin[1] + (ijk[n, 1] + 0.5) * s
+        z = origin[2] + (ijk[n, 2] + 0.5) * s
         for c in range(P.shape[0]):
             col, row, inside = pixel_of(P, sizes, c, x, y, z)
             if inside and edge[c, row, col]:

@@ -6,9 +6,9 @@ of a slice with only the cameras that lie before the slice, so that what can hid
 lies in a slice already visited; visibility is exact (item buffers, visibility.py, re-cast after each
 sweep). Rounds repeat until one carves nothing; a round after the first re-tests only what the last
 one changed. A sweep needs three views to refute a voxel (it sees each from a subset of its views,
-and two alone eroded true surface). The sweeps may keep voxels that all views together refute; a final GVC pass (gvc.py) tests every surface
-voxel against all the cameras that see it, with exact visibility, until none is inconsistent: the
-result is the photo hull, not a sweep artefact.
+and two alone eroded true surface). The sweeps may keep voxels that all views together refute; a
+final GVC pass (gvc.py) tests every surface voxel against all the cameras that see it, with exact
+visibility, until none is inconsistent: the result is the photo hull, not a sweep artefact.
 """
 from __future__ import annotations
 

@@ -33,7 +33,8 @@ def separating_plane(centres: np.ndarray, lo, hi) -> np.ndarray | None:
     Axis directions are tried first (their layers are voxel slices); otherwise the nearest points of
     the two convex hulls give the normal (Frank-Wolfe on their Minkowski difference), checked exactly."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    corners = np.array([[(lo, hi)[a][0], (lo, hi)[b][1], (lo, hi)[d][2]] for a in (0, 1) for b in (0, 1) for d in (0, 1)])
+    box = (lo, hi)
+    corners = np.array([[box[a][0], box[b][1], box[d][2]] for a in (0, 1) for b in (0, 1) for d in (0, 1)])
 
     def separates(n):
         return float(np.min(centres @ n)) > float(np.max(corners @ n)) + 1e-9 * max(1.0, float(np.abs(hi - lo).max()))
