@@ -82,18 +82,25 @@ def _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, 
                         means[c, 0], means[c, 1], means[c, 2] = m0, m1, m2
 
 
+@nb.njit(cache=True, inline="always")
+def _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz):
+    """Per-view means, within variances and seeing flags of voxel v, and its centre."""
+    C = P.shape[0]
+    acc = np.empty((C, 7))
+    means = np.zeros((C, 3))
+    within = np.zeros(C)
+    active = np.zeros(C, np.bool_)
+    x, y, z = _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, acc)
+    finish(acc, means, within, active)
+    return means, within, active, x, y, z
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _test_kernel(voxels, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, test, tau2, noise2, fmax,
                  outliers, r, ratio):
-    C = P.shape[0]
     for n in nb.prange(voxels.shape[0]):
-        acc = np.empty((C, 7))
-        means = np.zeros((C, 3))
-        within = np.zeros(C)
-        active = np.zeros(C, np.bool_)
         v = voxels[n]
-        _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, acc)
-        finish(acc, means, within, active)
+        means, within, active, _, _, _ = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz)
         if r > 0:
             _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, r, means, active)
         ratio[n] = inconsistency(means, within, active, test, tau2, noise2, fmax, outliers)
@@ -104,13 +111,8 @@ def _colour_kernel(ijk, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz
                    out):
     C = P.shape[0]
     for n in nb.prange(ijk.shape[0]):
-        acc = np.empty((C, 7))
-        means = np.zeros((C, 3))
-        within = np.zeros(C)
-        active = np.zeros(C, np.bool_)
         v = (ijk[n, 0] * ny + ijk[n, 1]) * nz + ijk[n, 2]
-        x, y, z = _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, acc)
-        finish(acc, means, within, active)
+        means, within, active, x, y, z = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz)
         consistent(means, within, active, test, tau2, noise2, fmax, outliers)  # drops the outlying views
         col = np.zeros(3)
         k = 0
