@@ -15,7 +15,7 @@ from sensor_msgs.msg import CameraInfo, Image  # noqa: E402
 from std_msgs.msg import Header  # noqa: E402
 
 from voxel_carving_ros.capture import Capture  # noqa: E402
-from voxel_carving_ros.ros.convert import camera_info_msg, rgb_to_image_msg  # noqa: E402
+from voxel_carving_ros.ros.convert import camera_info_msg, mono_to_image_msg, rgb_to_image_msg  # noqa: E402
 
 
 class RosEnv:
@@ -69,6 +69,7 @@ class CapturePublisher:
         self.info_pubs = {c.name: node.create_publisher(CameraInfo, c.camera_info_topic or f"/{c.name}/camera_info",
                                                         qos) for c in capture.rig.cameras} if with_info else {}
         self.cache = {}
+        self.qos, self.mask_pubs = qos, {}
 
     def image(self, cam: str, frame: str) -> np.ndarray:
         key = (cam, frame)
@@ -76,7 +77,8 @@ class CapturePublisher:
             self.cache[key] = self.cap.image(cam, frame)
         return self.cache[key]
 
-    def publish(self, frame: str, stamp_ns: int, cameras=None, encoding="rgb8", jitter=None):
+    def publish(self, frame: str, stamp_ns: int, cameras=None, encoding="rgb8", jitter=None, masks=False):
+        """masks: also each camera's mask (mono8) on its mask_topic (default /<camera>/mask)."""
         for c in self.cap.rig.cameras:
             if cameras is not None and c.name not in cameras:
                 continue
@@ -85,3 +87,8 @@ class CapturePublisher:
             if c.name in self.info_pubs:
                 self.info_pubs[c.name].publish(camera_info_msg(c, h))
             self.image_pubs[c.name].publish(rgb_to_image_msg(self.image(c.name, frame), h, encoding))
+            if masks:
+                if c.name not in self.mask_pubs:
+                    self.mask_pubs[c.name] = self.node.create_publisher(Image, c.mask_topic or f"/{c.name}/mask",
+                                                                        self.qos)
+                self.mask_pubs[c.name].publish(mono_to_image_msg(self.cap.mask(c.name, frame), h))

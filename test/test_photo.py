@@ -220,17 +220,49 @@ def test_node_photo_method_live(env, synth_capture):
     from rclpy.parameter import Parameter
     from test_carver_node import Harness
 
-    from voxel_carving_ros.ros.convert import read_pointcloud2
-
     h = Harness(env, synth_capture("moving", n_cameras=4, frames=2), method="gvc", resolution=32)
     h.frame(0)
     assert h.wait(1)
-    n_gvc = len(read_pointcloud2(h.clouds[-1])[0])
+    photo = h.occupancy()
     r = h.node.set_parameters([Parameter("method", value="carving")])[0]
     assert not r.successful and "method" in r.reason
     r = h.node.set_parameters([Parameter("method", value="visual_hull")])[0]
     assert r.successful
-    h.frame(1)
+    h.frame(2)  # the same images (frame 0) under a new stamp
     assert h.wait(2)
-    n_hull = len(read_pointcloud2(h.clouds[-1])[0])
-    assert 0 < n_gvc <= n_hull * 1.05  # the photo hull lies inside the visual hull (other frame: some slack)
+    hull = h.occupancy()
+    assert 0 < photo.sum() < hull.sum() and not (photo & ~hull).any()  # the photo hull lies inside the hull
+
+
+def test_node_mask_topic_method_changes_keep_the_synchroniser(env, synth_capture):
+    """Started with a photo method on mask topics without colour: the images are subscribed for it, and
+    stay in the synchroniser through later method and slop changes (they keep arriving)."""
+    pytest.importorskip("rclpy")
+    from rclpy.parameter import Parameter
+    from test_carver_node import Harness
+
+    h = Harness(env, synth_capture("moving", n_cameras=4, frames=2), method="gvc", resolution=24,
+                silhouettes="mask_topic", colour=False)
+    h.frame(0, masks=True)
+    assert h.wait(1)
+    for change in (("method", "visual_hull"), ("sync_slop", 0.02), ("method", "space_carving")):
+        assert h.node.set_parameters([Parameter(change[0], value=change[1])])[0].successful, change
+    h.frame(1, masks=True)
+    assert h.wait(2)
+    assert h.node.drops["error"] == 0 and h.node.params.method == "space_carving"
+
+
+def test_sweep_camera_sets_beyond_64_cameras():
+    """Which cameras lie before each slice, for a rig of 70 (no bitmask limit)."""
+    from voxel_carving_ros.carving.space_carving import _camsets
+    from voxel_carving_ros.grid import VoxelGrid
+
+    grid = VoxelGrid((0.0, 0.0, 0.0), 0.25, (4, 4, 4))
+    centres = np.zeros((70, 3))
+    centres[:, 0] = np.linspace(-1.0, 2.0, 70)
+    for direction in (1, -1):
+        sets = _camsets(centres, 0, direction, grid)
+        for i in range(4):
+            lo, hi = i * 0.25, (i + 1) * 0.25
+            expect = centres[:, 0] < lo if direction > 0 else centres[:, 0] > hi
+            assert np.array_equal(sets[i].astype(bool), expect), (direction, i)

@@ -28,14 +28,11 @@ SWEEP_MIN_VIEWS = 3  # a sweep sees each voxel from a subset of its views: two a
 
 
 def _camsets(centres: np.ndarray, axis: int, direction: int, grid: VoxelGrid) -> np.ndarray:
-    """Bitmask per slice of the cameras strictly before it in the sweep direction."""
-    n = grid.shape[axis]
-    lo = grid.origin[axis] + np.arange(n) * grid.voxel_size   # near face for +, far face for -
-    sets = np.zeros(n, np.int64)
-    for c, centre in enumerate(centres[:, axis]):
-        before = centre < lo if direction > 0 else centre > lo + grid.voxel_size
-        sets[before] |= np.int64(1) << c
-    return sets
+    """(slices, C) uint8: 1 where camera c lies strictly before the slice in the sweep direction."""
+    lo = grid.origin[axis] + np.arange(grid.shape[axis]) * grid.voxel_size   # near face for +, far face for -
+    centre = centres[None, :, axis]
+    before = centre < lo[:, None] if direction > 0 else centre > lo[:, None] + grid.voxel_size
+    return before.astype(np.uint8)
 
 
 def sweep_round(views: PhotoViews, grid: VoxelGrid, occ: np.ndarray, test: PhotoTest, centres: np.ndarray,

@@ -47,7 +47,7 @@ def _is_surface(occ, i, j, k):
 def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, marks, owner, tent, dz, images, gate,
                   P, sizes, fx, origin, s, test, tau2, noise2, fmax, outliers, min_views, counts, carved):
     """Visit layers layer_ids in order; layer b holds ijk[order[starts[b]:starts[b + 1]]] and is seen by
-    the cameras in bitmask camsets[b]. surface_only: test only surface voxels (re-testing those a carve
+    the cameras c with camsets[b, c] != 0. surface_only: test only surface voxels (re-testing those a carve
     in the same layer exposes). With item buffers (owner, tent; owner.shape[0] == 0: none) a pixel also
     needs its first hit within dz[c] of the voxel's depth: what the sweep's marks cannot see (voxels of
     the same layer) hides it, and a pixel whose ray passes beside the voxel does not see it.
@@ -67,7 +67,7 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
     tested_flag = np.zeros(ijk.shape[0], np.uint8)
     for b in layer_ids:
         cams = camsets[b]
-        if cams == 0:
+        if not cams.any():
             continue
         again = True
         while again:
@@ -83,7 +83,7 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
                 x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
                 acc[:] = 0.0
                 for c in range(C):
-                    if not (cams >> c) & 1:
+                    if not cams[c]:
                         continue
                     c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, x, y, z, half)
                     for row in range(r0, r1 + 1):
@@ -107,7 +107,7 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
                 continue
             x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
             for c in range(C):
-                if (cams >> c) & 1:
+                if cams[c]:
                     c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, half)
                     for row in range(r0, r1 + 1):
                         for col in range(c0, c1 + 1):

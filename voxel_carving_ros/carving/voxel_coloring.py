@@ -100,7 +100,7 @@ def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: 
     order, starts = bucket_order(layer, n_layers)
     marks = np.zeros(views.gate.shape, np.uint8)
     counts = np.zeros(2, np.int64)
-    all_cams = np.full(n_layers, (np.int64(1) << len(views.P)) - 1, np.int64)
+    all_cams = np.ones((n_layers, len(views.P)), np.uint8)
     no_buffers = np.zeros((0, 1, 1), np.int32), np.zeros((0, 1, 1), np.float32), np.zeros(len(views.P))
     layers_kernel(ijk, order, starts, np.arange(n_layers), all_cams, False, occ, marks, *no_buffers, views.images,
                   views.gate,

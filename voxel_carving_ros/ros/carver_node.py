@@ -86,6 +86,8 @@ class CarverNode(Node):
         self._warned: dict = {}
         if self.params.background_dir:
             self._load_backgrounds(Path(self.params.background_dir))
+        # fixed for the node's life: the synchroniser's channels follow the subscriptions, not the params
+        self._image_subscriptions = self._wants_images(self.params)
         self._make_sync()
 
         p = self.params
@@ -93,8 +95,7 @@ class CarverNode(Node):
         self._subs = []
         for cam in self.rig.cameras:
             img_topic = cam.image_topic or f"/{cam.name}/image_raw"
-            want_image = self._wants_images(p)
-            if want_image:
+            if self._image_subscriptions:
                 if p.image_transport == "compressed":
                     self._subs.append(self.create_subscription(
                         CompressedImage, img_topic + "/compressed", self._image_cb(cam.name, img_topic + "/compressed"),
@@ -161,7 +162,7 @@ class CarverNode(Node):
     def _channels(self) -> list[str]:
         p = self.params
         if p.silhouettes == "mask_topic":
-            return [c + MASK for c in self.rig.names] + (self.rig.names if self._wants_images(p) else [])
+            return [c + MASK for c in self.rig.names] + (self.rig.names if self._image_subscriptions else [])
         return list(self.rig.names)
 
     def _make_sync(self) -> None:
@@ -421,12 +422,13 @@ class CarverNode(Node):
 
     def _on_set_parameters(self, params):
         result, new, rebuild = parameters.check_change(self.params, params)
-        if result.successful and self._wants_images(new) and not self._wants_images(self.params):
+        if result.successful and self._wants_images(new) and not self._image_subscriptions:
             result.successful = False
             result.reason = (f"method {new.method} needs the camera images, which this node does not subscribe "
-                             f"to (silhouettes: mask_topic, colour: false): restart it with the new values")
-        if result.successful and new.method != self.params.method and self.rig.has_intrinsics:
-            try:  # a method the rig cannot run (voxel_coloring around the volume) is refused here
+                             f"to (it started with silhouettes: mask_topic, colour: false): restart it with the "
+                             f"new values")
+        if result.successful and "grid" in rebuild and self.rig.has_intrinsics:
+            try:  # what the rig cannot run (voxel_coloring around the volume) is refused here, not per frame
                 Reconstructor(self.rig, new)
             except ValueError as e:
                 result.successful, result.reason = False, str(e)
