@@ -14,6 +14,7 @@ import numba as nb
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
+from .sweep import is_surface
 from .consistency import add_pixel, consistent, finish, inconsistency
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import cover, footprint, pixel_of
@@ -21,7 +22,7 @@ from .visibility import ItemBuffers
 
 
 @nb.njit(cache=True, inline="always")
-def _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, acc):
+def _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, cams, acc):
     """Accumulate, per view, the footprint pixels of voxel v that see it: their ray's first occupied
     voxel is v, or is entered within a voxel's depth (dz[c]) of v's centre (a neighbour on the same
     surface; not an occluder in front, not a surface the ray meets behind v). Returns v's centre."""
@@ -29,6 +30,8 @@ def _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, acc):
     x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
     acc[:] = 0.0
     for c in range(P.shape[0]):
+        if not cams[c]:
+            continue
         c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, x, y, z, 0.5 * s)
         for row in range(r0, r1 + 1):
             for col in range(c0, c1 + 1):
@@ -83,27 +86,37 @@ def _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, 
 
 
 @nb.njit(cache=True, inline="always")
-def _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz):
-    """Per-view means, within variances and seeing flags of voxel v, and its centre."""
+def _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, cams):
+    """Per-view means, within variances and seeing flags of voxel v in the cameras `cams` (C,) marks,
+    and its centre."""
     C = P.shape[0]
     acc = np.empty((C, 7))
     means = np.zeros((C, 3))
     within = np.zeros(C)
     active = np.zeros(C, np.bool_)
-    x, y, z = _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, acc)
+    x, y, z = _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, cams, acc)
     finish(acc, means, within, active)
     return means, within, active, x, y, z
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _test_kernel(voxels, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, test, tau2, noise2, fmax,
-                 outliers, r, ratio):
+def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, dz, images, gate, owner, tent, origin, s, test, tau2,
+                 noise2, fmax, outliers, r, min_views, ratio):
+    """ratio[n]: inconsistency of surface voxel voxels[n] in the cameras camsets[row] (row: the voxel's
+    slice along `axis`, or 0 when axis < 0); 0 for voxels that are empty or not on the surface."""
+    nx, ny, nz = occ.shape
     for n in nb.prange(voxels.shape[0]):
         v = voxels[n]
-        means, within, active, _, _, _ = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz)
+        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
+        if occ[i, j, k] == 0 or not is_surface(occ, i, j, k):
+            ratio[n] = 0.0
+            continue
+        cams = camsets[0] if axis < 0 else camsets[(i, j, k)[axis]]
+        means, within, active, _, _, _ = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz,
+                                                     cams)
         if r > 0:
             _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, r, means, active)
-        ratio[n] = inconsistency(means, within, active, test, tau2, noise2, fmax, outliers)
+        ratio[n] = inconsistency(means, within, active, test, tau2, noise2, fmax, outliers, min_views)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -112,7 +125,8 @@ def _colour_kernel(ijk, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz
     C = P.shape[0]
     for n in nb.prange(ijk.shape[0]):
         v = (ijk[n, 0] * ny + ijk[n, 1]) * nz + ijk[n, 2]
-        means, within, active, x, y, z = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz)
+        means, within, active, x, y, z = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz,
+                                                     np.ones(C, np.uint8))
         consistent(means, within, active, test, tau2, noise2, fmax, outliers)  # drops the outlying views
         col = np.zeros(3)
         k = 0
@@ -152,14 +166,18 @@ def changed_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, carved
     return with_neighbours(np.concatenate([new_owners, carved]), occ, flags)
 
 
-def test_voxels(views: PhotoViews, bufs: ItemBuffers, dz: np.ndarray, voxels: np.ndarray,
-                test: PhotoTest) -> np.ndarray:
-    """Inconsistency (statistic / limit; > 1 carves) of each voxel (linear indices) under the buffers."""
+def test_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, voxels: np.ndarray, test: PhotoTest,
+                camsets: np.ndarray | None = None, axis: int = -1, min_views: int = 2) -> np.ndarray:
+    """Inconsistency (statistic / limit; > 1 carves) of each voxel (linear indices) under the buffers;
+    0 for voxels off the surface. camsets (slices along `axis`, C): which cameras test a voxel of
+    each slice (None: all)."""
     ratio = np.zeros(len(voxels))
     if len(voxels):
-        _, ny, nz = bufs.shape
-        _test_kernel(voxels, views.P, views.sizes, views.fx, dz, views.images, views.gate, bufs.owner, bufs.tent,
-                     bufs.origin, bufs.s, ny, nz, *test.args(), ratio)
+        if camsets is None:
+            camsets, axis = np.ones((1, len(views.P)), np.uint8), -1
+        _test_kernel(voxels, camsets, axis, occ, views.P, views.sizes, views.fx, depth_tolerance(views.P, bufs.s),
+                     views.images, views.gate, bufs.owner, bufs.tent, bufs.origin, bufs.s, *test.args(), min_views,
+                     ratio)
     return ratio
 
 
@@ -204,7 +222,7 @@ def calibrated(views: PhotoViews, grid: VoxelGrid, occ: np.ndarray, bufs: ItemBu
     if rim.sum() < 20:
         return test
     lin = np.ravel_multi_index(tuple(ijk[rim].T), grid.shape).astype(np.int64)
-    ratio = test_voxels(views, bufs, depth_tolerance(views.P, grid.voxel_size), lin, test)
+    ratio = test_voxels(views, bufs, occ, lin, test)
     ratio = ratio[ratio != 0.0]  # 0: seen by fewer than two views, no evidence
     if len(ratio) < 20:
         return test
@@ -241,6 +259,23 @@ def _new_owners(carved, P, sizes, origin, s, owner, occ, flags):
                             out = grown
                         out[n] = w
                         n += 1
+    for q in range(n):
+        flags[out[q]] = 0
+    return out[:n]
+
+
+@nb.njit(cache=True, nogil=True)
+def unique_occupied(voxels, occ, flags):
+    """The occupied voxels among `voxels` (linear), each once, in first-seen order (flags as below)."""
+    flat = occ.reshape(-1)
+    out = np.empty(voxels.shape[0], np.int64)
+    n = 0
+    for q in range(voxels.shape[0]):
+        v = voxels[q]
+        if flat[v] and not flags[v]:
+            flags[v] = 1
+            out[n] = v
+            n += 1
     for q in range(n):
         flags[out[q]] = 0
     return out[:n]
@@ -285,7 +320,6 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
     flat = occ.reshape(-1)
     bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
     bufs.cast(occ, surface_indices(occ))
-    dz = depth_tolerance(views.P, grid.voxel_size)
     test = calibrated(views, grid, occ, bufs, test)
     timings = {"cast": time.perf_counter() - t0, "test": 0.0, "recast": 0.0}
     flags = np.zeros(grid.size, np.uint8)  # scratch for the kernels that list voxels once
@@ -300,7 +334,7 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
             todo = np.ravel_multi_index(tuple(ijk.T), grid.shape).astype(np.int64) if len(ijk) else ijk[:, 0]
             final_pass = True
         t1 = time.perf_counter()
-        carved = todo[test_voxels(views, bufs, dz, todo, test) > 1.0]
+        carved = todo[test_voxels(views, bufs, occ, todo, test) > 1.0]
         result.tested += len(todo)
         t2 = time.perf_counter()
         timings["test"] += t2 - t1

@@ -1,11 +1,11 @@
 """Space carving (Kutulakos & Seitz): multi-pass plane sweeps, then an exact-visibility check.
 
 From a shape that contains the scene (the visual hull, or the whole volume), each round sweeps planes
-along +x, -x, +y, -y, +z and -z. A sweep visits the voxel slices in order and tests the surface voxels
-of a slice with only the cameras that lie before the slice, so that what can hide a voxel from them
-lies in a slice already visited; visibility is exact (item buffers, visibility.py, re-cast after each
-sweep). Rounds repeat until one carves nothing; a round after the first re-tests only what the last
-one changed. A sweep needs three views to refute a voxel (it sees each from a subset of its views,
+along +x, -x, +y, -y, +z and -z. A sweep tests the surface voxels of each slice with only the cameras
+that lie before the slice, so that what can hide a voxel from them lies in slices already swept.
+Visibility is exact (item buffers, visibility.py, re-cast after each sweep), so the sweep's own slice
+order no longer decides visibility and its voxels are tested in parallel. Rounds repeat until one
+carves nothing; a round after the first re-tests only what the last one changed. A sweep needs three views to refute a voxel (it sees each from a subset of its views,
 and two alone eroded true surface). The sweeps may keep voxels that all views together refute; a
 final GVC pass (gvc.py) tests every surface voxel against all the cameras that see it, with exact
 visibility, until none is inconsistent: the result is the photo hull, not a sweep artefact.
@@ -18,10 +18,9 @@ import time
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
-from .gvc import calibrated, changed_voxels, depth_tolerance, gvc, with_neighbours
+from .gvc import calibrated, changed_voxels, gvc, test_voxels, unique_occupied, with_neighbours
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import ray_frames
-from .sweep import bucket_order, layers_kernel
 from .visibility import ItemBuffers
 
 SWEEP_MIN_VIEWS = 3  # a sweep sees each voxel from a subset of its views: two alone do not refute it
@@ -35,28 +34,6 @@ def _camsets(centres: np.ndarray, axis: int, direction: int, grid: VoxelGrid) ->
     return before.astype(np.uint8)
 
 
-def sweep_round(views: PhotoViews, grid: VoxelGrid, occ: np.ndarray, test: PhotoTest, centres: np.ndarray,
-                bufs: ItemBuffers, candidates: np.ndarray) -> tuple:
-    """Six plane sweeps over the `candidates` (linear indices) of `occ`, carved in place with `bufs`
-    kept exact; returns (tested, carved linear indices)."""
-    counts = np.zeros(2, np.int64)
-    ijk = np.stack(np.unravel_index(candidates, grid.shape), axis=1).astype(np.int64)
-    carved = np.empty(len(ijk), np.int64)
-    dz = depth_tolerance(views.P, grid.voxel_size)
-    marks = np.zeros((1, 1, 1), np.uint8)  # unused: the buffers' depth test is the visibility
-    for axis in range(3):
-        order, starts = bucket_order(np.ascontiguousarray(ijk[:, axis]), grid.shape[axis])
-        for direction in (1, -1):
-            layer_ids = np.arange(grid.shape[axis])[::direction].copy()
-            before = int(counts[1])
-            layers_kernel(ijk, order, starts, layer_ids, _camsets(centres, axis, direction, grid), True, occ, marks,
-                          bufs.owner, bufs.tent, dz, views.images, views.gate, views.P, views.sizes, views.fx,
-                          np.asarray(grid.origin), grid.voxel_size, test.test, test.tau2, test.noise2, test.fmax,
-                          test.outliers, SWEEP_MIN_VIEWS, counts, carved)
-            bufs.recast(occ, carved[before:counts[1]])  # the next sweep sees what this one opened
-    return int(counts[0]), carved[:counts[1]]
-
-
 def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
                   max_rounds: int = 100) -> CarveResult:
     """Carve `start` (uint8 occupancy, not modified) to its photo hull by plane sweeps + a GVC check."""
@@ -64,26 +41,39 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
         raise ValueError(f"space_carving: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
     occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
+    flat = occ.reshape(-1)
     centres, _ = ray_frames(views.P)
+    sweeps = [(axis, direction, _camsets(centres, axis, direction, grid)) for axis in range(3) for direction in (1, -1)]
     # exact visibility, kept exact by re-casting after each sweep
     bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
     bufs.cast(occ, surface_indices(occ))
     test = calibrated(views, grid, occ, bufs, test)
     flags = np.zeros(grid.size, np.uint8)
-    # round 1 sweeps the surface and the layer under it; a later round only what the last one changed
-    # (a voxel's test depends on its pixels and its neighbours, which only a carve nearby changes)
+    # round 1 sweeps the surface and the layer under it; later, what a carve changed
     surface = surface_indices(occ)
     candidates = with_neighbours(np.ravel_multi_index(tuple(surface.T), grid.shape).astype(np.int64), occ, flags) \
         if len(surface) else np.zeros(0, np.int64)
     rounds = tested = carved = 0
     while rounds < max_rounds and len(candidates):
-        n_tested, carved_now = sweep_round(views, grid, occ, test, centres, bufs, candidates)
+        changed = []
+        for axis, _, camsets in sweeps:
+            # Visibility comes from the buffers, exact for the shape at the sweep's start, so the voxels
+            # of one sweep do not depend on each other's outcome and are tested at once.
+            ratio = test_voxels(views, bufs, occ, candidates, test, camsets, axis, SWEEP_MIN_VIEWS)
+            tested += int(np.count_nonzero(ratio))
+            now = candidates[ratio > 1.0]
+            if not len(now):
+                continue
+            flat[now] = 0
+            carved += len(now)
+            bufs.recast(occ, now)  # the next sweep sees what this one opened
+            exposed = changed_voxels(views, bufs, occ, now, flags)
+            changed.append(exposed)
+            candidates = unique_occupied(np.concatenate([candidates, exposed]), occ, flags)
         rounds += 1
-        tested += n_tested
-        carved += len(carved_now)
-        if not len(carved_now):
+        if not changed:
             break
-        candidates = changed_voxels(views, bufs, occ, carved_now, flags)
+        candidates = unique_occupied(np.concatenate(changed), occ, flags)
     t1 = time.perf_counter()
     final = gvc(views, grid, occ, dataclasses.replace(test, calibrate=False))
     final.timings = {"sweeps": t1 - t0, **{f"check_{k}": v for k, v in final.timings.items()}}

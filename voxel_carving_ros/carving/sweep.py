@@ -35,7 +35,8 @@ def bucket_order(keys, n_buckets):
 
 
 @nb.njit(cache=True, inline="always")
-def _is_surface(occ, i, j, k):
+def is_surface(occ, i, j, k):
+    """Occupied voxel (i, j, k) has an empty 6-neighbour or lies on the grid's boundary."""
     nx, ny, nz = occ.shape
     if i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1:
         return True
@@ -77,7 +78,7 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
                 i, j, k = ijk[n, 0], ijk[n, 1], ijk[n, 2]
                 if occ[i, j, k] == 0 or tested_flag[n]:
                     continue
-                if surface_only and not _is_surface(occ, i, j, k):
+                if surface_only and not is_surface(occ, i, j, k):
                     continue
                 tested_flag[n] = 1
                 x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
@@ -103,7 +104,7 @@ def layers_kernel(ijk, order, starts, layer_ids, camsets, surface_only, occ, mar
         for q in range(starts[b], starts[b + 1] if use_marks else starts[b]):
             n = order[q]
             i, j, k = ijk[n, 0], ijk[n, 1], ijk[n, 2]
-            if occ[i, j, k] == 0 or (surface_only and not _is_surface(occ, i, j, k)):
+            if occ[i, j, k] == 0 or (surface_only and not is_surface(occ, i, j, k)):
                 continue
             x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
             for c in range(C):
