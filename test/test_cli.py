@@ -15,7 +15,7 @@ from voxel_carving_ros.synth import SCENES
 
 @pytest.mark.parametrize("scene", sorted(SCENES))
 def test_synth_reconstruct_eval(scene, synth_capture, tmp_path, capsys):
-    frames = 3 if scene == "moving" else None
+    frames = 3 if SCENES[scene].frames > 1 else None  # the moving scenes: their first three frames
     cap = synth_capture(scene, n_cameras=6, frames=frames)
     out = tmp_path / "rec"
     assert main(["reconstruct", str(cap), "--out", str(out), "--resolution", "64"]) == 0

@@ -216,6 +216,25 @@ def _bowl(f, n):
     ])
 
 
+def _rolling(f, n):
+    # the bowl, its ball rolling a quarter turn around the inside: a moving scene whose photo hull is
+    # much smaller than its visual hull (seen from above at 45 degrees)
+    a = 0.5 * np.pi * f / max(n - 1, 1)
+    rows = _bowl(f, n)
+    rows[2, 5:8] = (0.12 * np.cos(a), 0.12 * np.sin(a), 0.17)
+    return rows
+
+
+def _fast(f, n):
+    # motion no small radius follows: a ball that jumps across the volume every frame, and a box that
+    # slides in through the volume's -x side
+    side = 1.0 if f % 2 else -1.0
+    return np.stack([
+        prim(SPHERE, (0.85, 0.3, 0.3), (0.25 * side, 0.2 * side, 0.5), r=0.12),
+        prim(BOX, (0.3, 0.45, 0.85), (-0.7 + 0.12 * f, -0.2, 0.15), (0.12, 0.1, 0.15), r=0.01),
+    ])
+
+
 def _pair(f, n):
     # two bodies a few voxels apart: the visual hull bridges the gap where few views look along it
     return np.stack([
@@ -247,6 +266,10 @@ SCENES: dict[str, Scene] = {
                     "a ball on a circle, a sliding box, and a capsule that appears halfway"),
     "bowl": Scene("bowl", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 1, _bowl,
                   "an open bowl with a ball inside, for cameras looking down at 45 degrees (--layout oblique)"),
+    "rolling": Scene("rolling", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 8, _rolling,
+                     "the bowl with its ball rolling around the inside (--layout oblique)"),
+    "fast": Scene("fast", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 6, _fast,
+                  "a ball jumping across the volume each frame and a box entering through its side"),
     "pair": Scene("pair", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 1, _pair,
                   "a ball and an ellipsoid a few voxels apart on a plate"),
     "person": Scene("person", ((-1.0, -1.0, 0.0), (1.0, 1.0, 2.0)), 1, _person,
