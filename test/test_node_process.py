@@ -1,0 +1,97 @@
+"""carver_node as users run it: its own process, fed by a camera publisher in another process.
+
+Both processes discover each other on localhost only, in a domain of their own. The node carves with
+a photo method; every frame set sent must come back as a cloud equal to what the core library gives
+for the same images.
+"""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rclpy")
+
+from voxel_carving_ros.capture import Capture  # noqa: E402
+from voxel_carving_ros.params import CarverParams  # noqa: E402
+from voxel_carving_ros.pipeline import Reconstructor  # noqa: E402
+
+TEST_DIR = Path(__file__).resolve().parent
+
+PUBLISHER = textwrap.dedent("""
+    import json, sys, time
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import PointCloud2
+    sys.path.insert(0, sys.argv[3])
+    from ros_util import CapturePublisher
+    from voxel_carving_ros.capture import Capture
+    from voxel_carving_ros.ros.convert import read_pointcloud2
+
+    cap, out = Capture(sys.argv[1]), sys.argv[2]
+    ctx = Context(); rclpy.init(context=ctx)
+    node = Node("cameras", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx); ex.add_node(node)
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    clouds = []
+    node.create_subscription(PointCloud2, "/voxel_carver/occupancy", clouds.append, qos)
+    pub = CapturePublisher(node, cap, qos=qos)
+
+    def spin_until(cond, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not cond():
+            ex.spin_once(timeout_sec=0.05)
+        return cond()
+
+    matched = lambda: all(p.get_subscription_count() > 0 for p in pub.image_pubs.values()) and \\
+        node.count_publishers("/voxel_carver/occupancy") > 0
+    result = {"matched": spin_until(matched, 60.0), "clouds": []}
+    for i, frame in enumerate(cap.frames):
+        pub.publish(frame, 10**9 + i * 100_000_000)
+        if not spin_until(lambda: len(clouds) > i, 30.0):
+            break
+        xyz = read_pointcloud2(clouds[i])[0]
+        stamp = clouds[i].header.stamp.sec * 10**9 + clouds[i].header.stamp.nanosec
+        result["clouds"].append({"frame": frame, "stamp": stamp, "xyz": xyz.tolist()})
+    open(out, "w").write(json.dumps(result))
+""")
+
+
+def test_node_in_its_own_process_carves_every_set(synth_capture, tmp_path):
+    cap_dir = synth_capture("moving", n_cameras=4, frames=2)
+    settings = {"rig_file": str(cap_dir / "rig.yaml"), "silhouettes": "background",
+                "background_dir": str(cap_dir / "background"), "resolution": 32, "method": "gvc",
+                "output_voxels": "all", "image_reliability": "reliable", "camera_timeout": 30.0}
+    params_file = tmp_path / "carver.yaml"
+    params_file.write_text(json.dumps({"voxel_carver": {"ros__parameters": settings}}))
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(40 + os.getpid() % 50))
+    node = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.carver_node", "--ros-args",
+                             "--params-file", str(params_file)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True)
+    out = tmp_path / "clouds.json"
+    try:
+        cameras = subprocess.run([sys.executable, "-c", PUBLISHER, str(cap_dir), str(out), str(TEST_DIR)], env=env,
+                                 capture_output=True, text=True, timeout=180)
+    finally:
+        node.terminate()
+        log = node.communicate(timeout=30)[0]
+    assert cameras.returncode == 0, cameras.stderr + log
+    result = json.loads(out.read_text())
+    assert result["matched"], log
+    cap = Capture(cap_dir)
+    assert [c["frame"] for c in result["clouds"]] == cap.frames, log  # every set came back
+    rec = Reconstructor(cap.rig, CarverParams(**{k: v for k, v in settings.items() if k != "rig_file"}),
+                        backgrounds={c: cap.background(c) for c in cap.rig.names})
+    for i, cloud in enumerate(result["clouds"]):
+        assert cloud["stamp"] == 10**9 + i * 100_000_000
+        frame = cloud["frame"]
+        expect = rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names}).occupancy
+        got = rec.grid.occupancy_of(np.asarray(cloud["xyz"], np.float32))
+        assert expect.sum() > 0 and np.array_equal(got, expect), frame
