@@ -128,12 +128,14 @@ def _colour_kernel(ijk, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz
         means, within, active, x, y, z = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz,
                                                      np.ones(C, np.uint8))
         consistent(means, within, active, test, tau2, noise2, fmax, outliers)  # drops the outlying views
+        # the pixel of its centre in each view that sees it (a footprint's mean blurs the texture)
         col = np.zeros(3)
         k = 0
         for c in range(C):
             if active[c]:
+                cc, rr, inside = pixel_of(P, sizes, c, x, y, z)
                 for ch in range(3):
-                    col[ch] += means[c, ch]
+                    col[ch] += images[c, rr, cc, ch] if inside else means[c, ch]
                 k += 1
         if k == 0:  # seen by no pixel: the mean of its centre's pixels over the views that image it
             for c in range(C):
@@ -148,7 +150,8 @@ def _colour_kernel(ijk, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz
 
 def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: np.ndarray,
                     test: PhotoTest) -> np.ndarray:
-    """RGB (N, 3) of surface_indices(occ): mean of the views that see each voxel, outliers dropped."""
+    """RGB (N, 3) of surface_indices(occ): the mean, over the views that see each voxel (outliers
+    dropped), of its centre's pixel."""
     ijk = surface_indices(occ)
     out = np.zeros((len(ijk), 3), np.uint8)
     if len(ijk):
