@@ -75,20 +75,27 @@ def footprint(P, sizes, fx, c, x, y, z, half_s):
 def cover(P, sizes, c, x, y, z, half_s):
     """Cover rectangle (c0, c1, r0, r1, zmin) of the cube of half-edge half_s at (x, y, z) in camera c:
     the pixels whose centres fall within the projections of its corners' bounding box, clipped to the
-    image, and the nearest corner depth. c0 > c1 when a corner is behind the camera or it misses."""
+    image, and the nearest corner depth. c0 > c1 when the cube is behind the camera or misses it; the
+    whole image (from depth Z_MIN) when the camera's plane cuts the cube."""
     umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
     zmin = 1e300
+    behind = 0
     for a in range(2):
         for b in range(2):
             for d in range(2):
                 u, v, zc = project(P, c, x + (2 * a - 1) * half_s, y + (2 * b - 1) * half_s,
                                    z + (2 * d - 1) * half_s)
                 if zc <= Z_MIN:
-                    return 1, 0, 1, 0, zc
+                    behind += 1
+                    continue
                 umin, umax = min(umin, u), max(umax, u)
                 vmin, vmax = min(vmin, v), max(vmax, v)
                 zmin = min(zmin, zc)
     w, h = sizes[c, 0], sizes[c, 1]
+    if behind == 8:
+        return 1, 0, 1, 0, Z_MIN
+    if behind > 0:  # the camera's plane cuts the cube: it may cover any pixel, from depth 0 on
+        return 0, w - 1, 0, h - 1, Z_MIN
     # pixel centres inside [umin, umax]: ceil(umin) .. floor(umax); widened by one for rounding
     c0 = max(pixel_index(umin, w), 0)
     c1 = min(pixel_index(umax, w), w - 1)
