@@ -266,3 +266,42 @@ def test_sweep_camera_sets_beyond_64_cameras():
             lo, hi = i * 0.25, (i + 1) * 0.25
             expect = centres[:, 0] < lo if direction > 0 else centres[:, 0] > hi
             assert np.array_equal(sets[i].astype(bool), expect), (direction, i)
+
+
+def test_incremental_recast_equals_a_fresh_cast():
+    """Item buffers kept by re-casting what each carve opened equal buffers cast anew (cameras of
+    different sizes, one inside the grid), but for rays through a cell edge or corner, where two
+    marches from different starts may step into either cell (float ties): at most 1 pixel in 1000."""
+    from voxel_carving_ros.camera import look_at
+    from voxel_carving_ros.carving.gvc import carve
+    from voxel_carving_ros.carving.visibility import ItemBuffers
+    from voxel_carving_ros.grid import VoxelGrid, surface_indices
+
+    rng = np.random.default_rng(1)
+    grid = VoxelGrid((-0.5, -0.5, -0.5), 0.0625, (16, 16, 16))
+    idx = np.indices(grid.shape)
+    occ = (((idx - 7.3) ** 2).sum(0) < 36).astype(np.uint8)
+    occ[6:10, 6:10, 6:10] = 0
+    cams = [look_at(f"c{i}", (2.2 * np.cos(a), 2.2 * np.sin(a), 0.7 * np.sin(3 * a)), (0, 0, 0), (0, 0, 1),
+                    40 + 3 * i, 30 + 2 * i, 45) for i, a in enumerate(np.linspace(0, 2 * np.pi, 7, endpoint=False))]
+    cams.append(look_at("inside", (0.0, 0.0, 0.03), (1, 0.2, 0.1), (0, 0, 1), 20, 16, 90))
+    P = np.array([c.P for c in cams])
+    sizes = np.array([[c.width, c.height] for c in cams])
+    gate = np.zeros((len(cams), sizes[:, 1].max(), sizes[:, 0].max()), np.uint8)
+    for c, cam in enumerate(cams):
+        gate[c, :cam.height, :cam.width] = 1
+    kept = ItemBuffers(P, sizes, gate, grid.origin, grid.voxel_size)
+    kept.cast(occ, surface_indices(occ))
+    flags = np.zeros(grid.size, np.uint8)
+    differ = owned = 0
+    for _ in range(25):
+        owners = kept.owners()
+        chosen = rng.choice(owners, size=min(len(owners), int(rng.integers(1, 40))), replace=False).astype(np.int64)
+        changed = carve(kept, occ, chosen, flags)
+        assert not flags.any() and occ.reshape(-1)[changed].all()
+        fresh = ItemBuffers(P, sizes, gate, grid.origin, grid.voxel_size)
+        fresh.cast(occ, surface_indices(occ))
+        differ += int(np.count_nonzero(fresh.owner != kept.owner))
+        owned += int(np.count_nonzero(fresh.owner >= 0))
+    assert differ <= owned // 1000, (differ, owned)
+    assert occ.sum() < 500

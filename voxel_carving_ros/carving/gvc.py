@@ -17,7 +17,7 @@ from ..grid import VoxelGrid, surface_indices
 from .sweep import is_surface
 from .consistency import add_pixel, consistent, finish, inconsistency
 from .photo import CarveResult, PhotoTest, PhotoViews
-from .projection import cover, footprint, pixel_of
+from .projection import footprint, pixel_of
 from .visibility import ItemBuffers
 
 
@@ -161,11 +161,12 @@ def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: 
     return out
 
 
-def changed_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, carved: np.ndarray,
-                   flags: np.ndarray) -> np.ndarray:
-    """After a carve and its re-cast: the voxels whose visible pixels may have changed (the new owners
-    of re-cast pixels, their neighbours, the carved voxels' neighbours), occupied, each once."""
-    new_owners = _new_owners(carved, views.P, views.sizes, bufs.origin, bufs.s, bufs.owner, occ, flags)
+def carve(bufs: ItemBuffers, occ: np.ndarray, carved: np.ndarray, flags: np.ndarray) -> np.ndarray:
+    """Empty `carved` (linear indices) in occ, re-cast their pixels, and return the voxels whose
+    visible pixels may have changed: the re-cast pixels' new owners, the carved voxels and their
+    neighbours (a pixel is seen by the voxels within a voxel's depth of its first hit), occupied."""
+    occ.reshape(-1)[carved] = 0
+    new_owners = bufs.recast(occ, carved, flags)
     return with_neighbours(np.concatenate([new_owners, carved]), occ, flags)
 
 
@@ -239,35 +240,6 @@ def depth_tolerance(P: np.ndarray, voxel_size: float) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True)
-def _new_owners(carved, P, sizes, origin, s, owner, occ, flags):
-    """The voxels that own a pixel inside a carved voxel's cover rectangle (where every re-cast pixel
-    lies), each once; flags (uint8 over the grid, zeroed) is left zeroed."""
-    nx, ny, nz = occ.shape
-    n = 0
-    out = np.empty(16, np.int64)
-    for q in range(carved.shape[0]):
-        v = carved[q]
-        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
-        x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
-        for c in range(P.shape[0]):
-            c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, 0.5 * s)
-            for row in range(r0, r1 + 1):
-                for col in range(c0, c1 + 1):
-                    w = owner[c, row, col]
-                    if w >= 0 and not flags[w]:
-                        flags[w] = 1
-                        if n == out.shape[0]:
-                            grown = np.empty(2 * n, np.int64)
-                            grown[:n] = out
-                            out = grown
-                        out[n] = w
-                        n += 1
-    for q in range(n):
-        flags[out[q]] = 0
-    return out[:n]
-
-
-@nb.njit(cache=True, nogil=True)
 def unique_occupied(voxels, occ, flags):
     """The occupied voxels among `voxels` (linear), each once, in first-seen order (flags as below)."""
     flat = occ.reshape(-1)
@@ -320,7 +292,6 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
         raise ValueError(f"gvc: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
     occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
-    flat = occ.reshape(-1)
     bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
     bufs.cast(occ, surface_indices(occ))
     test = calibrated(views, grid, occ, bufs, test)
@@ -345,13 +316,11 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
             todo = None
             continue
         final_pass = False
-        flat[carved] = 0
         result.carved += len(carved)
         result.rounds += 1
         if keep_history:
             result.history.append(carved)
-        bufs.recast(occ, carved)
-        todo = changed_voxels(views, bufs, occ, carved, flags)
+        todo = carve(bufs, occ, carved, flags)
         timings["recast"] += time.perf_counter() - t2
     t3 = time.perf_counter()
     result.surface_rgb = surface_colours(views, grid, bufs, occ, test)

@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
-from .gvc import calibrated, changed_voxels, gvc, test_voxels, unique_occupied, with_neighbours
+from .gvc import calibrated, carve, gvc, test_voxels, unique_occupied, with_neighbours
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import ray_frames
 from .visibility import ItemBuffers
@@ -41,7 +41,6 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
         raise ValueError(f"space_carving: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
     occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
-    flat = occ.reshape(-1)
     centres, _ = ray_frames(views.P)
     sweeps = [(axis, direction, _camsets(centres, axis, direction, grid)) for axis in range(3) for direction in (1, -1)]
     # exact visibility, kept exact by re-casting after each sweep
@@ -64,10 +63,8 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
             now = candidates[ratio > 1.0]
             if not len(now):
                 continue
-            flat[now] = 0
             carved += len(now)
-            bufs.recast(occ, now)  # the next sweep sees what this one opened
-            exposed = changed_voxels(views, bufs, occ, now, flags)
+            exposed = carve(bufs, occ, now, flags)  # re-cast: the next sweep sees what this one opened
             changed.append(exposed)
             candidates = unique_occupied(np.concatenate([candidates, exposed]), occ, flags)
         rounds += 1

@@ -119,15 +119,17 @@ def _cast_kernel(centres, Minv, sizes, gate, zstart, origin, s, occ, owner, tent
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent):
+def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent, offsets, found):
     # Each pixel has one owner, so threads working on different carved voxels touch disjoint pixels;
-    # the carved voxels are already empty in occ, so no ray stops at one of them.
+    # the carved voxels are already empty in occ, so no ray stops at one of them. The new owner of each
+    # re-cast pixel goes to found[offsets[n]:offsets[n + 1]] (room for the cover rectangles; -1 unused).
     nx, ny, nz = occ.shape
     half = 0.5 * s
     for n in nb.prange(carved.shape[0]):
         v = carved[n]
         i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
         x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+        m = offsets[n]
         for c in range(P.shape[0]):
             c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, half)
             for row in range(r0, r1 + 1):
@@ -141,6 +143,38 @@ def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent)
                                  origin, s, occ)
                     owner[c, row, col] = w
                     tent[c, row, col] = t
+                    found[m] = w
+                    m += 1
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _cover_areas(carved, P, sizes, origin, s, shape, areas):
+    nx, ny, nz = shape
+    for n in nb.prange(carved.shape[0]):
+        v = carved[n]
+        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
+        x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+        a = 0
+        for c in range(P.shape[0]):
+            c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, 0.5 * s)
+            if c0 <= c1 and r0 <= r1:
+                a += (c1 - c0 + 1) * (r1 - r0 + 1)
+        areas[n + 1] = a
+
+
+@nb.njit(cache=True, nogil=True)
+def _unique(found, flags):
+    out = np.empty(found.shape[0], np.int64)
+    n = 0
+    for q in range(found.shape[0]):
+        w = found[q]
+        if w >= 0 and not flags[w]:
+            flags[w] = 1
+            out[n] = w
+            n += 1
+    for q in range(n):
+        flags[out[q]] = 0
+    return out[:n]
 
 
 class ItemBuffers:
@@ -167,12 +201,19 @@ class ItemBuffers:
         _cast_kernel(self.centres, self.Minv, self.sizes, self.gate, zstart, self.origin, self.s, occ,
                      self.owner, self.tent)
 
-    def recast(self, occ: np.ndarray, carved: np.ndarray) -> None:
-        """After `carved` (linear indices) were emptied in `occ`: re-cast the pixels they owned. Those
-        pixels all lie in the carved voxels' cover rectangles."""
-        if len(carved):
-            _recast_kernel(carved, self.centres, self.Minv, self.P, self.sizes, self.origin, self.s, occ,
-                           self.owner, self.tent)
+    def recast(self, occ: np.ndarray, carved: np.ndarray, flags: np.ndarray) -> np.ndarray:
+        """After `carved` (linear indices) were emptied in `occ`: re-cast the pixels they owned (all in
+        their cover rectangles); returns the pixels' new owners, each once (flags: a zeroed uint8 scratch
+        array over the grid, left zeroed)."""
+        if not len(carved):
+            return np.zeros(0, np.int64)
+        offsets = np.zeros(len(carved) + 1, np.int64)
+        _cover_areas(carved, self.P, self.sizes, self.origin, self.s, occ.shape, offsets)
+        np.cumsum(offsets, out=offsets)
+        found = np.full(int(offsets[-1]), NONE, np.int64)
+        _recast_kernel(carved, self.centres, self.Minv, self.P, self.sizes, self.origin, self.s, occ,
+                       self.owner, self.tent, offsets, found)
+        return _unique(found, flags)
 
     def owners(self) -> np.ndarray:
         """Linear indices of the voxels that own at least one pixel (sorted)."""
