@@ -240,23 +240,6 @@ def depth_tolerance(P: np.ndarray, voxel_size: float) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True)
-def unique_occupied(voxels, occ, flags):
-    """The occupied voxels among `voxels` (linear), each once, in first-seen order (flags as below)."""
-    flat = occ.reshape(-1)
-    out = np.empty(voxels.shape[0], np.int64)
-    n = 0
-    for q in range(voxels.shape[0]):
-        v = voxels[q]
-        if flat[v] and not flags[v]:
-            flags[v] = 1
-            out[n] = v
-            n += 1
-    for q in range(n):
-        flags[out[q]] = 0
-    return out[:n]
-
-
-@nb.njit(cache=True, nogil=True)
 def with_neighbours(voxels, occ, flags):
     """The occupied voxels among `voxels` (linear) and their 26-neighbours, each once (flags: a zeroed
     uint8 scratch array over the grid, left zeroed)."""

@@ -18,10 +18,10 @@ import time
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
-from .gvc import calibrated, carve, gvc, test_voxels, unique_occupied, with_neighbours
+from .gvc import calibrated, carve, gvc, test_voxels, with_neighbours
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import ray_frames
-from .visibility import ItemBuffers
+from .visibility import ItemBuffers, unique_ids
 
 SWEEP_MIN_VIEWS = 3  # a sweep sees each voxel from a subset of its views: two alone do not refute it
 
@@ -32,6 +32,10 @@ def _camsets(centres: np.ndarray, axis: int, direction: int, grid: VoxelGrid) ->
     centre = centres[None, :, axis]
     before = centre < lo[:, None] if direction > 0 else centre > lo[:, None] + grid.voxel_size
     return before.astype(np.uint8)
+
+
+def _occupied(voxels: np.ndarray, occ: np.ndarray) -> np.ndarray:
+    return voxels[occ.reshape(-1)[voxels] != 0]
 
 
 def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
@@ -66,11 +70,11 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
             carved += len(now)
             exposed = carve(bufs, occ, now, flags)  # re-cast: the next sweep sees what this one opened
             changed.append(exposed)
-            candidates = unique_occupied(np.concatenate([candidates, exposed]), occ, flags)
+            candidates = _occupied(unique_ids(np.concatenate([candidates, exposed]), flags), occ)
         rounds += 1
         if not changed:
             break
-        candidates = unique_occupied(np.concatenate(changed), occ, flags)
+        candidates = _occupied(unique_ids(np.concatenate(changed), flags), occ)
     t1 = time.perf_counter()
     final = gvc(views, grid, occ, dataclasses.replace(test, calibrate=False))
     final.timings = {"sweeps": t1 - t0, **{f"check_{k}": v for k, v in final.timings.items()}}

@@ -163,7 +163,9 @@ def _cover_areas(carved, P, sizes, origin, s, shape, areas):
 
 
 @nb.njit(cache=True, nogil=True)
-def _unique(found, flags):
+def unique_ids(found, flags):
+    """The ids >= 0 of `found`, each once, in first-seen order (flags: a zeroed uint8 scratch array over
+    the grid, left zeroed)."""
     out = np.empty(found.shape[0], np.int64)
     n = 0
     for q in range(found.shape[0]):
@@ -213,7 +215,7 @@ class ItemBuffers:
         found = np.full(int(offsets[-1]), NONE, np.int64)
         _recast_kernel(carved, self.centres, self.Minv, self.P, self.sizes, self.origin, self.s, occ,
                        self.owner, self.tent, offsets, found)
-        return _unique(found, flags)
+        return unique_ids(found, flags)
 
     def owners(self) -> np.ndarray:
         """Linear indices of the voxels that own at least one pixel (sorted)."""
