@@ -18,7 +18,7 @@ from .sweep import is_surface
 from .consistency import add_pixel, consistent, finish, inconsistency
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import footprint, pixel_of
-from .visibility import ItemBuffers
+from .visibility import ItemBuffers, unique_ids
 
 
 @nb.njit(cache=True, inline="always")
@@ -254,13 +254,10 @@ def with_neighbours(voxels, occ, flags):
             for b in range(max(j - 1, 0), min(j + 2, ny)):
                 for d in range(max(k - 1, 0), min(k + 2, nz)):
                     w = (a * ny + b) * nz + d
-                    if flat[w] and not flags[w]:
-                        flags[w] = 1
+                    if flat[w]:
                         out[n] = w
                         n += 1
-    for q in range(n):
-        flags[out[q]] = 0
-    return out[:n]
+    return unique_ids(out[:n], flags)
 
 
 def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, keep_history: bool = False,
