@@ -250,6 +250,23 @@ def test_node_mask_topic_method_changes_keep_the_synchroniser(env, synth_capture
     h.frame(1, masks=True)
     assert h.wait(2)
     assert h.node.drops["error"] == 0 and h.node.params.method == "space_carving"
+    assert h.node.timing["photo"].summary()["n"] == 2  # the two photo-method sets, timed for /diagnostics
+
+
+def test_node_refuses_what_its_subscriptions_cannot_feed(env, synth_capture):
+    """Started on mask topics with colour off and the visual hull, the node has no image subscriptions:
+    a photo method or colour would need them, so the change is refused with a reason, not broken."""
+    pytest.importorskip("rclpy")
+    from rclpy.parameter import Parameter
+    from test_carver_node import Harness
+
+    h = Harness(env, synth_capture("moving", n_cameras=4, frames=2), resolution=24, silhouettes="mask_topic",
+                colour=False)
+    for name, value in (("method", "gvc"), ("colour", True)):
+        r = h.node.set_parameters([Parameter(name, value=value)])[0]
+        assert not r.successful and "restart" in r.reason and "images" in r.reason, (name, r.reason)
+    h.frame(0, masks=True)
+    assert h.wait(1) and h.node.params.method == "visual_hull"
 
 
 def test_sweep_camera_sets_beyond_64_cameras():

@@ -79,8 +79,8 @@ class CarverNode(Node):
         self.rates = {c: RateMeter() for c in self.rig.names}
         self.set_rate = RateMeter()
         self.out_rate = RateMeter()
-        self.timing = {k: Samples() for k in ("convert", "silhouettes", "carve", "colour", "messages", "total",
-                                              "latency")}
+        self.timing = {k: Samples() for k in ("convert", "silhouettes", "carve", "photo", "colour", "messages",
+                                              "total", "latency")}
         self.occupied = 0
         self.processed = 0
         self._warned: dict = {}
@@ -369,6 +369,8 @@ class CarverNode(Node):
         tm["silhouettes"].add(r.timings.get("silhouettes", 0.0))
         tm["carve"].add(r.timings.get("carve", 0.0))
         tm["colour"].add(r.timings.get("colour", 0.0))
+        if "photo" in r.timings:  # the photo method's carving from the visual hull (its colours included)
+            tm["photo"].add(r.timings["photo"])
         tm["messages"].add(t3 - t2)
         tm["total"].add(t4 - t0)
         now = self.get_clock().now().nanoseconds
@@ -423,10 +425,11 @@ class CarverNode(Node):
     def _on_set_parameters(self, params):
         result, new, rebuild = parameters.check_change(self.params, params)
         if result.successful and self._wants_images(new) and not self._image_subscriptions:
+            what = f"method {new.method}" if new.method in PHOTO_METHODS else "colour: true"
             result.successful = False
-            result.reason = (f"method {new.method} needs the camera images, which this node does not subscribe "
-                             f"to (it started with silhouettes: mask_topic, colour: false): restart it with the "
-                             f"new values")
+            result.reason = (f"{what} needs the camera images, which this node does not subscribe to (it started "
+                             f"with silhouettes: mask_topic, colour: false, method visual_hull): restart it with "
+                             f"the new values")
         if result.successful and "grid" in rebuild and self.rig.has_intrinsics:
             try:  # what the rig cannot run (voxel_coloring around the volume) is refused here, not per frame
                 Reconstructor(self.rig, new)
