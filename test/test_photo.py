@@ -224,6 +224,11 @@ def test_node_photo_method_live(env, synth_capture):
     h.frame(0)
     assert h.wait(1)
     photo = h.occupancy()
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    values = {kv.key: kv.value for kv in carver_diagnostics(h.node).status[1].values}
+    assert values["method"] == "gvc" and int(values["photo.tested"]) >= int(values["photo.carved"]) > 0
+    assert float(values["photo_ms.median"]) > 0
     r = h.node.set_parameters([Parameter("method", value="carving")])[0]
     assert not r.successful and "method" in r.reason
     r = h.node.set_parameters([Parameter("method", value="visual_hull")])[0]

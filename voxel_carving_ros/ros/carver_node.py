@@ -82,6 +82,7 @@ class CarverNode(Node):
         self.timing = {k: Samples() for k in ("convert", "silhouettes", "carve", "photo", "colour", "messages",
                                               "total", "latency")}
         self.occupied = 0
+        self.photo_last: dict = {}  # the last photo-method carve: rounds, voxels tested and carved, threshold scale
         self.processed = 0
         self._warned: dict = {}
         if self.params.background_dir:
@@ -369,8 +370,10 @@ class CarverNode(Node):
         tm["silhouettes"].add(r.timings.get("silhouettes", 0.0))
         tm["carve"].add(r.timings.get("carve", 0.0))
         tm["colour"].add(r.timings.get("colour", 0.0))
-        if "photo" in r.timings:  # the photo method's carving from the visual hull (its colours included)
+        if r.photo is not None:  # the photo method's carving from the visual hull (its colours included)
             tm["photo"].add(r.timings["photo"])
+            self.photo_last = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved,
+                               "threshold_scale": r.photo.test.scale if r.photo.test is not None else 1.0}
         tm["messages"].add(t3 - t2)
         tm["total"].add(t4 - t0)
         now = self.get_clock().now().nanoseconds

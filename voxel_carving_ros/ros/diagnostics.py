@@ -44,6 +44,9 @@ def carver_diagnostics(node) -> DiagnosticArray:
     r.values.append(_kv("processed", node.processed))
     r.values.append(_kv("output_rate_hz", node.out_rate.rate()))
     r.values.append(_kv("occupied_voxels", node.occupied))
+    r.values.append(_kv("method", node.params.method))
+    for key, value in node.photo_last.items():  # what the photo method did in the last frame set
+        r.values.append(_kv(f"photo.{key}", value))
     for cause, n in sorted(node.drops.items()):
         r.values.append(_kv(f"dropped.{cause}", n))
     for key, samples in node.timing.items():
