@@ -100,12 +100,9 @@ def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: 
     order, starts = bucket_order(layer, n_layers)
     marks = np.zeros(views.gate.shape, np.uint8)
     counts = np.zeros(2, np.int64)
-    all_cams = np.ones((n_layers, len(views.P)), np.uint8)
-    no_buffers = np.zeros((0, 1, 1), np.int32), np.zeros((0, 1, 1), np.float32), np.zeros(len(views.P))
-    layers_kernel(ijk, order, starts, np.arange(n_layers), all_cams, False, occ, marks, *no_buffers, views.images,
-                  views.gate,
-                  views.P, views.sizes, views.fx, np.asarray(grid.origin), grid.voxel_size, test.test, test.tau2,
-                  test.noise2, test.fmax, test.outliers, 2, counts, np.empty(len(ijk), np.int64))
+    layers_kernel(ijk, order, starts, occ, marks, views.images, views.gate, views.P, views.sizes, views.fx,
+                  np.asarray(grid.origin), grid.voxel_size, test.test, test.tau2, test.noise2, test.fmax, test.outliers,
+                  counts)
     t1 = time.perf_counter()
     # colours with exact visibility on the result
     bufs.cast(occ, surface_indices(occ))
