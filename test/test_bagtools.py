@@ -197,3 +197,25 @@ def test_process_a_rosbag2_directory_written_by_another_implementation(cap_dir, 
                                                                          topics=["/voxel_carver/occupancy"])]
     for cloud, frame in zip(clouds, cap.frames):
         assert hull_iou(cloud, grid, cap, frame) > 0.95
+
+
+def test_process_with_a_photo_method_gives_what_the_core_gives(cap_dir, tmp_path):
+    """process --set method=gvc: every frame set's cloud equals the core's gvc result on the capture
+    (the bag carries the images lossless and the rig, so the two must agree voxel for voxel)."""
+    from voxel_carving_ros.pipeline import Reconstructor
+    from voxel_carving_ros.ros.bagtools import bag_attachments
+
+    bag = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, bag, compressed="png", masks=True)
+    p = CarverParams(resolution=40, output_voxels="all", method="gvc", silhouettes="mask_topic")
+    st = process_bag(bag, tmp_path / "out.mcap", p, report=lambda line: None)
+    assert st["clouds"] == 4 and not st.get("drops")
+    cap = Capture(cap_dir)
+    rec = Reconstructor(bag_attachments(bag).rig, p.replace(silhouettes="masks"))  # the rig as the bag has it
+    clouds = [deserialize_message(m.data, PointCloud2) for m in read_bag(tmp_path / "out.mcap",
+                                                                         topics=["/voxel_carver/occupancy"])]
+    for cloud, frame in zip(clouds, cap.frames):
+        r = rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names},
+                            {c: cap.mask(c, frame) for c in cap.rig.names})
+        assert r.photo.carved > 0
+        assert np.array_equal(rec.grid.occupancy_of(read_pointcloud2(cloud)[0]), r.occupancy), frame
