@@ -29,6 +29,7 @@ PUBLISHER = textwrap.dedent("""
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import PointCloud2
     sys.path.insert(0, sys.argv[3])
     from ros_util import CapturePublisher
@@ -40,8 +41,9 @@ PUBLISHER = textwrap.dedent("""
     node = Node("cameras", context=ctx)
     ex = SingleThreadedExecutor(context=ctx); ex.add_node(node)
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-    clouds = []
+    clouds, diagnostics = [], []
     node.create_subscription(PointCloud2, "/voxel_carver/occupancy", clouds.append, qos)
+    node.create_subscription(DiagnosticArray, "/diagnostics", diagnostics.append, 10)
     pub = CapturePublisher(node, cap, qos=qos)
 
     def spin_until(cond, seconds):
@@ -50,12 +52,14 @@ PUBLISHER = textwrap.dedent("""
             ex.spin_once(timeout_sec=0.05)
         return cond()
 
+    # ready: subscriptions matched and the node spinning (its diagnostics timer runs after the numba
+    # warm-up, which compiles for a minute on a cold cache)
     matched = lambda: all(p.get_subscription_count() > 0 for p in pub.image_pubs.values()) and \\
-        node.count_publishers("/voxel_carver/occupancy") > 0
-    result = {"matched": spin_until(matched, 60.0), "clouds": []}
+        node.count_publishers("/voxel_carver/occupancy") > 0 and len(diagnostics) > 0
+    result = {"matched": spin_until(matched, 240.0), "clouds": []}
     for i, frame in enumerate(cap.frames):
         pub.publish(frame, 10**9 + i * 100_000_000)
-        if not spin_until(lambda: len(clouds) > i, 30.0):
+        if not spin_until(lambda: len(clouds) > i, 120.0):
             break
         xyz = read_pointcloud2(clouds[i])[0]
         stamp = clouds[i].header.stamp.sec * 10**9 + clouds[i].header.stamp.nanosec
@@ -78,7 +82,7 @@ def test_node_in_its_own_process_carves_every_set(synth_capture, tmp_path):
     out = tmp_path / "clouds.json"
     try:
         cameras = subprocess.run([sys.executable, "-c", PUBLISHER, str(cap_dir), str(out), str(TEST_DIR)], env=env,
-                                 capture_output=True, text=True, timeout=180)
+                                 capture_output=True, text=True, timeout=600)
     finally:
         node.terminate()
         log = node.communicate(timeout=30)[0]
