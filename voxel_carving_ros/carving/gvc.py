@@ -306,6 +306,5 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
     result.surface_rgb = surface_colours(views, grid, bufs, occ, test)
     timings["colour"] = time.perf_counter() - t3
     result.timings = timings
-    result.buffers = bufs
     result.test = test
     return result

@@ -79,5 +79,4 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
     final = gvc(views, grid, occ, dataclasses.replace(test, calibrate=False))
     final.timings = {"sweeps": t1 - t0, **{f"check_{k}": v for k, v in final.timings.items()}}
     final.rounds, final.tested, final.carved = rounds, tested + final.tested, carved + final.carved
-    final.check_carved = final.carved - carved
     return final
