@@ -18,7 +18,8 @@ spread of the means, sigma^2 = sum_c |m_c - mean m|^2 / (3 (k - 1)) over the k s
 Robustness: before the test the `outliers` views whose removal shrinks sigma most are dropped (a
 specular highlight, a mis-segmented edge, a view the calibration gets wrong), as long as two views
 remain. A voxel seen by fewer than two views cannot be refuted and is consistent (space carving's
-sweeps, which see a voxel from the cameras before the plane only, ask for three).
+sweeps, which see a voxel from the cameras before the plane only, ask for three). With silhouettes,
+`photo_calibrate` scales the limit per frame set to what the hull's rim voxels need (gvc.calibrated).
 """
 from __future__ import annotations
 
