@@ -3,7 +3,7 @@
 <package format="3">
   <name>voxel_carving_ros</name>
   <version>0.1.0</version>
-  <description>Live multi-camera volumetric reconstruction: visual hull (octree), voxel coloring and space carving, with MCAP record/replay and an offline CLI.</description>
+  <description>Live multi-camera volumetric reconstruction: visual hull (octree) and the photo hull (voxel coloring, space carving, generalized voxel coloring), with MCAP record/replay and an offline CLI.</description>
   <maintainer email="dev@voxel-carving-ros.invalid">voxel_carving_ros developers</maintainer>
   <license>Apache-2.0</license>
 
