@@ -17,7 +17,7 @@ from ..grid import VoxelGrid, surface_indices
 from .sweep import is_surface
 from .consistency import add_pixel, consistent, finish, inconsistency
 from .photo import CarveResult, PhotoTest, PhotoViews
-from .projection import footprint, pixel_of
+from .projection import footprint, pixel_of, unravel, voxel_centre
 from .visibility import ItemBuffers, unique_ids
 
 
@@ -26,8 +26,8 @@ def _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, cams, a
     """Accumulate, per view, the footprint pixels of voxel v that see it: their ray's first occupied
     voxel is v, or is entered within a voxel's depth (dz[c]) of v's centre (a neighbour on the same
     surface; not an occluder in front, not a surface the ray meets behind v). Returns v's centre."""
-    i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
-    x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+    i, j, k = unravel(v, ny, nz)
+    x, y, z = voxel_centre(origin, s, i, j, k)
     acc[:] = 0.0
     for c in range(P.shape[0]):
         if not cams[c]:
@@ -45,8 +45,8 @@ def _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, cams, a
 def _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, r, means, active):
     """r-consistency: each view's mean may come from its owned pixels shifted by up to r pixels; take
     the shift whose mean is closest to the mean over the views."""
-    i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
-    x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+    i, j, k = unravel(v, ny, nz)
+    x, y, z = voxel_centre(origin, s, i, j, k)
     ref = np.zeros(3)
     nv = 0
     for c in range(P.shape[0]):
@@ -107,7 +107,7 @@ def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, dz, images, gate, own
     nx, ny, nz = occ.shape
     for n in nb.prange(voxels.shape[0]):
         v = voxels[n]
-        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
+        i, j, k = unravel(v, ny, nz)
         if occ[i, j, k] == 0 or not is_surface(occ, i, j, k):
             ratio[n] = 0.0
             continue
@@ -195,9 +195,7 @@ RIM_VIEWS = 3
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _rim_kernel(ijk, P, sizes, origin, s, edge, rim):
     for n in nb.prange(ijk.shape[0]):
-        x = origin[0] + (ijk[n, 0] + 0.5) * s
-        y = origin[1] + (ijk[n, 1] + 0.5) * s
-        z = origin[2] + (ijk[n, 2] + 0.5) * s
+        x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
         for c in range(P.shape[0]):
             col, row, inside = pixel_of(P, sizes, c, x, y, z)
             if inside and edge[c, row, col]:
@@ -249,7 +247,7 @@ def with_neighbours(voxels, occ, flags):
     n = 0
     for q in range(voxels.shape[0]):
         v = voxels[q]
-        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
+        i, j, k = unravel(v, ny, nz)
         for a in range(max(i - 1, 0), min(i + 2, nx)):
             for b in range(max(j - 1, 0), min(j + 2, ny)):
                 for d in range(max(k - 1, 0), min(k + 2, nz)):

@@ -20,6 +20,18 @@ Z_MIN = 1e-9
 
 
 @nb.njit(cache=True, inline="always")
+def voxel_centre(origin, s, i, j, k):
+    """World centre of voxel (i, j, k) of the grid with min corner `origin` and voxel edge s."""
+    return origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+
+
+@nb.njit(cache=True, inline="always")
+def unravel(v, ny, nz):
+    """(i, j, k) of linear voxel index v in a C-order grid (nx, ny, nz)."""
+    return v // (ny * nz), (v // nz) % ny, v % nz
+
+
+@nb.njit(cache=True, inline="always")
 def depth(P, c, x, y, z):
     """Depth z_cam of a world point in camera c (in P's third-row units)."""
     return P[c, 2, 0] * x + P[c, 2, 1] * y + P[c, 2, 2] * z + P[c, 2, 3]

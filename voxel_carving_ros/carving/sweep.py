@@ -12,7 +12,7 @@ import numba as nb
 import numpy as np
 
 from .consistency import add_pixel, consistent, finish
-from .projection import cover, footprint
+from .projection import cover, footprint, voxel_centre
 
 
 @nb.njit(cache=True)
@@ -60,7 +60,7 @@ def layers_kernel(ijk, order, starts, occ, marks, images, gate, P, sizes, fx, or
             i, j, k = ijk[n, 0], ijk[n, 1], ijk[n, 2]
             if occ[i, j, k] == 0:
                 continue
-            x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+            x, y, z = voxel_centre(origin, s, i, j, k)
             acc[:] = 0.0
             for c in range(C):
                 c0, c1, r0, r1, _ = footprint(P, sizes, fx, c, x, y, z, half)
@@ -80,7 +80,7 @@ def layers_kernel(ijk, order, starts, occ, marks, images, gate, P, sizes, fx, or
             i, j, k = ijk[n, 0], ijk[n, 1], ijk[n, 2]
             if occ[i, j, k] == 0:
                 continue
-            x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+            x, y, z = voxel_centre(origin, s, i, j, k)
             for c in range(C):
                 c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, half)
                 for row in range(r0, r1 + 1):

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .projection import cover, ray_frames
+from .projection import cover, ray_frames, unravel, voxel_centre
 
 NONE = -1
 
@@ -88,9 +88,7 @@ def _near_kernel(surf, P, sizes, origin, s, zstart):
     half = 0.5 * s
     for c in nb.prange(P.shape[0]):  # one camera per thread: no races on its buffer
         for n in range(surf.shape[0]):
-            x = origin[0] + (surf[n, 0] + 0.5) * s
-            y = origin[1] + (surf[n, 1] + 0.5) * s
-            z = origin[2] + (surf[n, 2] + 0.5) * s
+            x, y, z = voxel_centre(origin, s, surf[n, 0], surf[n, 1], surf[n, 2])
             c0, c1, r0, r1, zmin = cover(P, sizes, c, x, y, z, half)
             for row in range(r0, r1 + 1):
                 for col in range(c0, c1 + 1):
@@ -128,8 +126,8 @@ def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent,
     half = 0.5 * s
     for n in nb.prange(carved.shape[0]):
         v = carved[n]
-        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
-        x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+        i, j, k = unravel(v, ny, nz)
+        x, y, z = voxel_centre(origin, s, i, j, k)
         m = offsets[n]
         for c in range(P.shape[0]):
             c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, half)
@@ -153,8 +151,8 @@ def _cover_areas(carved, P, sizes, origin, s, shape, areas):
     nx, ny, nz = shape
     for n in nb.prange(carved.shape[0]):
         v = carved[n]
-        i, j, k = v // (ny * nz), (v // nz) % ny, v % nz
-        x, y, z = origin[0] + (i + 0.5) * s, origin[1] + (j + 0.5) * s, origin[2] + (k + 0.5) * s
+        i, j, k = unravel(v, ny, nz)
+        x, y, z = voxel_centre(origin, s, i, j, k)
         a = 0
         for c in range(P.shape[0]):
             c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, 0.5 * s)
