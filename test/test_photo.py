@@ -327,3 +327,26 @@ def test_incremental_recast_equals_a_fresh_cast():
         owned += int(np.count_nonzero(fresh.owner >= 0))
     assert differ <= owned // 1000, (differ, owned)
     assert occ.sum() < 500
+
+
+def test_node_photo_method_carves_without_a_camera_whose_image_is_missing(env, synth_capture):
+    """mask_topic + gvc, cam3's images stop (its masks keep coming): sets are carved with the cameras that
+    brought both, not dropped as invalid because the photo method lacks cam3's colours."""
+    pytest.importorskip("rclpy")
+    from test_carver_node import Harness
+
+    from voxel_carving_ros.ros.convert import mono_to_image_msg
+    from ros_util import header
+
+    h = Harness(env, synth_capture("moving", n_cameras=4, frames=2), method="gvc", resolution=24,
+                silhouettes="mask_topic", camera_timeout=0.3)
+    h.frame(0, masks=True)
+    assert h.wait(1)
+    alive = h.cap.rig.names[:3]
+    for i in range(1, 20):
+        frame, stamp = h.cap.frames[i % 2], 10**9 + i * 33_000_000
+        h.pub.publish(frame, stamp, cameras=alive, masks=True)
+        h.pub.mask_pubs["cam3"].publish(mono_to_image_msg(h.cap.mask("cam3", frame), header(stamp, "cam3")))
+        env.spin_for(0.03)
+    assert env.spin_until(lambda: len(h.clouds) >= 10, timeout=10), len(h.clouds)
+    assert h.node.drops["invalid"] == 0, dict(h.node.drops)

@@ -331,8 +331,11 @@ class CarverNode(Node):
                     self._reconstructors.clear()
                     self.learner = None
                 self.get_logger().info(f"background learned for {', '.join(sorted(bgs))}")
+        # a camera counts when it brought what carving needs: its mask (mask_topic), its image (silhouettes
+        # from images, and the photo methods, which test colours in every view they carve with)
+        needs_image = p.silhouettes != "mask_topic" or p.method in PHOTO_METHODS
         present = [n for n in self.rig.names if n not in rejected and
-                   (n in masks if p.silhouettes == "mask_topic" else n in images)]
+                   (p.silhouettes != "mask_topic" or n in masks) and (not needs_image or n in images)]
         if len(present) < len(self.rig.names) and (p.degraded_mode == "wait" or not present):
             self.drops["incomplete"] += 1
             return None
