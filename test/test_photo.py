@@ -107,11 +107,13 @@ def test_reconstruct_cli_photo_method(bowl, tmp_path):
 
 # --- certificate: plain numpy, no code shared with the kernels ----------------------------------------
 def _plain_stats(occ, grid, P, images, gates, ijk):
-    """Per-view mean colours and within-footprint variances of voxel ijk in the shape occ, and whether
-    any pixel's visibility is within rounding of the tolerance (ambiguous)."""
+    """Per-view mean colours and within-footprint variances of voxel ijk over the views that see it in
+    the shape occ: the ray through the pixel of its centre meets it first. Also whether a hit was
+    within rounding of another (ambiguous)."""
     s = grid.voxel_size
     boxes_lo = grid.min + np.argwhere(occ) * s
     boxes_hi = boxes_lo + s
+    me = np.flatnonzero((np.argwhere(occ) == np.asarray(ijk)).all(1))[0]
     x = grid.min + (np.asarray(ijk) + 0.5) * s
     means, within, ambiguous = [], [], False
     for Pc, image, gate in zip(P, images, gates):
@@ -120,54 +122,79 @@ def _plain_stats(occ, grid, P, images, gates, ijk):
         centre = -Minv @ Pc[:, 3]
         p = Pc @ np.append(x, 1.0)
         zc = p[2]
+        h, w = gate.shape
         if zc <= 0:
             continue
         u, v = p[0] / zc, p[1] / zc
+        col, row = int(np.floor(u + 0.5)), int(np.floor(v + 0.5))
+        if not (0 <= col < w and 0 <= row < h and gate[row, col]):
+            continue
+        d = Minv @ np.array([col, row, 1.0])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (boxes_lo - centre) / d, (boxes_hi - centre) / d
+        near = np.max(np.minimum(t1, t2), axis=1)
+        far = np.min(np.maximum(t1, t2), axis=1)
+        hit = np.flatnonzero((near <= far) & (far > 0))
+        if not len(hit):
+            continue
+        order = hit[np.argsort(near[hit])]
+        if len(order) > 1 and near[order[1]] - near[order[0]] < 1e-9 * abs(near[order[0]]):
+            ambiguous |= me in order[:2]
+        if order[0] != me:
+            continue
         fx = np.linalg.norm(np.cross(M[0], M[2])) / (M[2] @ M[2])
         hw = 0.5 * s * fx / zc
-        h, w = gate.shape
         cols = range(max(int(np.floor(u - hw + 0.5)), 0), min(int(np.floor(u + hw + 0.5)), w - 1) + 1)
         rows = range(max(int(np.floor(v - hw + 0.5)), 0), min(int(np.floor(v + hw + 0.5)), h - 1) + 1)
-        tol = s * np.linalg.norm(M[2])
-        pixels = []
-        for row in rows:
-            for col in cols:
-                if not gate[row, col]:
-                    continue
-                d = Minv @ np.array([col, row, 1.0])
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    t1, t2 = (boxes_lo - centre) / d, (boxes_hi - centre) / d
-                near = np.max(np.minimum(t1, t2), axis=1)
-                far = np.min(np.maximum(t1, t2), axis=1)
-                hit = (near <= far) & (far > 0)
-                if not hit.any():
-                    continue
-                gap = abs(abs(near[hit].min() - zc) - tol)
-                ambiguous |= gap < 1e-4 * tol
-                if abs(near[hit].min() - zc) <= tol:
-                    pixels.append(image[row, col].astype(np.float64))
-        if pixels:
-            px = np.array(pixels)
-            means.append(px.mean(0))
-            within.append(float(np.mean(px.var(0))))
+        px = np.array([image[r, c] for r in rows for c in cols if gate[r, c]], np.float64)
+        means.append(px.mean(0))
+        within.append(float(np.mean(px.var(0))))
     return np.array(means).reshape(-1, 3), np.array(within), ambiguous
 
 
 def _plain_consistent(means, within, tau2, outliers):
-    keep = list(range(len(means)))
-    if len(keep) < 2:
-        return True, False
+    """Some drop of at most `outliers` views leaves views that agree pairwise; and whether a pair is
+    within rounding of the limit."""
+    import itertools
 
-    def spread(idx):
-        m = means[idx]
-        return float(((m - m.mean(0)) ** 2).sum() / (3 * (len(idx) - 1)))
+    n = len(means)
 
-    for _ in range(outliers):
-        if len(keep) <= 2:
-            break
-        keep.remove(min(keep, key=lambda c: spread([k for k in keep if k != c])))
-    sigma2, limit = spread(keep), tau2 + 0.5 * float(np.mean(within[keep]))
-    return sigma2 <= limit, abs(sigma2 - limit) < 1e-9 * max(limit, 1.0)
+    def ratio(a, b):
+        sigma2 = float(((means[a] - means[b]) ** 2).sum()) / 6.0
+        return max(sigma2 - 0.25 * (within[a] + within[b]), 0.0) / tau2
+
+    ratios = {(a, b): ratio(a, b) for a in range(n) for b in range(a + 1, n)}
+    near = any(abs(r - 1.0) < 1e-9 for r in ratios.values())
+    for k in range(outliers + 1):
+        for drop in itertools.combinations(range(n), k):
+            if all(r <= 1.0 for (a, b), r in ratios.items() if a not in drop and b not in drop):
+                return True, near
+    return False, near
+
+
+@pytest.mark.parametrize("outliers", [0, 1, 2])
+def test_consistency_kernel_matches_plain_and_is_monotone(outliers):
+    from voxel_carving_ros.carving.consistency import STDDEV, inconsistency
+
+    rng = np.random.default_rng(outliers)
+    tau2, differ = 64.0, 0
+    for trial in range(300):
+        C = int(rng.integers(2, 9))
+        means = rng.normal(128, rng.choice([3.0, 10.0, 25.0]), (C, 1, 3))
+        within = rng.exponential(20.0, C)
+        seen = rng.random(C) < 0.8
+        got = inconsistency(means, within, np.ones(C, np.int64), seen.copy(), STDDEV, tau2, 0.0, 0.0, outliers) <= 1.0
+        idx = np.flatnonzero(seen)
+        want, near = _plain_consistent(means[idx, 0], within[idx], tau2, outliers)
+        if not near:
+            assert got == want, (trial, means[idx, 0], within[idx])
+        # monotone: a view more can only make a consistent voxel inconsistent, never the reverse
+        more = seen | (rng.random(C) < 0.5)
+        got_more = inconsistency(means, within, np.ones(C, np.int64), more.copy(), STDDEV, tau2, 0.0, 0.0,
+                                 outliers) <= 1.0
+        assert got or not got_more, trial
+        differ += got != got_more
+    assert differ > 10  # the trials do reach the limit
 
 
 def test_gvc_certificate(synth_capture):
@@ -180,7 +207,7 @@ def test_gvc_certificate(synth_capture):
     images = [cap.image(c, frame) for c in cap.rig.names]
     hull, _ = visual_hull_octree(SilhouetteStack.build(P, masks), grid)
     tau = 8.0
-    test = PhotoTest(test=0, tau2=tau * tau, noise2=4.0, fmax=16.0, outliers=1, r_pixels=0)
+    test = PhotoTest(test=0, tau2=tau * tau, noise2=4.0, fmax=16.0, outliers=0, r_pixels=0)
     r = gvc(PhotoViews.build(P, images, masks), grid, hull, test, keep_history=True)
     assert len(r.history) >= 2 and r.carved == sum(len(h) for h in r.history)
     rng = np.random.default_rng(0)
@@ -193,7 +220,7 @@ def test_gvc_certificate(synth_capture):
         shape = shape.reshape(grid.shape)
         for v in rng.choice(r.history[k], size=min(25, len(r.history[k])), replace=False):
             means, within, amb = _plain_stats(shape, grid, P, images, masks, np.unravel_index(v, grid.shape))
-            ok, near = _plain_consistent(means, within, tau * tau, 1)
+            ok, near = _plain_consistent(means, within, tau * tau, 0)
             if amb or near:
                 ambiguous += 1
                 continue
@@ -205,13 +232,37 @@ def test_gvc_certificate(synth_capture):
     surf = surface_indices(r.occupancy)
     for ijk in surf[rng.choice(len(surf), size=min(80, len(surf)), replace=False)]:
         means, within, amb = _plain_stats(r.occupancy, grid, P, images, masks, ijk)
-        ok, near = _plain_consistent(means, within, tau * tau, 1)
+        ok, near = _plain_consistent(means, within, tau * tau, 0)
         if amb or near:
             ambiguous += 1
             continue
         assert ok, f"surface voxel {tuple(ijk)} is inconsistent"
         checked += 1
     assert checked >= 60 and ambiguous <= checked // 10, (checked, ambiguous)
+
+
+def test_photo_hull_does_not_depend_on_order_or_start(bowl):
+    """The test is monotone, so GVC, space carving's sweeps and GVC started from any shape between the
+    photo hull and the visual hull end at the same voxels (what seeding a frame with the previous
+    frame's result relies on)."""
+    from voxel_carving_ros.carving.gvc import calibrated
+    from voxel_carving_ros.carving.space_carving import space_carving
+
+    cap = Capture(bowl)
+    frame = cap.frames[0]
+    _, grid, _ = cap.truth(frame)
+    P = cap.rig.projections()
+    masks = [(cap.mask(c, frame) > 127).astype(np.uint8) for c in cap.rig.names]
+    views = PhotoViews.build(P, [cap.image(c, frame) for c in cap.rig.names], masks)
+    hull, _ = visual_hull_octree(SilhouetteStack.build(P, masks), grid)
+    test = calibrated(views, grid, hull, PhotoTest(0, 64.0, 4.0, 2.0, 0, 0, True))
+    photo_hull = gvc(views, grid, hull, test).occupancy
+    assert 0.5 * hull.sum() < photo_hull.sum() < 0.9 * hull.sum()
+    assert np.array_equal(space_carving(views, grid, hull, test).occupancy, photo_hull)
+    rng = np.random.default_rng(3)
+    for share in (0.05, 0.5):
+        start = photo_hull | ((rng.random(grid.shape) < share) & (hull > 0))
+        assert np.array_equal(gvc(views, grid, start.astype(np.uint8), test).occupancy, photo_hull), share
 
 
 # --- the node: method parameter at runtime --------------------------------------------------------------

@@ -68,9 +68,9 @@ class CarverParams:
                                      "of the visual hull's rim voxels (on silhouette edges in 3 views, so on the "
                                      "object) pass: the consistency this rig's lighting and calibration allow",
                                live=True)
-    photo_outliers: int = _p(1, "photo methods: views ignored per voxel before the test (the most discordant: "
-                                "highlights, segmentation or calibration errors); at least two views stay",
-                             lo=0, hi=8, live=True)
+    photo_outliers: int = _p(0, "photo methods: views a voxel may drop before the test (the most discordant: "
+                                "highlights, segmentation or calibration errors); refuting a voxel then takes "
+                                "photo_outliers + 2 views that see it", lo=0, hi=3, live=True)
     octree: bool = _p(True, "coarse-to-fine octree carving (identical result to dense, faster)",
                      live=True)
     outside: str = _p("carve", "voxels outside a camera's image: carve (object in every view) or keep",

@@ -1,121 +1,159 @@
-"""Photo-consistency of one voxel from its footprint statistics in the views that see it.
+"""Photo-consistency of one voxel: a monotone test over the views that see it.
 
-Each view c that sees the voxel contributes n_c footprint pixels with mean colour m_c and within-
-footprint variance w_c (mean over R, G, B). A Lambertian surface voxel looks the same from every view,
-so the views' means agree up to noise and up to the texture its footprints cover differently; a voxel
-in free space shows each view a different point behind it, so they disagree. The tests compare the
-spread of the means, sigma^2 = sum_c |m_c - mean m|^2 / (3 (k - 1)) over the k seeing views, with:
+Each view c contributes the pixels of the voxel's footprint inside its gate (the silhouette), with
+mean colour m_c and within-footprint variance w_c (mean over R, G, B). A Lambertian surface voxel
+looks the same from every view, so the means agree up to noise and the texture the footprints cover
+differently; a voxel in free space shows each view a different point behind it. The test is pairwise:
+views a and b agree when their pair statistic, over its limit, is at most 1:
 
-- `stddev`: photo_threshold^2 + w/2, w = mean of w_c: the footprints of one surface patch differ from
-  view to view, so texture inside them moves the means; this allowance keeps textured true surface
-  (a plain std-dev carve that is right at one threshold eats the object at half of it);
-- `ftest`: the variance ratio sigma^2 / (noise^2 + w/2) against f_threshold (Seitz & Dyer's F test of
-  the voxel's colour variance against the image noise, with the same texture allowance);
-- `r_consistent`: as `stddev`, but each view's mean may come from the footprint shifted by up to
-  r_pixels (Kutulakos' approximate space carving: absorbs calibration error); the shift is chosen by
-  the visibility engine, the test is the same.
+- `stddev`: sigma^2_ab = |m_a - m_b|^2 / 6 (the colour variance of the pair) against
+  photo_threshold^2 + (w_a + w_b) / 4: texture inside the footprints moves their means, and this
+  allowance keeps textured true surface;
+- `ftest`: the variance ratio sigma^2_ab / (noise^2 + (w_a + w_b) / 4) against f_threshold (the
+  F test of the colour variance against image noise, with the same texture allowance);
+- `r_consistent`: as `stddev`, with each view's mean taken from its footprint shifted by up to
+  r_pixels, the closest pair of shifts (approximate space carving: absorbs calibration error).
 
-Robustness: before the test the `outliers` views whose removal shrinks sigma most are dropped (a
-specular highlight, a mis-segmented edge, a view the calibration gets wrong), as long as two views
-remain. A voxel seen by fewer than two views cannot be refuted and is consistent (space carving's
-sweeps, which see a voxel from the cameras before the plane only, ask for three). With silhouettes,
-`photo_calibrate` scales the limit per frame set to what the hull's rim voxels need (gvc.calibrated).
+A voxel is consistent when dropping at most `outliers` views leaves views that all agree pairwise;
+its inconsistency is the smallest, over such drops, of the largest pair ratio left.
+
+Why pairwise, and why the footprint ignores occlusion: the test is monotone. If a voxel fails with
+some views, it fails with any superset (the pairs of a subset are pairs of the superset, and a drop
+that rescues the superset rescues the subset), and a view's sample does not depend on the shape.
+Carving only adds views to a voxel, so a voxel carved from a shape is carved from every shape inside
+it: every carving order from any start that holds the photo hull ends at the same photo hull (Kutulakos
+& Seitz, theorem 2). That is what lets a frame be carved from the previous frame's hull (temporal.py)
+and give the answer carving from scratch gives. A view-averaged variance would not be monotone.
+
+So a voxel needs outliers + 2 seeing views to be refuted; fewer cannot refute it.
 """
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
 
+from .projection import footprint
+
 STDDEV, FTEST, R_CONSISTENT = 0, 1, 2
 TESTS = {"stddev": STDDEV, "ftest": FTEST, "r_consistent": R_CONSISTENT}
 
 
 @nb.njit(cache=True, inline="always")
-def _spread(means, active, k):
-    """sum_c |m_c - mean|^2 / (3 (k - 1)) over the active views."""
-    mbar0, mbar1, mbar2 = 0.0, 0.0, 0.0
-    for c in range(means.shape[0]):
-        if active[c]:
-            mbar0 += means[c, 0]
-            mbar1 += means[c, 1]
-            mbar2 += means[c, 2]
-    mbar0, mbar1, mbar2 = mbar0 / k, mbar1 / k, mbar2 / k
-    ss = 0.0
-    for c in range(means.shape[0]):
-        if active[c]:
-            ss += (means[c, 0] - mbar0) ** 2 + (means[c, 1] - mbar1) ** 2 + (means[c, 2] - mbar2) ** 2
-    return ss / (3.0 * (k - 1))
+def _window(images, gate, c, c0, c1, r0, r1, w, h):
+    """Pixel count, mean colour and mean of squares over the gated pixels of a clipped rectangle."""
+    n = 0
+    s0, s1, s2, ss = 0.0, 0.0, 0.0, 0.0
+    for row in range(max(r0, 0), min(r1, h - 1) + 1):
+        for col in range(max(c0, 0), min(c1, w - 1) + 1):
+            if gate[c, row, col]:
+                p0 = np.float64(images[c, row, col, 0])
+                p1 = np.float64(images[c, row, col, 1])
+                p2 = np.float64(images[c, row, col, 2])
+                s0 += p0
+                s1 += p1
+                s2 += p2
+                ss += p0 * p0 + p1 * p1 + p2 * p2
+                n += 1
+    if n == 0:
+        return 0, 0.0, 0.0, 0.0, 0.0
+    return n, s0 / n, s1 / n, s2 / n, ss / n
+
+
+@nb.njit(cache=True, inline="always")
+def sample_view(P, sizes, fx, images, gate, c, x, y, z, half_s, r, means, within, nshift):
+    """View c's sample of the voxel centred at (x, y, z): means[c, q] for the footprint and its shifts
+    by up to r pixels (q = 0 unshifted), within[c], and nshift[c] = how many of them have pixels (0:
+    no sample). Pixels outside the gate do not count."""
+    c0, c1, r0, r1, _ = footprint(P, sizes, fx, c, x, y, z, half_s)
+    w, h = sizes[c, 0], sizes[c, 1]
+    n, m0, m1, m2, sq = _window(images, gate, c, c0, c1, r0, r1, w, h)
+    nshift[c] = 0
+    if n == 0:
+        return
+    means[c, 0, 0], means[c, 0, 1], means[c, 0, 2] = m0, m1, m2
+    within[c] = max(sq - (m0 * m0 + m1 * m1 + m2 * m2), 0.0) / 3.0
+    q = 1
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            if dx == 0 and dy == 0:
+                continue
+            n, m0, m1, m2, _ = _window(images, gate, c, c0 + dx, c1 + dx, r0 + dy, r1 + dy, w, h)
+            if n > 0:
+                means[c, q, 0], means[c, q, 1], means[c, q, 2] = m0, m1, m2
+                q += 1
+    nshift[c] = q
 
 
 @nb.njit(cache=True)
-def consistent(means, within, active, test, tau2, noise2, fmax, outliers, min_views=2):
-    """True when the views' means (C, 3) agree; `active` (C,) bool marks the seeing views (modified).
-    Fewer than `min_views` seeing views cannot refute a voxel."""
-    return inconsistency(means, within, active, test, tau2, noise2, fmax, outliers, min_views) <= 1.0
+def pair_ratio(means, within, nshift, a, b, test, tau2, noise2, fmax):
+    """Views a and b's statistic over its limit (<= 1: they agree)."""
+    d2 = 1e300
+    for qa in range(nshift[a]):
+        for qb in range(nshift[b]):
+            d = ((means[a, qa, 0] - means[b, qb, 0]) ** 2 + (means[a, qa, 1] - means[b, qb, 1]) ** 2
+                 + (means[a, qa, 2] - means[b, qb, 2]) ** 2)
+            d2 = min(d2, d)
+    sigma2 = d2 / 6.0
+    allowance = 0.25 * (within[a] + within[b])
+    if test == FTEST:
+        limit = fmax * (noise2 + allowance)
+        return sigma2 / limit if limit > 0 else (np.inf if sigma2 > 0 else 0.0)
+    if tau2 > 0:
+        return max(sigma2 - allowance, 0.0) / tau2
+    return np.inf if sigma2 > allowance else 0.0
+
+
+@nb.njit(cache=True, inline="always")
+def _worst_pair(ratio, alive):
+    worst, wa, wb = 0.0, -1, -1
+    C = ratio.shape[0]
+    for a in range(C):
+        if alive[a]:
+            for b in range(a + 1, C):
+                if alive[b] and ratio[a, b] > worst:
+                    worst, wa, wb = ratio[a, b], a, b
+    return worst, wa, wb
 
 
 @nb.njit(cache=True)
-def inconsistency(means, within, active, test, tau2, noise2, fmax, outliers, min_views=2):
-    """The test's statistic over its limit: <= 1 is consistent (0 when too few views see the voxel)."""
+def inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers, min_views=2):
+    """The smallest, over drops of at most `outliers` of the `active` views, of the largest pair ratio
+    left (<= 1: consistent; 0 with fewer than min_views views). `active` is left holding the views
+    kept. The drops are searched exactly: the worst pair of a drop that is not final must lose one of
+    its two views, so a branch on which one covers every drop (2^outliers leaves)."""
+    C = active.shape[0]
     k = 0
-    wsum = 0.0
-    for c in range(means.shape[0]):
+    for c in range(C):
         if active[c]:
             k += 1
     if k < max(min_views, 2):
         return 0.0
-    # drop the most outlying views, greedily, keeping at least two
-    for _ in range(outliers):
-        if k <= 2:
+    ratio = np.zeros((C, C))
+    for a in range(C):
+        if active[a]:
+            for b in range(a + 1, C):
+                if active[b]:
+                    ratio[a, b] = pair_ratio(means, within, nshift, a, b, test, tau2, noise2, fmax)
+    alive = np.empty(C, np.bool_)
+    best, best_leaf = np.inf, 0
+    for leaf in range(1 << outliers):
+        alive[:] = active
+        for level in range(outliers):
+            worst, a, b = _worst_pair(ratio, alive)
+            if a < 0 or worst == 0.0:
+                break
+            alive[a if ((leaf >> level) & 1) == 0 else b] = False
+        worst, _, _ = _worst_pair(ratio, alive)
+        if worst < best:
+            best, best_leaf = worst, leaf
+            if best == 0.0:
+                break
+    for level in range(outliers):  # replay the best leaf into `active`
+        worst, a, b = _worst_pair(ratio, active)
+        if a < 0 or worst == 0.0:
             break
-        best, best_c = 1e300, -1
-        for c in range(means.shape[0]):
-            if active[c]:
-                active[c] = False
-                sp = _spread(means, active, k - 1)
-                active[c] = True
-                if sp < best:
-                    best, best_c = sp, c
-        active[best_c] = False
-        k -= 1
-    for c in range(means.shape[0]):
-        if active[c]:
-            wsum += within[c]
-    w = wsum / k
-    sigma2 = _spread(means, active, k)
-    if test == FTEST:
-        limit = fmax * (noise2 + 0.5 * w)
-        return sigma2 / limit if limit > 0 else (np.inf if sigma2 > 0 else 0.0)
-    if tau2 > 0:
-        return (sigma2 - 0.5 * w) / tau2
-    return np.inf if sigma2 > 0.5 * w else 0.0
-
-
-@nb.njit(cache=True, inline="always")
-def add_pixel(acc, c, r, g, b):
-    """Accumulate one pixel into view c's row of acc (C, 7): n, sums (3), sums of squares (3)."""
-    acc[c, 0] += 1.0
-    acc[c, 1] += r
-    acc[c, 2] += g
-    acc[c, 3] += b
-    acc[c, 4] += r * r
-    acc[c, 5] += g * g
-    acc[c, 6] += b * b
-
-
-@nb.njit(cache=True, inline="always")
-def finish(acc, means, within, active):
-    """Per-view means, within-footprint variances and seeing flags from the accumulators."""
-    for c in range(acc.shape[0]):
-        n = acc[c, 0]
-        active[c] = n > 0
-        if n > 0:
-            var = 0.0
-            for ch in range(3):
-                m = acc[c, 1 + ch] / n
-                means[c, ch] = m
-                var += max(acc[c, 4 + ch] / n - m * m, 0.0)
-            within[c] = var / 3.0
+        active[a if ((best_leaf >> level) & 1) == 0 else b] = False
+    return best
 
 
 def test_code(name: str) -> int:

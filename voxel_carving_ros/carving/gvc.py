@@ -1,10 +1,13 @@
 """Generalized voxel coloring (Culbertson, Malzbender & Slabaugh): carving with exact visibility.
 
-Every surface voxel is tested with the footprint pixels that see it in every view (item buffers,
-visibility.py); all inconsistent ones are carved at once, their pixels re-cast, and the voxels near
-what changed are tested again, until a pass over every surface voxel carves nothing. The result is
-photo-consistent with exact visibility: every voxel left passed the test with the pixels that see it.
-Voxels no pixel sees are kept: unseen space belongs to the photo hull by definition.
+A view sees a voxel when the ray through the pixel of its centre meets that voxel first (item
+buffers, visibility.py). Every voxel some view sees is tested with the views that see it; all the
+inconsistent ones are carved at once and their pixels re-cast. A carve changes only what the re-cast
+pixels see, and only their new owners gain views, so only those are tested next; when a round carves
+nothing, every voxel left is consistent with the views that see it in the final shape. The test is
+monotone (consistency.py), so the result, the photo hull, does not depend on the carving order or on
+where the carving starts, as long as the start holds it. Voxels no view sees are kept: unseen space
+belongs to the photo hull by definition.
 """
 from __future__ import annotations
 
@@ -14,97 +17,38 @@ import numba as nb
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
-from .sweep import is_surface
-from .consistency import add_pixel, consistent, finish, inconsistency
+from .consistency import inconsistency, sample_view
 from .photo import CarveResult, PhotoTest, PhotoViews
-from .projection import footprint, pixel_of, unravel, voxel_centre
-from .visibility import ItemBuffers, unique_ids
+from .projection import pixel_of, ray_frames, unravel, voxel_centre
+from .sweep import is_surface
+from .visibility import ItemBuffers, march
 
 
 @nb.njit(cache=True, inline="always")
-def _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, cams, acc):
-    """Accumulate, per view, the footprint pixels of voxel v that see it: their ray's first occupied
-    voxel is v, or is entered within a voxel's depth (dz[c]) of v's centre (a neighbour on the same
-    surface; not an occluder in front, not a surface the ray meets behind v). Returns v's centre."""
+def _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, r, means, within, nshift, active):
+    """active[c]: camera c (of the `cams` marks) sees voxel v, with its sample in means/within/nshift.
+    Returns v's centre."""
     i, j, k = unravel(v, ny, nz)
     x, y, z = voxel_centre(origin, s, i, j, k)
-    acc[:] = 0.0
     for c in range(P.shape[0]):
+        active[c] = False
         if not cams[c]:
             continue
-        c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, x, y, z, 0.5 * s)
-        for row in range(r0, r1 + 1):
-            for col in range(c0, c1 + 1):
-                if owner[c, row, col] == v or (owner[c, row, col] >= 0 and abs(tent[c, row, col] - zc) <= dz[c]):
-                    add_pixel(acc, c, np.float64(images[c, row, col, 0]), np.float64(images[c, row, col, 1]),
-                              np.float64(images[c, row, col, 2]))
+        col, row, inside = pixel_of(P, sizes, c, x, y, z)
+        if inside and owner[c, row, col] == v:
+            sample_view(P, sizes, fx, images, gate, c, x, y, z, 0.5 * s, r, means, within, nshift)
+            active[c] = nshift[c] > 0
     return x, y, z
 
 
-@nb.njit(cache=True, inline="always")
-def _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, r, means, active):
-    """r-consistency: each view's mean may come from its owned pixels shifted by up to r pixels; take
-    the shift whose mean is closest to the mean over the views."""
-    i, j, k = unravel(v, ny, nz)
-    x, y, z = voxel_centre(origin, s, i, j, k)
-    ref = np.zeros(3)
-    nv = 0
-    for c in range(P.shape[0]):
-        if active[c]:
-            for ch in range(3):
-                ref[ch] += means[c, ch]
-            nv += 1
-    if nv == 0:
-        return
-    ref /= nv
-    for c in range(P.shape[0]):
-        if not active[c]:
-            continue
-        best = (means[c, 0] - ref[0]) ** 2 + (means[c, 1] - ref[1]) ** 2 + (means[c, 2] - ref[2]) ** 2
-        c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, x, y, z, 0.5 * s)
-        w, h = sizes[c, 0], sizes[c, 1]
-        for dy in range(-r, r + 1):
-            for dx in range(-r, r + 1):
-                if dx == 0 and dy == 0:
-                    continue
-                m0, m1, m2, n = 0.0, 0.0, 0.0, 0
-                for row in range(r0, r1 + 1):
-                    for col in range(c0, c1 + 1):
-                        rr, cc = row + dy, col + dx
-                        if (0 <= rr < h and 0 <= cc < w and gate[c, rr, cc] and owner[c, rr, cc] >= 0
-                                and abs(tent[c, rr, cc] - zc) <= dz[c]):
-                            m0 += images[c, rr, cc, 0]
-                            m1 += images[c, rr, cc, 1]
-                            m2 += images[c, rr, cc, 2]
-                            n += 1
-                if n > 0:
-                    m0, m1, m2 = m0 / n, m1 / n, m2 / n
-                    d = (m0 - ref[0]) ** 2 + (m1 - ref[1]) ** 2 + (m2 - ref[2]) ** 2
-                    if d < best:
-                        best = d
-                        means[c, 0], means[c, 1], means[c, 2] = m0, m1, m2
-
-
-@nb.njit(cache=True, inline="always")
-def _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, cams):
-    """Per-view means, within variances and seeing flags of voxel v in the cameras `cams` (C,) marks,
-    and its centre."""
-    C = P.shape[0]
-    acc = np.empty((C, 7))
-    means = np.zeros((C, 3))
-    within = np.zeros(C)
-    active = np.zeros(C, np.bool_)
-    x, y, z = _gather(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, cams, acc)
-    finish(acc, means, within, active)
-    return means, within, active, x, y, z
-
-
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, dz, images, gate, owner, tent, origin, s, test, tau2,
-                 noise2, fmax, outliers, r, min_views, ratio):
-    """ratio[n]: inconsistency of surface voxel voxels[n] in the cameras camsets[row] (row: the voxel's
-    slice along `axis`, or 0 when axis < 0); 0 for voxels that are empty or not on the surface."""
+def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, images, gate, owner, origin, s, test, tau2, noise2, fmax,
+                 outliers, r, min_views, ratio):
+    """ratio[n]: inconsistency of voxel voxels[n] with the cameras of camsets[row] that see it (row: the
+    voxel's slice along `axis`, or 0 when axis < 0); 0 for voxels that are empty."""
     nx, ny, nz = occ.shape
+    C = P.shape[0]
+    S = (2 * r + 1) ** 2
     for n in nb.prange(voxels.shape[0]):
         v = voxels[n]
         i, j, k = unravel(v, ny, nz)
@@ -112,32 +56,38 @@ def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, dz, images, gate, own
             ratio[n] = 0.0
             continue
         cams = camsets[0] if axis < 0 else camsets[(i, j, k)[axis]]
-        means, within, active, _, _, _ = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz,
-                                                     cams)
-        if r > 0:
-            _shift_means(v, P, sizes, fx, dz, images, gate, owner, tent, origin, s, ny, nz, r, means, active)
-        ratio[n] = inconsistency(means, within, active, test, tau2, noise2, fmax, outliers, min_views)
+        means = np.empty((C, S, 3))
+        within = np.zeros(C)
+        nshift = np.zeros(C, np.int64)
+        active = np.zeros(C, np.bool_)
+        _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, r, means, within, nshift, active)
+        ratio[n] = inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers, min_views)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _colour_kernel(ijk, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz, test, tau2, noise2, fmax, outliers,
-                   out):
+def _colour_kernel(ijk, P, sizes, fx, images, gate, owner, origin, s, ny, nz, test, tau2, noise2, fmax, outliers, out):
     C = P.shape[0]
+    cams = np.ones(C, np.uint8)
     for n in nb.prange(ijk.shape[0]):
         v = (ijk[n, 0] * ny + ijk[n, 1]) * nz + ijk[n, 2]
-        means, within, active, x, y, z = _view_stats(v, P, sizes, fx, dz, images, owner, tent, origin, s, ny, nz,
-                                                     np.ones(C, np.uint8))
-        consistent(means, within, active, test, tau2, noise2, fmax, outliers)  # drops the outlying views
-        # the pixel of its centre in each view that sees it (a footprint's mean blurs the texture)
+        means = np.empty((C, 1, 3))
+        within = np.zeros(C)
+        nshift = np.zeros(C, np.int64)
+        active = np.zeros(C, np.bool_)
+        x, y, z = _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, 0, means, within,
+                                nshift, active)
+        inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers)  # drops the outliers
+        # the pixel of its centre in each view that sees it (a footprint's mean blurs the texture); seen
+        # by none: in each view that images it
         col = np.zeros(3)
         k = 0
         for c in range(C):
             if active[c]:
-                cc, rr, inside = pixel_of(P, sizes, c, x, y, z)
+                cc, rr, _ = pixel_of(P, sizes, c, x, y, z)
                 for ch in range(3):
-                    col[ch] += images[c, rr, cc, ch] if inside else means[c, ch]
+                    col[ch] += images[c, rr, cc, ch]
                 k += 1
-        if k == 0:  # seen by no pixel: the mean of its centre's pixels over the views that image it
+        if k == 0:
             for c in range(C):
                 cc, rr, inside = pixel_of(P, sizes, c, x, y, z)
                 if inside:
@@ -155,33 +105,29 @@ def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: 
     ijk = surface_indices(occ)
     out = np.zeros((len(ijk), 3), np.uint8)
     if len(ijk):
-        _colour_kernel(ijk, views.P, views.sizes, views.fx, depth_tolerance(views.P, grid.voxel_size), views.images,
-                       bufs.owner, bufs.tent, bufs.origin, bufs.s, grid.shape[1], grid.shape[2], test.test, test.tau2,
-                       test.noise2, test.fmax, test.outliers, out)
+        _colour_kernel(ijk, views.P, views.sizes, views.fx, views.images, views.gate, bufs.owner, bufs.origin, bufs.s,
+                       grid.shape[1], grid.shape[2], test.test, test.tau2, test.noise2, test.fmax, test.outliers, out)
     return out
 
 
 def carve(bufs: ItemBuffers, occ: np.ndarray, carved: np.ndarray, flags: np.ndarray) -> np.ndarray:
-    """Empty `carved` (linear indices) in occ, re-cast their pixels, and return the voxels whose
-    visible pixels may have changed: the re-cast pixels' new owners, the carved voxels and their
-    neighbours (a pixel is seen by the voxels within a voxel's depth of its first hit), occupied."""
+    """Empty `carved` (linear indices) in occ and re-cast their pixels; returns the pixels' new owners,
+    the only voxels whose views changed (each once)."""
     occ.reshape(-1)[carved] = 0
-    new_owners = bufs.recast(occ, carved, flags)
-    return with_neighbours(np.concatenate([new_owners, carved]), occ, flags)
+    return bufs.recast(occ, carved, flags)
 
 
 def test_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, voxels: np.ndarray, test: PhotoTest,
                 camsets: np.ndarray | None = None, axis: int = -1, min_views: int = 2) -> np.ndarray:
-    """Inconsistency (statistic / limit; > 1 carves) of each voxel (linear indices) under the buffers;
-    0 for voxels off the surface. camsets (slices along `axis`, C): which cameras test a voxel of
-    each slice (None: all)."""
+    """Inconsistency (statistic / limit; > 1 carves) of each voxel (linear indices) with the views that
+    see it under the buffers; 0 for empty voxels. camsets (slices along `axis`, C): which cameras test
+    a voxel of each slice (None: all)."""
     ratio = np.zeros(len(voxels))
     if len(voxels):
         if camsets is None:
             camsets, axis = np.ones((1, len(views.P)), np.uint8), -1
-        _test_kernel(voxels, camsets, axis, occ, views.P, views.sizes, views.fx, depth_tolerance(views.P, bufs.s),
-                     views.images, views.gate, bufs.owner, bufs.tent, bufs.origin, bufs.s, *test.args(), min_views,
-                     ratio)
+        _test_kernel(voxels, camsets, axis, occ, views.P, views.sizes, views.fx, views.images, views.gate, bufs.owner,
+                     bufs.origin, bufs.s, *test.args(), min_views, ratio)
     return ratio
 
 
@@ -193,21 +139,50 @@ RIM_VIEWS = 3
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _rim_kernel(ijk, P, sizes, origin, s, edge, rim):
+def _rim_kernel(ijk, hull, P, sizes, fx, images, gate, edge, centres, Minv, origin, s, test, tau2, noise2, fmax,
+                outliers, r, ratio):
+    """ratio[n]: inconsistency of hull voxel ijk[n] with the views that see it in the hull, when its
+    centre falls on the silhouette edge of RIM_VIEWS views or more; -1 otherwise."""
+    C = P.shape[0]
+    S = (2 * r + 1) ** 2
+    nx, ny, nz = hull.shape
     for n in nb.prange(ijk.shape[0]):
+        v = (ijk[n, 0] * ny + ijk[n, 1]) * nz + ijk[n, 2]
         x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
-        for c in range(P.shape[0]):
+        k = 0
+        for c in range(C):
             col, row, inside = pixel_of(P, sizes, c, x, y, z)
             if inside and edge[c, row, col]:
-                rim[n] += 1
+                k += 1
+        ratio[n] = -1.0
+        if k < RIM_VIEWS:
+            continue
+        means = np.empty((C, S, 3))
+        within = np.zeros(C)
+        nshift = np.zeros(C, np.int64)
+        active = np.zeros(C, np.bool_)
+        for c in range(C):
+            col, row, inside = pixel_of(P, sizes, c, x, y, z)
+            if not inside or not gate[c, row, col]:
+                continue
+            dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
+            dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
+            dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
+            w, _ = march(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, 0.0, origin, s, hull)
+            if w == v:
+                sample_view(P, sizes, fx, images, gate, c, x, y, z, 0.5 * s, r, means, within, nshift)
+                active[c] = nshift[c] > 0
+        ratio[n] = inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers)
 
 
-def calibrated(views: PhotoViews, grid: VoxelGrid, occ: np.ndarray, bufs: ItemBuffers, test: PhotoTest,
+def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
                quantile: float = CALIBRATION_QUANTILE) -> PhotoTest:
     """The test with its threshold raised (never lowered) so that `quantile` of the visual hull's rim
-    voxels that two views see pass. Rim voxels project onto silhouette edges in RIM_VIEWS views, where
-    the hull touches the object: their inconsistency is what this rig's lighting (view-dependent
-    shading on the Middlebury sets), noise and calibration make of true surface. A no-op without
+    voxels pass with the views that see them in the hull. A rim voxel's centre falls on the silhouette
+    edges of RIM_VIEWS views or more, where the hull touches the object: its inconsistency is what this
+    rig's lighting (view-dependent shading on the Middlebury sets), noise and calibration make of true
+    surface. It depends on the hull and the images only, not on what any carving did, so a frame
+    carved from its predecessor's result calibrates as it would from scratch. A no-op without
     silhouettes or when test.calibrate is off."""
     if not test.calibrate or not views.has_silhouettes:
         return test
@@ -216,84 +191,45 @@ def calibrated(views: PhotoViews, grid: VoxelGrid, occ: np.ndarray, bufs: ItemBu
     edge = np.zeros_like(views.gate)
     for c in range(len(edge)):
         edge[c] = views.gate[c] & ~cv2.erode(views.gate[c], np.ones((3, 3), np.uint8)) & 1
-    ijk = surface_indices(occ)
-    rim = np.zeros(len(ijk), np.int64)
+    hull = np.ascontiguousarray(hull, np.uint8)
+    ijk = surface_indices(hull)
+    ratio = np.zeros(len(ijk))
     if len(ijk):
-        _rim_kernel(ijk, views.P, views.sizes, np.asarray(grid.origin), grid.voxel_size, edge, rim)
-    rim = rim >= RIM_VIEWS
-    if rim.sum() < 20:
-        return test
-    lin = np.ravel_multi_index(tuple(ijk[rim].T), grid.shape).astype(np.int64)
-    ratio = test_voxels(views, bufs, occ, lin, test)
-    ratio = ratio[ratio != 0.0]  # 0: seen by fewer than two views, no evidence
+        centres, Minv = ray_frames(views.P)
+        _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, views.P, views.sizes, views.fx, views.images,
+                    views.gate, edge, centres, Minv, np.asarray(grid.origin, np.float64), grid.voxel_size,
+                    *test.args(), ratio)
+    ratio = ratio[ratio >= 0]
     if len(ratio) < 20:
         return test
     scale = float(np.quantile(ratio, quantile))
     return test.scaled(scale) if scale > 1.0 else test
 
 
-def depth_tolerance(P: np.ndarray, voxel_size: float) -> np.ndarray:
-    """A voxel's edge in each camera's depth units (|P[2, :3]| = the scale of P's third row)."""
-    return voxel_size * np.linalg.norm(P[:, 2, :3], axis=1)
-
-
-@nb.njit(cache=True, nogil=True)
-def with_neighbours(voxels, occ, flags):
-    """The occupied voxels among `voxels` (linear) and their 26-neighbours, each once (flags: a zeroed
-    uint8 scratch array over the grid, left zeroed)."""
-    nx, ny, nz = occ.shape
-    flat = occ.reshape(-1)
-    out = np.empty(27 * voxels.shape[0], np.int64)
-    n = 0
-    for q in range(voxels.shape[0]):
-        v = voxels[q]
-        i, j, k = unravel(v, ny, nz)
-        for a in range(max(i - 1, 0), min(i + 2, nx)):
-            for b in range(max(j - 1, 0), min(j + 2, ny)):
-                for d in range(max(k - 1, 0), min(k + 2, nz)):
-                    w = (a * ny + b) * nz + d
-                    if flat[w]:
-                        out[n] = w
-                        n += 1
-    return unique_ids(out[:n], flags)
-
-
 def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, keep_history: bool = False,
-        max_iterations: int = 100_000) -> CarveResult:
-    """Carve `start` (uint8 occupancy, not modified) to the photo-consistent shape with exact visibility.
+        max_iterations: int = 100_000, hull: np.ndarray | None = None) -> CarveResult:
+    """Carve `start` (uint8 occupancy, not modified) to the photo hull with exact visibility.
 
-    A carve changes what the pixels behind it see, which concerns the voxels near the new owners and
-    the neighbours of the carved voxels: those are tested next. When nothing is left to test, every
-    surface voxel is tested once more; the carving ends when that pass carves nothing, so every voxel
-    left is consistent under the final visibility."""
+    hull: the visual hull that calibrates the test (default: start)."""
     if start.shape != grid.shape:
         raise ValueError(f"gvc: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
     occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
+    test = calibrated(views, grid, start if hull is None else hull, test)
     bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
     bufs.cast(occ, surface_indices(occ))
-    test = calibrated(views, grid, occ, bufs, test)
     timings = {"cast": time.perf_counter() - t0, "test": 0.0, "recast": 0.0}
     flags = np.zeros(grid.size, np.uint8)  # scratch for the kernels that list voxels once
     result = CarveResult(occ)
-    _, ny, nz = grid.shape
-    todo, final_pass = None, False
-    while result.rounds < max_iterations:
-        if todo is None or not len(todo):
-            if final_pass:
-                break
-            ijk = surface_indices(occ)
-            todo = np.ravel_multi_index(tuple(ijk.T), grid.shape).astype(np.int64) if len(ijk) else ijk[:, 0]
-            final_pass = True
+    todo = bufs.owners()  # a voxel no pixel sees is kept
+    while len(todo) and result.rounds < max_iterations:
         t1 = time.perf_counter()
         carved = todo[test_voxels(views, bufs, occ, todo, test) > 1.0]
         result.tested += len(todo)
         t2 = time.perf_counter()
         timings["test"] += t2 - t1
         if not len(carved):
-            todo = None
-            continue
-        final_pass = False
+            break
         result.carved += len(carved)
         result.rounds += 1
         if keep_history:

@@ -5,10 +5,13 @@ along +x, -x, +y, -y, +z and -z. A sweep tests the surface voxels of each slice 
 that lie before the slice, so that what can hide a voxel from them lies in slices already swept.
 Visibility is exact (item buffers, visibility.py, re-cast after each sweep), so the sweep's own slice
 order no longer decides visibility and its voxels are tested in parallel. Rounds repeat until one
-carves nothing; a round after the first re-tests only what the last one changed. A sweep needs three views to refute a voxel (it sees each from a subset of its views,
-and two alone eroded true surface). The sweeps may keep voxels that all views together refute; a
-final GVC pass (gvc.py) tests every surface voxel against all the cameras that see it, with exact
-visibility, until none is inconsistent: the result is the photo hull, not a sweep artefact.
+carves nothing; a round after the first re-tests only the voxels that gained views. A sweep needs
+three views to refute a voxel. The sweeps may keep voxels that all views together refute; a final
+GVC pass (gvc.py) tests them against all the cameras that see them until none is inconsistent.
+
+The test is monotone (consistency.py): a voxel a sweep refutes with some of its views is refuted by
+all of them, so every carve is one GVC would make, and both end at the same photo hull; the sweeps
+are a different order of the same work, not a different answer.
 """
 from __future__ import annotations
 
@@ -18,7 +21,7 @@ import time
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
-from .gvc import calibrated, carve, gvc, test_voxels, with_neighbours
+from .gvc import calibrated, carve, gvc, test_voxels
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import ray_frames
 from .visibility import ItemBuffers, unique_ids
@@ -39,8 +42,9 @@ def _occupied(voxels: np.ndarray, occ: np.ndarray) -> np.ndarray:
 
 
 def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
-                  max_rounds: int = 100) -> CarveResult:
-    """Carve `start` (uint8 occupancy, not modified) to its photo hull by plane sweeps + a GVC check."""
+                  max_rounds: int = 100, hull: np.ndarray | None = None) -> CarveResult:
+    """Carve `start` (uint8 occupancy, not modified) to its photo hull by plane sweeps + a GVC check.
+    hull: the visual hull that calibrates the test (default: start)."""
     if start.shape != grid.shape:
         raise ValueError(f"space_carving: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
@@ -48,14 +52,12 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
     centres, _ = ray_frames(views.P)
     sweeps = [(axis, direction, _camsets(centres, axis, direction, grid)) for axis in range(3) for direction in (1, -1)]
     # exact visibility, kept exact by re-casting after each sweep
+    test = calibrated(views, grid, start if hull is None else hull, test)
     bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
     bufs.cast(occ, surface_indices(occ))
-    test = calibrated(views, grid, occ, bufs, test)
     flags = np.zeros(grid.size, np.uint8)
-    # round 1 sweeps the surface and the layer under it; later, what a carve changed
-    surface = surface_indices(occ)
-    candidates = with_neighbours(np.ravel_multi_index(tuple(surface.T), grid.shape).astype(np.int64), occ, flags) \
-        if len(surface) else np.zeros(0, np.int64)
+    # round 1 sweeps every voxel a view sees; later rounds, the voxels that gained views
+    candidates = bufs.owners()
     rounds = tested = carved = 0
     while rounds < max_rounds and len(candidates):
         changed = []

@@ -1,8 +1,8 @@
 """Layered sweeps with visibility masks (voxel coloring), and the small helpers the sweeps share.
 
 Voxels are visited layer by layer, nearest layer to the cameras first. A voxel is tested with the
-footprint pixels that no voxel of an earlier layer has claimed (marks); after a layer, the cover
-rectangles of its remaining voxels are claimed. When every camera lies in front of the layers
+views in which no voxel of an earlier layer has claimed the pixel of its centre (marks); after a
+layer, the cover rectangles of its remaining voxels are claimed. When every camera lies in front of the layers
 already visited (the ordinal visibility constraint), whatever hides a voxel lies in an earlier layer,
 so the marks are its visibility.
 """
@@ -11,8 +11,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .consistency import add_pixel, consistent, finish
-from .projection import cover, footprint, voxel_centre
+from .consistency import inconsistency, sample_view
+from .projection import cover, pixel_of, voxel_centre
 
 
 @nb.njit(cache=True)
@@ -44,14 +44,15 @@ def is_surface(occ, i, j, k):
 
 @nb.njit(cache=True, nogil=True)
 def layers_kernel(ijk, order, starts, occ, marks, images, gate, P, sizes, fx, origin, s, test, tau2, noise2, fmax,
-                  outliers, counts):
-    """Visit the layers in order (layer b holds ijk[order[starts[b]:starts[b + 1]]]), with every camera;
-    carve the inconsistent voxels of `occ`, then let the rest claim their cover rectangles in `marks`.
-    counts[0] += voxels tested, counts[1] += voxels carved."""
+                  outliers, r, counts):
+    """Visit the layers in order (layer b holds ijk[order[starts[b]:starts[b + 1]]]), with every camera
+    whose centre pixel of the voxel is gated and unclaimed in `marks`; carve the inconsistent voxels of
+    `occ`, then let the rest claim their cover rectangles. counts[0] += voxels tested, counts[1] +=
+    voxels carved."""
     C = P.shape[0]
-    acc = np.empty((C, 7))
-    means = np.zeros((C, 3))
+    means = np.empty((C, (2 * r + 1) ** 2, 3))
     within = np.zeros(C)
+    nshift = np.zeros(C, np.int64)
     active = np.zeros(C, np.bool_)
     half = 0.5 * s
     for b in range(starts.shape[0] - 1):
@@ -61,17 +62,14 @@ def layers_kernel(ijk, order, starts, occ, marks, images, gate, P, sizes, fx, or
             if occ[i, j, k] == 0:
                 continue
             x, y, z = voxel_centre(origin, s, i, j, k)
-            acc[:] = 0.0
             for c in range(C):
-                c0, c1, r0, r1, _ = footprint(P, sizes, fx, c, x, y, z, half)
-                for row in range(r0, r1 + 1):
-                    for col in range(c0, c1 + 1):
-                        if gate[c, row, col] and marks[c, row, col] == 0:
-                            add_pixel(acc, c, np.float64(images[c, row, col, 0]), np.float64(images[c, row, col, 1]),
-                                      np.float64(images[c, row, col, 2]))
-            finish(acc, means, within, active)
+                col, row, inside = pixel_of(P, sizes, c, x, y, z)
+                active[c] = False
+                if inside and gate[c, row, col] and marks[c, row, col] == 0:
+                    sample_view(P, sizes, fx, images, gate, c, x, y, z, half, r, means, within, nshift)
+                    active[c] = nshift[c] > 0
             counts[0] += 1
-            if not consistent(means, within, active, test, tau2, noise2, fmax, outliers):
+            if inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers) > 1.0:
                 occ[i, j, k] = 0
                 counts[1] += 1
         # voxels of one layer do not hide each other: they claim their pixels once the layer is done

@@ -4,10 +4,11 @@ The ordinal visibility constraint: there is an order of the scene's points such 
 another in some view only if it comes first. It holds when the working volume lies outside the convex
 hull of the camera centres, and then (both being convex) a plane separates them: with its normal n
 pointing to the cameras, a point P between camera c and a point Q has n.P > n.Q (P lies on the segment
-from c, where n.c > n.Q, to Q). Layers of equal n.x, nearest the cameras first, are that order. Each
-voxel of the start shape is tested with the pixels that no voxel of an earlier layer claimed; the
-consistent ones are kept and claim their pixels. Voxels that see no unclaimed pixel are kept (unseen
-space belongs to the photo hull).
+from c, where n.c > n.Q, to Q). Layers of equal n.x, nearest the cameras first, are that order. A
+view sees a voxel when no kept voxel of an earlier layer claimed the pixel of its centre; the voxel is
+tested with the views that see it (consistency.py), and if kept claims its cover rectangle. Voxels no
+view sees are kept (unseen space belongs to the photo hull). Each decision depends only on the voxels
+kept in earlier layers, so a start that holds the one-pass result gives that result again.
 """
 from __future__ import annotations
 
@@ -80,17 +81,17 @@ def check_ordinal_visibility(centres: np.ndarray, grid: VoxelGrid) -> np.ndarray
     return n
 
 
-def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest) -> CarveResult:
-    """One pass over `start` (uint8 occupancy, not modified) in the rig's depth order."""
+def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
+                   hull: np.ndarray | None = None) -> CarveResult:
+    """One pass over `start` (uint8 occupancy, not modified) in the rig's depth order.
+    hull: the visual hull that calibrates the test (default: start)."""
     if start.shape != grid.shape:
         raise ValueError(f"voxel_coloring: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
     centres, _ = ray_frames(views.P)
     n = check_ordinal_visibility(centres, grid)
     occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
-    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
-    bufs.cast(occ, surface_indices(occ))
-    test = calibrated(views, grid, occ, bufs, test)
+    test = calibrated(views, grid, start if hull is None else hull, test)
     ijk = np.argwhere(occ).astype(np.int64)
     # layer = voxel slab of n.x, nearest the cameras (largest n.x) first
     key = grid.centres(ijk) @ n
@@ -101,10 +102,10 @@ def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: 
     marks = np.zeros(views.gate.shape, np.uint8)
     counts = np.zeros(2, np.int64)
     layers_kernel(ijk, order, starts, occ, marks, views.images, views.gate, views.P, views.sizes, views.fx,
-                  np.asarray(grid.origin), grid.voxel_size, test.test, test.tau2, test.noise2, test.fmax, test.outliers,
-                  counts)
+                  np.asarray(grid.origin), grid.voxel_size, *test.args(), counts)
     t1 = time.perf_counter()
     # colours with exact visibility on the result
+    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
     bufs.cast(occ, surface_indices(occ))
     rgb = surface_colours(views, grid, bufs, occ, test)
     result = CarveResult(occ, rgb, rounds=1, tested=int(counts[0]), carved=int(counts[1]),
