@@ -71,6 +71,16 @@ class CarverParams:
     photo_outliers: int = _p(0, "photo methods: views a voxel may drop before the test (the most discordant: "
                                 "highlights, segmentation or calibration errors); refuting a voxel then takes "
                                 "photo_outliers + 2 views that see it", lo=0, hi=3, live=True)
+    # --- moving scenes -------------------------------------------------------------------------
+    dynamic: bool = _p(True, "carve each frame set of a stream from the previous result dilated by seed_radius, "
+                             "plus the visual hull of what that seed leaves unexplained (an acceleration: the "
+                             "same answer as from scratch)", live=True)
+    seed_radius: float = _p(0.05, "dynamic: largest motion between frame sets, metres (the previous result "
+                                  "is dilated by it along each axis)", lo=0.0, hi=100.0, live=True)
+    seed_max_gap: float = _p(0.5, "dynamic: carve from scratch after a gap in the stream longer than this, "
+                                  "seconds", lo=0.0, hi=1e6, live=True)
+    seed_reset_share: float = _p(0.3, "dynamic: carve from scratch when this share of the silhouettes (or "
+                                      "changed pixels) is unexplained by the seed", lo=0.0, hi=1.0, live=True)
     octree: bool = _p(True, "coarse-to-fine octree carving (identical result to dense, faster)",
                      live=True)
     outside: str = _p("carve", "voxels outside a camera's image: carve (object in every view) or keep",

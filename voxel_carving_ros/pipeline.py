@@ -21,7 +21,8 @@ from .carving import photo_method
 from .carving.consistency import estimate_noise
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.voxel_coloring import check_ordinal_visibility
-from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
+from .carving.visual_hull import SilhouetteStack, changed_table, visual_hull_dense, visual_hull_octree
+from .temporal import SeedReport, StreamState, changed_pixels, photo_start
 
 
 class FrameSetError(ValueError):
@@ -50,6 +51,7 @@ class Reconstruction:
     timings: dict = field(default_factory=dict)  # seconds per stage
     cells_tested: int = 0
     photo: object = None  # CarveResult of a photo method (rounds, voxels tested, carved, timings)
+    seed: SeedReport | None = None  # what seeding from the previous frame set did
 
     _surface: np.ndarray | None = field(default=None, repr=False)
 
@@ -96,6 +98,7 @@ class Reconstructor:
         self._stack = None
         self._colour_buffers = ColourBuffers()
         self._noise = None  # image noise sigma for ftest, estimated once
+        self.stream = StreamState(self.grid)  # one stream's temporal state (moving scenes)
         self.backgrounds = {}
         for name, bg in (backgrounds or {}).items():
             self.set_background(name, bg)
@@ -166,8 +169,10 @@ class Reconstructor:
                 self._noise = estimate_noise(undistorted, sils)
         return PhotoTest.from_params(p, max(self._noise, 0.5))
 
-    def reconstruct(self, images: dict, masks: dict | None = None) -> Reconstruction:
-        """One frame set; `images` and `masks` map camera name -> array (RGB / mono)."""
+    def reconstruct(self, images: dict, masks: dict | None = None, stamp: float | None = None) -> Reconstruction:
+        """One frame set; `images` and `masks` map camera name -> array (RGB / mono). Consecutive calls are
+        one stream: with `dynamic`, each is carved from the previous result (temporal.py); `stamp`
+        (seconds) lets a gap in the stream restart from scratch."""
         p = self.params
         for name, img in images.items():
             self.rig.camera(name).check_image(img, f"image of camera '{name}'")
@@ -182,23 +187,16 @@ class Reconstructor:
         sils = self.silhouettes(images, masks)
         if self._P is None:
             self._P = self.rig.projections()
+        undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras] if photo else None
         t1 = time.perf_counter()
         timings["silhouettes"] = t1 - t0
-        if sils is None:
-            occ, cells = np.ones(self.grid.shape, np.uint8), 0
-        else:
-            # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
-            stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree, reuse=self._stack)
-            carve = visual_hull_octree if p.octree else visual_hull_dense
-            occ, stats = carve(stack, self.grid, p.outside)
-            cells = stats.cells_tested
+        hull, start, seed, cells = self._start(sils, undistorted, stamp)
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
-        result = Reconstruction(occ, self.grid, None, timings, cells)
+        result = Reconstruction(start, self.grid, None, timings, cells)
         if photo:
-            undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
             views = PhotoViews.build(self._P, undistorted, sils)
-            carved = photo_method(p.method)(views, self.grid, occ, self.photo_test(undistorted, sils))
+            carved = photo_method(p.method)(views, self.grid, start, self.photo_test(undistorted, sils), hull=hull)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2
             if not p.colour:
@@ -208,4 +206,41 @@ class Reconstructor:
                                                [c.undistort(images[c.name]) for c in self.rig.cameras],
                                                buffers=self._colour_buffers)
             timings["colour"] = time.perf_counter() - t2
+        result.seed = seed
+        self.stream.commit(result.occupancy, hull, None if sils is None else self._stack.masks,
+                           undistorted if sils is None else None, stamp, seed)
         return result
+
+    def _start(self, sils, undistorted, stamp) -> tuple[np.ndarray, np.ndarray, SeedReport, int]:
+        """(hull, start, report, cells tested): the visual hull, where the method starts (the photo methods
+        carve it further), and what seeding did (temporal.py)."""
+        p, grid, state = self.params, self.grid, self.stream
+        why = state.scratch_reason(p.dynamic, stamp, p.seed_max_gap)
+        if sils is None:
+            hull, cells, recarved = np.ones(grid.shape, np.uint8), 0, 1.0
+            if not why and (state.images is None or undistorted is None):
+                why = "no previous images"
+        else:
+            # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
+            stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree or p.dynamic,
+                                                        reuse=self._stack)
+            if not why and state.masks is not None and state.masks.shape == stack.masks.shape:
+                hull, stats = visual_hull_octree(stack, grid, p.outside, previous=state.hull,
+                                                 changed=changed_table(stack, state.masks))
+            else:
+                hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, grid, p.outside)
+            cells, recarved = stats.cells_tested, stats.recarved
+        if why:
+            return hull, hull, SeedReport(False, why, 1.0, 0.0, 0, int(hull.sum())), cells
+        if p.method == "visual_hull":
+            return hull, hull, SeedReport(True, "", recarved, 0.0, 0, int(hull.sum())), cells
+        if sils is None:
+            noise = 4.0 * max(self._noise or 0.0, 2.0) + 8.0  # well above what noise does to a pixel
+            foreground, sizes = changed_pixels(undistorted, state.images, noise), self._image_sizes()
+        else:
+            foreground, sizes = self._stack.masks, self._stack.sizes
+        start, report = photo_start(state, hull, self._P, sizes, grid, foreground, p.seed_radius, p.seed_reset_share)
+        return hull, start, report, cells
+
+    def _image_sizes(self) -> np.ndarray:
+        return np.array([(c.width, c.height) for c in self.rig.cameras], np.int64)
