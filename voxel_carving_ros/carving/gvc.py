@@ -134,8 +134,9 @@ def test_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, voxels: n
 # Calibration: raise the limit until 90 % of the rim voxels pass. A rim voxel projects onto silhouette
 # edges in at least three views: the hull is pinned to the object there (one edge alone also lines
 # ghost volume the hull adds between few views). Fewer than 20 of them: no calibration.
-CALIBRATION_QUANTILE = 0.9
+CALIBRATION_QUANTILE = 0.95
 RIM_VIEWS = 3
+RIM_DROP = 1
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -198,7 +199,7 @@ def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: Photo
         centres, Minv = ray_frames(views.P)
         _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, views.P, views.sizes, views.fx, views.images,
                     views.gate, edge, centres, Minv, np.asarray(grid.origin, np.float64), grid.voxel_size,
-                    *test.args(), ratio)
+                    test.test, test.tau2, test.noise2, test.fmax, test.outliers + RIM_DROP, test.r_pixels, ratio)
     ratio = ratio[ratio >= 0]
     if len(ratio) < 20:
         return test

@@ -208,14 +208,6 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
             i0, j0, k0, b, mask = st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp]
             i1, j1, k1 = min(i0 + b, nx), min(j0 + b, ny), min(k0 + b, nz)
             n_tested += 1
-            if csat.shape[0] > 1:  # changes only: a cell no changed pixel touches keeps its voxels
-                x0 = origin[0] + (i0 + 0.5) * s
-                y0 = origin[1] + (j0 + 0.5) * s
-                z0 = origin[2] + (k0 + 0.5) * s
-                if _unchanged(P, csat, sizes, x0, y0, z0, (i1 - i0 - 1) * s, (j1 - j0 - 1) * s, (k1 - k0 - 1) * s):
-                    occ[i0:i1, j0:j1, k0:k1] = previous[i0:i1, j0:j1, k0:k1]
-                    n_copied += (i1 - i0) * (j1 - j0) * (k1 - k0)
-                    continue
             if b <= leaf:
                 for i in range(i0, i1):
                     x = origin[0] + (i + 0.5) * s
@@ -247,6 +239,11 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
                 continue
             if mask == 0:
                 occ[i0:i1, j0:j1, k0:k1] = 1
+                continue
+            # mixed: with changes only, a cell no changed pixel touches keeps the previous voxels
+            if csat.shape[0] > 1 and _unchanged(P, csat, sizes, x0, y0, z0, ex, ey, ez):
+                occ[i0:i1, j0:j1, k0:k1] = previous[i0:i1, j0:j1, k0:k1]
+                n_copied += (i1 - i0) * (j1 - j0) * (k1 - k0)
                 continue
             h = b // 2
             for a in range(2):
@@ -315,10 +312,11 @@ def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "
                        changed: np.ndarray | None = None) -> tuple[np.ndarray, CarveStats]:
     """Coarse-to-fine carving; `leaf` is the cell edge (voxels) below which centres are tested.
 
-    previous, changed: the visual hull of the previous masks and changed_table(): a cell where no
-    camera's mask changed takes its voxels from `previous`, so only what changed is carved, with the
-    same result (every voxel centre in the cell falls on the same mask values as before).
-    CarveStats.recarved is the share of the grid that was carved, not copied."""
+    previous, changed: the visual hull of the previous masks and changed_table(): a cell the masks
+    neither reject nor accept whole, where no camera's mask changed, takes its voxels from `previous`
+    instead of being split, so only what changed is carved, with the same result (every voxel centre
+    in the cell falls on the same mask values as before). CarveStats.recarved is the share of the
+    grid not copied."""
     if stack.sat.shape[0] != stack.P.shape[0]:
         raise ValueError("visual_hull_octree: the silhouette stack was built without summed-area tables")
     if (previous is None) != (changed is None):
