@@ -21,8 +21,8 @@ from .carving import photo_method
 from .carving.consistency import estimate_noise
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.voxel_coloring import check_ordinal_visibility
-from .carving.visual_hull import SilhouetteStack, changed_table, visual_hull_dense, visual_hull_octree
-from .temporal import SeedReport, StreamState, changed_pixels, photo_start
+from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
+from .temporal import SeedReport, StreamState, photo_start
 
 
 class FrameSetError(ValueError):
@@ -187,60 +187,44 @@ class Reconstructor:
         sils = self.silhouettes(images, masks)
         if self._P is None:
             self._P = self.rig.projections()
-        undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras] if photo else None
         t1 = time.perf_counter()
         timings["silhouettes"] = t1 - t0
-        hull, start, seed, cells = self._start(sils, undistorted, stamp)
+        if sils is None:
+            hull, cells = np.ones(self.grid.shape, np.uint8), 0
+        else:
+            # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
+            stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree, reuse=self._stack)
+            hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside)
+            cells = stats.cells_tested
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
-        result = Reconstruction(start, self.grid, None, timings, cells)
+        why = self.stream.scratch_reason(p.dynamic, stamp, p.seed_max_gap)
+        result = Reconstruction(hull, self.grid, None, timings, cells)
+        views = None
         if photo:
+            undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
             views = PhotoViews.build(self._P, undistorted, sils)
-            carved = photo_method(p.method)(views, self.grid, start, self.photo_test(undistorted, sils), hull=hull)
+            test = self.photo_test(undistorted, sils)
+            if why:
+                start, bufs, seed = hull, None, SeedReport(False, why, 1.0, 0.0, 0, int(hull.sum()))
+            else:
+                start, bufs, seed = photo_start(self.stream, views, hull, self.grid, p, test.noise2 ** 0.5)
+            timings["seed"] = time.perf_counter() - t2
+            carved = photo_method(p.method)(views, self.grid, start, test, hull=hull, bufs=bufs)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2
             if not p.colour:
                 result.surface_rgb = None
-        elif p.colour and all(n in images for n in self.rig.names):
-            result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
-                                               [c.undistort(images[c.name]) for c in self.rig.cameras],
-                                               buffers=self._colour_buffers)
-            timings["colour"] = time.perf_counter() - t2
+        else:
+            # the visual hull: the octree carves 128^3 in about a millisecond, less than any bookkeeping
+            # of what changed would cost, and from scratch it is exact
+            seed = SeedReport(not why, why, 1.0, 0.0, 0, int(hull.sum()))
+            if p.colour and all(n in images for n in self.rig.names):
+                result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
+                                                   [c.undistort(images[c.name]) for c in self.rig.cameras],
+                                                   buffers=self._colour_buffers)
+                timings["colour"] = time.perf_counter() - t2
         result.seed = seed
-        self.stream.commit(result.occupancy, hull, None if sils is None else self._stack.masks,
-                           undistorted if sils is None else None, stamp, seed)
+        self.stream.commit(result.occupancy, views, stamp, seed)
         return result
 
-    def _start(self, sils, undistorted, stamp) -> tuple[np.ndarray, np.ndarray, SeedReport, int]:
-        """(hull, start, report, cells tested): the visual hull, where the method starts (the photo methods
-        carve it further), and what seeding did (temporal.py)."""
-        p, grid, state = self.params, self.grid, self.stream
-        why = state.scratch_reason(p.dynamic, stamp, p.seed_max_gap)
-        if sils is None:
-            hull, cells, recarved = np.ones(grid.shape, np.uint8), 0, 1.0
-            if not why and (state.images is None or undistorted is None):
-                why = "no previous images"
-        else:
-            # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
-            stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree or p.dynamic,
-                                                        reuse=self._stack)
-            if not why and state.masks is not None and state.masks.shape == stack.masks.shape:
-                hull, stats = visual_hull_octree(stack, grid, p.outside, previous=state.hull,
-                                                 changed=changed_table(stack, state.masks))
-            else:
-                hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, grid, p.outside)
-            cells, recarved = stats.cells_tested, stats.recarved
-        if why:
-            return hull, hull, SeedReport(False, why, 1.0, 0.0, 0, int(hull.sum())), cells
-        if p.method == "visual_hull":
-            return hull, hull, SeedReport(True, "", recarved, 0.0, 0, int(hull.sum())), cells
-        if sils is None:
-            noise = 4.0 * max(self._noise or 0.0, 2.0) + 8.0  # well above what noise does to a pixel
-            foreground, sizes = changed_pixels(undistorted, state.images, noise), self._image_sizes()
-        else:
-            foreground, sizes = self._stack.masks, self._stack.sizes
-        start, report = photo_start(state, hull, self._P, sizes, grid, foreground, p.seed_radius, p.seed_reset_share)
-        return hull, start, report, cells
-
-    def _image_sizes(self) -> np.ndarray:
-        return np.array([(c.width, c.height) for c in self.rig.cameras], np.int64)

@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .carving import seeding
+from .carving.photo import PhotoViews
+from .carving.visibility import ItemBuffers
 from .grid import VoxelGrid, surface_indices
 
 
@@ -44,14 +46,14 @@ class SeedReport:
 
 
 class StreamState:
-    """The temporal state of one stream: its previous result, hull, masks or images, stamp; counters."""
+    """The temporal state of one stream: its previous result and stamp, the images a photo method
+    without silhouettes saw (copied: the caller's buffers may be reused), and counters."""
 
     def __init__(self, grid: VoxelGrid):
         self.grid = grid
         self.previous: np.ndarray | None = None  # the method's result
-        self.hull: np.ndarray | None = None      # the visual hull, and the masks it came from
-        self.masks: np.ndarray | None = None
-        self.images: list[np.ndarray] | None = None  # undistorted images (change detection without masks)
+        self.images: np.ndarray | None = None    # PhotoViews.images / .gate of the previous frame set
+        self.gate: np.ndarray | None = None
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
         self.last: SeedReport | None = None
@@ -59,7 +61,7 @@ class StreamState:
 
     def reset(self, reason: str) -> None:
         """Carve the next frame set from scratch (and say why)."""
-        self.previous = self.hull = self.masks = self.images = self.stamp = None
+        self.previous = self.images = self.gate = self.stamp = None
         self._reason = reason
 
     def scratch_reason(self, dynamic: bool, stamp: float | None, max_gap: float) -> str:
@@ -75,16 +77,16 @@ class StreamState:
                 return f"gap {stamp - self.stamp:.3f} s > seed_max_gap {max_gap:g} s"
         return ""
 
-    def commit(self, occupancy: np.ndarray, hull: np.ndarray, masks: np.ndarray | None, images, stamp: float | None,
-               report: SeedReport) -> None:
-        """Keep what the next frame set starts from (masks: copied, the stack's buffers are reused)."""
-        self.previous, self.hull, self.images, self.stamp = occupancy, hull, images, stamp
-        if masks is None:
-            self.masks = None
-        elif self.masks is None or self.masks.shape != masks.shape:
-            self.masks = masks.copy()
+    def commit(self, occupancy: np.ndarray, views: PhotoViews | None, stamp: float | None, report: SeedReport) -> None:
+        """Keep what the next frame set starts from."""
+        self.previous, self.stamp = occupancy, stamp
+        if views is None or views.has_silhouettes:  # the images are needed only to see what changed
+            self.images = self.gate = None
+        elif self.images is None or self.images.shape != views.images.shape:
+            self.images, self.gate = views.images.copy(), views.gate.copy()
         else:
-            np.copyto(self.masks, masks)
+            np.copyto(self.images, views.images)
+            np.copyto(self.gate, views.gate)
         # a reset: a frame set carved from scratch after the first, while seeding is on
         self.resets += self.frames > 0 and not report.seeded and report.reason != "dynamic off"
         self.frames += 1
@@ -98,25 +100,39 @@ def seed_voxels(grid: VoxelGrid, radius: float) -> int:
     return int(math.ceil(radius / grid.voxel_size - 1e-9))
 
 
-def changed_pixels(images: list[np.ndarray], before: list[np.ndarray], threshold: float) -> np.ndarray:
-    """(C, H, W) uint8: 1 where a pixel's colour changed by more than `threshold` in some channel."""
-    import cv2
+# Without silhouettes, a pixel changed when a channel moved by more than this many noise sigmas (of
+# the difference of two frames, sqrt(2) sigma) plus a margin.
+CHANGE_SIGMAS = 4.0
+CHANGE_MARGIN = 8.0
 
-    return np.stack([(cv2.absdiff(a, b).max(axis=2) > threshold).astype(np.uint8) for a, b in zip(images, before)])
 
+def photo_start(state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
+                noise_sigma: float) -> tuple[np.ndarray, ItemBuffers | None, SeedReport]:
+    """Where a photo method starts on a seeded frame set, the item buffers cast on it, and the report.
 
-def photo_start(state: StreamState, hull: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid,
-                foreground: np.ndarray, radius: float, reset_share: float) -> tuple[np.ndarray, SeedReport]:
-    """Where a photo method starts on a seeded frame set: the hull inside the previous result dilated
-    by `radius` metres, plus the hull in the blocks that project onto foreground pixels (silhouettes,
-    or changed pixels) that start leaves unexplained and the hull connected to those; the hull itself
-    when the unexplained share passes reset_share."""
-    seed = seeding.dilate(state.previous, seed_voxels(grid, radius))
+    The start is the hull inside the previous result dilated by seed_radius. Foreground pixels
+    (silhouettes; without them, pixels that changed since the previous frame set) whose ray misses the
+    start are unexplained: the hull in the blocks they project from, and with silhouettes the hull
+    connected to it, joins the start. From scratch (the hull itself, no buffers) when the unexplained
+    share passes seed_reset_share."""
+    P, sizes = views.P, views.sizes
+    if not views.has_silhouettes:
+        if state.images is None or state.images.shape != views.images.shape:
+            return hull, None, SeedReport(False, "no previous images", 1.0, 0.0, 0, int(hull.sum()))
+        threshold = CHANGE_SIGMAS * math.sqrt(2.0) * noise_sigma + CHANGE_MARGIN
+        changed = seeding.changed_pixels(views.images, views.gate, state.images, state.gate, threshold)
+    seed = seeding.dilate(state.previous, seed_voxels(grid, params.seed_radius))
     start = hull & seed
-    bad, share = seeding.unexplained(surface_indices(start), P, sizes, grid, foreground)
-    if share > reset_share:
-        return hull, SeedReport(False, f"unexplained {share:.2f} > seed_reset_share {reset_share:g}",
-                                1.0, share, 0, int(hull.sum()))
+    bufs = ItemBuffers(P, sizes, views.gate, grid.origin, grid.voxel_size)
+    bufs.cast(start, surface_indices(start))
+    bad, share = seeding.unexplained(views.gate if views.has_silhouettes else changed, bufs.owner)
+    if share > params.seed_reset_share:
+        return hull, None, SeedReport(False, f"unexplained {share:.2f} > seed_reset_share "
+                                             f"{params.seed_reset_share:g}", 1.0, share, 0, int(hull.sum()))
     found = seeding.detection_blocks(bad, P, sizes, grid)
-    added = seeding.add_detections(start, hull, found, seeding.BLOCK) if found.any() else 0
-    return start, SeedReport(True, "", float(seed.sum()) / grid.size, share, int(added), int(start.sum()))
+    added = 0
+    if found.any():
+        added = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes))
+        if added:
+            bufs.cast(start, surface_indices(start))
+    return start, bufs, SeedReport(True, "", float(seed.sum()) / grid.size, share, added, int(start.sum()))

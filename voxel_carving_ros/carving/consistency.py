@@ -122,19 +122,25 @@ def inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outli
     kept. The drops are searched exactly: the worst pair of a drop that is not final must lose one of
     its two views, so a branch on which one covers every drop (2^outliers leaves)."""
     C = active.shape[0]
+    return inconsistency_into(means, within, nshift, active, test, tau2, noise2, fmax, outliers, min_views,
+                              np.zeros((C, C)), np.empty(C, np.bool_))
+
+
+@nb.njit(cache=True, inline="always")
+def inconsistency_into(means, within, nshift, active, test, tau2, noise2, fmax, outliers, min_views, ratio, alive):
+    """inconsistency() with scratch arrays ratio (C, C) and alive (C,) bool from the caller."""
+    C = active.shape[0]
     k = 0
     for c in range(C):
         if active[c]:
             k += 1
     if k < max(min_views, 2):
         return 0.0
-    ratio = np.zeros((C, C))
     for a in range(C):
-        if active[a]:
-            for b in range(a + 1, C):
-                if active[b]:
-                    ratio[a, b] = pair_ratio(means, within, nshift, a, b, test, tau2, noise2, fmax)
-    alive = np.empty(C, np.bool_)
+        for b in range(a + 1, C):
+            ratio[a, b] = 0.0
+            if active[a] and active[b]:
+                ratio[a, b] = pair_ratio(means, within, nshift, a, b, test, tau2, noise2, fmax)
     best, best_leaf = np.inf, 0
     for leaf in range(1 << outliers):
         alive[:] = active

@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
-from .consistency import inconsistency, sample_view
+from .consistency import inconsistency, inconsistency_into, sample_view
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import pixel_of, ray_frames, unravel, voxel_centre
 from .sweep import is_surface
@@ -49,19 +49,26 @@ def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, images, gate, owner, 
     nx, ny, nz = occ.shape
     C = P.shape[0]
     S = (2 * r + 1) ** 2
-    for n in nb.prange(voxels.shape[0]):
-        v = voxels[n]
-        i, j, k = unravel(v, ny, nz)
-        if occ[i, j, k] == 0 or not is_surface(occ, i, j, k):
-            ratio[n] = 0.0
-            continue
-        cams = camsets[0] if axis < 0 else camsets[(i, j, k)[axis]]
+    N = voxels.shape[0]
+    chunks = min(N, 64)
+    for q in nb.prange(chunks):  # scratch arrays once per chunk, not per voxel
         means = np.empty((C, S, 3))
         within = np.zeros(C)
         nshift = np.zeros(C, np.int64)
         active = np.zeros(C, np.bool_)
-        _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, r, means, within, nshift, active)
-        ratio[n] = inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers, min_views)
+        pairs = np.zeros((C, C))
+        alive = np.empty(C, np.bool_)
+        for n in range(q * N // chunks, (q + 1) * N // chunks):
+            v = voxels[n]
+            i, j, k = unravel(v, ny, nz)
+            if occ[i, j, k] == 0 or not is_surface(occ, i, j, k):
+                ratio[n] = 0.0
+                continue
+            cams = camsets[0] if axis < 0 else camsets[(i, j, k)[axis]]
+            _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, r, means, within, nshift,
+                          active)
+            ratio[n] = inconsistency_into(means, within, nshift, active, test, tau2, noise2, fmax, outliers, min_views,
+                                          pairs, alive)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -208,17 +215,19 @@ def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: Photo
 
 
 def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, keep_history: bool = False,
-        max_iterations: int = 100_000, hull: np.ndarray | None = None) -> CarveResult:
+        max_iterations: int = 100_000, hull: np.ndarray | None = None, bufs: ItemBuffers | None = None) -> CarveResult:
     """Carve `start` (uint8 occupancy, not modified) to the photo hull with exact visibility.
 
-    hull: the visual hull that calibrates the test (default: start)."""
+    hull: the visual hull that calibrates the test (default: start); bufs: item buffers already cast
+    on start (modified)."""
     if start.shape != grid.shape:
         raise ValueError(f"gvc: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
     occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
     test = calibrated(views, grid, start if hull is None else hull, test)
-    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
-    bufs.cast(occ, surface_indices(occ))
+    if bufs is None:
+        bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+        bufs.cast(occ, surface_indices(occ))
     timings = {"cast": time.perf_counter() - t0, "test": 0.0, "recast": 0.0}
     flags = np.zeros(grid.size, np.uint8)  # scratch for the kernels that list voxels once
     result = CarveResult(occ)

@@ -51,33 +51,30 @@ def dilate(occ: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
-def _coverage_kernel(ijk, P, sizes, origin, s, cov):
-    for c in nb.prange(P.shape[0]):  # one camera per thread: no races on its pixels
-        for n in range(ijk.shape[0]):
-            x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
-            c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, 0.5 * s)
-            if c0 <= c1:
-                cov[c, r0:r1 + 1, c0:c1 + 1] = 1
-
-
-def unexplained(surface_ijk: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid,
-                foreground: np.ndarray) -> tuple[np.ndarray, float]:
-    """Foreground pixels (C, H, W nonzero) that no cover rectangle of the surface voxels holds, opened
-    (uint8 0/1), and their share of the foreground."""
-    cov = np.zeros(foreground.shape, np.uint8)
-    if len(surface_ijk):
-        _coverage_kernel(np.ascontiguousarray(surface_ijk, np.int64), P, sizes, np.asarray(grid.origin, np.float64),
-                         grid.voxel_size, cov)
-    bad = np.empty_like(cov)
+def unexplained(foreground: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, float]:
+    """Foreground pixels (C, H, W nonzero) whose ray meets no voxel of the start (item buffer owner < 0),
+    opened (uint8 0/1), and their share of the foreground."""
     square = np.ones((3, 3), np.uint8)
-    total = 0
-    for c in range(len(cov)):
+    bad = np.empty(foreground.shape, np.uint8)
+    total = n_bad = 0
+    for c in range(len(bad)):
         fg = np.minimum(foreground[c], 1, dtype=np.uint8, casting="unsafe")
         total += cv2.countNonZero(fg)
-        bad[c] = cv2.morphologyEx(cv2.subtract(fg, cov[c]), cv2.MORPH_OPEN, square)
-    n_bad = int(sum(cv2.countNonZero(b) for b in bad))
+        bad[c] = cv2.morphologyEx(fg & (owner[c] < 0), cv2.MORPH_OPEN, square)
+        n_bad += cv2.countNonZero(bad[c])
     return bad, (n_bad / total if total else 0.0)
+
+
+def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gate_before: np.ndarray,
+                   threshold: float) -> np.ndarray:
+    """(C, H, W) uint8: 1 where the gate changed, or inside the gate the colour changed by more than
+    `threshold` in some channel (images (C, H, W, 3) as PhotoViews packs them)."""
+    out = np.empty(gate.shape, np.uint8)
+    t = int(threshold)
+    for c in range(len(out)):
+        same = cv2.inRange(cv2.absdiff(images[c], before[c]), (0, 0, 0), (t, t, t))  # 255: no channel moved
+        out[c] = (gate[c] != gate_before[c]) | ((gate[c] != 0) & (same == 0))
+    return out
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -100,10 +97,14 @@ def _detect_kernel(P, sizes, cams, origin, s, B, usat, out):
                 break
 
 
+def block_shape(shape) -> tuple[int, int, int]:
+    return tuple(-(-n // BLOCK) for n in shape)
+
+
 def detection_blocks(bad: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> np.ndarray:
-    """Block mask (uint8, the grid's shape / BLOCK rounded up) of the blocks whose cover meets an
-    unexplained pixel in some camera."""
-    out = np.zeros(tuple(-(-n // BLOCK) for n in grid.shape), np.uint8)
+    """Block mask (uint8, block_shape) of the blocks whose cover meets a marked pixel of `bad` (C, H, W)
+    in some camera."""
+    out = np.zeros(block_shape(grid.shape), np.uint8)
     cams = np.array([c for c in range(len(bad)) if cv2.countNonZero(bad[c])], np.int64)
     if not len(cams):
         return out
@@ -113,11 +114,11 @@ def detection_blocks(bad: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: Vo
 
 
 @nb.njit(cache=True, nogil=True)
-def add_detections(start, hull, blocks, B):
-    """start |= the hull's voxels in the marked blocks (edge B voxels) and every hull voxel connected
-    to them (26-neighbours) outside start: a body that is new or moved beyond the seed is only partly
-    unexplained (where other voxels cover its pixels in every view it is not), but it is connected.
-    Returns how many voxels were added."""
+def add_detections(start, hull, blocks, B, grow):
+    """start |= the hull's voxels in the marked blocks (edge B voxels) and, with `grow`, every hull
+    voxel connected to them (26-neighbours) outside start: a body that is new or moved beyond the seed
+    is only partly unexplained (where other voxels cover its pixels in every view it is not), but it
+    is connected. Returns how many voxels were added."""
     nx, ny, nz = start.shape
     queue = np.empty(hull.size, np.int64)
     n = 0
@@ -132,7 +133,7 @@ def add_detections(start, hull, blocks, B):
                                     start[i, j, k] = 1
                                     queue[n] = (i * ny + j) * nz + k
                                     n += 1
-    head = 0
+    head = 0 if grow else n
     while head < n:
         v = queue[head]
         head += 1

@@ -42,9 +42,11 @@ def _occupied(voxels: np.ndarray, occ: np.ndarray) -> np.ndarray:
 
 
 def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
-                  max_rounds: int = 100, hull: np.ndarray | None = None) -> CarveResult:
+                  max_rounds: int = 100, hull: np.ndarray | None = None,
+                  bufs: ItemBuffers | None = None) -> CarveResult:
     """Carve `start` (uint8 occupancy, not modified) to its photo hull by plane sweeps + a GVC check.
-    hull: the visual hull that calibrates the test (default: start)."""
+    hull: the visual hull that calibrates the test (default: start); bufs: item buffers already cast
+    on start (modified)."""
     if start.shape != grid.shape:
         raise ValueError(f"space_carving: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
@@ -53,8 +55,9 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
     sweeps = [(axis, direction, _camsets(centres, axis, direction, grid)) for axis in range(3) for direction in (1, -1)]
     # exact visibility, kept exact by re-casting after each sweep
     test = calibrated(views, grid, start if hull is None else hull, test)
-    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
-    bufs.cast(occ, surface_indices(occ))
+    if bufs is None:
+        bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+        bufs.cast(occ, surface_indices(occ))
     flags = np.zeros(grid.size, np.uint8)
     # round 1 sweeps every voxel a view sees; later rounds, the voxels that gained views
     candidates = bufs.owners()
@@ -78,7 +81,7 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
             break
         candidates = _occupied(unique_ids(np.concatenate(changed), flags), occ)
     t1 = time.perf_counter()
-    final = gvc(views, grid, occ, dataclasses.replace(test, calibrate=False))
+    final = gvc(views, grid, occ, dataclasses.replace(test, calibrate=False), bufs=bufs)
     final.timings = {"sweeps": t1 - t0, **{f"check_{k}": v for k, v in final.timings.items()}}
     final.rounds, final.tested, final.carved = rounds, tested + final.tested, carved + final.carved
     return final

@@ -106,11 +106,9 @@ def _rect_fg(sat, c, r0, r1, c0, c1):
     return sat[c, r1 + 1, c1 + 1] - sat[c, r0, c1 + 1] - sat[c, r1 + 1, c0] + sat[c, r0, c0]
 
 
-@nb.njit(cache=True, inline="always")
-def _cell_rect(P, sizes, c, x0, y0, z0, ex, ey, ez):
-    """Camera c's view of the box of centres [x0, x0+ex] x ...: (-1 all behind | 0 partly behind | 1 in
-    front, c0, c1, r0, r1) with the bounding rectangle of the centres' pixels clamped to [-1, w] x [-1, h]
-    (whether it reaches outside the image matters, not how far)."""
+@nb.njit(cache=True)
+def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
+    """Camera c on the box of centres [x0, x0+ex] x ...: 0 = rejects all, 1 = accepts all, 2 = mixed."""
     zmin, zmax = 1e300, -1e300
     umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
     for a in range(2):
@@ -128,26 +126,16 @@ def _cell_rect(P, sizes, c, x0, y0, z0, ex, ey, ez):
                     vmin = min(vmin, v)
                     vmax = max(vmax, v)
     if zmax <= Z_MIN:  # the whole box is behind the camera (z is linear, the box convex)
-        return -1, 0, 0, 0, 0
+        return 1 if policy == KEEP else 0
     if zmin <= Z_MIN:
-        return 0, 0, 0, 0, 0
+        return 2
     w, h = sizes[c, 0], sizes[c, 1]
+    # The rectangle is clamped to [-1, w] x [-1, h]: whether it reaches outside the image matters,
+    # not how far.
     c0 = int(np.floor(min(max(umin - _EPS_PX, -1.5), w + 0.5) + 0.5))
     c1 = int(np.floor(min(max(umax + _EPS_PX, -1.5), w + 0.5) + 0.5))
     r0 = int(np.floor(min(max(vmin - _EPS_PX, -1.5), h + 0.5) + 0.5))
     r1 = int(np.floor(min(max(vmax + _EPS_PX, -1.5), h + 0.5) + 0.5))
-    return 1, c0, c1, r0, r1
-
-
-@nb.njit(cache=True)
-def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
-    """Camera c on the box of centres [x0, x0+ex] x ...: 0 = rejects all, 1 = accepts all, 2 = mixed."""
-    front, c0, c1, r0, r1 = _cell_rect(P, sizes, c, x0, y0, z0, ex, ey, ez)
-    if front == -1:
-        return 1 if policy == KEEP else 0
-    if front == 0:
-        return 2
-    w, h = sizes[c, 0], sizes[c, 1]
     area = (c1 - c0 + 1) * (r1 - r0 + 1)
     ic0, ic1, ir0, ir1 = max(c0, 0), min(c1, w - 1), max(r0, 0), min(r1, h - 1)
     fg = 0
@@ -164,26 +152,8 @@ def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
     return 2
 
 
-@nb.njit(cache=True, inline="always")
-def _unchanged(P, csat, sizes, x0, y0, z0, ex, ey, ez):
-    """No camera has a changed silhouette pixel where the box of centres projects (csat: summed-area
-    tables of the changed pixels; a camera whose plane cuts the box counts as changed)."""
-    for c in range(P.shape[0]):
-        front, c0, c1, r0, r1 = _cell_rect(P, sizes, c, x0, y0, z0, ex, ey, ez)
-        if front == -1:
-            continue
-        if front == 0:
-            return False
-        w, h = sizes[c, 0], sizes[c, 1]
-        ic0, ic1, ir0, ir1 = max(c0, 0), min(c1, w - 1), max(r0, 0), min(r1, h - 1)
-        if ic0 <= ic1 and ir0 <= ir1 and _rect_fg(csat, c, ir0, ir1, ic0, ic1) > 0:
-            return False
-    return True
-
-
 @nb.njit(cache=True, parallel=True, nogil=True)
-def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, previous, csat, occ,
-                   tested, copied):
+def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, occ, tested):
     C = P.shape[0]
     all_cams = (np.int64(1) << C) - 1
     tx = (nx + top - 1) // top
@@ -202,7 +172,6 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
         st_i[0], st_j[0], st_k[0], st_b[0], st_m[0] = ti * top, tj * top, tk * top, top, all_cams
         sp = 1
         n_tested = 0
-        n_copied = 0
         while sp > 0:
             sp -= 1
             i0, j0, k0, b, mask = st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp]
@@ -240,11 +209,6 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
             if mask == 0:
                 occ[i0:i1, j0:j1, k0:k1] = 1
                 continue
-            # mixed: with changes only, a cell no changed pixel touches keeps the previous voxels
-            if csat.shape[0] > 1 and _unchanged(P, csat, sizes, x0, y0, z0, ex, ey, ez):
-                occ[i0:i1, j0:j1, k0:k1] = previous[i0:i1, j0:j1, k0:k1]
-                n_copied += (i1 - i0) * (j1 - j0) * (k1 - k0)
-                continue
             h = b // 2
             for a in range(2):
                 ci = i0 + a * h
@@ -261,14 +225,12 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
                         st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp] = ci, cj, ck, h, mask
                         sp += 1
         tested[t] = n_tested
-        copied[t] = n_copied
 
 
 @dataclass
 class CarveStats:
     seconds: float
     cells_tested: int
-    recarved: float = 1.0  # share of the grid carved (the rest copied from the previous hull)
 
 
 def _policy(outside: str) -> int:
@@ -296,47 +258,20 @@ def octree_top_size(shape, min_top_cells: int = 8) -> int:
     return top
 
 
-def changed_table(stack: SilhouetteStack, previous_masks: np.ndarray) -> np.ndarray:
-    """Summed-area tables (like stack.sat) of the pixels whose mask differs from previous_masks
-    (the previous stack.masks)."""
-    if previous_masks.shape != stack.masks.shape:
-        raise ValueError(f"previous masks: expected {stack.masks.shape}, got {previous_masks.shape}")
-    out = np.empty_like(stack.sat)
-    for c in range(len(out)):
-        cv2.integral(cv2.bitwise_xor(stack.masks[c], previous_masks[c]), sum=out[c], sdepth=cv2.CV_32S)
-    return out
-
-
 def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve",
-                       leaf: int = 2, out: np.ndarray | None = None, previous: np.ndarray | None = None,
-                       changed: np.ndarray | None = None) -> tuple[np.ndarray, CarveStats]:
-    """Coarse-to-fine carving; `leaf` is the cell edge (voxels) below which centres are tested.
-
-    previous, changed: the visual hull of the previous masks and changed_table(): a cell the masks
-    neither reject nor accept whole, where no camera's mask changed, takes its voxels from `previous`
-    instead of being split, so only what changed is carved, with the same result (every voxel centre
-    in the cell falls on the same mask values as before). CarveStats.recarved is the share of the
-    grid not copied."""
+                       leaf: int = 2, out: np.ndarray | None = None) -> tuple[np.ndarray, CarveStats]:
+    """Coarse-to-fine carving; `leaf` is the cell edge (voxels) below which centres are tested."""
     if stack.sat.shape[0] != stack.P.shape[0]:
         raise ValueError("visual_hull_octree: the silhouette stack was built without summed-area tables")
-    if (previous is None) != (changed is None):
-        raise ValueError("visual_hull_octree: previous and changed go together")
-    if previous is None:
-        previous, changed = np.zeros((1, 1, 1), np.uint8), np.zeros((1, 1, 1), np.int32)
-    elif previous.shape != grid.shape or changed.shape != stack.sat.shape:
-        raise ValueError(f"previous/changed: expected {grid.shape} and {stack.sat.shape}, got {previous.shape} "
-                         f"and {changed.shape}")
     occ = _out(out, grid)
     top = octree_top_size(grid.shape)
     levels = max(1, int(np.log2(top)) + 1)
     n_top = int(np.prod([(n + top - 1) // top for n in grid.shape]))
     tested = np.zeros(n_top, np.int64)
-    copied = np.zeros(n_top, np.int64)
     t = time.perf_counter()
     _octree_kernel(stack.P, stack.masks, stack.sat, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
-                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), np.ascontiguousarray(previous, np.uint8),
-                   changed, occ, tested, copied)
-    return occ, CarveStats(time.perf_counter() - t, int(tested.sum()), 1.0 - float(copied.sum()) / grid.size)
+                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), occ, tested)
+    return occ, CarveStats(time.perf_counter() - t, int(tested.sum()))
 
 
 def _out(out, grid: VoxelGrid) -> np.ndarray:

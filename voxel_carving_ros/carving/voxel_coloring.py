@@ -82,9 +82,10 @@ def check_ordinal_visibility(centres: np.ndarray, grid: VoxelGrid) -> np.ndarray
 
 
 def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
-                   hull: np.ndarray | None = None) -> CarveResult:
+                   hull: np.ndarray | None = None, bufs: ItemBuffers | None = None) -> CarveResult:
     """One pass over `start` (uint8 occupancy, not modified) in the rig's depth order.
-    hull: the visual hull that calibrates the test (default: start)."""
+    hull: the visual hull that calibrates the test (default: start); bufs: unused (the pass keeps its
+    own visibility masks), for the methods' common signature."""
     if start.shape != grid.shape:
         raise ValueError(f"voxel_coloring: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
