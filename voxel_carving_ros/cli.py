@@ -42,6 +42,8 @@ def _params_from(args, **defaults) -> CarverParams:
         changes["volume_min"], changes["volume_max"] = list(args.bounds[:3]), list(args.bounds[3:])
     if getattr(args, "dense", False):
         changes["octree"] = False
+    if getattr(args, "dynamic", None) is not None:
+        changes["dynamic"] = args.dynamic
     names = {f.name for f in dataclasses.fields(CarverParams)}
     unknown = sorted(set(changes) - names)
     if unknown:
@@ -85,13 +87,17 @@ def cmd_reconstruct(args) -> int:
         backgrounds = {n: cap.background(n) for n in cap.rig.names}
     if params.silhouettes == "mask_topic":
         raise ParamError("silhouettes: mask_topic is for the ROS node; offline use masks")
+    explicit = args.dynamic is not None or any(i.split("=", 1)[0].strip() == "dynamic" for i in args.set or [])
+    if not explicit and params.dynamic and not consecutive(frames):
+        params = params.replace(dynamic=False)  # one stream only when the frames follow each other
     rec = Reconstructor(cap.rig, params, backgrounds)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     g = rec.grid
     print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
           f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
-          f"{'octree' if params.octree else 'dense'}", file=sys.stderr)
+          f"{'octree' if params.octree else 'dense'}, {'dynamic' if params.dynamic else 'each frame from scratch'}",
+          file=sys.stderr)
     print(f"numba start-up {rec.warmup():.2f} s (compile on first run, cache load after)", file=sys.stderr)
     bar = Progress(len(frames), "reconstruct")
     records = []
@@ -116,6 +122,7 @@ def cmd_reconstruct(args) -> int:
                   "cells_tested": r.cells_tested, "ms": ms}
         if r.photo is not None:
             record["photo"] = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved}
+        record["seed"] = dataclasses.asdict(r.seed)
         records.append(record)
         bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve'] + ms.get('photo', 0.0):.1f} ms")
     carve = [r["ms"]["carve"] + r["ms"].get("photo", 0.0) for r in records]  # hull + photo carving
@@ -124,9 +131,21 @@ def cmd_reconstruct(args) -> int:
                                            "shape": list(g.shape)},
         "params": params.to_dict(), "frames": records,
         "carve_ms_median": statistics.median(carve)}, indent=1))
+    st = rec.stream
     print(f"wrote {len(records)} frame(s) to {out}: occupied voxels median "
-          f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms")
+          f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms"
+          + (f"; seeded {st.seeded_frames}/{st.frames} frame(s), {st.resets} reset(s), {st.detections} voxel(s) "
+             f"added for unexplained pixels" if params.dynamic else ""))
     return 0
+
+
+def consecutive(frames: list[str]) -> bool:
+    """Frame names that are integers counting up by one (a sequence, not a set of stills)."""
+    try:
+        numbers = [int(f) for f in frames]
+    except ValueError:
+        return False
+    return all(b - a == 1 for a, b in zip(numbers, numbers[1:]))
 
 
 def cmd_eval(args) -> int:
@@ -398,6 +417,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="voxels outside a camera's image: carve (default) or keep")
     r.add_argument("--ply", choices=("surface", "all"), default=None, help="which voxels go to the PLY")
     r.add_argument("--dense", action="store_true", help="dense kernel instead of the octree")
+    r.add_argument("--dynamic", action=argparse.BooleanOptionalAction, default=None,
+                   help="carve each frame from the previous one's result (default: when the frame names count "
+                        "up by one)")
     r.add_argument("--preview", action="store_true", help="also write <frame>_preview.png renders")
     r.add_argument("--params", help="YAML parameter file (plain or ROS params file)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override any parameter")

@@ -83,6 +83,11 @@ class CarverNode(Node):
                                               "total", "latency")}
         self.occupied = 0
         self.photo_last: dict = {}  # the last photo-method carve: rounds, voxels tested and carved, threshold scale
+        # moving scenes: what seeding from the previous frame set did (the streams' state lives in the
+        # reconstructors, one per camera subset; these counters outlive them)
+        self.seeding = {"seeded_frames": 0, "resets": 0, "detections": 0, "last_reset": "", "seeded_share": 1.0,
+                        "unexplained_share": 0.0}
+        self._reset_reason: str | None = "first frame set"
         self.processed = 0
         self._warned: dict = {}
         if self.params.background_dir:
@@ -314,6 +319,10 @@ class CarverNode(Node):
                 bgs = {n: self.backgrounds[n] for n in names if n in self.backgrounds}
                 rec = Reconstructor(self.rig.subset(names), self.params,
                                     bgs if self.params.silhouettes == "background" else None)
+                # why this stream starts from scratch: the node's first frame set, a reset or parameter
+                # change (which cleared the reconstructors), or another set of live cameras
+                rec.stream.reset(self._reset_reason or f"cameras changed: {len(names)} of {len(self.rig.names)} live")
+                self._reset_reason = None
                 self._reconstructors[names] = rec
             return rec
 
@@ -345,7 +354,7 @@ class CarverNode(Node):
         rec = self._reconstructor(tuple(present))
         try:
             r = rec.reconstruct({n: images[n] for n in present if n in images},
-                                {n: masks[n] for n in present} if masks else None)
+                                {n: masks[n] for n in present} if masks else None, stamp=fs.stamp_ns / 1e9)
         except FrameSetError as e:
             self.drops["invalid"] += 1
             self._warn_once("invalid", str(e))
@@ -377,6 +386,7 @@ class CarverNode(Node):
             tm["photo"].add(r.timings["photo"])
             self.photo_last = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved,
                                "threshold_scale": r.photo.test.scale if r.photo.test is not None else 1.0}
+        self._count_seeding(r.seed)
         tm["messages"].add(t3 - t2)
         tm["total"].add(t4 - t0)
         now = self.get_clock().now().nanoseconds
@@ -385,6 +395,15 @@ class CarverNode(Node):
         if self.on_output is not None:
             self.on_output(fs, outputs)
         return outputs
+
+    def _count_seeding(self, seed) -> None:
+        sd = self.seeding
+        sd["seeded_share"], sd["unexplained_share"] = seed.seed_share, seed.unexplained_share
+        sd["detections"] += seed.detections
+        sd["seeded_frames"] += seed.seeded
+        if not seed.seeded and seed.reason != "dynamic off" and self.processed > 1:
+            sd["resets"] += 1
+            sd["last_reset"] = seed.reason
 
     def marker_bytes(self, r, header) -> bytes:
         """Serialized MarkerArray: a CUBE_LIST of the output voxels and the volume's box."""
@@ -422,6 +441,7 @@ class CarverNode(Node):
             self.sync.reset()
             self.learner = None
             self._reconstructors.clear()
+            self._reset_reason = "~/reset"
         with self._cond:
             self._pending = None
         response.success = True
@@ -445,6 +465,7 @@ class CarverNode(Node):
             with self._lock:
                 self.params = new
                 self._reconstructors.clear()
+                self._reset_reason = f"parameters changed ({', '.join(sorted(p.name for p in params))})"
                 if "sync" in rebuild:
                     self._make_sync()
                 if "grid" in rebuild:

@@ -47,6 +47,9 @@ def carver_diagnostics(node) -> DiagnosticArray:
     r.values.append(_kv("method", node.params.method))
     for key, value in node.photo_last.items():  # what the photo method did in the last frame set
         r.values.append(_kv(f"photo.{key}", value))
+    r.values.append(_kv("dynamic", node.params.dynamic))
+    for key, value in node.seeding.items():  # moving scenes: seeding from the previous frame set
+        r.values.append(_kv(f"seed.{key}", value))
     for cause, n in sorted(node.drops.items()):
         r.values.append(_kv(f"dropped.{cause}", n))
     for key, samples in node.timing.items():
