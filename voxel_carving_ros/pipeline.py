@@ -22,7 +22,7 @@ from .carving.consistency import estimate_noise
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.voxel_coloring import check_ordinal_visibility
 from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
-from .temporal import SeedReport, StreamState, photo_start
+from .temporal import SeedReport, SeededStart, StreamState
 
 
 class FrameSetError(ValueError):
@@ -205,12 +205,15 @@ class Reconstructor:
             undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
             views = PhotoViews.build(self._P, undistorted, sils)
             test = self.photo_test(undistorted, sils)
+            method = photo_method(p.method)
             if why:
-                start, bufs, seed = hull, None, SeedReport(False, why, 1.0, 0.0, 0, int(hull.sum()))
+                seed = SeedReport(False, why, 1.0, 0.0, 0, int(hull.sum()))
+                carved = method(views, self.grid, hull, test, hull=hull)
             else:
-                start, bufs, seed = photo_start(self.stream, views, hull, self.grid, p, test.noise2 ** 0.5)
-            timings["seed"] = time.perf_counter() - t2
-            carved = photo_method(p.method)(views, self.grid, start, test, hull=hull, bufs=bufs)
+                seeded = SeededStart(self.stream, views, hull, self.grid, p, test.noise2 ** 0.5)
+                seed = seeded.report
+                timings["seed"] = time.perf_counter() - t2
+                carved = method(views, self.grid, seeded.start, test, hull=hull, bufs=seeded.bufs)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2
             if not p.colour:
@@ -225,6 +228,6 @@ class Reconstructor:
                                                    buffers=self._colour_buffers)
                 timings["colour"] = time.perf_counter() - t2
         result.seed = seed
-        self.stream.commit(result.occupancy, views, stamp, seed)
+        self.stream.commit(result.occupancy, hull, views, stamp, seed)
         return result
 

@@ -52,6 +52,7 @@ class StreamState:
     def __init__(self, grid: VoxelGrid):
         self.grid = grid
         self.previous: np.ndarray | None = None  # the method's result
+        self.hull: np.ndarray | None = None      # and the visual hull it was carved from
         self.images: np.ndarray | None = None    # PhotoViews.images / .gate of the previous frame set
         self.gate: np.ndarray | None = None
         self.stamp: float | None = None
@@ -61,7 +62,7 @@ class StreamState:
 
     def reset(self, reason: str) -> None:
         """Carve the next frame set from scratch (and say why)."""
-        self.previous = self.images = self.gate = self.stamp = None
+        self.previous = self.hull = self.images = self.gate = self.stamp = None
         self._reason = reason
 
     def scratch_reason(self, dynamic: bool, stamp: float | None, max_gap: float) -> str:
@@ -77,9 +78,10 @@ class StreamState:
                 return f"gap {stamp - self.stamp:.3f} s > seed_max_gap {max_gap:g} s"
         return ""
 
-    def commit(self, occupancy: np.ndarray, views: PhotoViews | None, stamp: float | None, report: SeedReport) -> None:
+    def commit(self, occupancy: np.ndarray, hull: np.ndarray, views: PhotoViews | None, stamp: float | None,
+               report: SeedReport) -> None:
         """Keep what the next frame set starts from."""
-        self.previous, self.stamp = occupancy, stamp
+        self.previous, self.hull, self.stamp = occupancy, hull, stamp
         if views is None or views.has_silhouettes:  # the images are needed only to see what changed
             self.images = self.gate = None
         elif self.images is None or self.images.shape != views.images.shape:
@@ -106,33 +108,48 @@ CHANGE_SIGMAS = 4.0
 CHANGE_MARGIN = 8.0
 
 
-def photo_start(state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
-                noise_sigma: float) -> tuple[np.ndarray, ItemBuffers | None, SeedReport]:
-    """Where a photo method starts on a seeded frame set, the item buffers cast on it, and the report.
+class SeededStart:
+    """Where a photo method starts on a seeded frame set.
 
-    The start is the hull inside the previous result dilated by seed_radius. Foreground pixels
-    (silhouettes; without them, pixels that changed since the previous frame set) whose ray misses the
-    start are unexplained: the hull in the blocks they project from, and with silhouettes the hull
-    connected to it, joins the start. From scratch (the hull itself, no buffers) when the unexplained
-    share passes seed_reset_share."""
-    P, sizes = views.P, views.sizes
-    if not views.has_silhouettes:
-        if state.images is None or state.images.shape != views.images.shape:
-            return hull, None, SeedReport(False, "no previous images", 1.0, 0.0, 0, int(hull.sum()))
-        threshold = CHANGE_SIGMAS * math.sqrt(2.0) * noise_sigma + CHANGE_MARGIN
-        changed = seeding.changed_pixels(views.images, views.gate, state.images, state.gate, threshold)
-    seed = seeding.dilate(state.previous, seed_voxels(grid, params.seed_radius))
-    start = hull & seed
-    bufs = ItemBuffers(P, sizes, views.gate, grid.origin, grid.voxel_size)
-    bufs.cast(start, surface_indices(start))
-    bad, share = seeding.unexplained(views.gate if views.has_silhouettes else changed, bufs.owner)
-    if share > params.seed_reset_share:
-        return hull, None, SeedReport(False, f"unexplained {share:.2f} > seed_reset_share "
-                                             f"{params.seed_reset_share:g}", 1.0, share, 0, int(hull.sum()))
-    found = seeding.detection_blocks(bad, P, sizes, grid)
-    added = 0
-    if found.any():
-        added = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes))
-        if added:
-            bufs.cast(start, surface_indices(start))
-    return start, bufs, SeedReport(True, "", float(seed.sum()) / grid.size, share, added, int(start.sum()))
+    The start is the hull inside the previous result dilated by seed_radius. What moved farther or is
+    new is found two ways, and the hull connected to what is found (with silhouettes) joins the start:
+    - hull voxels outside the previous hull dilated by seed_radius: the hull only grows there when a
+      silhouette grew, so something came (this also finds a moved body whose pixels hull voxels that
+      the photo method will carve cover in every view);
+    - foreground pixels (silhouettes; without them, pixels that changed since the previous frame set)
+      whose ray misses the start: the hull in the blocks they project from."""
+
+    def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
+                 noise_sigma: float):
+        self.bufs: ItemBuffers | None = None
+        r = seed_voxels(grid, params.seed_radius)
+        if not views.has_silhouettes:
+            if state.images is None or state.images.shape != views.images.shape:
+                self.start, self.report = hull, SeedReport(False, "no previous images", 1.0, 0.0, 0, int(hull.sum()))
+                return
+            threshold = CHANGE_SIGMAS * math.sqrt(2.0) * noise_sigma + CHANGE_MARGIN
+            foreground = seeding.changed_pixels(views.images, views.gate, state.images, state.gate, threshold)
+        else:
+            foreground = views.gate
+        seed = seeding.dilate(state.previous, r)
+        self.start = start = hull & seed
+        added = 0
+        if views.has_silhouettes and state.hull is not None:
+            new = hull & ~seeding.dilate(state.hull, r)
+            if new.any():
+                added += int(seeding.add_detections(start, hull, seeding.NO_BLOCKS, seeding.BLOCK, True, new))
+        self.bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+        self.bufs.cast(start, surface_indices(start))
+        bad, share = seeding.unexplained(foreground, self.bufs.owner)
+        if share > params.seed_reset_share:
+            self.start, self.bufs = hull, None
+            self.report = SeedReport(False, f"unexplained {share:.2f} > seed_reset_share {params.seed_reset_share:g}",
+                                     1.0, share, 0, int(hull.sum()))
+            return
+        found = seeding.detection_blocks(bad, views.P, views.sizes, grid)
+        if found.any():
+            more = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes))
+            if more:
+                self.bufs.cast(start, surface_indices(start))
+            added += more
+        self.report = SeedReport(True, "", float(seed.sum()) / grid.size, share, added, int(start.sum()))

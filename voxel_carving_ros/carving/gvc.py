@@ -251,4 +251,5 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
     timings["colour"] = time.perf_counter() - t3
     result.timings = timings
     result.test = test
+    result.buffers = bufs
     return result

@@ -93,3 +93,4 @@ class CarveResult:
     timings: dict = field(default_factory=dict)
     history: list = field(default_factory=list)  # GVC: linear indices carved per iteration
     test: PhotoTest | None = None  # the test as applied (after calibration)
+    buffers: object = None  # the item buffers (visibility.ItemBuffers) of the result

@@ -113,15 +113,27 @@ def detection_blocks(bad: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: Vo
     return out
 
 
+NO_BLOCKS = np.zeros((1, 1, 1), np.uint8)  # add_detections without blocks or voxels
+NO_VOXELS = NO_BLOCKS
+
+
 @nb.njit(cache=True, nogil=True)
-def add_detections(start, hull, blocks, B, grow):
-    """start |= the hull's voxels in the marked blocks (edge B voxels) and, with `grow`, every hull
-    voxel connected to them (26-neighbours) outside start: a body that is new or moved beyond the seed
-    is only partly unexplained (where other voxels cover its pixels in every view it is not), but it
-    is connected. Returns how many voxels were added."""
+def add_detections(start, hull, blocks, B, grow, voxels=NO_VOXELS):
+    """start |= the hull's voxels in the marked blocks (edge B voxels) and the marked `voxels`, and with
+    `grow` every hull voxel connected to them (26-neighbours) outside start: a body that is new or
+    moved beyond the seed is only partly found (where other voxels cover its pixels in every view it
+    is not), but it is connected. Returns how many voxels were added."""
     nx, ny, nz = start.shape
     queue = np.empty(hull.size, np.int64)
     n = 0
+    if voxels.shape == start.shape:
+        for i in range(nx):
+            for j in range(ny):
+                for k in range(nz):
+                    if voxels[i, j, k] and hull[i, j, k] and not start[i, j, k]:
+                        start[i, j, k] = 1
+                        queue[n] = (i * ny + j) * nz + k
+                        n += 1
     for a in range(blocks.shape[0]):
         for b in range(blocks.shape[1]):
             for d in range(blocks.shape[2]):

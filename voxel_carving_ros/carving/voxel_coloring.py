@@ -112,4 +112,5 @@ def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: 
     result = CarveResult(occ, rgb, rounds=1, tested=int(counts[0]), carved=int(counts[1]),
                          timings={"sweep": t1 - t0, "colour": time.perf_counter() - t1})
     result.test = test
+    result.buffers = bufs
     return result

@@ -1,0 +1,207 @@
+"""Moving scenes: carving each frame set from the previous result gives what carving from scratch gives.
+
+Truth is the scenes' analytic occupancy (synth), and the scratch run of the same frames; the seeded run
+must score within 0.01 IoU of the scratch run on every frame, including frames where a body appears,
+jumps farther than the seed radius or enters through the side of the volume.
+"""
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from voxel_carving_ros.capture import Capture
+from voxel_carving_ros.carving import seeding
+from voxel_carving_ros.metrics import compare, resample
+from voxel_carving_ros.params import CarverParams
+from voxel_carving_ros.pipeline import Reconstructor
+
+TOLERANCE = 0.01
+
+
+def run_stream(cap_dir, frames=None, stamps=None, **params):
+    """Per frame: (occupancy, IoU vs truth, seed report) for one Reconstructor fed the frames in order."""
+    cap = Capture(cap_dir)
+    rec = Reconstructor(cap.rig, CarverParams(**{"silhouettes": "masks", "resolution": 40, **params}))
+    out = []
+    for n, frame in enumerate(frames or cap.frames):
+        r = rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names},
+                            {c: cap.mask(c, frame) for c in cap.rig.names},
+                            stamp=None if stamps is None else stamps[n])
+        truth, tgrid, _ = cap.truth(frame)
+        out.append((r.occupancy, compare(r.occupancy, resample(truth, tgrid, r.grid))["iou"], r.seed))
+    return out, rec
+
+
+SCENES = {  # scene -> synth arguments
+    "moving": dict(n_cameras=8, frames=8),               # large motion; a capsule appears at frame 4
+    "fast": dict(n_cameras=8, frames=6),                 # a ball jumps across; a box slides in from -x
+    "rolling": dict(n_cameras=8, frames=6, layout="oblique"),  # a ball rolls inside a bowl, seen from above
+}
+
+
+@pytest.mark.parametrize("scene,method", [("moving", "visual_hull"), ("moving", "gvc"), ("fast", "gvc"),
+                                          ("fast", "space_carving"), ("rolling", "gvc"),
+                                          ("rolling", "voxel_coloring"), ("rolling", "space_carving")])
+def test_seeded_matches_scratch(synth_capture, scene, method):
+    cap = synth_capture(scene, **SCENES[scene])
+    # seed_reset_share 1: never give up on seeding, so the detections must find what appears
+    seeded, rec = run_stream(cap, method=method, dynamic=True, seed_reset_share=1.0)
+    scratch, _ = run_stream(cap, method=method, dynamic=False)
+    for n, ((occ_s, iou_s, rep), (occ_f, iou_f, _)) in enumerate(zip(seeded, scratch)):
+        assert rep.seeded == (n > 0), (n, rep)
+        assert abs(iou_s - iou_f) <= TOLERANCE, (scene, method, n, iou_s, iou_f)
+        agree = compare(occ_s, occ_f)["iou"]
+        assert agree >= 1 - TOLERANCE, (scene, method, n, agree)
+        assert iou_f > 0.3, (n, iou_f)  # the scene is reconstructed at all
+    if method != "visual_hull":
+        assert all(rep.seed_share < 0.6 for _, _, rep in seeded[1:])  # the seed is a part of the volume
+    if scene == "fast":
+        # the jumping ball is outside every seed: found by its unexplained pixels, every frame
+        assert all(rep.detections > 0 for _, _, rep in seeded[1:])
+    assert rec.stream.seeded_frames == len(seeded) - 1 and rec.stream.resets == 0
+
+
+def test_seed_radius_zero_still_follows_motion(synth_capture):
+    """With no motion allowance every moved voxel is outside the seed: the detections alone keep the
+    model right (slower, not wrong)."""
+    cap = synth_capture("moving", **SCENES["moving"])
+    seeded, _ = run_stream(cap, method="gvc", seed_radius=0.0, seed_reset_share=1.0)
+    scratch, _ = run_stream(cap, method="gvc", dynamic=False)
+    for (occ_s, iou_s, rep), (occ_f, iou_f, _) in zip(seeded[1:], scratch[1:]):
+        assert abs(iou_s - iou_f) <= TOLERANCE and rep.detections > 0
+
+
+def test_reset_rules(synth_capture):
+    cap = synth_capture("fast", **SCENES["fast"])
+    stamps = [0.0, 0.1, 0.2, 5.0, 5.1, 4.0]  # a gap of 4.8 s, then a stamp that goes back
+    out, rec = run_stream(cap, stamps=stamps, method="gvc", seed_max_gap=0.5, seed_reset_share=1.0)
+    reasons = [rep.reason for _, _, rep in out]
+    assert reasons[0] == "first frame set" and reasons[1] == reasons[2] == reasons[4] == ""
+    assert reasons[3].startswith("gap 4.800 s > seed_max_gap 0.5") and reasons[5].startswith("stamp went back")
+    assert rec.stream.resets == 2 and rec.stream.seeded_frames == 3
+    # the share rule: the ball jumps, so some silhouette is unexplained every frame
+    out, rec = run_stream(cap, frames=Capture(cap).frames[:3], method="gvc", seed_reset_share=0.0)
+    assert [rep.seeded for _, _, rep in out] == [False, False, False]
+    assert out[1][2].reason.startswith("unexplained") and out[1][2].unexplained_share > 0
+    # reset() and dynamic off
+    rec.stream.reset("~/reset")
+    assert rec.stream.scratch_reason(True, None, 1.0) == "~/reset"
+    out, rec = run_stream(cap, frames=Capture(cap).frames[:2], method="gvc", dynamic=False)
+    assert [rep.reason for _, _, rep in out] == ["dynamic off"] * 2 and rec.stream.resets == 0
+
+
+def test_without_silhouettes_changes_are_found(synth_capture):
+    """silhouettes none: the photo hull of the whole volume; what changed between frames stands in for
+    the silhouettes when asking what the seed leaves unexplained."""
+    cap = synth_capture("fast", n_cameras=8, frames=3)
+    seeded, _ = run_stream(cap, method="gvc", silhouettes="none", resolution=32, seed_reset_share=1.0)
+    scratch, _ = run_stream(cap, method="gvc", silhouettes="none", resolution=32, dynamic=False)
+    for (occ_s, iou_s, rep), (occ_f, iou_f, _) in zip(seeded[1:], scratch[1:]):
+        assert rep.seeded and rep.detections > 0
+        assert abs(iou_s - iou_f) <= TOLERANCE, (iou_s, iou_f)
+
+
+# --- the pieces, against plain code ---------------------------------------------------------------------
+def test_dilate_is_the_cube_dilation():
+    rng = np.random.default_rng(0)
+    occ = (rng.random((23, 17, 29)) < 0.01).astype(np.uint8)
+    for r in (0, 1, 3):
+        want = np.zeros_like(occ)
+        for i, j, k in np.argwhere(occ):
+            want[max(i - r, 0):i + r + 1, max(j - r, 0):j + r + 1, max(k - r, 0):k + r + 1] = 1
+        assert np.array_equal(seeding.dilate(occ, r), want), r
+    assert not seeding.dilate(np.zeros((4, 4, 4), np.uint8), 2).any()
+
+
+def test_detections_grow_along_the_hull():
+    hull = np.zeros((16, 16, 16), np.uint8)
+    hull[2:6, 2:6, 2:6] = 1      # a body, partly in the start
+    hull[2:4, 10:14, 2:4] = 1    # another one, not touched by any detection
+    hull[6:9, 4, 4] = 1          # a bridge from the first body into the next block row
+    start = np.zeros_like(hull)
+    start[2:4, 2:4, 2:4] = 1
+    blocks = np.zeros(seeding.block_shape(hull.shape), np.uint8)
+    blocks[1, 1, 1] = 1          # voxels 4..7: the far corner of the first body
+    added = seeding.add_detections(start, hull, blocks, seeding.BLOCK, True)
+    want = hull.copy()
+    want[2:4, 10:14, 2:4] = 0
+    assert np.array_equal(start, want) and added == int(want.sum()) - 8
+    start = np.zeros_like(hull)
+    seeding.add_detections(start, hull, blocks, seeding.BLOCK, False)  # no growth: the block only
+    assert np.array_equal(start[4:8, 4:8, 4:8], hull[4:8, 4:8, 4:8]) and start.sum() == hull[4:8, 4:8, 4:8].sum()
+
+
+# --- the CLI and the node ---------------------------------------------------------------------------------
+def test_reconstruct_cli_dynamic(synth_capture, tmp_path):
+    from voxel_carving_ros.cli import main
+
+    cap = synth_capture("moving", **SCENES["moving"])
+    for flag, seeded in (([], True), (["--no-dynamic"], False)):
+        out = tmp_path / ("dyn" if seeded else "scratch")
+        assert main(["reconstruct", str(cap), "--out", str(out), "--method", "gvc", "--resolution", "32",
+                     "--frames", "0:3", *flag]) == 0
+        frames = json.loads((out / "metrics.json").read_text())["frames"]
+        assert [f["seed"]["seeded"] for f in frames] == [False, seeded, seeded]
+    for frame in ("000001", "000002"):
+        a, b = (np.load(tmp_path / d / f"{frame}.npz")["occupancy"] for d in ("dyn", "scratch"))
+        assert compare(a, b)["iou"] >= 1 - TOLERANCE
+
+
+def test_process_bundled_bag_matches_reconstruct_from_scratch(tmp_path):
+    """The demo bag, processed by the node with seeding, against reconstruct --no-dynamic on the frames
+    exported from the same bag (the same JPEG pixels)."""
+    pytest.importorskip("rclpy")
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    from voxel_carving_ros.bag import read_bag
+    from voxel_carving_ros.cli import find_sample_bag
+    from voxel_carving_ros.pipeline import grid_for
+    from voxel_carving_ros.ros.bagtools import bag_to_capture, process_bag
+    from voxel_carving_ros.ros.convert import read_pointcloud2
+
+    bag = find_sample_bag()
+    p = CarverParams(method="gvc", resolution=48, output_voxels="all", silhouettes="background")
+    st = process_bag(bag, tmp_path / "out.mcap", p, report=lambda line: None)
+    assert st["clouds"] == 12
+    bag_to_capture(bag, tmp_path / "cap", report=lambda line: None)
+    cap = Capture(tmp_path / "cap")
+    rec = Reconstructor(cap.rig, dataclasses.replace(p, dynamic=False),
+                        {n: cap.background(n) for n in cap.rig.names})
+    grid = grid_for(cap.rig, p)
+    clouds = [deserialize_message(m.data, PointCloud2) for m in read_bag(tmp_path / "out.mcap",
+                                                                         topics=["/voxel_carver/occupancy"])]
+    for cloud, frame in zip(clouds, cap.frames):
+        seeded = grid.occupancy_of(read_pointcloud2(cloud)[0])
+        scratch = rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names}).occupancy
+        assert compare(seeded, scratch)["iou"] >= 1 - TOLERANCE, frame
+
+
+def test_node_reports_seeding_and_resets(env, synth_capture):
+    pytest.importorskip("rclpy")
+    from test_carver_node import Harness
+
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, synth_capture("moving", **SCENES["moving"]), method="gvc", resolution=32)
+    for f in range(3):
+        h.frame(f)
+        assert h.wait(f + 1)
+
+    def values():
+        return {kv.key: kv.value for kv in carver_diagnostics(h.node).status[1].values}
+
+    v = values()
+    assert v["dynamic"] == "True" and int(v["seed.seeded_frames"]) == 2 and int(v["seed.resets"]) == 0
+    assert 0 < float(v["seed.seeded_share"]) < 1
+    from std_srvs.srv import Trigger
+
+    h.node._srv_reset(Trigger.Request(), Trigger.Response())
+    h.frame(3)
+    assert h.wait(4)
+    v = values()
+    assert int(v["seed.resets"]) == 1 and v["seed.last_reset"] == "~/reset"
+    h.frame(4)
+    assert h.wait(5)
+    assert int(values()["seed.seeded_frames"]) == 3
