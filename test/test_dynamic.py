@@ -19,6 +19,15 @@ from voxel_carving_ros.pipeline import Reconstructor
 TOLERANCE = 0.01
 
 
+@pytest.fixture(autouse=True)
+def always_seed(monkeypatch):
+    """Seed every frame set, even where the seed holds nearly all of the hull (where the stream would
+    carve from scratch, because that is cheaper): these tests are about the seeded answer."""
+    from voxel_carving_ros import temporal
+
+    monkeypatch.setattr(temporal, "SEED_WORTH", 1.01)
+
+
 def run_stream(cap_dir, frames=None, stamps=None, **params):
     """Per frame: (occupancy, IoU vs truth, seed report) for one Reconstructor fed the frames in order."""
     cap = Capture(cap_dir)
@@ -49,7 +58,10 @@ def test_seeded_matches_scratch(synth_capture, scene, method):
     seeded, rec = run_stream(cap, method=method, dynamic=True, seed_reset_share=1.0)
     scratch, _ = run_stream(cap, method=method, dynamic=False)
     for n, ((occ_s, iou_s, rep), (occ_f, iou_f, _)) in enumerate(zip(seeded, scratch)):
-        assert rep.seeded == (n > 0), (n, rep)
+        if method == "visual_hull":  # from scratch, every frame: the octree is cheaper than any seeding
+            assert not rep.seeded and (n == 0 or rep.reason.startswith("visual_hull")), rep
+        else:
+            assert rep.seeded == (n > 0), (n, rep)
         assert abs(iou_s - iou_f) <= TOLERANCE, (scene, method, n, iou_s, iou_f)
         agree = compare(occ_s, occ_f)["iou"]
         assert agree >= 1 - TOLERANCE, (scene, method, n, agree)
@@ -59,7 +71,8 @@ def test_seeded_matches_scratch(synth_capture, scene, method):
     if scene == "fast":
         # the jumping ball is outside every seed: found by its unexplained pixels, every frame
         assert all(rep.detections > 0 for _, _, rep in seeded[1:])
-    assert rec.stream.seeded_frames == len(seeded) - 1 and rec.stream.resets == 0
+    assert rec.stream.seeded_frames == (0 if method == "visual_hull" else len(seeded) - 1)
+    assert rec.stream.resets == 0
 
 
 def test_seed_radius_zero_still_follows_motion(synth_capture):
@@ -77,6 +90,7 @@ def test_reset_rules(synth_capture):
     stamps = [0.0, 0.1, 0.2, 5.0, 5.1, 4.0]  # a gap of 4.8 s, then a stamp that goes back
     out, rec = run_stream(cap, stamps=stamps, method="gvc", seed_max_gap=0.5, seed_reset_share=1.0)
     reasons = [rep.reason for _, _, rep in out]
+    assert [rep.reset for _, _, rep in out] == [True, False, False, True, False, True]
     assert reasons[0] == "first frame set" and reasons[1] == reasons[2] == reasons[4] == ""
     assert reasons[3].startswith("gap 4.800 s > seed_max_gap 0.5") and reasons[5].startswith("stamp went back")
     assert rec.stream.resets == 2 and rec.stream.seeded_frames == 3
@@ -86,9 +100,24 @@ def test_reset_rules(synth_capture):
     assert out[1][2].reason.startswith("unexplained") and out[1][2].unexplained_share > 0
     # reset() and dynamic off
     rec.stream.reset("~/reset")
-    assert rec.stream.scratch_reason(True, None, 1.0) == "~/reset"
+    assert rec.stream.begin(True, None, 1.0) == ("~/reset", True)
     out, rec = run_stream(cap, frames=Capture(cap).frames[:2], method="gvc", dynamic=False)
     assert [rep.reason for _, _, rep in out] == ["dynamic off"] * 2 and rec.stream.resets == 0
+
+
+def test_a_seed_that_holds_the_hull_pauses_seeding(synth_capture, monkeypatch):
+    """Convex textured bodies: the photo hull is nearly the hull, so the seed holds nearly all of it and
+    seeding would only cost; the stream carves from scratch for a while (not a reset), then tries again."""
+    from voxel_carving_ros import temporal
+
+    monkeypatch.setattr(temporal, "SEED_WORTH", 0.5)
+    monkeypatch.setattr(temporal, "PAUSE", 2)
+    cap = synth_capture("moving", **SCENES["moving"])
+    out, rec = run_stream(cap, method="gvc")
+    kinds = [("seeded" if rep.seeded else "paused" if "paused" in rep.reason else "probe" if "holds" in rep.reason
+              else rep.reason) for _, _, rep in out]
+    assert kinds == ["first frame set", "probe", "paused", "paused", "probe", "paused", "paused", "probe"], kinds
+    assert rec.stream.resets == 0 and not any(rep.reset for _, _, rep in out[1:])
 
 
 def test_without_silhouettes_changes_are_found(synth_capture):

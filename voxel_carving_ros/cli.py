@@ -331,6 +331,11 @@ def cmd_demo(args) -> int:
     t = time.perf_counter()
     st = process_bag(bag, out_bag, params, report=lambda line: print(f"warning: {line}", file=sys.stderr))
     _print_process_summary(st, out_bag, time.perf_counter() - t)
+    if params.method == "visual_hull":
+        print("visual_hull: every frame set from the octree, which is exact and cheaper than seeding (about 1 ms "
+              "at 128^3); `--set method=gvc` compares seeded photo carving with carving from scratch")
+    else:
+        _compare_with_scratch(bag, out_bag, params, st)
     # the results, read back from the output bag like any user would
     first_cam = meta.rig.cameras[0]
     inputs = {}
@@ -373,6 +378,34 @@ def cmd_demo(args) -> int:
         print(f"{'mean':>8} {'':>8} {np.mean([r[2] for r in rows]):13.3f} {np.mean([r[3] for r in rows]):11.3f}")
     print(f"renders: {', '.join(str(p) for p in pngs)}")
     return 0
+
+
+def _compare_with_scratch(bag: Path, out_bag: Path, params, st: dict) -> None:
+    """Process the bag again with every frame set carved from scratch: the times of both, and how far
+    apart the two results are (seeding is an acceleration, so they should not be)."""
+    import tempfile
+
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
+
+    from .bag import read_bag
+    from .metrics import compare
+    from .pipeline import grid_for
+    from .ros.bagtools import bag_attachments, process_bag
+    from .ros.convert import read_pointcloud2
+
+    topic = ["/voxel_carver/occupancy"]
+    with tempfile.TemporaryDirectory() as tmp:
+        scratch_bag = Path(tmp) / "scratch.mcap"
+        sc = process_bag(bag, scratch_bag, params.replace(dynamic=False), report=lambda line: None)
+        grid = grid_for(bag_attachments(bag).rig, params)
+        clouds = [[grid.occupancy_of(read_pointcloud2(deserialize_message(m.data, PointCloud2))[0])
+                   for m in read_bag(b, topics=topic)] for b in (out_bag, scratch_bag)]
+    worst = min((compare(a, b)["iou"] for a, b in zip(*clouds)), default=1.0)
+    seeded_ms = statistics.median(st["carve_ms"][1:] or st["carve_ms"] or [float("nan")])
+    scratch_ms = statistics.median(sc["carve_ms"][1:] or sc["carve_ms"] or [float("nan")])
+    print(f"seeded from the previous frame set (dynamic): carve median {seeded_ms:.1f} ms per set; from scratch: "
+          f"{scratch_ms:.1f} ms; the two agree to IoU {worst:.4f} or better on every frame set")
 
 
 def cmd_import_middlebury(args) -> int:

@@ -198,7 +198,7 @@ class Reconstructor:
             cells = stats.cells_tested
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
-        why = self.stream.scratch_reason(p.dynamic, stamp, p.seed_max_gap)
+        why, reset = self.stream.begin(p.dynamic, stamp, p.seed_max_gap)
         result = Reconstruction(hull, self.grid, None, timings, cells)
         views = None
         if photo:
@@ -207,7 +207,7 @@ class Reconstructor:
             test = self.photo_test(undistorted, sils)
             method = photo_method(p.method)
             if why:
-                seed = SeedReport(False, why, 1.0, 0.0, 0, int(hull.sum()))
+                seed = SeedReport(False, why, reset, start_voxels=int(np.count_nonzero(hull)))
                 carved = method(views, self.grid, hull, test, hull=hull)
             else:
                 seeded = SeededStart(self.stream, views, hull, self.grid, p, test.noise2 ** 0.5)
@@ -221,7 +221,8 @@ class Reconstructor:
         else:
             # the visual hull: the octree carves 128^3 in about a millisecond, less than any bookkeeping
             # of what changed would cost, and from scratch it is exact
-            seed = SeedReport(not why, why, 1.0, 0.0, 0, int(hull.sum()))
+            seed = SeedReport(False, why or "visual_hull: the octree carves from scratch, cheaper than seeding",
+                              reset, start_voxels=int(np.count_nonzero(hull)))
             if p.colour and all(n in images for n in self.rig.names):
                 result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
                                                    [c.undistort(images[c.name]) for c in self.rig.cameras],

@@ -38,6 +38,7 @@ class SeedReport:
 
     seeded: bool
     reason: str = ""                # why it was carved from scratch
+    reset: bool = False             # from scratch by a reset rule (not: dynamic off, visual_hull, no gain)
     seed_share: float = 1.0         # seed voxels / grid voxels (1 from scratch)
     unexplained_share: float = 0.0  # unexplained silhouette (or changed) cells / silhouette cells
     detections: int = 0             # voxels added for unexplained pixels
@@ -57,6 +58,7 @@ class StreamState:
         self.gate: np.ndarray | None = None
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
+        self.pause = 0  # frame sets left carved from scratch because the seed held nearly all of the hull
         self.last: SeedReport | None = None
         self._reason = "first frame set"
 
@@ -65,18 +67,22 @@ class StreamState:
         self.previous = self.hull = self.images = self.gate = self.stamp = None
         self._reason = reason
 
-    def scratch_reason(self, dynamic: bool, stamp: float | None, max_gap: float) -> str:
-        """Why the next frame set cannot be seeded ('' when it can)."""
+    def begin(self, dynamic: bool, stamp: float | None, max_gap: float) -> tuple[str, bool]:
+        """Once per frame set, before carving: why it is not seeded ('' when it is), and whether that is
+        a reset."""
         if not dynamic:
-            return "dynamic off"
+            return "dynamic off", False
         if self.previous is None:
-            return self._reason
+            return self._reason, True
         if stamp is not None and self.stamp is not None:
             if stamp < self.stamp:
-                return f"stamp went back {self.stamp - stamp:.3f} s"
+                return f"stamp went back {self.stamp - stamp:.3f} s", True
             if stamp - self.stamp > max_gap:
-                return f"gap {stamp - self.stamp:.3f} s > seed_max_gap {max_gap:g} s"
-        return ""
+                return f"gap {stamp - self.stamp:.3f} s > seed_max_gap {max_gap:g} s", True
+        if self.pause:
+            self.pause -= 1
+            return f"seeding paused ({self.pause} more frame sets): the seed held nearly all of the hull", False
+        return "", False
 
     def commit(self, occupancy: np.ndarray, hull: np.ndarray, views: PhotoViews | None, stamp: float | None,
                report: SeedReport) -> None:
@@ -89,8 +95,7 @@ class StreamState:
         else:
             np.copyto(self.images, views.images)
             np.copyto(self.gate, views.gate)
-        # a reset: a frame set carved from scratch after the first, while seeding is on
-        self.resets += self.frames > 0 and not report.seeded and report.reason != "dynamic off"
+        self.resets += report.reset and self.frames > 0
         self.frames += 1
         self.seeded_frames += report.seeded
         self.detections += report.detections
@@ -101,6 +106,12 @@ def seed_voxels(grid: VoxelGrid, radius: float) -> int:
     """seed_radius in voxels (rounded up: the seed must hold the motion bound)."""
     return int(math.ceil(radius / grid.voxel_size - 1e-9))
 
+
+# Seeding pays when the start is a part of the hull: a seed holding more than SEED_WORTH of it (the
+# photo hull is the hull, nearly: convex textured bodies) costs its bookkeeping and saves nothing, so
+# the stream then carves from scratch for PAUSE frame sets before it tries again. Same answer either way.
+SEED_WORTH = 0.9
+PAUSE = 8
 
 # Without silhouettes, a pixel changed when a channel moved by more than this many noise sigmas (of
 # the difference of two frames, sqrt(2) sigma) plus a margin.
@@ -122,20 +133,31 @@ class SeededStart:
     def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
                  noise_sigma: float):
         self.bufs: ItemBuffers | None = None
+        self.start = hull
         r = seed_voxels(grid, params.seed_radius)
+        n_hull = np.count_nonzero(hull)
         if not views.has_silhouettes:
             if state.images is None or state.images.shape != views.images.shape:
-                self.start, self.report = hull, SeedReport(False, "no previous images", 1.0, 0.0, 0, int(hull.sum()))
+                self.report = SeedReport(False, "no previous images", True, start_voxels=n_hull)
                 return
             threshold = CHANGE_SIGMAS * math.sqrt(2.0) * noise_sigma + CHANGE_MARGIN
             foreground = seeding.changed_pixels(views.images, views.gate, state.images, state.gate, threshold)
         else:
             foreground = views.gate
-        seed = seeding.dilate(state.previous, r)
-        self.start = start = hull & seed
+        # one dilation for two: 2 = the previous result, 1 = the rest of its hull (the result lies in it)
+        grown = seeding.dilate(state.hull + state.previous, r)
+        seed = grown >= 2
+        start = hull & seed
+        n_start = np.count_nonzero(start)
+        if n_start > SEED_WORTH * n_hull:
+            state.pause = PAUSE
+            self.report = SeedReport(False, f"the seed holds {n_start / max(n_hull, 1):.0%} of the hull: from "
+                                            f"scratch for {PAUSE} frame sets", start_voxels=n_hull)
+            return
+        self.start = start
         added = 0
-        if views.has_silhouettes and state.hull is not None:
-            new = hull & ~seeding.dilate(state.hull, r)
+        if views.has_silhouettes:
+            new = hull & (grown == 0)
             if new.any():
                 added += int(seeding.add_detections(start, hull, seeding.NO_BLOCKS, seeding.BLOCK, True, new))
         self.bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
@@ -144,7 +166,7 @@ class SeededStart:
         if share > params.seed_reset_share:
             self.start, self.bufs = hull, None
             self.report = SeedReport(False, f"unexplained {share:.2f} > seed_reset_share {params.seed_reset_share:g}",
-                                     1.0, share, 0, int(hull.sum()))
+                                     True, 1.0, share, 0, n_hull)
             return
         found = seeding.detection_blocks(bad, views.P, views.sizes, grid)
         if found.any():
@@ -152,4 +174,5 @@ class SeededStart:
             if more:
                 self.bufs.cast(start, surface_indices(start))
             added += more
-        self.report = SeedReport(True, "", float(seed.sum()) / grid.size, share, added, int(start.sum()))
+        self.report = SeedReport(True, "", False, np.count_nonzero(seed) / grid.size, share, added,
+                                 int(np.count_nonzero(start)))

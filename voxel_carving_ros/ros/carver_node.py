@@ -401,7 +401,7 @@ class CarverNode(Node):
         sd["seeded_share"], sd["unexplained_share"] = seed.seed_share, seed.unexplained_share
         sd["detections"] += seed.detections
         sd["seeded_frames"] += seed.seeded
-        if not seed.seeded and seed.reason != "dynamic off" and self.processed > 1:
+        if seed.reset and self.processed > 1:
             sd["resets"] += 1
             sd["last_reset"] = seed.reason
 

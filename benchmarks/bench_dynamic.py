@@ -1,0 +1,151 @@
+#!/usr/bin/env python3
+"""Moving scenes: carving each frame set from the previous result (dynamic) against carving it from
+scratch, on the same frames in one run, per method.
+
+    python benchmarks/bench_dynamic.py                  # quality (64^3) and speed (128^3, 8 x 640x480)
+    python benchmarks/bench_dynamic.py --part quality   # per-frame IoU, seeded and from scratch
+
+Quality: per frame, IoU against the scenes' analytic truth of both runs, their difference, the IoU of
+the two results with each other, what seeding did, and the voxel tests of the photo methods (seeded
+as a share of scratch). Scenes: `moving` (large motion; a capsule appears at frame 4), `fast` (a ball
+that jumps across the volume every frame, a box that slides in through the side), `rolling` (a ball
+rolling inside a bowl, cameras above at 45 degrees; the photo hull is much smaller than the hull).
+
+Speed: median ms per frame set (Reconstructor.reconstruct: silhouettes, hull, photo carving, colours)
+over the frames after the first, both modes interleaved frame by frame so that machine noise hits
+both alike; the ratio seeded / scratch. Scenes at 128^3: `moving` with 40 frames (bodies move about
+4 voxels a frame) and `rolling` (about 3.5 voxels a frame); seed_radius as given (--seed-radius).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from voxel_carving_ros.capture import Capture  # noqa: E402
+from voxel_carving_ros.metrics import compare, resample  # noqa: E402
+from voxel_carving_ros.params import CarverParams  # noqa: E402
+from voxel_carving_ros.pipeline import Reconstructor  # noqa: E402
+from voxel_carving_ros.synth import synthesize  # noqa: E402
+
+QUALITY = [("moving", dict(n_cameras=8, frames=8), ("visual_hull", "gvc", "space_carving")),
+           ("fast", dict(n_cameras=8, frames=6), ("visual_hull", "gvc", "space_carving")),
+           ("rolling", dict(n_cameras=8, frames=8, layout="oblique"), ("gvc", "space_carving", "voxel_coloring"))]
+SPEED = [("moving", dict(n_cameras=8, frames=40)), ("rolling", dict(n_cameras=8, frames=8, layout="oblique"))]
+
+
+def table(header, rows):
+    print("| " + " | ".join(header) + " |")
+    print("|" + "|".join("---:" if i else "---" for i in range(len(header))) + "|")
+    for r in rows:
+        print("| " + " | ".join(str(x) for x in r) + " |")
+    print()
+
+
+def load(cap, frame):
+    return ({c: cap.image(c, frame) for c in cap.rig.names}, {c: cap.mask(c, frame) for c in cap.rig.names})
+
+
+def pair(cap, method, res, **params):
+    """Two reconstructors of one stream each: seeded and from scratch."""
+    base = dict(silhouettes="masks", resolution=res, method=method, **params)
+    return (Reconstructor(cap.rig, CarverParams(**base, dynamic=True)),
+            Reconstructor(cap.rig, CarverParams(**base, dynamic=False)))
+
+
+def part_quality(args, tmp: Path):
+    print(f"## Quality ({args.quality_res} voxels, 8 cameras 320x240, seed_radius {args.seed_radius} m)\n")
+    summary = []
+    for scene, kw, methods in QUALITY:
+        cap = Capture(synthesize(scene, tmp / f"q_{scene}", size=(320, 240), resolution=128, **kw))
+        for method in methods:
+            seeded, scratch = pair(cap, method, args.quality_res, seed_radius=args.seed_radius)
+            rows, worst = [], 0.0
+            for frame in cap.frames:
+                images, masks = load(cap, frame)
+                truth, tgrid, _ = cap.truth(frame)
+                a = seeded.reconstruct(images, masks)
+                b = scratch.reconstruct(images, masks)
+                t = resample(truth, tgrid, a.grid)
+                ia, ib = compare(a.occupancy, t)["iou"], compare(b.occupancy, t)["iou"]
+                worst = max(worst, abs(ia - ib))
+                s = a.seed
+                tested = (f"{a.photo.tested / max(b.photo.tested, 1):.2f}" if a.photo is not None else "-")
+                rows.append([frame, f"{ib:.4f}", f"{ia:.4f}", f"{abs(ia - ib):.4f}",
+                             f"{compare(a.occupancy, b.occupancy)['iou']:.4f}",
+                             "seeded" if s.seeded else f"scratch: {s.reason}", f"{s.seed_share:.3f}",
+                             f"{s.unexplained_share:.3f}", s.detections, tested])
+            print(f"### {scene}, {method}\n")
+            table(["frame", "IoU scratch", "IoU seeded", "diff", "seeded vs scratch IoU", "mode", "seed share",
+                   "unexplained", "voxels added", "tests seeded/scratch"], rows)
+            summary.append([scene, method, f"{worst:.4f}", "yes" if worst <= 0.01 else "NO"])
+    print("### Largest per-frame IoU difference (seeded vs scratch, against truth)\n")
+    table(["scene", "method", "max diff", "within 0.01"], summary)
+
+
+def part_speed(args, tmp: Path):
+    res = args.speed_res
+    print(f"## Speed ({res} voxels, 8 cameras 640x480, seed_radius {args.seed_radius} m; median of the frames "
+          f"after the first, both modes interleaved)\n")
+    rows = []
+    for scene, kw in SPEED:
+        cap = Capture(synthesize(scene, tmp / f"s_{scene}", size=(640, 480), resolution=128, **kw))
+        frames = [load(cap, f) for f in cap.frames]
+        for method in args.methods:
+            if method == "voxel_coloring" and scene != "rolling":
+                continue
+            seeded, scratch = pair(cap, method, res, seed_radius=args.seed_radius)
+            seeded.warmup()
+            ts, tf, tests_s, tests_f, diffs = [], [], [], [], []
+            for n, (images, masks) in enumerate(frames):
+                t0 = time.perf_counter()
+                a = seeded.reconstruct(images, masks)
+                t1 = time.perf_counter()
+                b = scratch.reconstruct(images, masks)
+                t2 = time.perf_counter()
+                if n == 0:
+                    continue
+                ts.append(t1 - t0)
+                tf.append(t2 - t1)
+                diffs.append(1.0 - compare(a.occupancy, b.occupancy)["iou"])
+                if a.photo is not None:
+                    tests_s.append(a.photo.tested)
+                    tests_f.append(b.photo.tested)
+            ms, mf = 1e3 * statistics.median(ts), 1e3 * statistics.median(tf)
+            tested = f"{sum(tests_s) / max(sum(tests_f), 1):.2f}" if tests_s else "-"
+            rows.append([scene, method, len(ts), f"{mf:.1f}", f"{ms:.1f}", f"{ms / mf:.2f}", tested,
+                         f"{max(diffs):.4f}"])
+    table(["scene", "method", "frames", "scratch ms", "seeded ms", "seeded / scratch", "tests seeded/scratch",
+           "max 1 - IoU(seeded, scratch)"], rows)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--part", default="all", choices=("quality", "speed", "all"))
+    ap.add_argument("--quality-res", type=int, default=64)
+    ap.add_argument("--speed-res", type=int, default=128)
+    ap.add_argument("--seed-radius", type=float, default=CarverParams().seed_radius)
+    ap.add_argument("--methods", nargs="+", default=["visual_hull", "gvc", "space_carving"])
+    args = ap.parse_args()
+    print(f"# bench_dynamic ({args.part})\n")
+    print(f"machine: {os.cpu_count()} CPUs ({platform.machine()}), numba {numba.__version__} threads "
+          f"{numba.get_num_threads()}, python {platform.python_version()}, numpy {np.__version__}\n")
+    with tempfile.TemporaryDirectory(prefix="bench_dynamic_") as tmp:
+        if args.part in ("quality", "all"):
+            part_quality(args, Path(tmp))
+        if args.part in ("speed", "all"):
+            part_speed(args, Path(tmp))
+
+
+if __name__ == "__main__":
+    main()
