@@ -11,6 +11,9 @@ as a share of scratch). Scenes: `moving` (large motion; a capsule appears at fra
 that jumps across the volume every frame, a box that slides in through the side), `rolling` (a ball
 rolling inside a bowl, cameras above at 45 degrees; the photo hull is much smaller than the hull).
 
+Quality forces seeding on every frame; speed runs the product as it is (a stream carves from scratch
+while its seed holds nearly all of the hull, where seeding saves nothing).
+
 Speed: median ms per frame set (Reconstructor.reconstruct: silhouettes, hull, photo carving, colours)
 over the frames after the first, both modes interleaved frame by frame so that machine noise hits
 both alike; the ratio seeded / scratch. Scenes at 128^3: `moving` with 40 frames (bodies move about
@@ -64,7 +67,13 @@ def pair(cap, method, res, **params):
 
 
 def part_quality(args, tmp: Path):
-    print(f"## Quality ({args.quality_res} voxels, 8 cameras 320x240, seed_radius {args.seed_radius} m)\n")
+    from voxel_carving_ros import temporal
+
+    # every frame seeded, also where a stream would carve from scratch because the seed holds nearly all
+    # of the hull (no gain): this part measures the seeded answer
+    worth, temporal.SEED_WORTH = temporal.SEED_WORTH, 1.01
+    print(f"## Quality ({args.quality_res} voxels, 8 cameras 320x240, seed_radius {args.seed_radius} m, seeding "
+          f"forced on every frame)\n")
     summary = []
     for scene, kw, methods in QUALITY:
         cap = Capture(synthesize(scene, tmp / f"q_{scene}", size=(320, 240), resolution=128, **kw))
@@ -91,6 +100,7 @@ def part_quality(args, tmp: Path):
             summary.append([scene, method, f"{worst:.4f}", "yes" if worst <= 0.01 else "NO"])
     print("### Largest per-frame IoU difference (seeded vs scratch, against truth)\n")
     table(["scene", "method", "max diff", "within 0.01"], summary)
+    temporal.SEED_WORTH = worth
 
 
 def part_speed(args, tmp: Path):

@@ -1,6 +1,7 @@
 """One frame set in, one reconstruction out: silhouettes/colours -> carving -> occupancy.
 
-The visual hull (or, without silhouettes, the whole volume) is where the photo methods start.
+The visual hull (or, without silhouettes, the whole volume) is where the photo methods start; in a
+stream with `dynamic`, the hull inside the previous result's seed (temporal.py).
 
 `Reconstructor` is shared by the offline CLI and the ROS node: it owns the grid, the undistortion
 maps (built once per camera) and the background model, and validates every input against the rig.
@@ -17,7 +18,7 @@ from .colour import ColourBuffers, colour_voxels
 from .grid import VoxelGrid, surface_indices, surface_voxels
 from .params import CarverParams
 from .rig import Rig
-from .carving import photo_method
+from .carving import photo_method, seeding
 from .carving.consistency import estimate_noise
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.voxel_coloring import check_ordinal_visibility
@@ -119,6 +120,8 @@ class Reconstructor:
             images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
             test = PhotoTest.from_params(self.params, 1.0)
             photo_method(self.params.method)(PhotoViews.build(stack.P, images, masks), tiny, occ, test)
+            if self.params.dynamic:
+                seeding.warmup(stack.P, stack.sizes, tiny)
         return time.perf_counter() - t
 
     def set_background(self, camera: str, image: np.ndarray) -> None:
@@ -212,7 +215,6 @@ class Reconstructor:
             else:
                 seeded = SeededStart(self.stream, views, hull, self.grid, p, test.noise2 ** 0.5)
                 seed = seeded.report
-                timings["seed"] = time.perf_counter() - t2
                 carved = method(views, self.grid, seeded.start, test, hull=hull, bufs=seeded.bufs)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2

@@ -1,28 +1,27 @@
 """Moving scenes: the temporal state of one stream, and where each frame set's carving starts.
 
-Visual hull: a cell of the octree where no camera's mask changed since the previous frame set keeps
-the previous hull's voxels (carving/visual_hull.py), so only what changed is carved, and the result
-is the hull carved from scratch, voxel for voxel.
-
 Photo methods (Prock & Dyer; Dyer's survey, dynamic scenes): the previous result dilated by
 seed_radius is the seed, and the carving starts from the hull inside it instead of from the whole
-hull. Silhouette pixels (without silhouettes: pixels that changed since the previous frame set) that
-the start does not cover come from something new or from motion beyond the bound: the hull in the
-blocks that project onto them joins the start in the same frame set (carving/seeding.py).
+hull. What is new, or moved farther than the bound, is found in the same frame set and joins the
+start (SeededStart, carving/seeding.py).
 
 Why this is the answer carving from scratch gives: the photo test is monotone (carving/consistency.py),
 so carving from any start between the photo hull and the visual hull ends at the photo hull. The
-start holds the photo hull when it moved at most seed_radius or is new and unexplained in some view;
-what neither reveals (something new hidden behind others in every camera) is the tolerance.
+start holds the photo hull when it moved at most seed_radius or is found as new; what nothing finds
+(something new hidden behind others in every camera) is the residual.
 
-Carved from scratch instead: the first frame set, after reset() (the node's ~/reset, a parameter
-change), after a gap longer than seed_max_gap, when stamps go back, and when the unexplained share
-passes seed_reset_share (seeding would save nothing).
+The visual hull is carved from scratch every frame set: the octree costs about a millisecond at 128^3,
+less than any bookkeeping of what changed (README, moving scenes).
+
+Carved from scratch instead of seeded: the first frame set, after reset() (the node's ~/reset, a
+parameter change), after a gap longer than seed_max_gap, when stamps go back, when the unexplained
+share passes seed_reset_share, and for a while when the seed holds nearly all of the hull (SEED_WORTH:
+seeding would save nothing).
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -43,7 +42,6 @@ class SeedReport:
     unexplained_share: float = 0.0  # unexplained silhouette (or changed) cells / silhouette cells
     detections: int = 0             # voxels added for unexplained pixels
     start_voxels: int = 0           # voxels the carving started from
-    timings: dict = field(default_factory=dict)  # ms per step
 
 
 class StreamState:

@@ -1,15 +1,14 @@
 """Seeding a frame with the previous frame's result: the fattened seed, and what the seed misses.
 
 A photo method carves a frame only inside its seed: the previous result dilated by the motion bound.
-Anything outside the seed is invisible to that carving, so each frame also asks, per camera, which
-silhouette pixels (or, without silhouettes, changed pixels) no voxel of the seeded start covers.
-Those unexplained pixels come from something new or something that moved farther than the bound:
-the hull of the blocks that project onto them joins the start (temporal.py).
+Anything outside the seed is invisible to that carving, so the start is checked (temporal.py): hull
+voxels beyond the previous hull's reach, and silhouette pixels (or, without silhouettes, changed
+pixels) whose ray meets no voxel of the start, say where something is new or moved farther than the
+bound. The hull there, and the hull connected to it, joins the start.
 
-A pixel is covered when the cover rectangle of a start surface voxel holds it (every ray through the
-shape enters it through a surface voxel, so the surface's covers hold the shape's projection). The
-unexplained pixels are opened with a 3x3 square first: one- and two-pixel slivers along the edges of
-the projection are rounding between voxel centres and pixels, not a new object.
+Unexplained pixels come from the start's item buffers (owner < 0 on a gated pixel: the ray misses
+it). They are opened with a 3x3 square first: one- and two-pixel slivers along the edges of the
+projection are rounding between voxel centres and pixels, not a new object.
 """
 from __future__ import annotations
 
@@ -158,3 +157,16 @@ def add_detections(start, hull, blocks, B, grow, voxels=NO_VOXELS):
                         queue[n] = (a * ny + b) * nz + d
                         n += 1
     return n
+
+
+def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
+    """Run each kernel once on tiny inputs (compile or cache load), so a stream's first seeded frame
+    set does not stall on it."""
+    occ = np.zeros(grid.shape, np.uint8)
+    occ[0, 0, 0] = 1
+    bad = np.zeros((len(P), int(sizes[:, 1].max()), int(sizes[:, 0].max())), np.uint8)
+    bad[:, 0, 0] = 1
+    found = detection_blocks(bad, P, sizes, grid)
+    add_detections(occ.copy(), occ, found, BLOCK, True)
+    add_detections(occ.copy(), occ, NO_BLOCKS, BLOCK, True, occ)
+    unexplained(bad, np.full(bad.shape, -1, np.int32))
