@@ -77,6 +77,7 @@ def _colour_kernel(ijk, P, sizes, fx, images, gate, owner, origin, s, ny, nz, te
     cams = np.ones(C, np.uint8)
     for n in nb.prange(ijk.shape[0]):
         v = (ijk[n, 0] * ny + ijk[n, 1]) * nz + ijk[n, 2]
+        vals = np.empty((C, 3))
         means = np.empty((C, 1, 3))
         within = np.zeros(C)
         nshift = np.zeros(C, np.int64)
@@ -84,30 +85,30 @@ def _colour_kernel(ijk, P, sizes, fx, images, gate, owner, origin, s, ny, nz, te
         x, y, z = _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, 0, means, within,
                                 nshift, active)
         inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers)  # drops the outliers
-        # the pixel of its centre in each view that sees it (a footprint's mean blurs the texture); seen
-        # by none: in each view that images it
-        col = np.zeros(3)
+        # the median over the views that see it of its centre's pixel (a footprint's mean blurs the
+        # texture; the median leaves out a grazing view's mixed pixel); seen by none: over the views
+        # that image it
         k = 0
         for c in range(C):
             if active[c]:
                 cc, rr, _ = pixel_of(P, sizes, c, x, y, z)
                 for ch in range(3):
-                    col[ch] += images[c, rr, cc, ch]
+                    vals[k, ch] = images[c, rr, cc, ch]
                 k += 1
         if k == 0:
             for c in range(C):
                 cc, rr, inside = pixel_of(P, sizes, c, x, y, z)
                 if inside:
                     for ch in range(3):
-                        col[ch] += images[c, rr, cc, ch]
+                        vals[k, ch] = images[c, rr, cc, ch]
                     k += 1
         for ch in range(3):
-            out[n, ch] = np.uint8(col[ch] / k + 0.5) if k > 0 else 128
+            out[n, ch] = np.uint8(np.median(vals[:k, ch]) + 0.5) if k > 0 else 128
 
 
 def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: np.ndarray,
                     test: PhotoTest) -> np.ndarray:
-    """RGB (N, 3) of surface_indices(occ): the mean, over the views that see each voxel (outliers
+    """RGB (N, 3) of surface_indices(occ): the median, over the views that see each voxel (outliers
     dropped), of its centre's pixel."""
     ijk = surface_indices(occ)
     out = np.zeros((len(ijk), 3), np.uint8)
