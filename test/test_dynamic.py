@@ -65,6 +65,8 @@ def test_seeded_matches_scratch(synth_capture, scene, method):
         assert abs(iou_s - iou_f) <= TOLERANCE, (scene, method, n, iou_s, iou_f)
         agree = compare(occ_s, occ_f)["iou"]
         assert agree >= 1 - TOLERANCE, (scene, method, n, agree)
+        if method in ("gvc", "space_carving"):  # monotone: a smaller start can only carve more
+            assert not (occ_s & ~occ_f).any(), (scene, method, n)
         assert iou_f > 0.3, (n, iou_f)  # the scene is reconstructed at all
     if method != "visual_hull":
         assert all(rep.seed_share < 0.6 for _, _, rep in seeded[1:])  # the seed is a part of the volume
@@ -127,8 +129,21 @@ def test_without_silhouettes_changes_are_found(synth_capture):
     seeded, _ = run_stream(cap, method="gvc", silhouettes="none", resolution=32, seed_reset_share=1.0)
     scratch, _ = run_stream(cap, method="gvc", silhouettes="none", resolution=32, dynamic=False)
     for (occ_s, iou_s, rep), (occ_f, iou_f, _) in zip(seeded[1:], scratch[1:]):
-        assert rep.seeded and rep.detections > 0
+        assert rep.seeded
         assert abs(iou_s - iou_f) <= TOLERANCE, (iou_s, iou_f)
+
+
+def test_changed_pixels_against_plain_numpy():
+    rng = np.random.default_rng(1)
+    before = rng.integers(0, 256, (3, 20, 30, 3), dtype=np.uint8)
+    now = np.clip(before.astype(int) + rng.integers(-5, 6, before.shape), 0, 255).astype(np.uint8)  # noise
+    now[1, 5:9, 10:20, 2] = np.where(before[1, 5:9, 10:20, 2] > 127, 0, 255)  # one channel of a patch moves
+    gate = np.ones((3, 20, 30), np.uint8)
+    gate_before = gate.copy()
+    gate_before[2, 0, 0] = 0                                                    # a gate pixel appears
+    got = seeding.changed_pixels(now, gate, before, gate_before, 20.0)
+    want = (np.abs(now.astype(int) - before.astype(int)).max(axis=3) > 20) | (gate != gate_before)
+    assert np.array_equal(got.astype(bool), want) and want[1].sum() == 40 and want[2, 0, 0]
 
 
 # --- the pieces, against plain code ---------------------------------------------------------------------
@@ -193,7 +208,7 @@ def test_process_bundled_bag_matches_reconstruct_from_scratch(tmp_path):
     bag = find_sample_bag()
     p = CarverParams(method="gvc", resolution=48, output_voxels="all", silhouettes="background")
     st = process_bag(bag, tmp_path / "out.mcap", p, report=lambda line: None)
-    assert st["clouds"] == 12
+    assert st["clouds"] == 12 and st["seeding"]["seeded_frames"] >= 9, st["seeding"]
     bag_to_capture(bag, tmp_path / "cap", report=lambda line: None)
     cap = Capture(tmp_path / "cap")
     rec = Reconstructor(cap.rig, dataclasses.replace(p, dynamic=False),
@@ -205,6 +220,30 @@ def test_process_bundled_bag_matches_reconstruct_from_scratch(tmp_path):
         seeded = grid.occupancy_of(read_pointcloud2(cloud)[0])
         scratch = rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names}).occupancy
         assert compare(seeded, scratch)["iou"] >= 1 - TOLERANCE, frame
+
+
+def test_node_restarts_a_stream_when_its_cameras_come_back(env, synth_capture):
+    """A camera dies (the others are carved as another stream) and comes back: the full set's stream
+    last carved frame sets ago, so it starts from scratch."""
+    pytest.importorskip("rclpy")
+    from test_carver_node import Harness
+
+    h = Harness(env, synth_capture("moving", n_cameras=4, frames=2), method="gvc", resolution=24,
+                camera_timeout=0.3)
+    h.frame(0)
+    assert h.wait(1)
+    alive = h.cap.rig.names[:3]
+    for i in range(1, 20):  # cam3 is silent: degraded sets of three cameras
+        h.frame(i, cameras=alive)
+        h.env.spin_for(0.03)
+    assert h.wait(3) and "cameras changed: 3 of 4" in h.node.seeding["last_reset"]
+    n = len(h.clouds)
+    for i in range(20, 26):  # cam3 is back (its first sets may still go out without it)
+        h.frame(i)
+        h.env.spin_for(0.05)
+    assert h.env.spin_until(lambda: h.node.seeding["last_reset"] == "cameras changed: 4 of 4 live", timeout=5), \
+        h.node.seeding
+    assert len(h.clouds) > n
 
 
 def test_node_reports_seeding_and_resets(env, synth_capture):

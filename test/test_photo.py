@@ -172,26 +172,56 @@ def _plain_consistent(means, within, tau2, outliers):
     return False, near
 
 
+def _plain_pair_consistent(means, within, test, tau2, noise2, fmax, outliers):
+    """Plain form of every test: a pair agrees when its (closest shifts') colour variance, less the
+    texture allowance, is within tau^2 (stddev, r_consistent), or its variance ratio within fmax."""
+    import itertools
+
+    n = len(means)
+
+    def ratio(a, b):
+        d2 = min(float(((ma - mb) ** 2).sum()) for ma in means[a] for mb in means[b]) / 6.0
+        allowance = 0.25 * (within[a] + within[b])
+        if test == "ftest":
+            return d2 / (fmax * (noise2 + allowance))
+        return max(d2 - allowance, 0.0) / tau2
+
+    ratios = {(a, b): ratio(a, b) for a in range(n) for b in range(a + 1, n)}
+    near = any(abs(r - 1.0) < 1e-9 for r in ratios.values())
+    for k in range(outliers + 1):
+        for drop in itertools.combinations(range(n), k):
+            if all(r <= 1.0 for (a, b), r in ratios.items() if a not in drop and b not in drop):
+                return True, near
+    return False, near
+
+
+@pytest.mark.parametrize("test", ["stddev", "ftest", "r_consistent"])
 @pytest.mark.parametrize("outliers", [0, 1, 2])
-def test_consistency_kernel_matches_plain_and_is_monotone(outliers):
-    from voxel_carving_ros.carving.consistency import STDDEV, inconsistency
+def test_consistency_kernel_matches_plain_and_is_monotone(outliers, test):
+    from voxel_carving_ros.carving.consistency import TESTS, inconsistency
 
     rng = np.random.default_rng(outliers)
-    tau2, differ = 64.0, 0
-    for trial in range(300):
+    tau2, noise2, fmax, differ = 64.0, 9.0, 4.0, 0
+    S = 9 if test == "r_consistent" else 1  # r = 1: the footprint and its 8 shifts
+    for trial in range(600):
         C = int(rng.integers(2, 9))
-        means = rng.normal(128, rng.choice([3.0, 10.0, 25.0]), (C, 1, 3))
+        means = rng.normal(128, rng.choice([3.0, 10.0, 25.0]), (C, 1, 3)) + rng.normal(0, 4.0, (C, S, 3))
+        nshift = rng.integers(1, S + 1, C) if S > 1 else np.ones(C, np.int64)
         within = rng.exponential(20.0, C)
         seen = rng.random(C) < 0.8
-        got = inconsistency(means, within, np.ones(C, np.int64), seen.copy(), STDDEV, tau2, 0.0, 0.0, outliers) <= 1.0
-        idx = np.flatnonzero(seen)
-        want, near = _plain_consistent(means[idx, 0], within[idx], tau2, outliers)
-        if not near:
-            assert got == want, (trial, means[idx, 0], within[idx])
-        # monotone: a view more can only make a consistent voxel inconsistent, never the reverse
-        more = seen | (rng.random(C) < 0.5)
-        got_more = inconsistency(means, within, np.ones(C, np.int64), more.copy(), STDDEV, tau2, 0.0, 0.0,
+
+        def kernel(active):
+            return inconsistency(means, within, nshift, active.copy(), TESTS[test], tau2, noise2, fmax,
                                  outliers) <= 1.0
+
+        idx = np.flatnonzero(seen)
+        want, near = _plain_pair_consistent([means[c, :nshift[c]] for c in idx], within[idx], test, tau2, noise2,
+                                            fmax, outliers)
+        got = kernel(seen)
+        if not near:
+            assert got == want, (trial, test)
+        # monotone: a view more can only make a consistent voxel inconsistent, never the reverse
+        got_more = kernel(seen | (rng.random(C) < 0.5))
         assert got or not got_more, trial
         differ += got != got_more
     assert differ > 10  # the trials do reach the limit
@@ -255,14 +285,18 @@ def test_photo_hull_does_not_depend_on_order_or_start(bowl):
     masks = [(cap.mask(c, frame) > 127).astype(np.uint8) for c in cap.rig.names]
     views = PhotoViews.build(P, [cap.image(c, frame) for c in cap.rig.names], masks)
     hull, _ = visual_hull_octree(SilhouetteStack.build(P, masks), grid)
-    test = calibrated(views, grid, hull, PhotoTest(0, 64.0, 4.0, 2.0, 0, 0, True))
-    photo_hull = gvc(views, grid, hull, test).occupancy
-    assert 0.5 * hull.sum() < photo_hull.sum() < 0.9 * hull.sum()
-    assert np.array_equal(space_carving(views, grid, hull, test).occupancy, photo_hull)
+    test = PhotoTest(1, 64.0, 4.0, 0.05, 0, 0, True)  # ftest at 0.05: calibration raises it
+    assert calibrated(views, grid, hull, test).scale > 2
+    r = gvc(views, grid, hull, test)
+    photo_hull = r.occupancy
+    assert 0.3 * hull.sum() < photo_hull.sum() < 0.9 * hull.sum()
+    assert np.array_equal(space_carving(views, grid, hull, test, hull=hull).occupancy, photo_hull)
     rng = np.random.default_rng(3)
     for share in (0.05, 0.5):
-        start = photo_hull | ((rng.random(grid.shape) < share) & (hull > 0))
-        assert np.array_equal(gvc(views, grid, start.astype(np.uint8), test).occupancy, photo_hull), share
+        start = (photo_hull | ((rng.random(grid.shape) < share) & (hull > 0))).astype(np.uint8)
+        again = gvc(views, grid, start, test, hull=hull)
+        assert again.test.scale == r.test.scale  # calibrated on the hull, whatever the start
+        assert np.array_equal(again.occupancy, photo_hull), share
 
 
 # --- the node: method parameter at runtime --------------------------------------------------------------

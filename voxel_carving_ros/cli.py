@@ -404,8 +404,10 @@ def _compare_with_scratch(bag: Path, out_bag: Path, params, st: dict) -> None:
     worst = min((compare(a, b)["iou"] for a, b in zip(*clouds)), default=1.0)
     seeded_ms = statistics.median(st["carve_ms"][1:] or st["carve_ms"] or [float("nan")])
     scratch_ms = statistics.median(sc["carve_ms"][1:] or sc["carve_ms"] or [float("nan")])
-    print(f"seeded from the previous frame set (dynamic): carve median {seeded_ms:.1f} ms per set; from scratch: "
-          f"{scratch_ms:.1f} ms; the two agree to IoU {worst:.4f} or better on every frame set")
+    sd = st["seeding"]
+    print(f"dynamic: {sd['seeded_frames']} of {st['clouds']} frame sets seeded from the previous one ({sd['resets']} "
+          f"reset(s), {sd['detections']} voxel(s) added for what the seed missed), carve median {seeded_ms:.1f} ms "
+          f"per set; from scratch: {scratch_ms:.1f} ms; the two agree to IoU {worst:.4f} or better on every frame set")
 
 
 def cmd_import_middlebury(args) -> int:

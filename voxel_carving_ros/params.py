@@ -64,9 +64,10 @@ class CarverParams:
                             live=True)
     r_pixels: int = _p(1, "photo methods: r_consistent: how far (pixels) a view's footprint may shift to absorb "
                           "calibration error", lo=0, hi=10, live=True)
-    photo_calibrate: bool = _p(True, "photo methods with silhouettes: per frame set, raise the threshold until 90% "
+    photo_calibrate: bool = _p(True, "photo methods with silhouettes: per frame set, raise the threshold until 95% "
                                      "of the visual hull's rim voxels (on silhouette edges in 3 views, so on the "
-                                     "object) pass: the consistency this rig's lighting and calibration allow",
+                                     "object; their most discordant view dropped) pass: the consistency this rig's "
+                                     "lighting and calibration allow",
                                live=True)
     photo_outliers: int = _p(0, "photo methods: views a voxel may drop before the test (the most discordant: "
                                 "highlights, segmentation or calibration errors); refuting a voxel then takes "

@@ -99,7 +99,7 @@ class Reconstructor:
         self._stack = None
         self._colour_buffers = ColourBuffers()
         self._noise = None  # image noise sigma for ftest, estimated once
-        self.stream = StreamState(self.grid)  # one stream's temporal state (moving scenes)
+        self.stream = StreamState()  # one stream's temporal state (moving scenes)
         self.backgrounds = {}
         for name, bg in (backgrounds or {}).items():
             self.set_background(name, bg)

@@ -6,9 +6,11 @@ hull. What is new, or moved farther than the bound, is found in the same frame s
 start (SeededStart, carving/seeding.py).
 
 Why this is the answer carving from scratch gives: the photo test is monotone (carving/consistency.py),
-so carving from any start between the photo hull and the visual hull ends at the photo hull. The
-start holds the photo hull when it moved at most seed_radius or is found as new; what nothing finds
-(something new hidden behind others in every camera) is the residual.
+so carving from any start between the photo hull and the visual hull ends at the photo hull, and
+from a smaller start at a part of it: seeded never has a voxel scratch lacks. The start holds the
+photo hull when what moved moved at most seed_radius or is found as new; space a moving body hides
+reaches along rays beyond that, and something new hidden behind others in every camera is found by
+nothing: that is the residual (README, moving scenes).
 
 The visual hull is carved from scratch every frame set: the octree costs about a millisecond at 128^3,
 less than any bookkeeping of what changed (README, moving scenes).
@@ -48,8 +50,7 @@ class StreamState:
     """The temporal state of one stream: its previous result and stamp, the images a photo method
     without silhouettes saw (copied: the caller's buffers may be reused), and counters."""
 
-    def __init__(self, grid: VoxelGrid):
-        self.grid = grid
+    def __init__(self):
         self.previous: np.ndarray | None = None  # the method's result
         self.hull: np.ndarray | None = None      # and the visual hull it was carved from
         self.images: np.ndarray | None = None    # PhotoViews.images / .gate of the previous frame set
@@ -57,12 +58,12 @@ class StreamState:
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
         self.pause = 0  # frame sets left carved from scratch because the seed held nearly all of the hull
-        self.last: SeedReport | None = None
         self._reason = "first frame set"
 
     def reset(self, reason: str) -> None:
         """Carve the next frame set from scratch (and say why)."""
         self.previous = self.hull = self.images = self.gate = self.stamp = None
+        self.pause = 0
         self._reason = reason
 
     def begin(self, dynamic: bool, stamp: float | None, max_gap: float) -> tuple[str, bool]:
@@ -74,8 +75,10 @@ class StreamState:
             return self._reason, True
         if stamp is not None and self.stamp is not None:
             if stamp < self.stamp:
+                self.pause = 0
                 return f"stamp went back {self.stamp - stamp:.3f} s", True
             if stamp - self.stamp > max_gap:
+                self.pause = 0
                 return f"gap {stamp - self.stamp:.3f} s > seed_max_gap {max_gap:g} s", True
         if self.pause:
             self.pause -= 1
@@ -97,7 +100,6 @@ class StreamState:
         self.frames += 1
         self.seeded_frames += report.seeded
         self.detections += report.detections
-        self.last = report
 
 
 def seed_voxels(grid: VoxelGrid, radius: float) -> int:
@@ -107,7 +109,8 @@ def seed_voxels(grid: VoxelGrid, radius: float) -> int:
 
 # Seeding pays when the start is a part of the hull: a seed holding more than SEED_WORTH of it (the
 # photo hull is the hull, nearly: convex textured bodies) costs its bookkeeping and saves nothing, so
-# the stream then carves from scratch for PAUSE frame sets before it tries again. Same answer either way.
+# the stream then carves from scratch for the next PAUSE frame sets before it tries again (the frame
+# that found it is carved from scratch too). Same answer either way.
 SEED_WORTH = 0.9
 PAUSE = 8
 
@@ -126,7 +129,7 @@ class SeededStart:
       silhouette grew, so something came (this also finds a moved body whose pixels hull voxels that
       the photo method will carve cover in every view);
     - foreground pixels (silhouettes; without them, pixels that changed since the previous frame set)
-      whose ray misses the start: the hull in the blocks they project from."""
+      whose ray misses the start, but not the hull: the hull in the blocks they project from."""
 
     def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
                  noise_sigma: float):
@@ -160,7 +163,10 @@ class SeededStart:
                 added += int(seeding.add_detections(start, hull, seeding.NO_BLOCKS, seeding.BLOCK, True, new))
         self.bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
         self.bufs.cast(start, surface_indices(start))
-        bad, share = seeding.unexplained(foreground, self.bufs.owner)
+        bad, total = seeding.unexplained(foreground, self.bufs.owner)
+        if bad.any():
+            bad = seeding.within_reach(bad, surface_indices(hull), views.P, views.sizes, grid)
+        share = float(np.count_nonzero(bad)) / total if total else 0.0
         if share > params.seed_reset_share:
             self.start, self.bufs = hull, None
             self.report = SeedReport(False, f"unexplained {share:.2f} > seed_reset_share {params.seed_reset_share:g}",

@@ -139,7 +139,8 @@ def test_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, voxels: n
     return ratio
 
 
-# Calibration: raise the limit until 90 % of the rim voxels pass. A rim voxel projects onto silhouette
+# Calibration: raise the limit until 95 % of the rim voxels pass, each with its most discordant view
+# dropped (RIM_DROP: a grazing view's footprint mixes what lies along the rim). A rim voxel projects onto silhouette
 # edges in at least three views: the hull is pinned to the object there (one edge alone also lines
 # ghost volume the hull adds between few views). Fewer than 20 of them: no calibration.
 CALIBRATION_QUANTILE = 0.95
@@ -252,5 +253,4 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
     timings["colour"] = time.perf_counter() - t3
     result.timings = timings
     result.test = test
-    result.buffers = bufs
     return result

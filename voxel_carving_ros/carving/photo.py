@@ -35,8 +35,9 @@ class PhotoTest:
                    int(params.r_pixels) if params.consistency == "r_consistent" else 0, bool(params.photo_calibrate))
 
     def scaled(self, factor: float) -> "PhotoTest":
-        """The same test with its limit (tau^2 or fmax) times `factor`."""
-        return dataclasses.replace(self, tau2=self.tau2 * factor, fmax=self.fmax * factor, scale=self.scale * factor)
+        """The same test with its limit (tau^2 or fmax) times `factor`, calibrated (not again)."""
+        return dataclasses.replace(self, tau2=self.tau2 * factor, fmax=self.fmax * factor, scale=self.scale * factor,
+                                   calibrate=False)
 
     def args(self) -> tuple:
         return self.test, self.tau2, self.noise2, self.fmax, self.outliers, self.r_pixels
@@ -93,4 +94,3 @@ class CarveResult:
     timings: dict = field(default_factory=dict)
     history: list = field(default_factory=list)  # GVC: linear indices carved per iteration
     test: PhotoTest | None = None  # the test as applied (after calibration)
-    buffers: object = None  # the item buffers (visibility.ItemBuffers) of the result

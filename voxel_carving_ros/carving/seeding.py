@@ -50,18 +50,44 @@ def dilate(occ: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
-def unexplained(foreground: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, float]:
+def unexplained(foreground: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, int]:
     """Foreground pixels (C, H, W nonzero) whose ray meets no voxel of the start (item buffer owner < 0),
-    opened (uint8 0/1), and their share of the foreground."""
+    opened (uint8 0/1), and the number of foreground pixels."""
     square = np.ones((3, 3), np.uint8)
     bad = np.empty(foreground.shape, np.uint8)
-    total = n_bad = 0
+    total = 0
     for c in range(len(bad)):
         fg = np.minimum(foreground[c], 1, dtype=np.uint8, casting="unsafe")
         total += cv2.countNonZero(fg)
         bad[c] = cv2.morphologyEx(fg & (owner[c] < 0), cv2.MORPH_OPEN, square)
-        n_bad += cv2.countNonZero(bad[c])
-    return bad, (n_bad / total if total else 0.0)
+    return bad, total
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _cover_kernel(ijk, P, sizes, cams, origin, s, cov):
+    for q in nb.prange(cams.shape[0]):  # one camera per thread: no races on its pixels
+        c = cams[q]
+        for n in range(ijk.shape[0]):
+            x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
+            c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, 0.5 * s)
+            if c0 <= c1:
+                cov[q, r0:r1 + 1, c0:c1 + 1] = 1
+
+
+def within_reach(bad: np.ndarray, surface_ijk: np.ndarray, P: np.ndarray, sizes: np.ndarray,
+                 grid: VoxelGrid) -> np.ndarray:
+    """bad (modified) kept only where the cover rectangles of the hull's surface voxels reach: a pixel
+    whose ray misses the hull itself (the object goes on beyond the working volume) is no sign of
+    anything the seed missed."""
+    cams = np.array([c for c in range(len(bad)) if cv2.countNonZero(bad[c])], np.int64)
+    if len(cams) and len(surface_ijk):
+        cov = np.zeros((len(cams),) + bad.shape[1:], np.uint8)
+        _cover_kernel(np.ascontiguousarray(surface_ijk, np.int64), P, sizes, cams, np.asarray(grid.origin, np.float64),
+                      grid.voxel_size, cov)
+        bad[cams] &= cov
+    elif len(cams):
+        bad[:] = 0
+    return bad
 
 
 def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gate_before: np.ndarray,
@@ -170,3 +196,4 @@ def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     add_detections(occ.copy(), occ, found, BLOCK, True)
     add_detections(occ.copy(), occ, NO_BLOCKS, BLOCK, True, occ)
     unexplained(bad, np.full(bad.shape, -1, np.int32))
+    within_reach(bad, np.zeros((1, 3), np.int64), P, sizes, grid)

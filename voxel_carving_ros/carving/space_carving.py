@@ -67,8 +67,8 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
         for axis, _, camsets in sweeps:
             # Visibility comes from the buffers, exact for the shape at the sweep's start, so the voxels
             # of one sweep do not depend on each other's outcome and are tested at once.
+            tested += int(np.count_nonzero(occ.reshape(-1)[candidates]))
             ratio = test_voxels(views, bufs, occ, candidates, test, camsets, axis, SWEEP_MIN_VIEWS)
-            tested += int(np.count_nonzero(ratio))
             now = candidates[ratio > 1.0]
             if not len(now):
                 continue

@@ -3,8 +3,7 @@
 owner[c, row, col] is the linear index of the first occupied voxel that the ray through the centre of
 pixel (col, row) of camera c meets (-1: none, or the pixel is gated out), tent[c, row, col] the ray
 parameter where it enters that voxel; with rays centre + t M^-1 (u, v, 1), t is the depth zc of the
-projection rule. The pixels of a voxel's footprint whose first hit lies within a voxel's depth of it
-see it (gvc.py): its own, and its neighbours' on the same surface.
+projection rule. A view sees a voxel when the pixel of the voxel's centre is owned by it (gvc.py).
 
 Carving only removes voxels, so the space in front of an owner stays empty: when owners are carved,
 their pixels are re-cast from tent onward, and only those pixels change hands, always to voxels

@@ -8,7 +8,8 @@ from c, where n.c > n.Q, to Q). Layers of equal n.x, nearest the cameras first, 
 view sees a voxel when no kept voxel of an earlier layer claimed the pixel of its centre; the voxel is
 tested with the views that see it (consistency.py), and if kept claims its cover rectangle. Voxels no
 view sees are kept (unseen space belongs to the photo hull). Each decision depends only on the voxels
-kept in earlier layers, so a start that holds the one-pass result gives that result again.
+kept in earlier layers, and the layers are anchored to the grid, so a start that holds the one-pass
+result gives that result again.
 """
 from __future__ import annotations
 
@@ -96,7 +97,10 @@ def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: 
     ijk = np.argwhere(occ).astype(np.int64)
     # layer = voxel slab of n.x, nearest the cameras (largest n.x) first
     key = grid.centres(ijk) @ n
-    top = float(key.max()) if len(key) else 0.0
+    # slabs anchored to the grid, not to the start, so that any start gives the same layers
+    corners = np.array([[a, b, c] for a in (grid.min[0], grid.max[0]) for b in (grid.min[1], grid.max[1])
+                        for c in (grid.min[2], grid.max[2])])
+    top = float((corners @ n).max())
     layer = np.floor((top - key) / grid.voxel_size + 1e-9).astype(np.int64)
     n_layers = int(layer.max()) + 1 if len(layer) else 0
     order, starts = bucket_order(layer, n_layers)
@@ -112,5 +116,4 @@ def voxel_coloring(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: 
     result = CarveResult(occ, rgb, rounds=1, tested=int(counts[0]), carved=int(counts[1]),
                          timings={"sweep": t1 - t0, "colour": time.perf_counter() - t1})
     result.test = test
-    result.buffers = bufs
     return result

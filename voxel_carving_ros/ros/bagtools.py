@@ -314,6 +314,7 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         stats["drops"] = dict(node.drops)
         stats["sync_drops"] = {c: dict(s.drops) for c, s in node.sync.stats.items() if s.drops}
         stats["bad_messages"] = dict(node.bad) | {k: v for k, v in bad.items()}
+        stats["seeding"] = dict(node.seeding)
         node.destroy_node()
     finally:
         writer.close()

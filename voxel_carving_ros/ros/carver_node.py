@@ -88,6 +88,7 @@ class CarverNode(Node):
         self.seeding = {"seeded_frames": 0, "resets": 0, "detections": 0, "last_reset": "", "seeded_share": 1.0,
                         "unexplained_share": 0.0}
         self._reset_reason: str | None = "first frame set"
+        self._last_present: tuple | None = None  # the cameras of the last frame set carved
         self.processed = 0
         self._warned: dict = {}
         if self.params.background_dir:
@@ -261,6 +262,7 @@ class CarverNode(Node):
             with self._lock:
                 cam.set_intrinsics(K, D, w, h)
                 self._reconstructors.clear()
+                self._reset_reason = f"intrinsics of camera '{cam.name}' changed"
             self.get_logger().info(f"camera '{cam.name}': intrinsics from {topic} (fx {K[0, 0]:.1f}, {w}x{h})")
 
     def _convert(self, fs: FrameSet) -> tuple[dict, dict, list]:
@@ -338,6 +340,7 @@ class CarverNode(Node):
                 with self._lock:
                     self.backgrounds.update(bgs)
                     self._reconstructors.clear()
+                    self._reset_reason = "background learned"
                     self.learner = None
                 self.get_logger().info(f"background learned for {', '.join(sorted(bgs))}")
         # a camera counts when it brought what carving needs: its mask (mask_topic), its image (silhouettes
@@ -352,6 +355,10 @@ class CarverNode(Node):
             self.drops["not_ready"] += 1
             return None
         rec = self._reconstructor(tuple(present))
+        if self._last_present not in (None, tuple(present)) and rec.stream.frames:
+            # this camera subset's stream last carved before another subset did: its result is stale
+            rec.stream.reset(f"cameras changed: {len(present)} of {len(self.rig.names)} live")
+        self._last_present = tuple(present)
         try:
             r = rec.reconstruct({n: images[n] for n in present if n in images},
                                 {n: masks[n] for n in present} if masks else None, stamp=fs.stamp_ns / 1e9)
