@@ -152,26 +152,6 @@ def _plain_stats(occ, grid, P, images, gates, ijk):
     return np.array(means).reshape(-1, 3), np.array(within), ambiguous
 
 
-def _plain_consistent(means, within, tau2, outliers):
-    """Some drop of at most `outliers` views leaves views that agree pairwise; and whether a pair is
-    within rounding of the limit."""
-    import itertools
-
-    n = len(means)
-
-    def ratio(a, b):
-        sigma2 = float(((means[a] - means[b]) ** 2).sum()) / 6.0
-        return max(sigma2 - 0.25 * (within[a] + within[b]), 0.0) / tau2
-
-    ratios = {(a, b): ratio(a, b) for a in range(n) for b in range(a + 1, n)}
-    near = any(abs(r - 1.0) < 1e-9 for r in ratios.values())
-    for k in range(outliers + 1):
-        for drop in itertools.combinations(range(n), k):
-            if all(r <= 1.0 for (a, b), r in ratios.items() if a not in drop and b not in drop):
-                return True, near
-    return False, near
-
-
 def _plain_pair_consistent(means, within, test, tau2, noise2, fmax, outliers):
     """Plain form of every test: a pair agrees when its (closest shifts') colour variance, less the
     texture allowance, is within tau^2 (stddev, r_consistent), or its variance ratio within fmax."""
@@ -250,7 +230,7 @@ def test_gvc_certificate(synth_capture):
         shape = shape.reshape(grid.shape)
         for v in rng.choice(r.history[k], size=min(25, len(r.history[k])), replace=False):
             means, within, amb = _plain_stats(shape, grid, P, images, masks, np.unravel_index(v, grid.shape))
-            ok, near = _plain_consistent(means, within, tau * tau, 0)
+            ok, near = _plain_pair_consistent(means[:, None], within, "stddev", tau * tau, 0.0, 0.0, 0)
             if amb or near:
                 ambiguous += 1
                 continue
@@ -262,7 +242,7 @@ def test_gvc_certificate(synth_capture):
     surf = surface_indices(r.occupancy)
     for ijk in surf[rng.choice(len(surf), size=min(80, len(surf)), replace=False)]:
         means, within, amb = _plain_stats(r.occupancy, grid, P, images, masks, ijk)
-        ok, near = _plain_consistent(means, within, tau * tau, 0)
+        ok, near = _plain_pair_consistent(means[:, None], within, "stddev", tau * tau, 0.0, 0.0, 0)
         if amb or near:
             ambiguous += 1
             continue

@@ -216,20 +216,28 @@ def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: Photo
     return test.scaled(scale) if scale > 1.0 else test
 
 
+def prepare(name: str, views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
+            hull: np.ndarray | None, bufs: ItemBuffers | None) -> tuple[np.ndarray, PhotoTest, ItemBuffers]:
+    """What a carving method starts with: its own copy of `start`, the test calibrated on the hull
+    (default: start), and item buffers cast on start (unless given)."""
+    if start.shape != grid.shape:
+        raise ValueError(f"{name}: start occupancy {start.shape} does not match the grid {grid.shape}")
+    occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
+    test = calibrated(views, grid, start if hull is None else hull, test)
+    if bufs is None:
+        bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+        bufs.cast(occ, surface_indices(occ))
+    return occ, test, bufs
+
+
 def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, keep_history: bool = False,
         max_iterations: int = 100_000, hull: np.ndarray | None = None, bufs: ItemBuffers | None = None) -> CarveResult:
     """Carve `start` (uint8 occupancy, not modified) to the photo hull with exact visibility.
 
     hull: the visual hull that calibrates the test (default: start); bufs: item buffers already cast
     on start (modified)."""
-    if start.shape != grid.shape:
-        raise ValueError(f"gvc: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
-    occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
-    test = calibrated(views, grid, start if hull is None else hull, test)
-    if bufs is None:
-        bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
-        bufs.cast(occ, surface_indices(occ))
+    occ, test, bufs = prepare("gvc", views, grid, start, test, hull, bufs)
     timings = {"cast": time.perf_counter() - t0, "test": 0.0, "recast": 0.0}
     flags = np.zeros(grid.size, np.uint8)  # scratch for the kernels that list voxels once
     result = CarveResult(occ)

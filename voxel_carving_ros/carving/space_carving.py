@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from ..grid import VoxelGrid, surface_indices
-from .gvc import calibrated, carve, gvc, test_voxels
+from ..grid import VoxelGrid
+from .gvc import carve, gvc, prepare, test_voxels
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import ray_frames
 from .visibility import ItemBuffers, unique_ids
@@ -47,17 +47,11 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
     """Carve `start` (uint8 occupancy, not modified) to its photo hull by plane sweeps + a GVC check.
     hull: the visual hull that calibrates the test (default: start); bufs: item buffers already cast
     on start (modified)."""
-    if start.shape != grid.shape:
-        raise ValueError(f"space_carving: start occupancy {start.shape} does not match the grid {grid.shape}")
     t0 = time.perf_counter()
-    occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
+    # exact visibility, kept exact by re-casting after each sweep
+    occ, test, bufs = prepare("space_carving", views, grid, start, test, hull, bufs)
     centres, _ = ray_frames(views.P)
     sweeps = [(axis, direction, _camsets(centres, axis, direction, grid)) for axis in range(3) for direction in (1, -1)]
-    # exact visibility, kept exact by re-casting after each sweep
-    test = calibrated(views, grid, start if hull is None else hull, test)
-    if bufs is None:
-        bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
-        bufs.cast(occ, surface_indices(occ))
     flags = np.zeros(grid.size, np.uint8)
     # round 1 sweeps every voxel a view sees; later rounds, the voxels that gained views
     candidates = bufs.owners()
