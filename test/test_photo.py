@@ -107,15 +107,18 @@ def test_reconstruct_cli_photo_method(bowl, tmp_path):
 
 # --- certificate: plain numpy, no code shared with the kernels ----------------------------------------
 def _plain_stats(occ, grid, P, images, gates, ijk):
-    """Per-view mean colours and within-footprint variances of voxel ijk over the views that see it in
-    the shape occ: the ray through the pixel of its centre meets it first. Also whether a hit was
-    within rounding of another (ambiguous)."""
+    """The samples of voxel ijk in the views that see it in the shape occ (the ray through the pixel of
+    its centre meets it first): per view, the (mean colour, within-footprint variance) of each footprint
+    that rounding allows (a footprint edge on a pixel boundary k + 0.5 within 1e-9 is a tie: both
+    pixels are tried). Also whether a hit was within rounding of another (ambiguous)."""
+    import itertools
+
     s = grid.voxel_size
     boxes_lo = grid.min + np.argwhere(occ) * s
     boxes_hi = boxes_lo + s
     me = np.flatnonzero((np.argwhere(occ) == np.asarray(ijk)).all(1))[0]
     x = grid.min + (np.asarray(ijk) + 0.5) * s
-    means, within, ambiguous = [], [], False
+    samples, ambiguous = [], False
     for Pc, image, gate in zip(P, images, gates):
         M = Pc[:, :3]
         Minv = np.linalg.inv(M)
@@ -144,12 +147,34 @@ def _plain_stats(occ, grid, P, images, gates, ijk):
             continue
         fx = np.linalg.norm(np.cross(M[0], M[2])) / (M[2] @ M[2])
         hw = 0.5 * s * fx / zc
-        cols = range(max(int(np.floor(u - hw + 0.5)), 0), min(int(np.floor(u + hw + 0.5)), w - 1) + 1)
-        rows = range(max(int(np.floor(v - hw + 0.5)), 0), min(int(np.floor(v + hw + 0.5)), h - 1) + 1)
-        px = np.array([image[r, c] for r in rows for c in cols if gate[r, c]], np.float64)
-        means.append(px.mean(0))
-        within.append(float(np.mean(px.var(0))))
-    return np.array(means).reshape(-1, 3), np.array(within), ambiguous
+
+        def rounded(e):  # the pixels edge e may round to: both sides of a boundary it lies on
+            k = np.rint(e + 0.5)
+            return {int(k), int(k) - 1} if abs(e + 0.5 - k) < 1e-9 else {int(np.floor(e + 0.5))}
+
+        options = []
+        for c0, c1, r0, r1 in itertools.product(rounded(u - hw), rounded(u + hw), rounded(v - hw), rounded(v + hw)):
+            cols = range(max(c0, 0), min(c1, w - 1) + 1)
+            rows = range(max(r0, 0), min(r1, h - 1) + 1)
+            px = np.array([image[r, c] for r in rows for c in cols if gate[r, c]], np.float64)
+            if len(px):
+                options.append((px.mean(0), float(np.mean(px.var(0)))))
+        samples.append(options)
+    return samples, ambiguous
+
+
+def _plain_verdict(samples, tau2):
+    """Whether every pair of views agrees (stddev test, no outliers) for every choice among the tied
+    footprints: (consistent, ambiguous), ambiguous when the choices or the rounding of the limit decide."""
+    import itertools
+
+    verdicts, near = set(), False
+    for choice in itertools.islice(itertools.product(*samples), 4096):
+        means = [m[None] for m, _ in choice]
+        ok, n = _plain_pair_consistent(means, [wv for _, wv in choice], "stddev", tau2, 0.0, 0.0, 0)
+        verdicts.add(ok)
+        near |= n
+    return verdicts == {True}, near or len(verdicts) > 1
 
 
 def _plain_pair_consistent(means, within, test, tau2, noise2, fmax, outliers):
@@ -229,8 +254,8 @@ def test_gvc_certificate(synth_capture):
             shape[later] = 1
         shape = shape.reshape(grid.shape)
         for v in rng.choice(r.history[k], size=min(25, len(r.history[k])), replace=False):
-            means, within, amb = _plain_stats(shape, grid, P, images, masks, np.unravel_index(v, grid.shape))
-            ok, near = _plain_pair_consistent(means[:, None], within, "stddev", tau * tau, 0.0, 0.0, 0)
+            samples, amb = _plain_stats(shape, grid, P, images, masks, np.unravel_index(v, grid.shape))
+            ok, near = _plain_verdict(samples, tau * tau)
             if amb or near:
                 ambiguous += 1
                 continue
@@ -241,8 +266,8 @@ def test_gvc_certificate(synth_capture):
 
     surf = surface_indices(r.occupancy)
     for ijk in surf[rng.choice(len(surf), size=min(80, len(surf)), replace=False)]:
-        means, within, amb = _plain_stats(r.occupancy, grid, P, images, masks, ijk)
-        ok, near = _plain_pair_consistent(means[:, None], within, "stddev", tau * tau, 0.0, 0.0, 0)
+        samples, amb = _plain_stats(r.occupancy, grid, P, images, masks, ijk)
+        ok, near = _plain_verdict(samples, tau * tau)
         if amb or near:
             ambiguous += 1
             continue

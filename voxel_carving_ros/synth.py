@@ -1,9 +1,9 @@
 """Synthetic calibrated captures with ground truth: analytic scenes rendered by sphere tracing.
 
-A scene is a list of primitives (signed distance functions) per frame: the object is the union of
-the additive primitives minus the subtractive ones. Surfaces are Lambertian under a fixed light with
-a solid (3-D) texture, so every point has one colour whatever the view: the photo-consistency
-assumption of voxel coloring and space carving holds exactly, up to pixel sampling and noise. The
+A scene is a list of primitives (signed distance functions) per frame: the object is built from
+the primitives in row order, each additive one joined, each subtractive one cut. Surfaces are
+Lambertian under a fixed light with a solid (3-D) texture, so every point has one colour whatever the
+view: the photo-consistency assumption of voxel coloring and space carving holds exactly, up to pixel sampling and noise. The
 background (checkered floor, striped far sphere) is textured so background subtraction is not trivial.
 """
 from __future__ import annotations
@@ -63,18 +63,19 @@ def _prim_sdf(pr, x, y, z):
 
 @nb.njit(cache=True)
 def _scene_sdf(prims, x, y, z):
-    """Distance to the object and the index of the nearest additive primitive (its colour)."""
+    """Distance to the object and the index of the nearest additive primitive (its colour). Rows apply
+    in order: an additive one joins what is there, a subtractive one cuts it (a ball after a bowl's
+    hollow sits in the hollow)."""
     d = 1e30
     best = -1
     for n in range(prims.shape[0]):
+        dn = _prim_sdf(prims[n], x, y, z)
         if prims[n, 1] > 0:
-            dn = _prim_sdf(prims[n], x, y, z)
             if dn < d:
                 d = dn
                 best = n
-    for n in range(prims.shape[0]):
-        if prims[n, 1] < 0:
-            d = max(d, -_prim_sdf(prims[n], x, y, z))
+        else:
+            d = max(d, -dn)
     return d, best
 
 
