@@ -6,9 +6,17 @@ frame set split into conversion, silhouettes, carving, colouring and message bui
 --scaleout it also runs the distributed layout (a silhouette_node per camera publishing masks and a
 quarter-size colour image, PNG and JPEG compressed, the carver on mask_topic) and prints the bytes per frame set that cross
 the network in each layout. Run by hand: `python benchmarks/bench_node.py [--seconds 10] [--scaleout]`.
+
+--cross-process runs it as users do: the cameras (cameras_process.py: rgb8 images and mono8 masks,
+reliable unless --publisher-reliability says otherwise) and `carver_node` (silhouettes: mask_topic)
+in processes of their own, localhost only, in a domain of their own; it prints sets in and out, drops
+by cause, stamp-to-cloud latency (median, p99) and the node's time per set, for each --node-qos given.
 """
 import argparse
+import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -140,6 +148,81 @@ def report(name: str, r: dict, n_cams: int) -> None:
               f"of transfer per set")
 
 
+def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: int, node_qos: str,
+                      publisher_reliability: str, extra: dict) -> dict:
+    """carver_node and the cameras in processes of their own; returns the cameras' JSON report."""
+    params = {"rig_file": str(cap_dir / "rig.yaml"), "silhouettes": "mask_topic", "resolution": resolution,
+              "camera_timeout": 2.0, **extra}
+    if node_qos != "default":
+        params["image_reliability"] = node_qos
+    with tempfile.TemporaryDirectory(prefix="bench_node_") as tmp:
+        pfile = Path(tmp) / "carver.yaml"
+        pfile.write_text(json.dumps({"voxel_carver": {"ros__parameters": params}}))
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(60 + os.getpid() % 40))
+        node = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.carver_node", "--ros-args",
+                                 "--params-file", str(pfile)], env=env, stdout=subprocess.DEVNULL,
+                                stderr=open(Path(tmp) / "node.log", "w"))
+        try:
+            cam_env = dict(env, **({"FASTRTPS_DEFAULT_PROFILES_FILE": os.environ["CAMERAS_PROFILE"]}
+                                   if os.environ.get("CAMERAS_PROFILE") else {}))
+            cams = subprocess.Popen([sys.executable, str(Path(__file__).with_name("cameras_process.py")),
+                                     str(cap_dir), "--rate", str(rate), "--seconds", str(seconds), "--masks",
+                                     "--reliability", publisher_reliability], env=cam_env, stdout=subprocess.PIPE,
+                                    stderr=subprocess.PIPE, text=True)
+            lines, before, after = [], {}, {}
+            for line in cams.stdout:
+                lines.append(line)
+                if line.startswith("ready"):
+                    before = _thread_cpu(node.pid)
+                elif line.startswith("done"):
+                    after = _thread_cpu(node.pid)
+            cams.wait(timeout=60)
+            err = cams.stderr.read()
+        finally:
+            node.terminate()
+            try:
+                node.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                node.kill()
+                print("note: carver_node did not stop within 20 s of SIGTERM; killed")
+        lines = [ln for ln in lines if ln.startswith("{")]
+        if cams.returncode != 0 or not lines:
+            raise RuntimeError(f"cameras process failed ({cams.returncode}): {err[-2000:]}\n"
+                               f"node log: {(Path(tmp) / 'node.log').read_text()[-2000:]}")
+        threads: dict = {}
+        for tid, (name, cpu) in after.items():
+            key = "main (executor)" if tid == node.pid else name
+            threads[key] = threads.get(key, 0.0) + cpu - before.get(tid, (name, 0.0))[1]
+        out = json.loads(lines[-1])
+        out["threads"] = threads
+        return out
+
+
+def _thread_cpu(pid: int) -> dict:
+    """tid -> (name, CPU seconds) of a process's threads (Linux /proc)."""
+    out: dict = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            name = (task / "comm").read_text().strip()
+            fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[int(task.name)] = (name, (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
+def report_cross(name: str, r: dict) -> list:
+    diag = {k: v for st in r["diagnostics"].values() for k, v in st.items()}
+    drops = {k.split(".", 1)[1]: v for k, v in diag.items() if k.startswith("dropped.") and v != "0"}
+    sync = {k: v for k, v in diag.items() if ".dropped." in k}
+    lat = np.array(r["latency_ms"]) if r["latency_ms"] else np.array([np.nan])
+    return [name, r["published"], r["clouds"], ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) or "none",
+            sum(int(v) for v in sync.values()), f"{np.median(lat):.0f}", f"{np.percentile(lat, 99):.0f}",
+            diag.get("total_ms.median", "-"),
+            " / ".join(diag.get(f"{k}_ms.median", "-") for k in ("convert", "silhouettes", "carve", "colour", "messages"))]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=10.0)
@@ -148,12 +231,37 @@ def main():
     ap.add_argument("--resolution", type=int, default=128)
     ap.add_argument("--scaleout", action="store_true", help="also run silhouette nodes + mask_topic carver")
     ap.add_argument("--capture", help="reuse a capture folder (else a 640x480 `moving` capture is rendered)")
+    ap.add_argument("--cross-process", action="store_true", help="cameras and carver_node in processes of their own")
+    ap.add_argument("--node-qos", nargs="+", default=["default"],
+                    help="image_reliability values to run the node with (default: the node's default)")
+    ap.add_argument("--publisher-reliability", default="reliable", choices=("reliable", "best_effort"))
+    ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="more node parameters (YAML values)")
     args = ap.parse_args()
     cap_dir = Path(args.capture) if args.capture else Path(tempfile.mkdtemp()) / "cap"
     if not args.capture:
         t = time.perf_counter()
         synthesize("moving", cap_dir, n_cameras=args.cameras, frames=4, size=(640, 480), resolution=64)
         print(f"rendered {args.cameras} cameras x 4 frames at 640x480 in {time.perf_counter() - t:.1f} s")
+    if args.cross_process:
+        extra = {k: yaml.safe_load(v) for k, v in (a.split("=", 1) for a in args.set)}
+        print(f"{args.cameras} cameras 640x480 rgb8 + mono8 mask at {args.rate:g} Hz for {args.seconds:g} s from "
+              f"another process ({args.publisher_reliability} publishers), carver_node {args.resolution}^3 visual "
+              f"hull on mask_topic {extra or ''}, {os.cpu_count()} CPUs\n")
+        rows = []
+        for q in args.node_qos:
+            r = run_cross_process(cap_dir, args.seconds, args.rate, args.resolution, q, args.publisher_reliability,
+                                  extra)
+            rows.append(report_cross(q, r))
+            print(f"node CPU seconds by thread ({q}): " + ", ".join(
+                f"{k} {v:.1f}" for k, v in sorted(r["threads"].items(), key=lambda kv: -kv[1]) if v >= 0.1))
+        print("| node image_reliability | sets in | clouds out | set drops | message drops (sync) | latency median ms "
+              "| latency p99 ms | node ms per set | convert / silhouettes / carve / colour / messages ms |")
+        print("|---|---:|---:|---|---:|---:|---:|---:|---|")
+        for row in rows:
+            print("| " + " | ".join(str(x) for x in row) + " |")
+        if os.environ.get("BENCH_THREADS"):
+            print(rows)
+        return
     print(f"{args.cameras} cameras 640x480 rgb8 at {args.rate:g} Hz, {args.resolution}^3 visual hull, "
           f"background subtraction, {os.cpu_count()} CPUs")
     report("raw images -> carver", run(cap_dir, args.seconds, args.rate, False, args.resolution), args.cameras)

@@ -273,9 +273,9 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
             if kind == "info":
                 callbacks[topic] = node._info_cb(cam, topic)
             elif kind == "mask" and p.silhouettes == "mask_topic":
-                callbacks[topic] = node._image_cb(cam + "/mask", topic)
+                callbacks[topic] = node._image_cb(cam + "/mask", topic, None)
             elif kind == "image" and (p.silhouettes != "mask_topic" or p.colour):
-                callbacks[topic] = node._image_cb(cam, topic)
+                callbacks[topic] = node._image_cb(cam, topic, None)
         contents = BagContents()
         bad: dict = {}
         last_diag = None

@@ -1,9 +1,11 @@
 """carver_node: synchronised calibrated cameras in, occupancy out (PointCloud2, markers, diagnostics).
 
-Data flow: camera callbacks only queue messages in the synchroniser (cheap); complete frame sets go to
-a worker thread that holds just the latest one (older ones are dropped and counted, never queued), so
-subscriptions keep flowing while the numba kernels (nogil) carve. The worker converts, segments,
-carves and publishes. One bad message is logged with its topic and dropped; the node carries on.
+Data flow: camera callbacks take the serialized bytes (raw subscriptions: no deserialisation in the
+executor), read the stamp and queue them in the synchroniser; complete frame sets go to a worker
+thread through a short queue (worker_queue sets; when it is full the oldest is dropped and counted as
+`busy`), so subscriptions keep flowing while the numba kernels (nogil) carve. The worker parses the
+images (zero-copy, ros/cdr.py), segments, carves and publishes. One bad message is logged with its
+topic and dropped; the node carries on.
 """
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import sys
 import threading
 import time
 import traceback
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 
 import cv2
@@ -31,7 +33,7 @@ from ..pipeline import FrameSetError, Reconstructor
 from ..rig import Rig
 from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
-from . import parameters
+from . import cdr, parameters
 from .spin import run_node
 from .convert import (ConversionError, box_lines, camera_info_to_intrinsics, compressed_to_mono, compressed_to_rgb,
                       cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg)
@@ -47,6 +49,16 @@ def stamp_ns(header) -> int:
 def camera_qos(p: CarverParams) -> QoSProfile:
     rel = ReliabilityPolicy.BEST_EFFORT if p.image_reliability == "best_effort" else ReliabilityPolicy.RELIABLE
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.image_qos_depth, reliability=rel)
+
+
+def _name_os_thread(name: str) -> None:
+    """Give the calling thread an OS name (Linux; `top -H` and profilers show it). A no-op elsewhere."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
 
 
 class CarverNode(Node):
@@ -105,19 +117,22 @@ class CarverNode(Node):
             if self._image_subscriptions:
                 if p.image_transport == "compressed":
                     self._subs.append(self.create_subscription(
-                        CompressedImage, img_topic + "/compressed", self._image_cb(cam.name, img_topic + "/compressed"),
-                        qos))
+                        CompressedImage, img_topic + "/compressed",
+                        self._image_cb(cam.name, img_topic + "/compressed", CompressedImage), qos, raw=True))
                 else:
-                    self._subs.append(self.create_subscription(Image, img_topic, self._image_cb(cam.name, img_topic),
-                                                               qos))
+                    self._subs.append(self.create_subscription(
+                        Image, img_topic, self._image_cb(cam.name, img_topic, Image), qos, raw=True))
             if p.silhouettes == "mask_topic":
                 mtopic = cam.mask_topic or f"/{cam.name}/mask"
                 if p.mask_transport == "compressed":
                     mtopic += "/compressed"
                 mtype = CompressedImage if p.mask_transport == "compressed" else Image
-                self._subs.append(self.create_subscription(mtype, mtopic, self._image_cb(cam.name + MASK, mtopic), qos))
-            info_topic = cam.camera_info_topic or f"/{cam.name}/camera_info"
-            self._subs.append(self.create_subscription(CameraInfo, info_topic, self._info_cb(cam.name, info_topic), qos))
+                self._subs.append(self.create_subscription(mtype, mtopic, self._image_cb(cam.name + MASK, mtopic, mtype),
+                                                           qos, raw=True))
+            if cam.name in self._info_cameras:  # intrinsics from CameraInfo only where the rig has none
+                info_topic = cam.camera_info_topic or f"/{cam.name}/camera_info"
+                self._subs.append(self.create_subscription(CameraInfo, info_topic, self._info_cb(cam.name, info_topic),
+                                                           qos))
 
         self.pub_cloud = self.create_publisher(PointCloud2, "~/occupancy", 2)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", 2)
@@ -129,7 +144,7 @@ class CarverNode(Node):
         self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._pending: FrameSet | None = None
+        self._pending: deque = deque()  # frame sets waiting for the worker (at most worker_queue)
         self._cond = threading.Condition()
         self._stop = False
         self._worker = None
@@ -181,14 +196,21 @@ class CarverNode(Node):
             self.sync.stats, self.sync.sets_emitted = old.stats, old.sets_emitted
 
     # --- callbacks (executor thread): cheap ------------------------------------------------------
-    def _image_cb(self, channel: str, topic: str):
+    def _image_cb(self, channel: str, topic: str, cls=Image):
+        """Callback for an Image or CompressedImage (`cls`) topic: serialized bytes (raw subscriptions),
+        or a message object (bag processing)."""
         cam = channel[: -len(MASK)] if channel.endswith(MASK) else channel
 
         def cb(msg):
             if not channel.endswith(MASK):
                 self.rates[cam].tick()
+            stamp = cdr.stamp_ns(msg) if isinstance(msg, bytes) else stamp_ns(msg.header)
+            if stamp < 0:
+                self.bad[cam] += 1
+                self._warn_once(("bad", cam), f"{topic}: message of {len(msg)} bytes has no header; dropped")
+                return
             with self._lock:
-                sets = self.sync.add(channel, stamp_ns(msg.header), (topic, msg))
+                sets = self.sync.add(channel, stamp, (topic, cls, msg))
             for s in sets:
                 self._submit(s)
         return cb
@@ -210,20 +232,22 @@ class CarverNode(Node):
             self._process_safely(fs)
             return
         with self._cond:
-            if self._pending is not None:
-                self.drops["busy"] += 1  # the worker is still on an older set: keep only the latest
-            self._pending = fs
+            while len(self._pending) >= self.params.worker_queue:
+                self._pending.popleft()  # the worker is behind: the newest sets matter most live
+                self.drops["busy"] += 1
+            self._pending.append(fs)
             self._cond.notify()
 
     # --- worker -------------------------------------------------------------------------------
     def _work(self) -> None:
+        _name_os_thread("vc_worker")
         while True:
             with self._cond:
-                while self._pending is None and not self._stop:
+                while not self._pending and not self._stop:
                     self._cond.wait(0.5)
                 if self._stop:
                     return
-                fs, self._pending = self._pending, None
+                fs = self._pending.popleft()
             self._process_safely(fs)
 
     def _process_safely(self, fs: FrameSet) -> None:
@@ -268,14 +292,17 @@ class CarverNode(Node):
     def _convert(self, fs: FrameSet) -> tuple[dict, dict, list]:
         """RGB images and mono masks by camera; cameras whose message was rejected are listed."""
         images, masks, rejected = {}, {}, []
-        for channel, (topic, msg) in fs.items.items():
+        for channel, (topic, cls, msg) in fs.items.items():
             is_mask = channel.endswith(MASK)
             cam_name = channel[: -len(MASK)] if is_mask else channel
             cam = self.rig.camera(cam_name)
+            compressed = isinstance(msg, CompressedImage) if cls is None else cls is CompressedImage
             try:
+                if isinstance(msg, bytes):
+                    msg = cdr.RawCompressedImage(msg, topic) if compressed else cdr.RawImage(msg, topic)
                 if is_mask:
-                    arr = compressed_to_mono(msg, topic) if isinstance(msg, CompressedImage) else image_to_mono(msg, topic)
-                elif isinstance(msg, CompressedImage):
+                    arr = compressed_to_mono(msg, topic) if compressed else image_to_mono(msg, topic)
+                elif compressed:
                     arr = compressed_to_rgb(msg, topic)
                 else:
                     arr = image_to_rgb(msg, topic)
@@ -450,7 +477,7 @@ class CarverNode(Node):
             self._reconstructors.clear()
             self._reset_reason = "~/reset"
         with self._cond:
-            self._pending = None
+            self._pending.clear()
         response.success = True
         response.message = "synchroniser queues and temporal state cleared"
         return response

@@ -1,0 +1,105 @@
+#!/usr/bin/env python3
+"""A camera rig in a process of its own: publishes a capture's frames (rgb8 Image, and mono8 masks with
+--masks) on every camera at --rate Hz for --seconds, stamped now, and listens to the carver's clouds
+and /diagnostics. Prints one JSON line at the end: sets published, clouds received with their
+stamp-to-arrival latency (this process's clock, which stamped them), and the node's last diagnostics.
+
+Used by bench_node.py --cross-process (the node is `python -m voxel_carving_ros.ros.carver_node` in a
+third process); run it by hand against a node of your own the same way.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image, PointCloud2
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from voxel_carving_ros.capture import Capture  # noqa: E402
+from voxel_carving_ros.ros.convert import mono_to_image_msg, rgb_to_image_msg  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("capture")
+    ap.add_argument("--rate", type=float, default=30.0)
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--masks", action="store_true")
+    ap.add_argument("--reliability", choices=("reliable", "best_effort"), default="reliable")
+    ap.add_argument("--depth", type=int, default=5)
+    ap.add_argument("--ready-timeout", type=float, default=300.0)
+    args = ap.parse_args()
+    cap = Capture(args.capture)
+    rclpy.init()
+    node = Node("cameras")
+    rel = ReliabilityPolicy.RELIABLE if args.reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=args.depth, reliability=rel)
+    names = cap.rig.names
+    image_pubs = [node.create_publisher(Image, f"/{c}/image_raw", qos) for c in names]
+    mask_pubs = [node.create_publisher(Image, f"/{c}/mask", qos) for c in names] if args.masks else []
+    frames = [([rgb_to_image_msg(cap.image(c, f)) for c in names],
+               [mono_to_image_msg(cap.mask(c, f)) for c in names] if args.masks else []) for f in cap.frames]
+    arrivals, diagnostics = [], []
+
+    def on_cloud(msg):
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        arrivals.append((stamp, node.get_clock().now().nanoseconds))
+
+    node.create_subscription(PointCloud2, "/voxel_carver/occupancy", on_cloud,
+                             QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
+    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diagnostics.append(m), 10)
+
+    def spin_until(cond, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end and not cond():
+            rclpy.spin_once(node, timeout_sec=0.05)
+        return cond()
+
+    ready = spin_until(lambda: all(p.get_subscription_count() > 0 for p in image_pubs + mask_pubs)
+                       and len(diagnostics) > 0, args.ready_timeout)
+    if not ready:
+        print(json.dumps({"error": "the carver did not come up (no matched subscriptions or diagnostics)"}))
+        return 1
+    print("ready", flush=True)  # the orchestrator samples the node's CPU from here on
+    stamps = []
+    period = 1.0 / args.rate
+    t0 = time.monotonic()
+    n = 0
+    while n < int(args.seconds * args.rate):
+        due = t0 + n * period
+        while time.monotonic() < due:
+            rclpy.spin_once(node, timeout_sec=max(0.0, min(due - time.monotonic(), 0.005)))
+        images, masks = frames[n % len(frames)]
+        stamp = node.get_clock().now()
+        for pubs, msgs in ((image_pubs, images), (mask_pubs, masks)):
+            for pub, msg in zip(pubs, msgs):
+                msg.header.stamp = stamp.to_msg()
+                pub.publish(msg)
+        stamps.append(stamp.nanoseconds)
+        n += 1
+    sent = set(stamps)
+    # drain: what is still in flight arrives within a few frame periods
+    spin_until(lambda: len({s for s, _ in arrivals} & sent) >= len(sent), 3.0)
+    spin_until(lambda: False, 1.5)  # one more diagnostics period
+    print("done", flush=True)
+    latency = sorted((a - s) / 1e6 for s, a in arrivals if s in sent)
+    diag = {}
+    for status in (diagnostics[-1].status if diagnostics else []):
+        diag[status.name] = {kv.key: kv.value for kv in status.values}
+    print(json.dumps({"published": len(stamps), "clouds": len(latency), "latency_ms": latency,
+                      "wall": time.monotonic() - t0, "diagnostics": diag}))
+    node.destroy_node()
+    rclpy.shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
