@@ -159,6 +159,7 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
         pfile = Path(tmp) / "carver.yaml"
         pfile.write_text(json.dumps({"voxel_carver": {"ros__parameters": params}}))
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(60 + os.getpid() % 40))
+
         node = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.carver_node", "--ros-args",
                                  "--params-file", str(pfile)], env=env, stdout=subprocess.DEVNULL,
                                 stderr=open(Path(tmp) / "node.log", "w"))
@@ -216,9 +217,12 @@ def report_cross(name: str, r: dict) -> list:
     diag = {k: v for st in r["diagnostics"].values() for k, v in st.items()}
     drops = {k.split(".", 1)[1]: v for k, v in diag.items() if k.startswith("dropped.") and v != "0"}
     sync = {k: v for k, v in diag.items() if ".dropped." in k}
+    causes: dict = {}
+    for k, v in sync.items():
+        causes[k.rsplit(".", 1)[1]] = causes.get(k.rsplit(".", 1)[1], 0) + int(v)
     lat = np.array(r["latency_ms"]) if r["latency_ms"] else np.array([np.nan])
     return [name, r["published"], r["clouds"], ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) or "none",
-            sum(int(v) for v in sync.values()), f"{np.median(lat):.0f}", f"{np.percentile(lat, 99):.0f}",
+            ", ".join(f"{k} {v}" for k, v in sorted(causes.items())) or "0", f"{np.median(lat):.0f}", f"{np.percentile(lat, 99):.0f}",
             diag.get("total_ms.median", "-"),
             " / ".join(diag.get(f"{k}_ms.median", "-") for k in ("convert", "silhouettes", "carve", "colour", "messages"))]
 

@@ -230,6 +230,14 @@ def _ros(what: str):
         raise CaptureError(f"{what} needs ROS 2 (rclpy): pip install \".[ros]\" or source a ROS 2 Jazzy install")
 
 
+def cmd_fastdds_profile(args) -> int:
+    """The Fast DDS profile for large images (camera drivers on the same host need it too)."""
+    from .ros import transport  # no rclpy import: the path is a file beside the module
+
+    print(transport.PROFILE)
+    return 0
+
+
 def cmd_capture_to_bag(args) -> int:
     _ros("capture-to-bag")
     from .ros.bagtools import capture_to_bag
@@ -284,7 +292,9 @@ def _print_process_summary(st: dict, out, seconds: float) -> None:
 def cmd_replay(args) -> int:
     _ros("replay")
     from .ros.replay import parse_remaps, replay
+    from .ros.transport import use_large_image_profile
 
+    print(use_large_image_profile(), file=sys.stderr)  # replay publishes images: its segment carries them
     t = time.perf_counter()
     try:
         r = replay(args.bag, rate=args.rate, fast=args.fast, loop=args.loop, topics=args.topics,
@@ -511,6 +521,9 @@ def build_parser() -> argparse.ArgumentParser:
     carve_options(pr)
     pr.set_defaults(func=cmd_process)
 
+    fp = sub.add_parser("fastdds-profile", help="path of the Fast DDS profile for large images "
+                                                "(export FASTRTPS_DEFAULT_PROFILES_FILE=$(voxel-carving fastdds-profile))")
+    fp.set_defaults(func=cmd_fastdds_profile)
     rp = sub.add_parser("replay", help="publish a bag's messages with their timing")
     rp.add_argument("bag")
     rp.add_argument("--rate", type=float, default=1.0, help="speed factor")

@@ -95,30 +95,37 @@ class VoxelGrid:
                 and np.allclose(self.origin, other.origin, atol=tol * max(1.0, self.voxel_size)))
 
 
+@nb.njit(cache=True, inline="always")
+def _is_surface(occ, i, j, k, nx, ny, nz):
+    if occ[i, j, k] == 0:
+        return False
+    if i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1:
+        return True
+    return (occ[i - 1, j, k] == 0 or occ[i + 1, j, k] == 0 or occ[i, j - 1, k] == 0
+            or occ[i, j + 1, k] == 0 or occ[i, j, k - 1] == 0 or occ[i, j, k + 1] == 0)
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _surface_kernel(occ, out):
     nx, ny, nz = occ.shape
     for i in nb.prange(nx):
         for j in range(ny):
             for k in range(nz):
-                if occ[i, j, k] == 0:
-                    out[i, j, k] = 0
-                elif i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1:
-                    out[i, j, k] = 1
-                else:
-                    out[i, j, k] = (occ[i - 1, j, k] == 0 or occ[i + 1, j, k] == 0 or occ[i, j - 1, k] == 0
-                                    or occ[i, j + 1, k] == 0 or occ[i, j, k - 1] == 0 or occ[i, j, k + 1] == 0)
+                out[i, j, k] = _is_surface(occ, i, j, k, nx, ny, nz)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _surface_index_kernel(surf):
-    nx, ny, nz = surf.shape
+def _surface_index_kernel(occ, rows):
+    # rows[i, j]: the row (i, j) holds an occupied voxel; counted then filled per slab i, so the
+    # indices come out in C order without a surface mask in between
+    nx, ny, nz = occ.shape
     counts = np.zeros(nx, np.int64)
     for i in nb.prange(nx):
         n = 0
         for j in range(ny):
-            for k in range(nz):
-                n += surf[i, j, k]
+            if rows[i, j]:
+                for k in range(nz):
+                    n += _is_surface(occ, i, j, k, nx, ny, nz)
         counts[i] = n
     starts = np.zeros(nx + 1, np.int64)
     for i in range(nx):
@@ -127,25 +134,31 @@ def _surface_index_kernel(surf):
     for i in nb.prange(nx):
         n = starts[i]
         for j in range(ny):
-            for k in range(nz):
-                if surf[i, j, k]:
-                    out[n, 0], out[n, 1], out[n, 2] = i, j, k
-                    n += 1
+            if rows[i, j]:
+                for k in range(nz):
+                    if _is_surface(occ, i, j, k, nx, ny, nz):
+                        out[n, 0], out[n, 1], out[n, 2] = i, j, k
+                        n += 1
     return out
 
 
 def surface_indices(occ: np.ndarray) -> np.ndarray:
-    """Indices (N, 3) of the surface voxels, in C order (as np.argwhere would give, faster)."""
-    return _surface_index_kernel(surface_voxels(occ))
+    """Indices (N, 3) of the surface voxels, in C order (as np.argwhere(surface_voxels(occ)) gives,
+    faster: rows without an occupied voxel are skipped)."""
+    occ = _as_occupancy(occ, "surface_indices")
+    return _surface_index_kernel(occ, occ.any(axis=2))
+
+
+def _as_occupancy(occ: np.ndarray, what: str) -> np.ndarray:
+    occ = np.ascontiguousarray(occ)
+    if occ.ndim != 3:
+        raise ValueError(f"{what}: expected a 3-D occupancy array, got shape {occ.shape}")
+    return occ if occ.dtype == np.uint8 else occ.astype(np.uint8)
 
 
 def surface_voxels(occ: np.ndarray) -> np.ndarray:
     """Occupied voxels with at least one empty 6-neighbour (the grid's outside counts as empty)."""
-    occ = np.ascontiguousarray(occ)
-    if occ.ndim != 3:
-        raise ValueError(f"surface_voxels: expected a 3-D occupancy array, got shape {occ.shape}")
-    if occ.dtype != np.uint8:
-        occ = occ.astype(np.uint8)
+    occ = _as_occupancy(occ, "surface_voxels")
     out = np.empty(occ.shape, np.bool_)
     _surface_kernel(occ, out)
     return out

@@ -77,7 +77,7 @@ class PhotoViews:
             if gates is None:
                 gate[c, :h, :w] = 1
             else:
-                np.minimum(gates[c], 1, out=gate[c, :h, :w], casting="unsafe")
+                np.not_equal(gates[c], 0, out=gate[c, :h, :w].view(np.bool_))
             sizes[c] = (w, h)
         return cls(P, sizes, stack, gate, gates is not None)
 

@@ -57,7 +57,7 @@ def unexplained(foreground: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, 
     bad = np.empty(foreground.shape, np.uint8)
     total = 0
     for c in range(len(bad)):
-        fg = np.minimum(foreground[c], 1, dtype=np.uint8, casting="unsafe")
+        fg = np.not_equal(foreground[c], 0).view(np.uint8)
         total += cv2.countNonZero(fg)
         bad[c] = cv2.morphologyEx(fg & (owner[c] < 0), cv2.MORPH_OPEN, square)
     return bad, total

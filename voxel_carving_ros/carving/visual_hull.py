@@ -64,7 +64,7 @@ class SilhouetteStack:
             h, w = m.shape
             if (h, w) != (hmax, wmax):
                 stack[c] = 0
-            np.minimum(m, 1, out=stack[c, :h, :w], casting="unsafe")  # any nonzero -> 1, in one pass
+            np.not_equal(m, 0, out=stack[c, :h, :w].view(np.bool_))  # any nonzero -> 1, in one pass (10x np.minimum)
             sizes[c] = (w, h)
             if with_sat:
                 if (h, w) == (hmax, wmax):

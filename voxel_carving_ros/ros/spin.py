@@ -10,6 +10,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from ..capture import CaptureError
 from ..params import ParamError
 from ..rig import RigError
+from .transport import use_large_image_profile
 
 CONFIG_ERRORS = (RigError, ParamError, CaptureError, KeyError, ValueError, ParameterException,
                  InvalidTopicNameException)
@@ -17,10 +18,12 @@ CONFIG_ERRORS = (RigError, ParamError, CaptureError, KeyError, ValueError, Param
 
 def run_node(make_node, program: str, args=None) -> int:
     """rclpy.init, build the node with `make_node()`, spin until shutdown; exit code 2 on bad config."""
+    transport = use_large_image_profile()
     rclpy.init(args=args)
     node = None
     try:
         node = make_node()
+        node.get_logger().info(transport)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
