@@ -221,7 +221,9 @@ def report_cross(name: str, r: dict) -> list:
     for k, v in sync.items():
         causes[k.rsplit(".", 1)[1]] = causes.get(k.rsplit(".", 1)[1], 0) + int(v)
     lat = np.array(r["latency_ms"]) if r["latency_ms"] else np.array([np.nan])
-    return [name, r["published"], r["clouds"], ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) or "none",
+    lost = sum(int(v) for k, v in diag.items() if k.endswith(".lost_in_transport"))
+    qos = sorted({v for k, v in diag.items() if k.endswith(".qos")})
+    return [f"{name}: {'; '.join(qos) or '?'}", r["published"], r["clouds"], lost, ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) or "none",
             ", ".join(f"{k} {v}" for k, v in sorted(causes.items())) or "0", f"{np.median(lat):.0f}", f"{np.percentile(lat, 99):.0f}",
             diag.get("total_ms.median", "-"),
             " / ".join(diag.get(f"{k}_ms.median", "-") for k in ("convert", "silhouettes", "carve", "colour", "messages"))]
@@ -258,9 +260,9 @@ def main():
             rows.append(report_cross(q, r))
             print(f"node CPU seconds by thread ({q}): " + ", ".join(
                 f"{k} {v:.1f}" for k, v in sorted(r["threads"].items(), key=lambda kv: -kv[1]) if v >= 0.1))
-        print("| node image_reliability | sets in | clouds out | set drops | message drops (sync) | latency median ms "
+        print("| node image_reliability: QoS got | sets in | clouds out | lost in transport | set drops | message drops (sync) | latency median ms "
               "| latency p99 ms | node ms per set | convert / silhouettes / carve / colour / messages ms |")
-        print("|---|---:|---:|---|---:|---:|---:|---:|---|")
+        print("|---|---:|---:|---:|---|---:|---:|---:|---:|---|")
         for row in rows:
             print("| " + " | ".join(str(x) for x in row) + " |")
         if os.environ.get("BENCH_THREADS"):

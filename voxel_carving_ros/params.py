@@ -132,9 +132,10 @@ class CarverParams:
     mask_transport: str = _p("raw", "mask topics as sensor_msgs/Image (raw) or CompressedImage PNG "
                                     "(compressed, on <mask_topic>/compressed: ~100x fewer bytes)",
                              choices=("raw", "compressed"))
-    image_reliability: str = _p("best_effort", "QoS reliability of camera subscriptions (sensor data = "
-                                               "best_effort; a reliable subscriber never matches a "
-                                               "best-effort publisher)", choices=("best_effort", "reliable"))
+    image_reliability: str = _p("auto", "QoS reliability of camera subscriptions: auto = that of each topic's "
+                                        "publishers, re-checked as they come (best effort until one appears); a "
+                                        "reliable subscriber never matches a best-effort publisher",
+                                choices=("auto", "best_effort", "reliable"))
     image_qos_depth: int = _p(5, "QoS history depth of camera subscriptions", lo=1, hi=1000)
     background_frames: int = _p(10, "frame sets ~/capture_background takes the median of", lo=1, hi=1000,
                                 live=True)

@@ -19,6 +19,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
@@ -46,9 +47,46 @@ def stamp_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
-def camera_qos(p: CarverParams) -> QoSProfile:
-    rel = ReliabilityPolicy.BEST_EFFORT if p.image_reliability == "best_effort" else ReliabilityPolicy.RELIABLE
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.image_qos_depth, reliability=rel)
+def camera_qos(p: CarverParams, reliability: str | None = None, publisher: bool = False) -> QoSProfile:
+    """Camera-topic QoS: keep_last image_qos_depth, `reliability` (default: the parameter's). `auto`
+    subscribes best effort (it matches every publisher) and publishes reliable (every subscriber
+    matches it); carver_node resolves auto per topic from its publishers (CameraLink)."""
+    rel = reliability or p.image_reliability
+    if rel == "auto":
+        rel = "reliable" if publisher else "best_effort"
+    policy = ReliabilityPolicy.RELIABLE if rel == "reliable" else ReliabilityPolicy.BEST_EFFORT
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.image_qos_depth, reliability=policy)
+
+
+class CameraLink:
+    """One camera topic's subscription and the reliability it was made with: with image_reliability
+    auto, that of its publishers (as `ros2 bag record` does), re-checked as publishers come and go;
+    and the messages the transport reported lost on it."""
+
+    def __init__(self, channel: str, topic: str, cls, callback):
+        self.channel, self.topic, self.cls, self.callback = channel, topic, cls, callback
+        self.sub = None
+        self.reliability, self.why = "", ""
+        self.lost = 0
+
+    def wanted(self, node, setting: str) -> tuple[str, str]:
+        """The reliability to subscribe with, and why."""
+        if setting != "auto":
+            return setting, "image_reliability"
+        pubs = node.get_publishers_info_by_topic(self.topic)
+        if not pubs:
+            return self.reliability or "best_effort", "auto: no publisher yet"
+        n = sum(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
+        if n == len(pubs):
+            return "reliable", f"auto: {n} reliable publisher{'s' * (n > 1)}"
+        return "best_effort", f"auto: {len(pubs) - n} best-effort publisher{'s' * (len(pubs) - n > 1)}"
+
+    def incompatible(self, node) -> int:
+        """Publishers this (reliable) subscription can never match: best-effort ones."""
+        if self.reliability != "reliable":
+            return 0
+        return sum(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                   for p in node.get_publishers_info_by_topic(self.topic))
 
 
 def _name_os_thread(name: str) -> None:
@@ -110,29 +148,23 @@ class CarverNode(Node):
         self._make_sync()
 
         p = self.params
-        qos = camera_qos(p)
+        self.links: dict = {}  # topic -> CameraLink of the image and mask subscriptions
         self._subs = []
         for cam in self.rig.cameras:
             img_topic = cam.image_topic or f"/{cam.name}/image_raw"
             if self._image_subscriptions:
-                if p.image_transport == "compressed":
-                    self._subs.append(self.create_subscription(
-                        CompressedImage, img_topic + "/compressed",
-                        self._image_cb(cam.name, img_topic + "/compressed", CompressedImage), qos, raw=True))
-                else:
-                    self._subs.append(self.create_subscription(
-                        Image, img_topic, self._image_cb(cam.name, img_topic, Image), qos, raw=True))
+                cls = CompressedImage if p.image_transport == "compressed" else Image
+                topic = img_topic + "/compressed" if cls is CompressedImage else img_topic
+                self._link(cam.name, topic, cls)
             if p.silhouettes == "mask_topic":
                 mtopic = cam.mask_topic or f"/{cam.name}/mask"
-                if p.mask_transport == "compressed":
-                    mtopic += "/compressed"
-                mtype = CompressedImage if p.mask_transport == "compressed" else Image
-                self._subs.append(self.create_subscription(mtype, mtopic, self._image_cb(cam.name + MASK, mtopic, mtype),
-                                                           qos, raw=True))
+                cls = CompressedImage if p.mask_transport == "compressed" else Image
+                self._link(cam.name + MASK, mtopic + "/compressed" if cls is CompressedImage else mtopic, cls)
             if cam.name in self._info_cameras:  # intrinsics from CameraInfo only where the rig has none
                 info_topic = cam.camera_info_topic or f"/{cam.name}/camera_info"
                 self._subs.append(self.create_subscription(CameraInfo, info_topic, self._info_cb(cam.name, info_topic),
-                                                           qos))
+                                                           camera_qos(p)))
+        self.create_timer(1.0, self._check_links)
 
         self.pub_cloud = self.create_publisher(PointCloud2, "~/occupancy", 2)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", 2)
@@ -194,6 +226,46 @@ class CarverNode(Node):
                                    clock=self._sync_clock)
         if old is not None:
             self.sync.stats, self.sync.sets_emitted = old.stats, old.sets_emitted
+
+    # --- camera links: QoS per topic --------------------------------------------------------------
+    def _link(self, channel: str, topic: str, cls) -> None:
+        link = self.links[topic] = CameraLink(channel, topic, cls, self._image_cb(channel, topic, cls))
+        self._subscribe(link, *link.wanted(self, self.params.image_reliability))
+
+    def _subscribe(self, link: CameraLink, reliability: str, why: str) -> None:
+        """(Re)create the link's subscription: raw bytes, and the transport's lost-message reports."""
+        if link.sub is not None:
+            self.destroy_subscription(link.sub)
+        link.reliability, link.why = reliability, why
+        events = SubscriptionEventCallbacks(message_lost=self._lost_cb(link))
+        link.sub = self.create_subscription(link.cls, link.topic, link.callback,
+                                            camera_qos(self.params, reliability), raw=True, event_callbacks=events)
+        self.get_logger().info(f"{link.topic}: subscribed {reliability} ({why})")
+
+    def _check_links(self) -> None:
+        """Once a second: follow the publishers' reliability (auto), and say what can never match."""
+        setting = self.params.image_reliability
+        for link in self.links.values():
+            rel, why = link.wanted(self, setting)
+            if rel != link.reliability:
+                self._subscribe(link, rel, why)
+            elif why != link.why:
+                link.why = why
+            bad = link.incompatible(self)
+            if bad:
+                self._warn_once(("qos", link.topic), f"{link.topic}: {bad} best-effort publisher(s) never reach this "
+                                                     f"reliable subscription (image_reliability: {setting}); use "
+                                                     f"auto or best_effort", period=30.0)
+
+    def _lost_cb(self, link: CameraLink):
+        def cb(info):
+            link.lost = int(info.total_count)
+            self._warn_once(("lost", link.topic),
+                            f"{link.topic}: the transport lost {link.lost} messages so far on this {link.reliability} "
+                            f"link; large images between processes on one host need the publisher to run with "
+                            f"FASTRTPS_DEFAULT_PROFILES_FILE=$(voxel-carving fastdds-profile), or to publish reliable "
+                            f"(README: Large images between processes)", period=30.0)
+        return cb
 
     # --- callbacks (executor thread): cheap ------------------------------------------------------
     def _image_cb(self, channel: str, topic: str, cls=Image):

@@ -29,6 +29,12 @@ def carver_diagnostics(node) -> DiagnosticArray:
             s.values.append(_kv(f"{ch}.dropped.{cause}", n))
     for cam, n in sorted(node.bad.items()):
         s.values.append(_kv(f"{cam}.rejected_messages", n))
+    lost = []
+    for link in getattr(node, "links", {}).values():  # QoS and transport losses per camera topic
+        s.values.append(_kv(f"{link.channel}.qos", f"{link.reliability} ({link.why})"))
+        if link.lost:
+            s.values.append(_kv(f"{link.channel}.lost_in_transport", link.lost))
+            lost.append(link.topic)
     s.values.append(_kv("set_rate_hz", node.set_rate.rate()))
     if dead:
         s.level = WARN
@@ -36,6 +42,8 @@ def carver_diagnostics(node) -> DiagnosticArray:
         s.message = f"no messages from {', '.join(dead)} for over {node.params.camera_timeout} s: {mode}"
     elif node.bad:
         s.level, s.message = WARN, f"rejected messages from {', '.join(sorted(node.bad))}"
+    elif lost:
+        s.level, s.message = WARN, f"messages lost in transport on {', '.join(sorted(lost))}"
     arr.status.append(s)
 
     r = DiagnosticStatus(name=f"{name}: reconstruction", hardware_id=node.rig.source)

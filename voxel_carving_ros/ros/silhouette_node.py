@@ -65,12 +65,13 @@ class SilhouetteNode(Node):
         # raw and compressed (PNG mask, JPEG colour) side by side, as image_transport does; each is
         # encoded only while someone subscribes to it
         mtopic = self.cam.mask_topic or f"/{self.cam.name}/mask"
-        self.pub_mask = self.create_publisher(Image, mtopic, camera_qos(p))
-        self.pub_mask_c = self.create_publisher(CompressedImage, mtopic + "/compressed", camera_qos(p))
+        self.pub_mask = self.create_publisher(Image, mtopic, camera_qos(p, publisher=True))
+        self.pub_mask_c = self.create_publisher(CompressedImage, mtopic + "/compressed", camera_qos(p, publisher=True))
         self.pub_colour = self.pub_colour_c = None
         if self.colour_scale > 0:
-            self.pub_colour = self.create_publisher(Image, "~/colour", camera_qos(p))
-            self.pub_colour_c = self.create_publisher(CompressedImage, "~/colour/compressed", camera_qos(p))
+            self.pub_colour = self.create_publisher(Image, "~/colour", camera_qos(p, publisher=True))
+            self.pub_colour_c = self.create_publisher(CompressedImage, "~/colour/compressed",
+                                                      camera_qos(p, publisher=True))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_service(Trigger, "~/capture_background", self._srv_capture)
         self.create_service(Trigger, "~/reset", self._srv_reset)
