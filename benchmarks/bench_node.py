@@ -166,7 +166,7 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
         try:
             cam_env = dict(env, **({"FASTRTPS_DEFAULT_PROFILES_FILE": os.environ["CAMERAS_PROFILE"]}
                                    if os.environ.get("CAMERAS_PROFILE") else {}))
-            cams = subprocess.Popen([sys.executable, str(Path(__file__).with_name("cameras_process.py")),
+            cams = subprocess.Popen([sys.executable, str(Path(__file__).resolve().parents[1] / "test" / "cameras_process.py"),
                                      str(cap_dir), "--rate", str(rate), "--seconds", str(seconds), "--masks",
                                      "--reliability", publisher_reliability], env=cam_env, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)

@@ -72,7 +72,7 @@ def test_node_in_its_own_process_carves_every_set(synth_capture, tmp_path):
     cap_dir = synth_capture("moving", n_cameras=4, frames=2)
     settings = {"rig_file": str(cap_dir / "rig.yaml"), "silhouettes": "background",
                 "background_dir": str(cap_dir / "background"), "resolution": 32, "method": "gvc",
-                "output_voxels": "all", "image_reliability": "reliable", "camera_timeout": 30.0}
+                "output_voxels": "all", "camera_timeout": 30.0}
     params_file = tmp_path / "carver.yaml"
     params_file.write_text(json.dumps({"voxel_carver": {"ros__parameters": settings}}))
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(40 + os.getpid() % 50))
@@ -99,3 +99,60 @@ def test_node_in_its_own_process_carves_every_set(synth_capture, tmp_path):
         expect = rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names}).occupancy
         got = rec.grid.occupancy_of(np.asarray(cloud["xyz"], np.float32))
         assert expect.sum() > 0 and np.array_equal(got, expect), frame
+
+
+def _node_env(offset: int) -> dict:
+    """Localhost discovery in a domain of this test's own (parallel runs on one machine stay apart)."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(140 + (os.getpid() + offset) % 90))
+    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTDDS_BUILTIN_TRANSPORTS"):
+        env.pop(var, None)
+    return env
+
+
+def _start_node(settings: dict, tmp_path, env) -> subprocess.Popen:
+    params_file = tmp_path / "carver.yaml"
+    params_file.write_text(json.dumps({"voxel_carver": {"ros__parameters": settings}}))
+    return subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.carver_node", "--ros-args", "--params-file",
+                             str(params_file)], env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def _stop(node: subprocess.Popen) -> str:
+    node.terminate()
+    try:
+        return node.communicate(timeout=30)[0]
+    except subprocess.TimeoutExpired:
+        node.kill()
+        return node.communicate()[0] + "\n(killed: no exit within 30 s of SIGTERM)"
+
+
+@pytest.mark.parametrize("reliability, profile", [("reliable", False), ("best_effort", True)],
+                         ids=["reliable-stock-transport", "best-effort-large-image-profile"])
+def test_streamed_sets_all_come_out(synth_capture, tmp_path, reliability, profile):
+    """Cameras streaming at 10 Hz from another process, not waiting for the node: every set comes out,
+    with the QoS auto picks from the publishers. Stock Fast DDS publishers must be reliable (their
+    512 KB shared-memory segment sends images as UDP fragments); best-effort ones need our profile."""
+    from voxel_carving_ros.ros.transport import PROFILE
+
+    cap_dir = synth_capture("moving", n_cameras=4, frames=4, size=(320, 240))
+    env = _node_env(1 if profile else 2)
+    node = _start_node({"rig_file": str(cap_dir / "rig.yaml"), "silhouettes": "mask_topic", "resolution": 32,
+                        "camera_timeout": 5.0}, tmp_path, env)
+    cam_env = dict(env, **({"FASTRTPS_DEFAULT_PROFILES_FILE": str(PROFILE)} if profile else {}))
+    try:
+        cameras = subprocess.run([sys.executable, str(TEST_DIR / "cameras_process.py"), str(cap_dir), "--rate", "10",
+                                  "--seconds", "3", "--masks", "--reliability", reliability], env=cam_env,
+                                 capture_output=True, text=True, timeout=400)
+    finally:
+        log = _stop(node)
+    assert cameras.returncode == 0, cameras.stdout + cameras.stderr + log
+    r = json.loads([ln for ln in cameras.stdout.splitlines() if ln.startswith("{")][-1])
+    assert r["published"] == 30
+    diag = {k: v for st in r["diagnostics"].values() for k, v in st.items()}
+    assert r["clouds"] == r["published"], (r["clouds"], {k: v for k, v in diag.items() if "drop" in k or "lost" in k},
+                                           log)  # every set out, none dropped
+    assert {k: v for k, v in diag.items() if k.startswith("dropped.")} == {}, diag
+    assert not [k for k in diag if ".dropped." in k or k.endswith(".lost_in_transport")], diag
+    want = f"{reliability} (auto: 1 {reliability.replace('_', '-')} publisher)"
+    assert {v for k, v in diag.items() if k.endswith(".qos")} == {want}, diag
+    assert "transport: Fast DDS profile" in log and f"/cam0/mask: subscribed {reliability}" in log, log
+    assert np.median(r["latency_ms"]) < 500.0, r["latency_ms"]  # not a queue building up

@@ -164,7 +164,8 @@ class CarverNode(Node):
                 info_topic = cam.camera_info_topic or f"/{cam.name}/camera_info"
                 self._subs.append(self.create_subscription(CameraInfo, info_topic, self._info_cb(cam.name, info_topic),
                                                            camera_qos(p)))
-        self.create_timer(1.0, self._check_links)
+        self._link_ticks = 0
+        self.create_timer(0.25, self._check_links)
 
         self.pub_cloud = self.create_publisher(PointCloud2, "~/occupancy", 2)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", 2)
@@ -243,7 +244,13 @@ class CarverNode(Node):
         self.get_logger().info(f"{link.topic}: subscribed {reliability} ({why})")
 
     def _check_links(self) -> None:
-        """Once a second: follow the publishers' reliability (auto), and say what can never match."""
+        """Every 0.25 s while a topic has no publisher yet, else once a second: follow the publishers'
+        reliability (auto; the messages in flight while a subscription is remade are lost, so this
+        settles fast when cameras start), and say what can never match."""
+        self._link_ticks += 1
+        waiting = any(link.why == "auto: no publisher yet" for link in self.links.values())
+        if not waiting and self._link_ticks % 4:
+            return
         setting = self.params.image_reliability
         for link in self.links.values():
             rel, why = link.wanted(self, setting)

@@ -63,8 +63,15 @@ def main() -> int:
             rclpy.spin_once(node, timeout_sec=0.05)
         return cond()
 
-    ready = spin_until(lambda: all(p.get_subscription_count() > 0 for p in image_pubs + mask_pubs)
-                       and len(diagnostics) > 0, args.ready_timeout)
+    def settled():
+        # the node's subscriptions match ours and have taken their QoS from us (image_reliability auto
+        # remakes a subscription once it sees the publisher; what is sent before that may be lost)
+        if not diagnostics or not all(p.get_subscription_count() > 0 for p in image_pubs + mask_pubs):
+            return False
+        qos = [kv.value for st in diagnostics[-1].status for kv in st.values if kv.key.endswith(".qos")]
+        return not any("no publisher yet" in q for q in qos)
+
+    ready = spin_until(settled, args.ready_timeout)
     if not ready:
         print(json.dumps({"error": "the carver did not come up (no matched subscriptions or diagnostics)"}))
         return 1
