@@ -171,6 +171,22 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
                                      "--reliability", publisher_reliability], env=cam_env, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
             lines, before, after = [], {}, {}
+            rss, sampling = [], [True]
+
+            def sample():  # the node's resident memory every 10 s (a leak or a growing queue shows)
+                t0 = time.monotonic()
+                while sampling[0]:
+                    try:
+                        kb = int(next(ln for ln in Path(f"/proc/{node.pid}/status").read_text().splitlines()
+                                      if ln.startswith("VmRSS")).split()[1])
+                        rss.append((time.monotonic() - t0, kb / 1024))
+                    except (OSError, StopIteration):
+                        pass
+                    time.sleep(10.0)
+
+            import threading
+            sampler = threading.Thread(target=sample, daemon=True)
+            sampler.start()
             for line in cams.stdout:
                 lines.append(line)
                 if line.startswith("ready"):
@@ -178,6 +194,7 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
                 elif line.startswith("done"):
                     after = _thread_cpu(node.pid)
             cams.wait(timeout=60)
+            sampling[0] = False
             err = cams.stderr.read()
         finally:
             node.terminate()
@@ -196,6 +213,7 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
             threads[key] = threads.get(key, 0.0) + cpu - before.get(tid, (name, 0.0))[1]
         out = json.loads(lines[-1])
         out["threads"] = threads
+        out["rss_mb"] = rss
         return out
 
 
@@ -258,6 +276,14 @@ def main():
             r = run_cross_process(cap_dir, args.seconds, args.rate, args.resolution, q, args.publisher_reliability,
                                   extra)
             rows.append(report_cross(q, r))
+            if r.get("minutes") and len(r["minutes"]) > 1:
+                print(f"per minute ({q}): " + "; ".join(f"min {m['minute']}: {m['clouds']} clouds, latency median "
+                                                       f"{m['median_ms']:.0f} max {m['max_ms']:.0f} ms"
+                                                       for m in r["minutes"]))
+            if r.get("rss_mb"):
+                mb = [v for _, v in r["rss_mb"]]
+                print(f"node RSS ({q}): first {mb[0]:.0f} MB, last {mb[-1]:.0f} MB, min {min(mb):.0f}, max {max(mb):.0f} "
+                      f"({len(mb)} samples, 10 s apart)")
             print(f"node CPU seconds by thread ({q}): " + ", ".join(
                 f"{k} {v:.1f}" for k, v in sorted(r["threads"].items(), key=lambda kv: -kv[1]) if v >= 0.1))
         print("| node image_reliability: QoS got | sets in | clouds out | lost in transport | set drops | message drops (sync) | latency median ms "

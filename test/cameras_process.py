@@ -97,11 +97,18 @@ def main() -> int:
     spin_until(lambda: len({s for s, _ in arrivals} & sent) >= len(sent), 3.0)
     spin_until(lambda: False, 1.5)  # one more diagnostics period
     print("done", flush=True)
+    t_first = stamps[0] if stamps else 0
+    by_minute: dict = {}
+    for s, a in arrivals:
+        if s in sent:
+            by_minute.setdefault(int((s - t_first) // 60_000_000_000), []).append((a - s) / 1e6)
     latency = sorted((a - s) / 1e6 for s, a in arrivals if s in sent)
     diag = {}
     for status in (diagnostics[-1].status if diagnostics else []):
         diag[status.name] = {kv.key: kv.value for kv in status.values}
-    print(json.dumps({"published": len(stamps), "clouds": len(latency), "latency_ms": latency,
+    minutes = [{"minute": m, "clouds": len(v), "median_ms": sorted(v)[len(v) // 2], "max_ms": max(v)}
+               for m, v in sorted(by_minute.items())]
+    print(json.dumps({"published": len(stamps), "clouds": len(latency), "latency_ms": latency, "minutes": minutes,
                       "wall": time.monotonic() - t0, "diagnostics": diag}))
     node.destroy_node()
     rclpy.shutdown()

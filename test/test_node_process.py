@@ -156,3 +156,38 @@ def test_streamed_sets_all_come_out(synth_capture, tmp_path, reliability, profil
     assert {v for k, v in diag.items() if k.endswith(".qos")} == {want}, diag
     assert "transport: Fast DDS profile" in log and f"/cam0/mask: subscribed {reliability}" in log, log
     assert np.median(r["latency_ms"]) < 500.0, r["latency_ms"]  # not a queue building up
+
+
+def test_replay_feeds_the_node_every_set(tmp_path):
+    """`voxel-carving replay` of the bundled bag, carver_node and a cloud listener, each in a process of
+    its own: every frame set of the bag comes out as a cloud, stamped as the bag's images."""
+    from voxel_carving_ros.bag import read_bag
+    from voxel_carving_ros.ros.bagtools import bag_to_capture
+
+    bag = TEST_DIR.parent / "bags" / "sample.mcap"
+    cap = tmp_path / "cap"
+    bag_to_capture(bag, cap)  # the rig and the empty-scene images attached to the bag
+    want = sorted({m.log_time for m in read_bag(bag) if m.topic == "/cam0/image_raw/compressed"})
+    env = _node_env(3)
+    node = _start_node({"rig_file": str(cap / "rig.yaml"), "silhouettes": "background", "resolution": 32,
+                        "background_dir": str(cap / "background"), "image_transport": "compressed",
+                        "camera_timeout": 5.0}, tmp_path, env)
+    listener = subprocess.Popen([sys.executable, str(TEST_DIR / "cloud_listener.py"), "--count", str(len(want)),
+                                 "--seconds", "60"], env=env, stdout=subprocess.PIPE, text=True)
+    try:
+        log = []
+        for line in node.stdout:  # the node is up (kernels loaded) once it says what it carves
+            log.append(line)
+            if "carving 6 cameras" in line:
+                break
+        assert listener.stdout.readline().strip() == "ready"
+        replay = subprocess.run([sys.executable, "-m", "voxel_carving_ros.cli", "replay", str(bag)], env=env,
+                                capture_output=True, text=True, timeout=120)
+        out = listener.communicate(timeout=120)[0]
+    finally:
+        listener.kill()
+        log = "".join(log) + _stop(node)
+    assert replay.returncode == 0, replay.stderr
+    assert "transport: Fast DDS profile" in replay.stderr
+    stamps = json.loads(out.strip().splitlines()[-1])["stamps"]
+    assert len(want) == 12 and stamps == want, (stamps, want, log)

@@ -297,7 +297,7 @@ def cmd_replay(args) -> int:
     print(use_large_image_profile(), file=sys.stderr)  # replay publishes images: its segment carries them
     t = time.perf_counter()
     try:
-        r = replay(args.bag, rate=args.rate, fast=args.fast, loop=args.loop, topics=args.topics,
+        r = replay(args.bag, rate=args.rate, fast=args.fast, loop=args.loop, topics=args.topics, delay=args.delay,
                    remap=parse_remaps(args.remap), report=lambda line: print(f"warning: {line}", file=sys.stderr))
     except KeyboardInterrupt:
         print("replay: stopped", file=sys.stderr)
@@ -529,6 +529,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--rate", type=float, default=1.0, help="speed factor")
     rp.add_argument("--fast", action="store_true", help="no waiting between messages")
     rp.add_argument("--loop", action="store_true")
+    rp.add_argument("--delay", type=float, default=5.0,
+                    help="seconds at most to wait for subscribers before the first message (default 5)")
     rp.add_argument("--topics", nargs="+")
     rp.add_argument("--remap", nargs="+", metavar="FROM:=TO", default=[])
     rp.set_defaults(func=cmd_replay)

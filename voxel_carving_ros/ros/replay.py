@@ -28,9 +28,29 @@ def parse_remaps(items) -> dict:
     return out
 
 
+def wait_for_subscribers(publishers, timeout: float, settle: float = 0.5) -> int:
+    """Spin until every publisher has a subscriber, or some have and none was added for `settle`
+    seconds, or `timeout` passed (a topic nobody subscribes to, e.g. CameraInfo for a rig with
+    intrinsics, must not hold the replay up). Returns how many topics have subscribers: messages sent
+    before discovery matched them would be lost."""
+    end = time.monotonic() + timeout
+    matched, since = -1, time.monotonic()
+    while time.monotonic() < end:
+        n = sum(p.get_subscription_count() > 0 for p in publishers)
+        if n == len(publishers):
+            return n
+        if n != matched:
+            matched, since = n, time.monotonic()
+        elif n > 0 and time.monotonic() - since >= settle:
+            return n
+        time.sleep(0.05)  # the graph is updated by the middleware's threads: nothing to spin
+    return max(matched, 0)
+
+
 def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topics=None, remap=None,
-           delay: float = 0.5, report=print, context=None, stop=lambda: False) -> dict:
-    """Publish the bag; returns per-topic counts. `stop()` ends a loop (Ctrl-C does too)."""
+           delay: float = 5.0, report=print, context=None, stop=lambda: False) -> dict:
+    """Publish the bag; returns per-topic counts. `stop()` ends a loop (Ctrl-C does too). `delay`:
+    at most this many seconds waiting for subscribers before the first message (wait_for_subscribers)."""
     if not fast and rate <= 0:
         raise ValueError(f"--rate: must be positive, got {rate}")
     remap = remap or {}
@@ -60,7 +80,8 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
                 continue
             pubs[ch.topic] = (node.create_publisher(cls, remap.get(ch.topic, ch.topic),
                                                     qos_from_metadata(ch.metadata.get("offered_qos_profiles"))), cls)
-        time.sleep(delay)  # let subscribers discover the publishers
+        if not wait_for_subscribers([p for p, _ in pubs.values()], delay) and pubs:
+            report(f"no subscriber on any of the {len(pubs)} topics after {delay:g} s; replaying anyway")
         bar = Progress(total, "replay")
         while True:
             t_wall0, t_bag0, n = time.monotonic(), None, 0
