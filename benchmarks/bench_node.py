@@ -281,9 +281,8 @@ def main():
                                                        f"{m['median_ms']:.0f} max {m['max_ms']:.0f} ms"
                                                        for m in r["minutes"]))
             if r.get("rss_mb"):
-                mb = [v for _, v in r["rss_mb"]]
-                print(f"node RSS ({q}): first {mb[0]:.0f} MB, last {mb[-1]:.0f} MB, min {min(mb):.0f}, max {max(mb):.0f} "
-                      f"({len(mb)} samples, 10 s apart)")
+                pts = r["rss_mb"][1::6] if len(r["rss_mb"]) > 12 else r["rss_mb"]
+                print(f"node RSS ({q}), MB at t s: " + ", ".join(f"{t:.0f}: {mb:.0f}" for t, mb in pts))
             print(f"node CPU seconds by thread ({q}): " + ", ".join(
                 f"{k} {v:.1f}" for k, v in sorted(r["threads"].items(), key=lambda kv: -kv[1]) if v >= 0.1))
         print("| node image_reliability: QoS got | sets in | clouds out | lost in transport | set drops | message drops (sync) | latency median ms "

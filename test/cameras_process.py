@@ -36,6 +36,8 @@ def main() -> int:
     ap.add_argument("--reliability", choices=("reliable", "best_effort"), default="reliable")
     ap.add_argument("--depth", type=int, default=5)
     ap.add_argument("--ready-timeout", type=float, default=300.0)
+    ap.add_argument("--qos-nodes", type=int, default=1,
+                    help="wait until this many nodes report the QoS of their camera subscriptions as settled")
     args = ap.parse_args()
     cap = Capture(args.capture)
     rclpy.init()
@@ -55,7 +57,14 @@ def main() -> int:
 
     node.create_subscription(PointCloud2, "/voxel_carver/occupancy", on_cloud,
                              QoSProfile(depth=50, reliability=ReliabilityPolicy.RELIABLE))
-    node.create_subscription(DiagnosticArray, "/diagnostics", lambda m: diagnostics.append(m), 10)
+    latest: dict = {}  # status name -> {key: value}, the newest of each node
+
+    def on_diagnostics(msg):
+        diagnostics.append(msg)
+        for st in msg.status:
+            latest[st.name] = {kv.key: kv.value for kv in st.values}
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 50)
 
     def spin_until(cond, seconds):
         end = time.monotonic() + seconds
@@ -66,10 +75,11 @@ def main() -> int:
     def settled():
         # the node's subscriptions match ours and have taken their QoS from us (image_reliability auto
         # remakes a subscription once it sees the publisher; what is sent before that may be lost)
-        if not diagnostics or not all(p.get_subscription_count() > 0 for p in image_pubs + mask_pubs):
+        if not all(p.get_subscription_count() > 0 for p in image_pubs + mask_pubs):
             return False
-        qos = [kv.value for st in diagnostics[-1].status for kv in st.values if kv.key.endswith(".qos")]
-        return not any("no publisher yet" in q for q in qos)
+        qos = {name: [v for k, v in values.items() if k.endswith(".qos")] for name, values in latest.items()}
+        qos = {name: q for name, q in qos.items() if q}
+        return len(qos) >= args.qos_nodes and not any("no publisher yet" in v for q in qos.values() for v in q)
 
     ready = spin_until(settled, args.ready_timeout)
     if not ready:
@@ -103,9 +113,7 @@ def main() -> int:
         if s in sent:
             by_minute.setdefault(int((s - t_first) // 60_000_000_000), []).append((a - s) / 1e6)
     latency = sorted((a - s) / 1e6 for s, a in arrivals if s in sent)
-    diag = {}
-    for status in (diagnostics[-1].status if diagnostics else []):
-        diag[status.name] = {kv.key: kv.value for kv in status.values}
+    diag = latest
     minutes = [{"minute": m, "clouds": len(v), "median_ms": sorted(v)[len(v) // 2], "max_ms": max(v)}
                for m, v in sorted(by_minute.items())]
     print(json.dumps({"published": len(stamps), "clouds": len(latency), "latency_ms": latency, "minutes": minutes,

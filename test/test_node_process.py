@@ -191,3 +191,31 @@ def test_replay_feeds_the_node_every_set(tmp_path):
     assert "transport: Fast DDS profile" in replay.stderr
     stamps = json.loads(out.strip().splitlines()[-1])["stamps"]
     assert len(want) == 12 and stamps == want, (stamps, want, log)
+
+
+def test_scale_out_silhouette_nodes_in_their_own_processes(synth_capture, tmp_path):
+    """The scale-out layout as deployed: the cameras, one silhouette_node per camera and the carver
+    (mask topics only) in processes of their own; every set streamed at 10 Hz comes out."""
+    cap_dir = synth_capture("moving", n_cameras=3, frames=4, size=(320, 240))
+    env = _node_env(4)
+    sils = []
+    for cam in ("cam0", "cam1", "cam2"):
+        f = tmp_path / f"sil_{cam}.yaml"
+        f.write_text(json.dumps({f"sil_{cam}": {"ros__parameters": {
+            "rig_file": str(cap_dir / "rig.yaml"), "camera": cam, "background_dir": str(cap_dir / "background")}}}))
+        sils.append(subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.silhouette_node", "--ros-args",
+                                      "-r", f"__node:=sil_{cam}", "--params-file", str(f)], env=env,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True))
+    node = _start_node({"rig_file": str(cap_dir / "rig.yaml"), "silhouettes": "mask_topic", "colour": False,
+                        "resolution": 32, "camera_timeout": 5.0}, tmp_path, env)
+    try:
+        cameras = subprocess.run([sys.executable, str(TEST_DIR / "cameras_process.py"), str(cap_dir), "--rate", "10",
+                                  "--seconds", "3", "--qos-nodes", "4"], env=env, capture_output=True, text=True,
+                                 timeout=400)
+    finally:
+        log = _stop(node)
+        sil_logs = [_stop(s) for s in sils]
+    assert cameras.returncode == 0, cameras.stdout + cameras.stderr + log + "".join(sil_logs)
+    r = json.loads([ln for ln in cameras.stdout.splitlines() if ln.startswith("{")][-1])
+    diag = r["diagnostics"]
+    assert r["published"] == 30 and r["clouds"] == 30, (r["clouds"], diag, log)

@@ -25,7 +25,7 @@ from ..rig import Rig
 from ..stats import RateMeter, Samples
 from . import parameters
 from .spin import run_node
-from .carver_node import camera_qos
+from .carver_node import CameraLink, camera_qos
 from .convert import (ConversionError, compressed_to_rgb, image_to_rgb, mono_to_image_msg, rgb_to_compressed_msg,
                       rgb_to_image_msg)
 
@@ -57,10 +57,12 @@ class SilhouetteNode(Node):
         self._last_warn = -1e9
         p = self.params
         topic = self.cam.image_topic or f"/{self.cam.name}/image_raw"
-        if p.image_transport == "compressed":
-            self.create_subscription(CompressedImage, topic + "/compressed", self._on_image, camera_qos(p))
-        else:
-            self.create_subscription(Image, topic, self._on_image, camera_qos(p))
+        cls = CompressedImage if p.image_transport == "compressed" else Image
+        # the input follows its publishers' reliability (image_reliability auto), as the carver's do
+        self.link = CameraLink(self.cam.name, topic + "/compressed" if cls is CompressedImage else topic, cls,
+                               self._on_image)
+        self._follow_publishers()
+        self.create_timer(0.25, self._follow_publishers)
         self.topic = topic
         # raw and compressed (PNG mask, JPEG colour) side by side, as image_transport does; each is
         # encoded only while someone subscribes to it
@@ -77,6 +79,17 @@ class SilhouetteNode(Node):
         self.create_service(Trigger, "~/reset", self._srv_reset)
         self.create_timer(p.diagnostics_period, self._diagnostics)
         self.add_on_set_parameters_callback(self._on_set)
+
+    def _follow_publishers(self) -> None:
+        rel, why = self.link.wanted(self, self.params.image_reliability)
+        if rel == self.link.reliability:
+            return
+        if self.link.sub is not None:
+            self.destroy_subscription(self.link.sub)
+        self.link.reliability, self.link.why = rel, why
+        self.link.sub = self.create_subscription(self.link.cls, self.link.topic, self._on_image,
+                                                 camera_qos(self.params, rel))
+        self.get_logger().info(f"{self.link.topic}: subscribed {rel} ({why})")
 
     def _on_image(self, msg) -> None:
         self.rate.tick()
@@ -140,7 +153,8 @@ class SilhouetteNode(Node):
         s.values = [KeyValue(key="input_rate_hz", value=f"{self.rate.rate():.3g}"),
                     KeyValue(key="published", value=str(self.published)),
                     KeyValue(key="rejected_messages", value=str(self.rejected)),
-                    KeyValue(key="processing_ms.median", value=f"{1e3 * sm['median']:.3g}")]
+                    KeyValue(key="processing_ms.median", value=f"{1e3 * sm['median']:.3g}"),
+                    KeyValue(key=f"{self.cam.name}.qos", value=f"{self.link.reliability} ({self.link.why})")]
         arr = DiagnosticArray(status=[s])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(arr)
