@@ -363,3 +363,20 @@ def test_markers_silhouettes_and_diagnostics(env, small_capture):
     assert "carve_ms.median" in values and "latency_ms.p99" in values
     sync = {kv.key: kv.value for kv in status["voxel_carver: synchronisation"].values}
     assert sync["cam0.received"] == "1"
+
+
+def test_truncated_serialized_image_rejected_node_keeps_running(env, small_capture):
+    """Camera subscriptions are raw: bytes that are not a whole Image (a publisher sending serialized
+    data of its own) are rejected with the topic named, and the node carves the next good set."""
+    from rclpy.serialization import serialize_message
+
+    from voxel_carving_ros.ros.convert import rgb_to_image_msg
+
+    h = Harness(env, small_capture)
+    for c in h.cap.rig.cameras:
+        buf = serialize_message(rgb_to_image_msg(h.pub.image(c.name, h.cap.frames[0]), header(10**9, c.name)))
+        h.pub.image_pubs[c.name].publish(buf[:64] if c.name == "cam2" else buf)  # cam2: cut off in its data
+    assert env.spin_until(lambda: h.node.bad["cam2"] == 1, 5.0)
+    h.frame(1)
+    assert h.wait(1)
+    assert h.occupancy().sum() > 100

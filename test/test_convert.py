@@ -498,3 +498,38 @@ def test_marker_cdr_50k_points_round_trip():
     back = deserialize_message(data, MarkerArray)
     assert len(back.markers[0].points) == 50_000
     assert back.markers[0].points[123].y == spec.points[123, 1]
+
+
+def test_raw_cdr_images_match_deserialisation_and_fail_cleanly():
+    """ros/cdr.py reads what rclpy serialises (the bytes a raw subscription hands over), zero-copy, and
+    a truncated or foreign buffer is a ConversionError naming the topic."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CompressedImage
+
+    from voxel_carving_ros.ros import cdr
+    from voxel_carving_ros.ros.convert import (ConversionError, compressed_to_rgb, image_to_rgb, rgb_to_compressed_msg,
+                                               rgb_to_image_msg)
+
+    rng = np.random.default_rng(3)
+    rgb = rng.integers(0, 256, (7, 5, 3), dtype=np.uint8)
+    for enc in ("rgb8", "bgr8", "mono8"):
+        msg = rgb_to_image_msg(rgb if enc != "mono8" else rgb[..., 0], encoding=enc)
+        msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id = 17, 123456789, "cam_frame"
+        buf = serialize_message(msg)
+        raw = cdr.RawImage(buf, "/cam0/image_raw")
+        assert (raw.stamp_ns, raw.frame_id, raw.width, raw.height, raw.encoding, raw.step) == \
+            (17_123_456_789, "cam_frame", 5, 7, enc, msg.step)
+        assert cdr.stamp_ns(buf) == 17_123_456_789
+        assert np.array_equal(image_to_rgb(raw, "x"), image_to_rgb(msg, "x"))
+    assert np.shares_memory(image_to_rgb(cdr.RawImage(buf := serialize_message(rgb_to_image_msg(rgb)), "t"), "t"),
+                            np.frombuffer(buf, np.uint8))  # rgb8: a view into the received bytes
+    c = rgb_to_compressed_msg(rgb, fmt="png")
+    c.header.frame_id = "f"
+    rc = cdr.RawCompressedImage(serialize_message(c), "/cam0/image_raw/compressed")
+    assert isinstance(c, CompressedImage) and rc.format == c.format
+    assert np.array_equal(compressed_to_rgb(rc, "x"), rgb)
+    with pytest.raises(ConversionError, match=r"^/cam0/image_raw: message truncated"):
+        cdr.RawImage(buf[:40], "/cam0/image_raw")
+    with pytest.raises(ConversionError, match=r"^/cam0/image_raw: not a CDR message"):
+        cdr.RawImage(b"\x07\x07\x00\x00" + bytes(40), "/cam0/image_raw")
+    assert cdr.stamp_ns(b"\x00\x01") == -1
