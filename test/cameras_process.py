@@ -81,7 +81,17 @@ def main() -> int:
         qos = {name: q for name, q in qos.items() if q}
         return len(qos) >= args.qos_nodes and not any("no publisher yet" in v for q in qos.values() for v in q)
 
-    ready = spin_until(settled, args.ready_timeout)
+    since = [None]
+
+    def settled_for_a_second():
+        # a remade subscription is a new reader that discovery has yet to match: hold the state 1 s
+        if not settled():
+            since[0] = None
+            return False
+        since[0] = since[0] or time.monotonic()
+        return time.monotonic() - since[0] >= 1.0
+
+    ready = spin_until(settled_for_a_second, args.ready_timeout)
     if not ready:
         print(json.dumps({"error": "the carver did not come up (no matched subscriptions or diagnostics)"}))
         return 1
