@@ -1,6 +1,7 @@
 """Bags: capture <-> bag round trips, deterministic processing against truth, replay, the demo."""
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -219,3 +220,43 @@ def test_process_with_a_photo_method_gives_what_the_core_gives(cap_dir, tmp_path
                             {c: cap.mask(c, frame) for c in cap.rig.names})
         assert r.photo.carved > 0
         assert np.array_equal(rec.grid.occupancy_of(read_pointcloud2(cloud)[0]), r.occupancy), frame
+
+
+def test_commands_never_write_over_inputs_or_existing_outputs(cap_dir, tmp_path, capsys, monkeypatch):
+    """process / capture-to-bag / bag-to-capture refuse their own input and an existing output (unless
+    --overwrite), and a run that fails leaves the old output as it was and no partial file."""
+    bag = tmp_path / "x.mcap"
+    assert main(["capture-to-bag", str(cap_dir), "-o", str(bag)]) == 0
+    original = bag.read_bytes()
+    capsys.readouterr()
+
+    def refused(argv, what):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and what in err[0], err
+
+    refused(["process", str(bag), "-o", str(bag)], "is the input")
+    refused(["capture-to-bag", str(cap_dir), "-o", str(bag)], "exists (choose another name or give --overwrite)")
+    refused(["bag-to-capture", str(bag), str(cap_dir)], "exists")
+    refused(["bag-to-capture", str(bag), str(tmp_path)], "is the input")  # the folder holds the bag
+    assert bag.read_bytes() == original and (cap_dir / "rig.yaml").is_file()
+
+    out = tmp_path / "y.mcap"
+    out.write_bytes(b"keep me")
+    refused(["process", str(bag), "-o", str(out)], "exists")
+    from voxel_carving_ros.ros import bagtools
+
+    def broken(path, tmp, *a, **kw):  # fails half-way through writing
+        Path(tmp).write_bytes(b"partial")
+        raise OSError(f"{path}: disk full")
+
+    monkeypatch.setattr(bagtools, "process_bag", broken)
+    refused(["process", str(bag), "-o", str(out), "--overwrite"], "disk full")
+    assert out.read_bytes() == b"keep me" and not [p for p in tmp_path.iterdir() if ".partial" in p.name]
+    monkeypatch.undo()
+    assert main(["process", str(bag), "-o", str(out), "--overwrite", "--set", "resolution=24"]) == 0
+    assert out.read_bytes()[:8] != b"keep me" and out.stat().st_size > 1000
+    capture = tmp_path / "back"
+    assert main(["bag-to-capture", str(bag), str(capture)]) == 0
+    assert (capture / "rig.yaml").is_file()
+    assert main(["bag-to-capture", str(bag), str(capture), "--overwrite"]) == 0

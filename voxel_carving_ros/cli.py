@@ -16,6 +16,7 @@ from .capture import Capture, CaptureError, load_truth, select_frames, write_rgb
 from .export import save_result, write_ply
 from .grid import GridError
 from .metrics import compare, resample
+from .outputs import output_path
 from .params import METHODS, CarverParams, ParamError
 from .pipeline import FrameSetError, Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
@@ -243,8 +244,10 @@ def cmd_capture_to_bag(args) -> int:
     from .ros.bagtools import capture_to_bag
 
     bar = Progress(1, "capture-to-bag")
-    r = capture_to_bag(args.capture, args.out, rate=args.rate, compressed=args.compressed, masks=args.masks,
-                       compression=args.compression, progress=lambda i, n: (setattr(bar, "total", n), bar.update(i)))
+    with output_path(args.out, [args.capture], args.overwrite) as tmp:
+        r = capture_to_bag(args.capture, tmp, rate=args.rate, compressed=args.compressed, masks=args.masks,
+                           compression=args.compression,
+                           progress=lambda i, n: (setattr(bar, "total", n), bar.update(i)))
     size = Path(args.out).stat().st_size
     print(f"wrote {args.out}: {r['frames']} frame sets, {r['messages']} messages, {size / 1e6:.2f} MB, "
           f"rig attached")
@@ -255,8 +258,9 @@ def cmd_bag_to_capture(args) -> int:
     _ros("bag-to-capture")
     from .ros.bagtools import bag_to_capture
 
-    r = bag_to_capture(args.bag, args.capture, rig_file=args.rig, slop=args.slop,
-                       report=lambda line: print(f"warning: {line}", file=sys.stderr))
+    with output_path(args.capture, [args.bag] + ([args.rig] if args.rig else []), args.overwrite) as tmp:
+        r = bag_to_capture(args.bag, tmp, rig_file=args.rig, slop=args.slop,
+                           report=lambda line: print(f"warning: {line}", file=sys.stderr))
     print(f"wrote {args.capture}: {r['frames']} frame sets ({r['skipped_messages']} messages skipped)")
     return 0
 
@@ -271,8 +275,9 @@ def cmd_process(args) -> int:
 
     params = _params_for_bag(args)
     t = time.perf_counter()
-    st = process_bag(args.bag, args.out, params, rig_file=args.rig, copy_inputs=args.copy_inputs,
-                     report=lambda line: print(f"warning: {line}", file=sys.stderr))
+    with output_path(args.out, [args.bag] + ([args.rig] if args.rig else []), args.overwrite) as tmp:
+        st = process_bag(args.bag, tmp, params, rig_file=args.rig, copy_inputs=args.copy_inputs,
+                         report=lambda line: print(f"warning: {line}", file=sys.stderr))
     _print_process_summary(st, args.out, time.perf_counter() - t)
     return 0
 
@@ -504,6 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CompressedImage on <image_topic>/compressed (jpeg unless png)")
     b.add_argument("--masks", action="store_true", help="also write masks on each camera's mask_topic")
     b.add_argument("--compression", default="zstd", choices=("none", "lz4", "zstd"), help="MCAP chunk compression")
+    b.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     b.set_defaults(func=cmd_capture_to_bag)
 
     c = sub.add_parser("bag-to-capture", help="rosbag2 MCAP -> capture folder")
@@ -511,6 +517,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("capture")
     c.add_argument("--rig", help="rig file (default: the bag's rig.yaml attachment)")
     c.add_argument("--slop", type=float, default=0.01, help="max stamp spread of a frame set (s)")
+    c.add_argument("--overwrite", action="store_true", help="replace the CAPTURE folder if it exists")
     c.set_defaults(func=cmd_bag_to_capture)
 
     pr = sub.add_parser("process", help="run the carver node on every frame set of a bag (deterministic)")
@@ -518,6 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("-o", "--out", required=True, help="output MCAP: occupancy, markers, diagnostics")
     pr.add_argument("--rig", help="rig file (default: the bag's rig.yaml attachment)")
     pr.add_argument("--copy-inputs", action="store_true", help="copy the input topics through")
+    pr.add_argument("--overwrite", action="store_true", help="replace OUT if it exists")
     carve_options(pr)
     pr.set_defaults(func=cmd_process)
 

@@ -1,0 +1,64 @@
+"""Writing command outputs safely: never over an input, never over an existing file unasked, and never
+a half-written file under the final name.
+
+A command writes to a temporary name beside the output and renames it into place only when it
+finished: an interrupted or failed run leaves the previous file (or nothing) there, not a truncated
+bag. `process copy.mcap -o copy.mcap` used to truncate its input and exit 0.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+from contextlib import contextmanager
+from pathlib import Path
+
+
+class OutputError(ValueError):
+    """An output the command refuses to write (it is an input, or exists without --overwrite)."""
+
+
+def _same(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def check_output(out, inputs=(), overwrite: bool = False) -> Path:
+    """The output path, refused (OutputError naming it) when it is, or holds, one of the inputs, or
+    exists and `overwrite` is off."""
+    out = Path(out)
+    for i in inputs:
+        i = Path(i)
+        if _same(out, i) or (out.is_dir() and i.resolve().is_relative_to(out.resolve())):
+            raise OutputError(f"{out}: is the input {i} (or holds it); choose another output")
+    if out.exists() and not overwrite:
+        raise OutputError(f"{out}: exists (choose another name or give --overwrite)")
+    return out
+
+
+@contextmanager
+def output_path(out, inputs=(), overwrite: bool = False):
+    """Yield a temporary path beside `out` (a file or a folder); on success it replaces `out`, on any
+    error it is removed and `out` is left as it was."""
+    out = check_output(out, inputs, overwrite)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    _remove(tmp)
+    try:
+        yield tmp
+    except BaseException:
+        _remove(tmp)
+        raise
+    if out.is_dir() and not tmp.is_dir():
+        raise OutputError(f"{out}: is a folder, the output a file")
+    if out.is_dir():
+        shutil.rmtree(out)  # --overwrite of a folder output (bag-to-capture)
+    os.replace(tmp, out)
+
+
+def _remove(p: Path) -> None:
+    if p.is_dir():
+        shutil.rmtree(p, ignore_errors=True)
+    elif p.exists():
+        p.unlink()
