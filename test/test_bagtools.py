@@ -260,3 +260,17 @@ def test_commands_never_write_over_inputs_or_existing_outputs(cap_dir, tmp_path,
     assert main(["bag-to-capture", str(bag), str(capture)]) == 0
     assert (capture / "rig.yaml").is_file()
     assert main(["bag-to-capture", str(bag), str(capture), "--overwrite"]) == 0
+
+
+def test_process_that_carves_nothing_fails_with_a_reason(cap_dir, tmp_path, capsys):
+    """A bag whose frame sets all fail (here: silhouettes from masks that the bag does not carry) makes
+    `process` exit 2 with one line saying why, writing no output."""
+    bag = tmp_path / "x.mcap"
+    assert main(["capture-to-bag", str(cap_dir), "-o", str(bag)]) == 0
+    capsys.readouterr()
+    out = tmp_path / "y.mcap"
+    assert main(["process", str(bag), "-o", str(out), "--set", "silhouettes=mask_topic", "--set", "resolution=24"]) == 2
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("warning:")]
+    assert len(err) == 1 and "no frame set carved" in err[0] and "not written" in err[0], err
+    assert "nan" not in err[0] and "{" not in err[0]
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if ".partial" in p.name]

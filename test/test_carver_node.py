@@ -380,3 +380,32 @@ def test_truncated_serialized_image_rejected_node_keeps_running(env, small_captu
     h.frame(1)
     assert h.wait(1)
     assert h.occupancy().sum() > 100
+
+
+def test_run_node_config_error_is_one_line_but_a_bug_keeps_its_traceback(capsys, monkeypatch):
+    """run_node (the executables' main): a configuration error while building the node is one line and
+    exit 2; an exception out of spinning is a bug, raised with its traceback, not called config."""
+    from rclpy.node import Node
+
+    from voxel_carving_ros.rig import RigError
+    from voxel_carving_ros.ros import spin
+    from voxel_carving_ros.ros.spin import run_node
+
+    monkeypatch.setattr(spin, "use_large_image_profile", lambda: "transport: as the test process has it")
+
+    def bad_config():
+        raise RigError("rig.yaml: camera 'cam9': K is not 3x3")
+
+    assert run_node(bad_config, "carver_node", args=[]) == 2
+    assert capsys.readouterr().err.strip() == "carver_node: error: rig.yaml: camera 'cam9': K is not 3x3"
+
+    def buggy():
+        node = Node("buggy")
+
+        def tick():
+            raise ValueError("a bug in a callback")
+        node.create_timer(0.01, tick)
+        return node
+
+    with pytest.raises(ValueError, match="a bug in a callback"):
+        run_node(buggy, "carver_node", args=[])

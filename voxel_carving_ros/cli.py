@@ -278,20 +278,33 @@ def cmd_process(args) -> int:
     with output_path(args.out, [args.bag] + ([args.rig] if args.rig else []), args.overwrite) as tmp:
         st = process_bag(args.bag, tmp, params, rig_file=args.rig, copy_inputs=args.copy_inputs,
                          report=lambda line: print(f"warning: {line}", file=sys.stderr))
+        if not st["clouds"]:  # nothing carved: no output, and say why (the bag is kept as it was)
+            why = "; ".join(f"{label}: {_counts(st[key])}" for key, label in _SUMMARY if st.get(key))
+            raise CaptureError(f"{args.bag}: no frame set carved from {st['sets']} formed"
+                               f"{' (' + why + ')' if why else ''}; {args.out} not written")
     _print_process_summary(st, args.out, time.perf_counter() - t)
     return 0
 
 
+_SUMMARY = (("drops", "frame sets not carved"), ("sync_drops", "messages dropped by the synchroniser"),
+            ("bad_messages", "messages rejected"), ("left_incomplete", "messages left in incomplete sets"),
+            ("skipped", "messages on other topics skipped"))
+
+
+def _counts(d) -> str:
+    """{'cam0': {'stale': 2}, 'cam1': 3} -> 'cam0 stale 2, cam1 3'."""
+    if not isinstance(d, dict):
+        return str(d)
+    return ", ".join(f"{k} {_counts(v)}" for k, v in sorted(d.items()))
+
+
 def _print_process_summary(st: dict, out, seconds: float) -> None:
-    carve = statistics.median(st["carve_ms"]) if st["carve_ms"] else float("nan")
-    total = statistics.median(st["total_ms"]) if st["total_ms"] else float("nan")
+    carve, total = statistics.median(st["carve_ms"]), statistics.median(st["total_ms"])
     print(f"wrote {out}: {st['clouds']} occupancy clouds from {st['sets']} frame sets in {seconds:.1f} s; "
           f"median per set: carve {carve:.1f} ms, silhouettes + carve + colour {total:.1f} ms")
-    for key, label in (("drops", "frame sets not carved"), ("sync_drops", "messages dropped by the synchroniser"),
-                       ("bad_messages", "messages rejected"), ("left_incomplete", "messages left in incomplete sets"),
-                       ("skipped", "messages on other topics skipped")):
+    for key, label in _SUMMARY:
         if st.get(key):
-            print(f"  {label}: {st[key]}")
+            print(f"  {label}: {_counts(st[key])}")
 
 
 def cmd_replay(args) -> int:
@@ -345,6 +358,8 @@ def cmd_demo(args) -> int:
           f"{len(meta.frames) or '?'} frame sets; carving with silhouettes from {params.silhouettes}")
     t = time.perf_counter()
     st = process_bag(bag, out_bag, params, report=lambda line: print(f"warning: {line}", file=sys.stderr))
+    if not st["clouds"]:
+        raise CaptureError(f"{bag}: no frame set carved from {st['sets']} formed; see the warnings above")
     _print_process_summary(st, out_bag, time.perf_counter() - t)
     if params.method == "visual_hull":
         print("visual_hull: every frame set from the octree, which is exact and cheaper than seeding (about 1 ms "

@@ -1,4 +1,8 @@
-"""Run one node as an executable: configuration errors in one line, clean shutdown on Ctrl-C/SIGTERM."""
+"""Run one node as an executable: configuration errors in one line, clean shutdown on Ctrl-C/SIGTERM.
+
+Only building the node (parameters, rig, backgrounds, topics) can fail on configuration; an exception
+out of spinning is a bug and keeps its traceback (the node itself survives bad messages).
+"""
 from __future__ import annotations
 
 import sys
@@ -22,14 +26,16 @@ def run_node(make_node, program: str, args=None) -> int:
     rclpy.init(args=args)
     node = None
     try:
-        node = make_node()
+        try:
+            node = make_node()
+        except CONFIG_ERRORS as e:
+            text = e.args[0] if isinstance(e, KeyError) and e.args else e  # KeyError's str() adds quotes
+            print(f"{program}: error: {text}", file=sys.stderr)
+            return 2
         node.get_logger().info(transport)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         executor.spin()
-    except CONFIG_ERRORS as e:
-        print(f"{program}: error: {e}", file=sys.stderr)
-        return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
