@@ -160,3 +160,20 @@ def test_bad_configuration(kw, fragment):
     args = {"channels": ["a"], "slop": 0.01, **kw}
     with pytest.raises(ValueError, match=fragment):
         ApproxTimeSync(args.pop("channels"), **args)
+
+
+def test_time_going_back_restarts_matching():
+    """A bag replayed with --loop starts again from its first stamps: after a jump back of more than
+    jump_back the synchroniser starts over (counted), instead of dropping every later loop as stale;
+    a message a little late is still stale."""
+    sync = ApproxTimeSync(["a", "b"], slop=0.005, queue_size=5, jump_back=1.0)
+    stamps = []
+    for loop in range(3):
+        for f in range(20):
+            for ch in ("a", "b"):
+                stamps += [s.stamp_ns for s in sync.add(ch, 10**9 + f * 100 * MS, f)]
+    assert stamps == [10**9 + f * 100 * MS for f in range(20)] * 3
+    assert sync.jumps == 2
+    assert sum(st.drops["stale"] for st in sync.stats.values()) == 0
+    assert sync.add("a", 10**9 + 19 * 100 * MS - 500 * MS, 0) == []  # 0.5 s back: late, not a restart
+    assert sync.stats["a"].drops["stale"] == 1 and sync.jumps == 2

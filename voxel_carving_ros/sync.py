@@ -8,6 +8,9 @@ emits sets out of order, keeps stale messages and drops silently). The rules:
   nothing earlier) and is dropped;
 - every message is used at most once, and sets come out with strictly increasing stamps: a message
   no later than its channel's last one, or no later than the last set, is stale and dropped;
+- unless it is more than `jump_back` seconds older than the last set: then time went back (a bag
+  looped, a replay restarted, a simulation reset), the queues are cleared and matching starts over
+  from it (counted in `jumps`; the node logs it);
 - a channel silent for `timeout` seconds while others publish is dead (all silent = paused): with degraded 'continue' sets are formed from the
   other channels (the set lists what is missing), with 'wait' nothing is emitted until it returns.
 Every drop is counted per channel and cause. Pure Python, no ROS: the node and the tests feed it.
@@ -44,7 +47,7 @@ class ChannelStats:
 
 class ApproxTimeSync:
     def __init__(self, channels, slop: float, queue_size: int = 10, timeout: float = 1.0,
-                 degraded: str = "continue", clock=time.monotonic):
+                 degraded: str = "continue", clock=time.monotonic, jump_back: float = 1.0):
         if not channels:
             raise ValueError("sync: needs at least one channel")
         if len(set(channels)) != len(channels):
@@ -61,6 +64,8 @@ class ApproxTimeSync:
         self.timeout = float(timeout)
         self.degraded = degraded
         self.clock = clock
+        self.jump_back_ns = int(round(jump_back * 1e9))
+        self.jumps = 0
         self.reset()
 
     def reset(self) -> None:
@@ -89,6 +94,10 @@ class ApproxTimeSync:
             # timeout, so the first camera back does not form sets alone
             self._stream_start = now
         self._last_arrival[channel] = now
+        if self._last_set >= 0 and stamp_ns < self._last_set - self.jump_back_ns:
+            self.reset()  # time went back: start over from this message (statistics kept)
+            self._last_arrival[channel] = now
+            self.jumps += 1
         stamps = self._stamps[channel]
         if stamp_ns <= self._last_popped[channel] or stamp_ns <= self._last_set or stamp_ns in stamps:
             st.drops["stale"] += 1

@@ -226,7 +226,7 @@ class CarverNode(Node):
         self.sync = ApproxTimeSync(self._channels(), p.sync_slop, p.queue_size, p.camera_timeout, p.degraded_mode,
                                    clock=self._sync_clock)
         if old is not None:
-            self.sync.stats, self.sync.sets_emitted = old.stats, old.sets_emitted
+            self.sync.stats, self.sync.sets_emitted, self.sync.jumps = old.stats, old.sets_emitted, old.jumps
 
     # --- camera links: QoS per topic --------------------------------------------------------------
     def _link(self, channel: str, topic: str, cls) -> None:
@@ -289,7 +289,11 @@ class CarverNode(Node):
                 self._warn_once(("bad", cam), f"{topic}: message of {len(msg)} bytes has no header; dropped")
                 return
             with self._lock:
+                jumps = self.sync.jumps
                 sets = self.sync.add(channel, stamp, (topic, cls, msg))
+                if self.sync.jumps != jumps:
+                    self.get_logger().info(f"{topic}: stamp {stamp / 1e9:.3f} s is more than 1 s before the last frame "
+                                           f"set: time went back (a bag looped?), synchroniser restarted")
             for s in sets:
                 self._submit(s)
         return cb

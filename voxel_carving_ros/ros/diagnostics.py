@@ -36,6 +36,7 @@ def carver_diagnostics(node) -> DiagnosticArray:
             s.values.append(_kv(f"{link.channel}.lost_in_transport", link.lost))
             lost.append(link.topic)
     s.values.append(_kv("set_rate_hz", node.set_rate.rate()))
+    s.values.append(_kv("time_went_back", sync.jumps))  # restarts of the synchroniser (a bag looped)
     if dead:
         s.level = WARN
         mode = "carving without it" if node.params.degraded_mode == "continue" else "waiting for it"
