@@ -80,3 +80,36 @@ def test_readme_parameter_table_is_current(capsys):
     table = capsys.readouterr().out.strip()
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     assert table in readme
+
+
+def test_params_files_refuse_what_they_would_silently_ignore(tmp_path, capsys):
+    """One loader (CLI --params, process, demo): unknown keys name the closest parameter; ROS params
+    files are matched by node name as ROS does ('/**', then the node's own section, which wins);
+    invalid YAML, a list or a scalar are one-line errors naming the file."""
+    from voxel_carving_ros.cli import main
+
+    def write(text):
+        f = tmp_path / "p.yaml"
+        f.write_text(text)
+        return f
+
+    with pytest.raises(ParamError, match=r"p\.yaml: unknown parameter\(s\) resolutoin \(did you mean resolution\?\)"):
+        CarverParams.from_yaml(write("resolutoin: 64\n"))
+    with pytest.raises(ParamError, match=r"unknown parameter\(s\) resolutoin \(did you mean resolution\?\)"):
+        CarverParams.from_yaml(write("voxel_carver:\n  ros__parameters:\n    resolutoin: 64\n"))
+    two = "/**:\n  ros__parameters:\n    resolution: 40\n    outside: keep\n" \
+          "voxel_carver:\n  ros__parameters:\n    resolution: 48\n" \
+          "silhouette_cam0:\n  ros__parameters:\n    camera: cam0\n"
+    p = CarverParams.from_yaml(write(two))
+    assert (p.resolution, p.outside) == (48, "keep")  # the node's section wins over /**
+    with pytest.raises(ParamError, match=r"no section for node 'voxel_carver' or '/\*\*' \(sections: other\)"):
+        CarverParams.from_yaml(write("other:\n  ros__parameters:\n    resolution: 48\n"))
+    for text, what in (("resolution: [64\n", "not valid YAML"), ("- 1\n- 2\n", "got a list"),
+                       ("64\n", "got a number")):
+        with pytest.raises(ParamError, match=what):
+            CarverParams.from_yaml(write(text))
+    assert main(["params", "--yaml"]) == 0
+    capsys.readouterr()
+    assert main(["reconstruct", str(tmp_path), "--params", str(write("- 1\n")), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "got a list" in err[0], err

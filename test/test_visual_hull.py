@@ -105,3 +105,17 @@ def test_input_validation():
         visual_hull_octree(stack, grid, "ignore")
     with pytest.raises(ValueError, match="out"):
         visual_hull_dense(stack, grid, out=np.zeros((3, 3, 3), np.uint8))
+
+
+def test_float_and_bool_masks_mean_nonzero_is_foreground():
+    """Masks are 'nonzero = foreground' whatever their dtype: a float mask of 0.6 used to be cast to 0."""
+    from voxel_carving_ros.carving.visual_hull import SilhouetteStack
+
+    P = np.zeros((2, 3, 4))
+    P[:, 0, 0] = P[:, 1, 1] = P[:, 2, 2] = 1.0
+    masks = [np.full((4, 5), 0.6), np.array([[True, False, False, False, False]] * 4)]
+    st = SilhouetteStack.build(P, masks)
+    assert st.masks.dtype == np.uint8
+    assert np.array_equal(st.masks[0], np.ones((4, 5), np.uint8))
+    assert np.array_equal(st.masks[1], masks[1].astype(np.uint8))
+    assert st.sat[0, -1, -1] == 20 and st.sat[1, -1, -1] == 4

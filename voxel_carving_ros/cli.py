@@ -17,7 +17,7 @@ from .export import save_result, write_ply
 from .grid import GridError
 from .metrics import compare, resample
 from .outputs import output_path
-from .params import METHODS, CarverParams, ParamError
+from .params import METHODS, CarverParams, ParamError, unknown_parameters
 from .pipeline import FrameSetError, Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
 from .progress import Progress
@@ -45,10 +45,7 @@ def _params_from(args, **defaults) -> CarverParams:
         changes["octree"] = False
     if getattr(args, "dynamic", None) is not None:
         changes["dynamic"] = args.dynamic
-    names = {f.name for f in dataclasses.fields(CarverParams)}
-    unknown = sorted(set(changes) - names)
-    if unknown:
-        raise ParamError(f"--set: unknown parameter(s) {', '.join(unknown)} (known: {', '.join(sorted(names))})")
+    unknown_parameters(changes, "--set")
     return dataclasses.replace(base, **changes).validate()
 
 

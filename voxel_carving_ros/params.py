@@ -166,25 +166,55 @@ class CarverParams:
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "parameters") -> "CarverParams":
-        names = {f.name for f in dataclasses.fields(cls)}
-        extra = sorted(set(d) - names)
-        if extra:
-            raise ParamError(f"{source}: unknown parameter(s) {', '.join(extra)}")
+        unknown_parameters(d, source)
         return cls(**d).validate()
 
     @classmethod
-    def from_yaml(cls, path) -> "CarverParams":
-        """Plain mapping, or a ROS params file (`node: {ros__parameters: {...}}`)."""
-        data = yaml.safe_load(Path(path).read_text()) or {}
-        if isinstance(data, dict) and len(data) == 1:
-            (inner,) = data.values()
-            if isinstance(inner, dict) and "ros__parameters" in inner:
-                data = inner["ros__parameters"]
-        names = {f.name for f in dataclasses.fields(cls)}
-        return cls.from_dict({k: v for k, v in data.items() if k in names}, source=str(path))
+    def from_yaml(cls, path, node: str = "voxel_carver") -> "CarverParams":
+        """A plain mapping, or a ROS params file whose sections are matched by node name as ROS does:
+        `/**` (every node), then `node` or `/node`, the node's own values winning. Unknown keys, a file
+        that is not YAML or not a mapping, or no section for the node are errors naming the file."""
+        path = Path(path)
+        try:
+            data = yaml.safe_load(path.read_text())
+        except yaml.YAMLError as e:
+            raise ParamError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+        data = {} if data is None else data
+        if not isinstance(data, dict):
+            raise ParamError(f"{path}: expected a mapping of parameter names to values (or a ROS params file "
+                             f"`{node}: {{ros__parameters: ...}}`), got a {_KINDS.get(type(data), type(data).__name__)}")
+        if any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
+            sections = [k for k in ("/**", node, "/" + node) if k in data]
+            if not sections:
+                raise ParamError(f"{path}: no section for node '{node}' or '/**' (sections: {', '.join(map(str, data))})")
+            merged = {}
+            for k in sections:
+                params = (data[k] or {}).get("ros__parameters") if isinstance(data[k], dict) else None
+                if not isinstance(params, dict):
+                    raise ParamError(f"{path}: section '{k}': expected ros__parameters: {{name: value, ...}}")
+                merged.update(params)
+            data = merged
+        return cls.from_dict(data, source=str(path))
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+_KINDS = {int: "number", float: "number", str: "string", list: "list", bool: "boolean"}
+
+
+def unknown_parameters(d: dict, source: str) -> None:
+    """Raise ParamError for keys that are no parameter, each with the closest known name."""
+    import difflib
+
+    names = [f.name for f in dataclasses.fields(CarverParams)]
+    extra = sorted(set(map(str, d)) - set(names))
+    if extra:
+        hints = []
+        for k in extra:
+            close = difflib.get_close_matches(k, names, n=1)
+            hints.append(f"{k} (did you mean {close[0]}?)" if close else k)
+        raise ParamError(f"{source}: unknown parameter(s) {', '.join(hints)}")
 
 
 def check_value(f: dataclasses.Field, value) -> None:
