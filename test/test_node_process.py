@@ -218,5 +218,6 @@ def test_scale_out_silhouette_nodes_in_their_own_processes(synth_capture, tmp_pa
     assert cameras.returncode == 0, cameras.stdout + cameras.stderr + log + "".join(sil_logs)
     r = json.loads([ln for ln in cameras.stdout.splitlines() if ln.startswith("{")][-1])
     drops = {f"{name}: {k}": v for name, st in r["diagnostics"].items() for k, v in st.items()
-             if ("drop" in k or "lost" in k or k in ("published", "rejected_messages")) and v != "0"}
-    assert r["published"] == 30 and r["clouds"] == 30, (r["clouds"], drops, sorted(r["latency_ms"])[-3:], log)
+             if ("drop" in k or "lost" in k or k in ("processed", "received")) and v != "0" and "voxel_carver" in name}
+    assert r["published"] == 30 and r["clouds"] == 30, (r["clouds"], drops, sorted(r["latency_ms"])[-3:],
+                                                        log[-3000:])

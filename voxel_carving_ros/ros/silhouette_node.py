@@ -75,6 +75,12 @@ class SilhouetteNode(Node):
             self.pub_colour_c = self.create_publisher(CompressedImage, "~/colour/compressed",
                                                       camera_qos(p, publisher=True))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        # compile (or load from numba's cache) the background kernel now, not on the first image: a
+        # first image that waits seconds for it has the camera's next ones pile up behind it
+        t = time.perf_counter()
+        tiny = np.zeros((2, 2, 3), np.uint8)
+        silhouette.from_background(tiny, tiny, self.params)
+        self.get_logger().info(f"numba kernels ready in {time.perf_counter() - t:.2f} s")
         self.create_service(Trigger, "~/capture_background", self._srv_capture)
         self.create_service(Trigger, "~/reset", self._srv_reset)
         self.create_timer(p.diagnostics_period, self._diagnostics)
