@@ -125,19 +125,19 @@ def _stop(node: subprocess.Popen) -> str:
         return node.communicate()[0] + "\n(killed: no exit within 30 s of SIGTERM)"
 
 
-@pytest.mark.parametrize("reliability, profile", [("reliable", False), ("best_effort", True)],
-                         ids=["reliable-stock-transport", "best-effort-large-image-profile"])
-def test_streamed_sets_all_come_out(synth_capture, tmp_path, reliability, profile):
-    """Cameras streaming at 10 Hz from another process, not waiting for the node: every set comes out,
-    with the QoS auto picks from the publishers. Stock Fast DDS publishers must be reliable (their
-    512 KB shared-memory segment sends images as UDP fragments); best-effort ones need our profile."""
+@pytest.mark.parametrize("reliability", ["reliable", "best_effort"])
+def test_streamed_sets_all_come_out(synth_capture, tmp_path, reliability):
+    """Cameras streaming at 10 Hz from another process, not waiting for the node, as the README says to
+    run them (the large-image Fast DDS profile): every set comes out, with the QoS auto picks from the
+    publishers. (With stock Fast DDS the images travel as UDP fragments and even reliable publishers
+    lose some at times: benchmarks/bench_node.py --cross-process measures it, a test cannot pin it.)"""
     from voxel_carving_ros.ros.transport import PROFILE
 
     cap_dir = synth_capture("moving", n_cameras=4, frames=4, size=(320, 240))
-    env = _node_env(1 if profile else 2)
+    env = _node_env(1 if reliability == "reliable" else 2)
     node = _start_node({"rig_file": str(cap_dir / "rig.yaml"), "silhouettes": "mask_topic", "resolution": 32,
                         "camera_timeout": 5.0}, tmp_path, env)
-    cam_env = dict(env, **({"FASTRTPS_DEFAULT_PROFILES_FILE": str(PROFILE)} if profile else {}))
+    cam_env = dict(env, FASTRTPS_DEFAULT_PROFILES_FILE=str(PROFILE))
     try:
         cameras = subprocess.run([sys.executable, str(TEST_DIR / "cameras_process.py"), str(cap_dir), "--rate", "10",
                                   "--seconds", "3", "--masks", "--reliability", reliability], env=cam_env,

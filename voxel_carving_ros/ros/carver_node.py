@@ -21,7 +21,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -35,6 +34,7 @@ from ..rig import Rig
 from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
 from . import cdr, parameters
+from .qos import NO_PUBLISHER, CameraLink, camera_qos
 from .spin import run_node
 from .convert import (ConversionError, box_lines, camera_info_to_intrinsics, compressed_to_mono, compressed_to_rgb,
                       cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg)
@@ -45,48 +45,6 @@ MASK = "/mask"  # channel suffix of a camera's mask topic in the synchroniser
 
 def stamp_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
-def camera_qos(p: CarverParams, reliability: str | None = None, publisher: bool = False) -> QoSProfile:
-    """Camera-topic QoS: keep_last image_qos_depth, `reliability` (default: the parameter's). `auto`
-    subscribes best effort (it matches every publisher) and publishes reliable (every subscriber
-    matches it); carver_node resolves auto per topic from its publishers (CameraLink)."""
-    rel = reliability or p.image_reliability
-    if rel == "auto":
-        rel = "reliable" if publisher else "best_effort"
-    policy = ReliabilityPolicy.RELIABLE if rel == "reliable" else ReliabilityPolicy.BEST_EFFORT
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p.image_qos_depth, reliability=policy)
-
-
-class CameraLink:
-    """One camera topic's subscription and the reliability it was made with: with image_reliability
-    auto, that of its publishers (as `ros2 bag record` does), re-checked as publishers come and go;
-    and the messages the transport reported lost on it."""
-
-    def __init__(self, channel: str, topic: str, cls, callback):
-        self.channel, self.topic, self.cls, self.callback = channel, topic, cls, callback
-        self.sub = None
-        self.reliability, self.why = "", ""
-        self.lost = 0
-
-    def wanted(self, node, setting: str) -> tuple[str, str]:
-        """The reliability to subscribe with, and why."""
-        if setting != "auto":
-            return setting, "image_reliability"
-        pubs = node.get_publishers_info_by_topic(self.topic)
-        if not pubs:
-            return self.reliability or "best_effort", "auto: no publisher yet"
-        n = sum(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
-        if n == len(pubs):
-            return "reliable", f"auto: {n} reliable publisher{'s' * (n > 1)}"
-        return "best_effort", f"auto: {len(pubs) - n} best-effort publisher{'s' * (len(pubs) - n > 1)}"
-
-    def incompatible(self, node) -> int:
-        """Publishers this (reliable) subscription can never match: best-effort ones."""
-        if self.reliability != "reliable":
-            return 0
-        return sum(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-                   for p in node.get_publishers_info_by_topic(self.topic))
 
 
 def _name_os_thread(name: str) -> None:
@@ -230,39 +188,26 @@ class CarverNode(Node):
 
     # --- camera links: QoS per topic --------------------------------------------------------------
     def _link(self, channel: str, topic: str, cls) -> None:
-        link = self.links[topic] = CameraLink(channel, topic, cls, self._image_cb(channel, topic, cls))
-        self._subscribe(link, *link.wanted(self, self.params.image_reliability))
-
-    def _subscribe(self, link: CameraLink, reliability: str, why: str) -> None:
-        """(Re)create the link's subscription: raw bytes, and the transport's lost-message reports."""
-        if link.sub is not None:
-            self.destroy_subscription(link.sub)
-        link.reliability, link.why = reliability, why
-        events = SubscriptionEventCallbacks(message_lost=self._lost_cb(link))
-        link.sub = self.create_subscription(link.cls, link.topic, link.callback,
-                                            camera_qos(self.params, reliability), raw=True, event_callbacks=events)
-        self.get_logger().info(f"{link.topic}: subscribed {reliability} ({why})")
+        link = self.links[topic] = CameraLink(channel, topic, cls, self._image_cb(channel, topic, cls), raw=True)
+        link.event_callbacks = SubscriptionEventCallbacks(message_lost=self._lost_cb(link))  # transport losses
+        link.follow(self, self.params)
 
     def _check_links(self) -> None:
         """Every 0.25 s while a topic has no publisher yet, else once a second: follow the publishers'
         reliability (auto; the messages in flight while a subscription is remade are lost, so this
         settles fast when cameras start), and say what can never match."""
         self._link_ticks += 1
-        waiting = any(link.why == "auto: no publisher yet" for link in self.links.values())
+        waiting = any(link.why == NO_PUBLISHER for link in self.links.values())
         if not waiting and self._link_ticks % 4:
             return
-        setting = self.params.image_reliability
         for link in self.links.values():
-            rel, why = link.wanted(self, setting)
-            if rel != link.reliability:
-                self._subscribe(link, rel, why)
-            elif why != link.why:
-                link.why = why
+            link.follow(self, self.params)
             bad = link.incompatible(self)
             if bad:
                 self._warn_once(("qos", link.topic), f"{link.topic}: {bad} best-effort publisher(s) never reach this "
-                                                     f"reliable subscription (image_reliability: {setting}); use "
-                                                     f"auto or best_effort", period=30.0)
+                                                     f"reliable subscription (image_reliability: "
+                                                     f"{self.params.image_reliability}); use auto or best_effort",
+                                period=30.0)
 
     def _lost_cb(self, link: CameraLink):
         def cb(info):

@@ -25,7 +25,7 @@ from ..rig import Rig
 from ..stats import RateMeter, Samples
 from . import parameters
 from .spin import run_node
-from .carver_node import CameraLink, camera_qos
+from .qos import CameraLink, camera_qos
 from .convert import (ConversionError, compressed_to_rgb, image_to_rgb, mono_to_image_msg, rgb_to_compressed_msg,
                       rgb_to_image_msg)
 
@@ -61,8 +61,8 @@ class SilhouetteNode(Node):
         # the input follows its publishers' reliability (image_reliability auto), as the carver's do
         self.link = CameraLink(self.cam.name, topic + "/compressed" if cls is CompressedImage else topic, cls,
                                self._on_image)
-        self._follow_publishers()
-        self.create_timer(0.25, self._follow_publishers)
+        self.link.follow(self, p)
+        self.create_timer(0.25, lambda: self.link.follow(self, self.params))
         self.topic = topic
         # raw and compressed (PNG mask, JPEG colour) side by side, as image_transport does; each is
         # encoded only while someone subscribes to it
@@ -85,17 +85,6 @@ class SilhouetteNode(Node):
         self.create_service(Trigger, "~/reset", self._srv_reset)
         self.create_timer(p.diagnostics_period, self._diagnostics)
         self.add_on_set_parameters_callback(self._on_set)
-
-    def _follow_publishers(self) -> None:
-        rel, why = self.link.wanted(self, self.params.image_reliability)
-        if rel == self.link.reliability:
-            return
-        if self.link.sub is not None:
-            self.destroy_subscription(self.link.sub)
-        self.link.reliability, self.link.why = rel, why
-        self.link.sub = self.create_subscription(self.link.cls, self.link.topic, self._on_image,
-                                                 camera_qos(self.params, rel))
-        self.get_logger().info(f"{self.link.topic}: subscribed {rel} ({why})")
 
     def _on_image(self, msg) -> None:
         self.rate.tick()
