@@ -409,3 +409,98 @@ def test_run_node_config_error_is_one_line_but_a_bug_keeps_its_traceback(capsys,
 
     with pytest.raises(ValueError, match="a bug in a callback"):
         run_node(buggy, "carver_node", args=[])
+
+
+def _status(diags, name):
+    for d in reversed(diags):
+        for s in d.status:
+            if s.name == f"voxel_carver: {name}":
+                return s, {kv.key: kv.value for kv in s.values}
+    return None, {}
+
+
+def test_diagnostics_say_what_is_awaited_and_name_a_degenerate_camera(env, small_capture):
+    """No camera publishing: WARN naming the topics awaited (not OK). A camera whose image equals its
+    background (empty silhouette): the reconstruction WARNs naming it."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    h = Harness(env, small_capture, diagnostics_period=0.1)
+    diags = []
+    h.tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    assert env.spin_until(lambda: _status(diags, "synchronisation")[0] is not None, timeout=5)
+    sync, _ = _status(diags, "synchronisation")
+    assert sync.level == DiagnosticStatus.WARN
+    assert sync.message.startswith("waiting for the first message on /cam0/image_raw")
+    h.frame(0)
+    assert h.wait(1)
+    diags.clear()
+    assert env.spin_until(lambda: _status(diags, "reconstruction")[1].get("processed") == "1", timeout=5)
+    rec, values = _status(diags, "reconstruction")
+    assert rec.level == DiagnosticStatus.OK and not any(k.startswith("warning.") for k in values)
+    h.pub.cache[("cam1", h.cap.frames[1])] = h.node.backgrounds["cam1"]  # cam1 sees an empty scene
+    h.frame(1)
+    assert h.wait(2)
+    diags.clear()
+    assert env.spin_until(lambda: _status(diags, "reconstruction")[1].get("processed") == "2", timeout=5)
+    rec, values = _status(diags, "reconstruction")
+    assert rec.level == DiagnosticStatus.WARN and "camera 'cam1': empty silhouette" in rec.message
+    assert "warning.empty_silhouette.cam1" in values and "warning.nothing_occupied" in values
+
+
+def test_errors_make_diagnostics_error_only_while_they_happen(env, small_capture, monkeypatch):
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, small_capture)
+    now = [1000.0]
+    h.node.error_rate.clock = lambda: now[0]
+    rec = h.node._reconstructor(tuple(h.cap.rig.names))
+    real = rec.reconstruct
+    monkeypatch.setattr(rec, "reconstruct", lambda *a, **k: 1 / 0)  # a bug in one frame set
+    h.frame(0)
+    assert env.spin_until(lambda: h.node.drops["error"] == 1, timeout=5)
+    status = carver_diagnostics(h.node).status[1]
+    assert status.level == DiagnosticStatus.ERROR and status.message.startswith("1 frame set(s) failed")
+    monkeypatch.setattr(rec, "reconstruct", real)
+    h.frame(1)
+    assert h.wait(1)
+    now[0] += 11.0  # the failure is older than the window
+    status = carver_diagnostics(h.node).status[1]
+    assert status.level == DiagnosticStatus.OK
+    assert {kv.key: kv.value for kv in status.values}["dropped.error"] == "1"  # the total is still reported
+
+
+def test_reset_while_background_is_learned_is_not_overwritten(env, small_capture):
+    """~/reset arriving while the worker is inside the learner: the learner it replaced must not
+    install its backgrounds afterwards."""
+    h = Harness(env, small_capture)
+    node = h.node
+    before = {k: v.copy() for k, v in node.backgrounds.items()}
+
+    class Racing:
+        progress = (0, 1)
+
+        def add(self, images):
+            node._srv_reset(None, type("R", (), {})())  # the service runs meanwhile
+            return True
+
+        def result(self):
+            return {n: np.zeros_like(b) for n, b in before.items()}
+
+    node.learner = Racing()
+    h.frame(0)
+    assert h.wait(1)
+    assert node.learner is None
+    for n, b in before.items():
+        np.testing.assert_array_equal(node.backgrounds[n], b)
+
+
+def test_carve_votes_live_and_refused_beyond_the_cameras(env, small_capture):
+    h = Harness(env, small_capture)
+    r = h.node.set_parameters([Parameter("carve_votes", value=5)])[0]
+    assert not r.successful and "carve_votes: 5 is more than the 4 cameras" in r.reason
+    r = h.node.set_parameters([Parameter("carve_votes", value=2)])[0]
+    assert r.successful
+    h.frame(0)
+    assert h.wait(1)
+    assert h.node._reconstructor(tuple(h.cap.rig.names)).params.carve_votes == 2

@@ -119,3 +119,54 @@ def test_float_and_bool_masks_mean_nonzero_is_foreground():
     assert np.array_equal(st.masks[0], np.ones((4, 5), np.uint8))
     assert np.array_equal(st.masks[1], masks[1].astype(np.uint8))
     assert st.sat[0, -1, -1] == 20 and st.sat[1, -1, -1] == 4
+
+
+@pytest.mark.parametrize("seed", range(6))
+@pytest.mark.parametrize("votes", [2, 3])
+def test_carve_votes_dense_octree_and_per_camera_count_agree(seed, votes):
+    """carve_votes N: a voxel goes when at least N cameras reject it. Truth: the single-camera hulls,
+    counted per voxel (no vote counting of the kernels or of the reference involved)."""
+    rng = np.random.default_rng(100 + seed)
+    cams = random_rig(rng, int(rng.integers(votes, 9)), inside_camera=seed % 3 == 0)
+    masks = random_masks(rng, cams)
+    P = np.stack([c.P for c in cams])
+    stack = SilhouetteStack.build(P, masks)
+    grid = VoxelGrid.from_bounds([-0.52, -0.49, 0.01], [0.47, 0.5, 1.03], rng.uniform(0.015, 0.04))
+    for outside in ("carve", "keep"):
+        rejections = sum(1 - visual_hull_reference(P[c:c + 1], [masks[c]], grid, outside).astype(int)
+                         for c in range(len(cams)))
+        truth = (rejections < votes).astype(np.uint8)
+        assert 0 < truth.sum() < truth.size and (rejections >= 1).sum() > (rejections >= votes).sum()
+        np.testing.assert_array_equal(visual_hull_dense(stack, grid, outside, votes=votes)[0], truth)
+        for leaf in (1, 2, 4):
+            np.testing.assert_array_equal(visual_hull_octree(stack, grid, outside, leaf=leaf, votes=votes)[0], truth)
+        np.testing.assert_array_equal(visual_hull_reference(P, masks, grid, outside, votes=votes), truth)
+
+
+def test_carve_votes_two_survives_one_cameras_false_negative_region():
+    """A hole punched in one camera's silhouette removes the object's voxels behind it in every view
+    with the classic hull; with carve_votes 2 they stay (the other views still say foreground)."""
+    cams = [look_at(f"c{i}", [2.2 * np.cos(a), 2.2 * np.sin(a), 0.5 + 0.6 * (i % 2)], [0, 0, 0.5], [0, 0, 1],
+                    160, 120, 40) for i, a in enumerate(np.linspace(0, 2 * np.pi, 8, endpoint=False))]
+    prims = np.stack([prim(SPHERE, (1, 0, 0), (0.0, 0.0, 0.5), r=0.3)])
+    masks = [(render(prims, c)[1] > 0).astype(np.uint8) for c in cams]
+    masks[3][40:80, 60:100] = 0  # a false-negative region in camera 3
+    grid = VoxelGrid.auto([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0], 40)
+    truth = occupancy(prims, grid).astype(bool)
+    stack = SilhouetteStack.build(np.stack([c.P for c in cams]), masks)
+    one = visual_hull_octree(stack, grid, votes=1)[0].astype(bool)
+    two = visual_hull_octree(stack, grid, votes=2)[0].astype(bool)
+    missed_one, missed_two = (truth & ~one).sum(), (truth & ~two).sum()
+    assert missed_one > 0.05 * truth.sum()   # the hole carved a tunnel through the sphere
+    assert missed_two <= 0.01 * truth.sum()  # only the rounding at silhouette edges
+    assert two.sum() <= 1.3 * truth.sum()    # and the hull stays tight
+
+
+def test_carve_votes_validation():
+    cam = look_at("c", [2, 0, 0], [0, 0, 0], [0, 0, 1], 10, 10, 40)
+    stack = SilhouetteStack.build(cam.P[None], [np.ones((10, 10), np.uint8)])
+    grid = VoxelGrid.auto([-0.1] * 3, [0.1] * 3, 4)
+    with pytest.raises(ValueError, match="carve_votes: expected 1..1"):
+        visual_hull_octree(stack, grid, votes=2)
+    with pytest.raises(ValueError, match="carve_votes"):
+        visual_hull_dense(stack, grid, votes=0)

@@ -86,6 +86,9 @@ class CarverParams:
                      live=True)
     outside: str = _p("carve", "voxels outside a camera's image: carve (object in every view) or keep",
                       choices=("carve", "keep"), live=True)
+    carve_votes: int = _p(1, "visual hull: a voxel is carved when at least this many cameras see it as background "
+                             "(1 = the classic hull; 2 survives one camera's false-negative silhouette region); "
+                             "at most the number of cameras", lo=1, hi=63, live=True)
     # --- silhouettes -------------------------------------------------------------------------
     silhouettes: str = _p("masks", "silhouette source (the node and bag processing read masks from each "
                                    "camera's mask_topic; none: photo methods carve from the whole volume)",

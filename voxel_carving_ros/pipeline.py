@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import silhouette
+from . import health, silhouette
 from .colour import ColourBuffers, colour_voxels
 from .grid import VoxelGrid, surface_indices, surface_voxels
-from .params import CarverParams
+from .params import CarverParams, ParamError
 from .rig import Rig
 from .carving import photo_method, seeding
 from .carving.consistency import estimate_noise
@@ -53,6 +53,7 @@ class Reconstruction:
     cells_tested: int = 0
     photo: object = None  # CarveResult of a photo method (rounds, voxels tested, carved, timings)
     seed: SeedReport | None = None  # what seeding from the previous frame set did
+    findings: list = field(default_factory=list)  # degenerate inputs or result (health.py)
 
     _surface: np.ndarray | None = field(default=None, repr=False)
 
@@ -93,9 +94,13 @@ class Reconstructor:
         self.rig = rig
         self.params = (params or CarverParams()).validate()
         self.grid = grid_for(rig, self.params)
+        if self.params.carve_votes > len(rig.cameras):
+            raise ParamError(f"carve_votes: {self.params.carve_votes} is more than the {len(rig.cameras)} cameras "
+                             f"of {rig.source}")
         if self.params.method == "voxel_coloring":  # refuse a rig without a depth order now, not per frame
             check_ordinal_visibility(np.array([c.centre for c in rig.cameras]), self.grid)
         self._P = None      # projections, taken at the first frame set (intrinsics may come late)
+        self._geometry: list = []  # findings of the rig and volume (health.py), with the projections
         self._stack = None
         self._colour_buffers = ColourBuffers()
         self._noise = None  # image noise sigma for ftest, estimated once
@@ -190,6 +195,8 @@ class Reconstructor:
         sils = self.silhouettes(images, masks)
         if self._P is None:
             self._P = self.rig.projections()
+            sizes = np.array([(c.width, c.height) for c in self.rig.cameras])
+            self._geometry = health.geometry_findings(self.rig.names, self._P, sizes, self.grid, p.outside)
         t1 = time.perf_counter()
         timings["silhouettes"] = t1 - t0
         if sils is None:
@@ -197,12 +204,21 @@ class Reconstructor:
         else:
             # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
             stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree, reuse=self._stack)
-            hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside)
+            hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside,
+                                                                                   votes=p.carve_votes)
             cells = stats.cells_tested
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
         why, reset = self.stream.begin(p.dynamic, stamp, p.seed_max_gap)
         result = Reconstruction(hull, self.grid, None, timings, cells)
+        findings = list(self._geometry)
+        if sils is not None:
+            pixels = stack.sizes[:, 0] * stack.sizes[:, 1]
+            if p.octree:  # a summed-area table's last cell is the mask's foreground count
+                fg = stack.sat[np.arange(len(pixels)), stack.sizes[:, 1], stack.sizes[:, 0]].astype(np.int64)
+            else:
+                fg = np.count_nonzero(stack.masks.reshape(len(pixels), -1), axis=1)
+            findings += health.silhouette_findings(self.rig.names, fg, pixels, p.carve_votes)
         views = None
         if photo:
             undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
@@ -231,6 +247,9 @@ class Reconstructor:
                                                    buffers=self._colour_buffers)
                 timings["colour"] = time.perf_counter() - t2
         result.seed = seed
+        if sils is not None:
+            findings += health.result_findings(int(np.count_nonzero(result.occupancy)), bool(fg.any()))
+        result.findings = findings
         self.stream.commit(result.occupancy, hull, views, stamp, seed)
         return result
 

@@ -29,6 +29,11 @@ class RateMeter:
             return 0.0
         return (len(self._t) - 1) / max(self._t[-1] - self._t[0], 1e-9)
 
+    def recent(self) -> int:
+        """Events in the last `window` seconds."""
+        self._trim(self.clock())
+        return len(self._t)
+
     def _trim(self, now: float) -> None:
         while self._t and now - self._t[0] > self.window:
             self._t.popleft()

@@ -1,12 +1,17 @@
 """Shape from silhouettes: volume intersection (visual hull), dense and coarse-to-fine octree.
 
-A voxel is occupied when its centre falls inside the silhouette of every camera that sees it.
+A voxel is occupied when its centre falls inside the silhouette of every camera that sees it; with
+a vote tolerance `votes` = N, when fewer than N cameras put it in the background (N = 1 is the
+classic hull; N = 2 survives one camera's false-negative silhouette region).
 Outside-image policy: `carve` (the object lies inside every view, so a centre outside an image or
 behind a camera is empty) or `keep` (such a camera does not vote). The octree (Szeliski 1993) makes
 the same decision for a whole cell at once from the bounding rectangle of the projected box of the
 cell's voxel centres: since rounding to pixels is monotonic, every centre lands in that rectangle, so
 a summed-area table of each mask tells whether all, none or some of those pixels are foreground.
-All -> the camera is satisfied for the cell and its children; none -> the cell is empty; some -> split.
+All -> the camera is satisfied for the cell and its children; none -> the camera carves every voxel
+of the cell (counted in the cell's rejections, which its children inherit); the cell is empty once
+`votes` cameras reject it all, full once even the mixed cameras together cannot reach `votes`, and
+split otherwise.
 Leaves decide by centres with the same code as the dense kernel, so both give identical occupancy.
 """
 from __future__ import annotations
@@ -84,21 +89,28 @@ def _centre_votes(P, masks, sizes, c, x, y, z, policy):
     return masks[c, row, col] != 0
 
 
+@nb.njit(cache=True, inline="always")
+def _centre_kept(P, masks, sizes, cams, rejected, votes, x, y, z, policy):
+    """A centre survives when fewer than `votes` cameras reject it: `rejected` already did, and the
+    cameras of the bitmask `cams` are asked (stopping at the vote that carves)."""
+    for c in range(P.shape[0]):
+        if (cams >> c) & 1 and not _centre_votes(P, masks, sizes, c, x, y, z, policy):
+            rejected += 1
+            if rejected >= votes:
+                return False
+    return True
+
+
 @nb.njit(cache=True, parallel=True, nogil=True)
-def _dense_kernel(P, masks, sizes, origin, s, nx, ny, nz, policy, occ):
-    C = P.shape[0]
+def _dense_kernel(P, masks, sizes, origin, s, nx, ny, nz, policy, votes, occ):
+    all_cams = (np.int64(1) << P.shape[0]) - 1
     for i in nb.prange(nx):
         x = origin[0] + (i + 0.5) * s
         for j in range(ny):
             y = origin[1] + (j + 0.5) * s
             for k in range(nz):
                 z = origin[2] + (k + 0.5) * s
-                ok = True
-                for c in range(C):
-                    if not _centre_votes(P, masks, sizes, c, x, y, z, policy):
-                        ok = False
-                        break
-                occ[i, j, k] = ok
+                occ[i, j, k] = _centre_kept(P, masks, sizes, all_cams, 0, votes, x, y, z, policy)
 
 
 @nb.njit(cache=True, inline="always")
@@ -153,7 +165,7 @@ def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)
-def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, occ, tested):
+def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, votes, occ, tested):
     C = P.shape[0]
     all_cams = (np.int64(1) << C) - 1
     tx = (nx + top - 1) // top
@@ -168,13 +180,14 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
         st_j = np.empty(cap, np.int64)
         st_k = np.empty(cap, np.int64)
         st_b = np.empty(cap, np.int64)
-        st_m = np.empty(cap, np.int64)
-        st_i[0], st_j[0], st_k[0], st_b[0], st_m[0] = ti * top, tj * top, tk * top, top, all_cams
+        st_m = np.empty(cap, np.int64)  # the cameras still undecided for the cell
+        st_r = np.empty(cap, np.int64)  # how many cameras reject all of it
+        st_i[0], st_j[0], st_k[0], st_b[0], st_m[0], st_r[0] = ti * top, tj * top, tk * top, top, all_cams, 0
         sp = 1
         n_tested = 0
         while sp > 0:
             sp -= 1
-            i0, j0, k0, b, mask = st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp]
+            i0, j0, k0, b, mask, rejected = st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp], st_r[sp]
             i1, j1, k1 = min(i0 + b, nx), min(j0 + b, ny), min(k0 + b, nz)
             n_tested += 1
             if b <= leaf:
@@ -184,29 +197,26 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
                         y = origin[1] + (j + 0.5) * s
                         for k in range(k0, k1):
                             z = origin[2] + (k + 0.5) * s
-                            ok = True
-                            for c in range(C):
-                                if (mask >> c) & 1 and not _centre_votes(P, masks, sizes, c, x, y, z, policy):
-                                    ok = False
-                                    break
-                            occ[i, j, k] = ok
+                            occ[i, j, k] = _centre_kept(P, masks, sizes, mask, rejected, votes, x, y, z, policy)
                 continue
             x0 = origin[0] + (i0 + 0.5) * s
             y0 = origin[1] + (j0 + 0.5) * s
             z0 = origin[2] + (k0 + 0.5) * s
             ex, ey, ez = (i1 - i0 - 1) * s, (j1 - j0 - 1) * s, (k1 - k0 - 1) * s
-            empty = False
+            mixed = 0
             for c in range(C):
                 if (mask >> c) & 1:
                     r = _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy)
-                    if r == 0:
-                        empty = True
-                        break
-                    if r == 1:
+                    if r != 2:
                         mask &= ~(np.int64(1) << c)
-            if empty:
+                        rejected += r == 0
+                        if rejected >= votes:
+                            break
+                    else:
+                        mixed += 1
+            if rejected >= votes:  # empty: enough cameras reject every voxel
                 continue
-            if mask == 0:
+            if rejected + mixed < votes:  # full: even the undecided cameras cannot carve a voxel
                 occ[i0:i1, j0:j1, k0:k1] = 1
                 continue
             h = b // 2
@@ -222,7 +232,7 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
                         ck = k0 + d * h
                         if ck >= nz:
                             continue
-                        st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp] = ci, cj, ck, h, mask
+                        st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp], st_r[sp] = ci, cj, ck, h, mask, rejected
                         sp += 1
         tested[t] = n_tested
 
@@ -240,13 +250,20 @@ def _policy(outside: str) -> int:
         raise ValueError(f"outside: expected carve or keep, got {outside!r}") from None
 
 
+def _votes(votes: int, stack: SilhouetteStack) -> int:
+    if not 1 <= votes <= stack.P.shape[0]:
+        raise ValueError(f"carve_votes: expected 1..{stack.P.shape[0]} (the number of cameras), got {votes}")
+    return int(votes)
+
+
 def visual_hull_dense(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve",
-                      out: np.ndarray | None = None) -> tuple[np.ndarray, CarveStats]:
-    """Test every voxel centre in every camera (early exit on the first rejecting view)."""
+                      out: np.ndarray | None = None, votes: int = 1) -> tuple[np.ndarray, CarveStats]:
+    """Test every voxel centre in every camera (early exit on the vote that carves it)."""
     occ = _out(out, grid)
+    votes = _votes(votes, stack)
     t = time.perf_counter()
     _dense_kernel(stack.P, stack.masks, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
-                  *grid.shape, _policy(outside), occ)
+                  *grid.shape, _policy(outside), votes, occ)
     return occ, CarveStats(time.perf_counter() - t, grid.size)
 
 
@@ -259,18 +276,19 @@ def octree_top_size(shape, min_top_cells: int = 8) -> int:
 
 
 def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve",
-                       leaf: int = 2, out: np.ndarray | None = None) -> tuple[np.ndarray, CarveStats]:
+                       leaf: int = 2, out: np.ndarray | None = None, votes: int = 1) -> tuple[np.ndarray, CarveStats]:
     """Coarse-to-fine carving; `leaf` is the cell edge (voxels) below which centres are tested."""
     if stack.sat.shape[0] != stack.P.shape[0]:
         raise ValueError("visual_hull_octree: the silhouette stack was built without summed-area tables")
     occ = _out(out, grid)
+    votes = _votes(votes, stack)
     top = octree_top_size(grid.shape)
     levels = max(1, int(np.log2(top)) + 1)
     n_top = int(np.prod([(n + top - 1) // top for n in grid.shape]))
     tested = np.zeros(n_top, np.int64)
     t = time.perf_counter()
     _octree_kernel(stack.P, stack.masks, stack.sat, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
-                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), occ, tested)
+                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), votes, occ, tested)
     return occ, CarveStats(time.perf_counter() - t, int(tested.sum()))
 
 
@@ -283,18 +301,20 @@ def _out(out, grid: VoxelGrid) -> np.ndarray:
     return out
 
 
-def visual_hull(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve", octree: bool = True):
+def visual_hull(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve", octree: bool = True,
+                votes: int = 1):
     """Occupancy (uint8 [nx, ny, nz]) of the visual hull and carving statistics."""
     if octree:
-        return visual_hull_octree(stack, grid, outside)
-    return visual_hull_dense(stack, grid, outside)
+        return visual_hull_octree(stack, grid, outside, votes=votes)
+    return visual_hull_dense(stack, grid, outside, votes=votes)
 
 
 def visual_hull_reference(P: np.ndarray, masks: list[np.ndarray], grid: VoxelGrid,
-                          outside: str = "carve") -> np.ndarray:
-    """Brute-force numpy reference: every centre projected in every view, no kernels, no octree."""
+                          outside: str = "carve", votes: int = 1) -> np.ndarray:
+    """Brute-force numpy reference: every centre projected in every view, no kernels, no octree; a
+    voxel is kept when fewer than `votes` views reject it."""
     X = grid.all_centres()
-    occ = np.ones(len(X), bool)
+    rejections = np.zeros(len(X), np.int64)
     Xh = np.hstack([X, np.ones((len(X), 1))])
     for Pc, m in zip(P, masks):
         p = Xh @ Pc.T
@@ -307,5 +327,5 @@ def visual_hull_reference(P: np.ndarray, masks: list[np.ndarray], grid: VoxelGri
         inside = front & (col >= 0) & (col < w) & (row >= 0) & (row < h)
         fg = np.zeros(len(X), bool)
         fg[inside] = m[row[inside], col[inside]] > 0
-        occ &= fg | (~inside if outside == "keep" else False)
-    return occ.reshape(grid.shape).astype(np.uint8)
+        rejections += ~(fg | (~inside if outside == "keep" else False))
+    return (rejections < votes).reshape(grid.shape).astype(np.uint8)

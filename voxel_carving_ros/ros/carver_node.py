@@ -57,6 +57,9 @@ def _name_os_thread(name: str) -> None:
         pass
 
 
+ERROR_WINDOW = 10.0  # seconds: failed frame sets in this window make /diagnostics ERROR
+
+
 class CarverNode(Node):
     """The live carver. `threaded=False` processes every set inline (deterministic, for bag processing)."""
 
@@ -87,6 +90,8 @@ class CarverNode(Node):
         self.rates = {c: RateMeter() for c in self.rig.names}
         self.set_rate = RateMeter()
         self.out_rate = RateMeter()
+        self.error_rate = RateMeter(ERROR_WINDOW)  # /diagnostics is ERROR while sets fail, not forever after one
+        self.findings: list = []  # degenerate inputs or result of the last frame set (health.py)
         self.timing = {k: Samples() for k in ("convert", "silhouettes", "carve", "photo", "colour", "messages",
                                               "total", "latency")}
         self.occupied = 0
@@ -283,6 +288,7 @@ class CarverNode(Node):
             self.process(fs)
         except Exception as e:  # one bad set must never kill the node
             self.drops["error"] += 1
+            self.error_rate.tick()
             self._warn_once("error", f"frame set at {fs.stamp_ns} ns failed: {e}\n{traceback.format_exc()}",
                             error=True)
 
@@ -374,8 +380,9 @@ class CarverNode(Node):
             rec = self._reconstructors.get(names)
             if rec is None:
                 bgs = {n: self.backgrounds[n] for n in names if n in self.backgrounds}
-                rec = Reconstructor(self.rig.subset(names), self.params,
-                                    bgs if self.params.silhouettes == "background" else None)
+                # carve_votes is bounded by the cameras live (degraded mode carves with fewer)
+                p = self.params.replace(carve_votes=min(self.params.carve_votes, len(names)))
+                rec = Reconstructor(self.rig.subset(names), p, bgs if self.params.silhouettes == "background" else None)
                 # why this stream starts from scratch: the node's first frame set, a reset or parameter
                 # change (which cleared the reconstructors), or another set of live cameras
                 rec.stream.reset(self._reset_reason or f"cameras changed: {len(names)} of {len(self.rig.names)} live")
@@ -389,15 +396,17 @@ class CarverNode(Node):
         p = self.params
         images, masks, rejected = self._convert(fs)
         t1 = time.perf_counter()
-        if self.learner is not None:
-            if self.learner.add(images):
-                bgs = self.learner.result()
-                with self._lock:
+        with self._lock:  # ~/reset and ~/capture_background replace it from the executor thread
+            learner = self.learner
+        if learner is not None and learner.add(images):
+            bgs = learner.result()
+            with self._lock:
+                if self.learner is learner:  # not reset or restarted meanwhile
                     self.backgrounds.update(bgs)
                     self._reconstructors.clear()
                     self._reset_reason = "background learned"
                     self.learner = None
-                self.get_logger().info(f"background learned for {', '.join(sorted(bgs))}")
+                    self.get_logger().info(f"background learned for {', '.join(sorted(bgs))}")
         # a camera counts when it brought what carving needs: its mask (mask_topic), its image (silhouettes
         # from images, and the photo methods, which test colours in every view they carve with)
         needs_image = p.silhouettes != "mask_topic" or p.method in PHOTO_METHODS
@@ -449,6 +458,9 @@ class CarverNode(Node):
             self.photo_last = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved,
                                "threshold_scale": r.photo.test.scale if r.photo.test is not None else 1.0}
         self._count_seeding(r.seed)
+        self.findings = r.findings
+        for f in r.findings:
+            self._warn_once(("finding",) + f.key, f.text, period=30.0)
         tm["messages"].add(t3 - t2)
         tm["total"].add(t4 - t0)
         now = self.get_clock().now().nanoseconds
@@ -518,8 +530,9 @@ class CarverNode(Node):
             result.reason = (f"{what} needs the camera images, which this node does not subscribe to (it started "
                              f"with silhouettes: mask_topic, colour: false, method visual_hull): restart it with "
                              f"the new values")
-        if result.successful and "grid" in rebuild and self.rig.has_intrinsics:
-            try:  # what the rig cannot run (voxel_coloring around the volume) is refused here, not per frame
+        if result.successful and self.rig.has_intrinsics:
+            try:  # what the rig cannot run (voxel_coloring around the volume, a grid larger than memory,
+                # more carve_votes than cameras) is refused here, not per frame
                 Reconstructor(self.rig, new)
             except ValueError as e:
                 result.successful, result.reason = False, str(e)

@@ -37,7 +37,14 @@ def carver_diagnostics(node) -> DiagnosticArray:
             lost.append(link.topic)
     s.values.append(_kv("set_rate_hz", node.set_rate.rate()))
     s.values.append(_kv("time_went_back", sync.jumps))  # restarts of the synchroniser (a bag looped)
-    if dead:
+    topics = {link.channel: link.topic for link in getattr(node, "links", {}).values()}
+    never = [topics.get(ch, ch) for ch, st in sync.stats.items() if st.received == 0]
+    silent = sync.sets_emitted and not any(m.recent() for m in node.rates.values())
+    if never:  # what is awaited, by topic: a camera that never published is not "ok"
+        s.level = WARN
+        s.message = f"waiting for the first message on {', '.join(never[:4])}" + (
+            f" and {len(never) - 4} more" if len(never) > 4 else "")
+    elif dead:
         s.level = WARN
         mode = "carving without it" if node.params.degraded_mode == "continue" else "waiting for it"
         s.message = f"no messages from {', '.join(dead)} for over {node.params.camera_timeout} s: {mode}"
@@ -45,6 +52,9 @@ def carver_diagnostics(node) -> DiagnosticArray:
         s.level, s.message = WARN, f"rejected messages from {', '.join(sorted(node.bad))}"
     elif lost:
         s.level, s.message = WARN, f"messages lost in transport on {', '.join(sorted(lost))}"
+    elif silent:
+        s.level = WARN
+        s.message = f"no camera message for over {node.rates[node.rig.names[0]].window:g} s (stream paused?)"
     arr.status.append(s)
 
     r = DiagnosticStatus(name=f"{name}: reconstruction", hardware_id=node.rig.source)
@@ -68,7 +78,13 @@ def carver_diagnostics(node) -> DiagnosticArray:
             r.values.append(_kv(f"{key}_ms.max", 1e3 * sm["max"]))
             if key == "latency":
                 r.values.append(_kv("latency_ms.p99", 1e3 * sm["p99"]))
-    if node.drops.get("error"):
-        r.level = ERROR
+    for f in node.findings:  # degenerate inputs or result of the last frame set, each naming its camera
+        r.values.append(_kv(f"warning.{f.cause}" + (f".{f.camera}" if f.camera else ""), f.text))
+    if node.findings and r.level == OK:
+        r.level, r.message = WARN, "; ".join(f.text for f in node.findings[:2])
+    errors = node.error_rate.recent()
+    r.values.append(_kv(f"errors_last_{node.error_rate.window:g}s", errors))
+    if errors:  # a rate, not the total: a node that recovered is OK again
+        r.level, r.message = ERROR, f"{errors} frame set(s) failed in the last {node.error_rate.window:g} s (see the log)"
     arr.status.append(r)
     return arr

@@ -1,0 +1,63 @@
+"""Degenerate inputs and results are reported, each naming its camera (health.py via the pipeline)."""
+import numpy as np
+import pytest
+
+from voxel_carving_ros.capture import Capture
+from voxel_carving_ros.params import CarverParams, ParamError
+from voxel_carving_ros.pipeline import Reconstructor
+
+
+def causes(result):
+    return sorted((f.cause, f.camera) for f in result.findings)
+
+
+@pytest.fixture
+def cap(synth_capture):
+    return Capture(synth_capture("moving", frames=2, n_cameras=6))
+
+
+def frame(cap, f=0):
+    f = cap.frames[f]
+    return ({c: cap.image(c, f) for c in cap.rig.names}, {c: cap.mask(c, f) for c in cap.rig.names})
+
+
+@pytest.mark.parametrize("octree", [True, False])
+def test_clean_frame_has_no_findings_and_damaged_masks_are_named(cap, octree):
+    rec = Reconstructor(cap.rig, CarverParams(resolution=32, octree=octree))
+    images, masks = frame(cap)
+    assert causes(rec.reconstruct(images, masks)) == []
+    cam1, cam2 = cap.rig.names[1], cap.rig.names[2]
+    masks[cam1] = np.zeros_like(masks[cam1])        # a dead mask source
+    masks[cam2] = np.full_like(masks[cam2], 255)    # a wrong background: all foreground
+    r = rec.reconstruct(images, masks)
+    assert causes(r) == [("empty_silhouette", cam1), ("full_silhouette", cam2), ("nothing_occupied", "")]
+    assert r.occupancy.sum() == 0  # the empty view carved everything: that is what the warning is for
+    text = {f.cause: f.text for f in r.findings}
+    assert f"camera '{cam1}'" in text["empty_silhouette"] and f"camera '{cam2}'" in text["full_silhouette"]
+
+
+def test_an_empty_scene_is_not_a_finding(cap):
+    rec = Reconstructor(cap.rig, CarverParams(resolution=32))
+    images, masks = frame(cap)
+    r = rec.reconstruct(images, {c: np.zeros_like(m) for c, m in masks.items()})
+    assert r.occupancy.sum() == 0 and causes(r) == []
+
+
+def test_camera_that_does_not_see_the_volume_and_volume_outside_every_view(cap):
+    images, masks = frame(cap)
+    far = dict(volume_min=[50.0, 50.0, 50.0], volume_max=[51.0, 51.0, 51.0])
+    r = Reconstructor(cap.rig, CarverParams(resolution=16, **far)).reconstruct(images, masks)
+    assert [f.cause for f in r.findings][0] == "outside_every_view"
+    # turn one camera round: it looks away from the volume
+    rig = cap.rig
+    cam = rig.cameras[0]
+    cam.R = np.diag([-1.0, 1.0, -1.0]) @ cam.R
+    cam.t = np.diag([-1.0, 1.0, -1.0]) @ cam.t
+    r = Reconstructor(rig, CarverParams(resolution=16)).reconstruct(images, masks)
+    assert ("no_view", cam.name) in causes(r)
+    assert "carves the whole volume" in next(f.text for f in r.findings if f.cause == "no_view")
+
+
+def test_carve_votes_more_than_cameras_is_refused(cap):
+    with pytest.raises(ParamError, match="carve_votes: 7 is more than the 6 cameras"):
+        Reconstructor(cap.rig, CarverParams(resolution=16, carve_votes=7))

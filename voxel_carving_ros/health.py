@@ -1,0 +1,88 @@
+"""Degenerate inputs and results that carving would otherwise turn silently into an empty or wrong
+model: a camera that does not see the volume, a volume outside every view, a silhouette empty or all
+foreground (exposure change, bumped camera, wrong background), nothing occupied.
+
+Each finding has a key (cause, camera) so that callers warn once per cause: the CLI on stderr, the
+node in /diagnostics (WARN, naming the camera) and its log.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .grid import VoxelGrid
+
+ALL_FOREGROUND = 0.98  # a silhouette covering this share of its image carves nothing
+VOLUME_SAMPLES = 9     # points per box edge sampled to see whether a camera images the volume
+
+
+@dataclass(frozen=True)
+class Finding:
+    cause: str   # "no_view", "outside_every_view", "empty_silhouette", "full_silhouette", "nothing_occupied"
+    camera: str  # "" when it is not one camera's
+    text: str
+
+    @property
+    def key(self) -> tuple:
+        return self.cause, self.camera
+
+
+def volume_seen(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> np.ndarray:
+    """Per camera, the share of points sampled evenly over the working volume's box (corners included)
+    that project in front of it and inside its image."""
+    axes = [np.linspace(lo, hi, VOLUME_SAMPLES) for lo, hi in zip(grid.min, grid.max)]
+    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    Xh = np.hstack([X, np.ones((len(X), 1))])
+    seen = np.zeros(len(P))
+    for c, (Pc, (w, h)) in enumerate(zip(P, sizes)):
+        p = Xh @ np.asarray(Pc, float).T
+        front = p[:, 2] > 1e-9
+        z = np.where(front, p[:, 2], 1.0)
+        u, v = p[:, 0] / z, p[:, 1] / z
+        seen[c] = np.mean(front & (u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5))
+    return seen
+
+
+def geometry_findings(names: list, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid, outside: str) -> list:
+    """What the rig and the volume make of every frame set: cameras that do not image the volume."""
+    seen = volume_seen(P, sizes, grid)
+    if not seen.any():
+        return [Finding("outside_every_view", "", f"the working volume {grid.min.round(3).tolist()} .. "
+                                                  f"{grid.max.round(3).tolist()} lies outside every camera's view: "
+                                                  f"check volume_min/volume_max and the rig's extrinsics")]
+    out = []
+    effect = "it carves the whole volume (outside: carve)" if outside == "carve" else "it never votes (outside: keep)"
+    for name, share, (w, h) in zip(names, seen, sizes):
+        if share == 0:
+            out.append(Finding("no_view", name, f"camera '{name}': the working volume does not project into its "
+                                                f"{w}x{h} image: {effect}; check its extrinsics and the volume"))
+    return out
+
+
+def silhouette_findings(names: list, foreground: np.ndarray, pixels: np.ndarray, votes: int) -> list:
+    """Cameras whose silhouette is empty while others see something (one empty view carves everything
+    when fewer than `votes` others disagree), or covers nearly all of its image (it carves nothing).
+    foreground, pixels: per camera, silhouette pixels and image pixels."""
+    out = []
+    share = foreground / np.maximum(pixels, 1)
+    seeing = int(np.count_nonzero(foreground))
+    for name, n, s in zip(names, foreground, share):
+        if n == 0 and seeing:
+            out.append(Finding("empty_silhouette", name,
+                               f"camera '{name}': empty silhouette while {seeing} camera(s) see foreground: with "
+                               f"carve_votes {votes} it carves what they see (mask source, background, exposure?)"))
+        elif s >= ALL_FOREGROUND:
+            out.append(Finding("full_silhouette", name,
+                               f"camera '{name}': silhouette covers {s:.0%} of the image, so it carves nothing "
+                               f"(wrong or stale background, exposure change, camera moved?)"))
+    return out
+
+
+def result_findings(occupied: int, any_foreground: bool) -> list:
+    """Nothing occupied although cameras see foreground: the silhouettes do not meet in the volume."""
+    if occupied == 0 and any_foreground:
+        return [Finding("nothing_occupied", "", "no voxel occupied although the cameras see foreground: their "
+                                                "silhouettes do not meet inside the working volume (calibration, "
+                                                "volume bounds, or one camera's silhouette)")]
+    return []
