@@ -59,3 +59,29 @@ def test_silhouette_nodes_feed_mask_topic_carver(env, synth_capture, tmp_path, t
 
     xyz, rgb = read_pointcloud2(clouds[0])
     assert rgb is not None and rgb.astype(int).sum() > 0
+
+
+def test_silhouette_node_says_what_it_awaits(env, synth_capture):
+    """No camera publishing: /diagnostics WARN naming the topic, not OK; then OK once images flow."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    cap_dir = synth_capture("moving", n_cameras=4, frames=2)
+    cap = Capture(cap_dir)
+    env.add(SilhouetteNode("sil_cam0", context=env.context, parameter_overrides=[
+        Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("camera", value="cam0"),
+        Parameter("background_dir", value=str(cap_dir / "background")), Parameter("diagnostics_period", value=0.1)]))
+    tester = env.add(Node("tester", context=env.context))
+    diags, masks = [], []
+    tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    tester.create_subscription(Image, "/cam0/mask", masks.append, qos_profile_sensor_data)
+    assert env.spin_until(lambda: diags, timeout=5)
+    s = diags[-1].status[0]
+    assert s.level == DiagnosticStatus.WARN and s.message == "waiting for the first image on /cam0/image_raw"
+    pub = CapturePublisher(tester, cap)
+    env.spin_for(0.2)
+    pub.publish(cap.frames[0], 10**9, cameras=["cam0"])
+    assert env.spin_until(lambda: masks, timeout=5)
+    diags.clear()
+    assert env.spin_until(lambda: diags, timeout=5)
+    s = diags[-1].status[0]
+    assert s.level == DiagnosticStatus.OK and s.message == "ok"

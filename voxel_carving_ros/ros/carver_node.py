@@ -57,6 +57,7 @@ def _name_os_thread(name: str) -> None:
         pass
 
 
+AWAIT_LOG_S = 5.0     # a node with no input says what it awaits after this long, then every 30 s
 ERROR_WINDOW = 10.0  # seconds: failed frame sets in this window make /diagnostics ERROR
 
 
@@ -129,6 +130,7 @@ class CarverNode(Node):
                                                            camera_qos(p)))
         self._link_ticks = 0
         self.create_timer(0.25, self._check_links)
+        self.create_timer(AWAIT_LOG_S, self._say_what_is_awaited)
 
         self.pub_cloud = self.create_publisher(PointCloud2, "~/occupancy", 2)
         self.pub_markers = self.create_publisher(MarkerArray, "~/markers", 2)
@@ -213,6 +215,13 @@ class CarverNode(Node):
                                                      f"reliable subscription (image_reliability: "
                                                      f"{self.params.image_reliability}); use auto or best_effort",
                                 period=30.0)
+
+    def _say_what_is_awaited(self) -> None:
+        """Cameras that never published are logged (and WARNed in /diagnostics), by topic."""
+        never = [link.topic for link in self.links.values() if self.sync.stats[link.channel].received == 0]
+        if never:
+            self._warn_once("awaited", f"no message yet on {', '.join(never)}: is each camera driver publishing "
+                                       f"there? (ros2 topic info <topic>; the rig file sets the topics)", period=30.0)
 
     def _lost_cb(self, link: CameraLink):
         def cb(info):

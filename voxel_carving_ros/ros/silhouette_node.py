@@ -30,6 +30,9 @@ from .convert import (ConversionError, compressed_to_rgb, image_to_rgb, mono_to_
                       rgb_to_image_msg)
 
 
+AWAIT_LOG_S = 5.0  # a node with no input says so after this long, then every 30 s
+
+
 class SilhouetteNode(Node):
     def __init__(self, node_name: str = "silhouette", **node_kwargs):
         super().__init__(node_name, **node_kwargs)
@@ -85,6 +88,24 @@ class SilhouetteNode(Node):
         self.create_service(Trigger, "~/reset", self._srv_reset)
         self.create_timer(p.diagnostics_period, self._diagnostics)
         self.add_on_set_parameters_callback(self._on_set)
+        self.get_logger().info(f"camera '{self.cam.name}': waiting for images on {self.link.topic}")
+        self._started = time.monotonic()
+        self.create_timer(AWAIT_LOG_S, self._say_what_is_awaited)
+
+    def _awaited(self) -> str:
+        """What the node waits for ('' when images flow)."""
+        if self.rate.count == 0:
+            return f"waiting for the first image on {self.link.topic}"
+        if not self.rate.recent():
+            return f"no image on {self.link.topic} for over {self.rate.window:g} s"
+        return ""
+
+    def _say_what_is_awaited(self) -> None:
+        what = self._awaited()
+        if what and time.monotonic() - self._last_warn > 30:
+            self._last_warn = time.monotonic()
+            self.get_logger().warning(f"{what} ({time.monotonic() - self._started:.0f} s since start; is the camera "
+                                      f"driver publishing there? ros2 topic info {self.link.topic})")
 
     def _on_image(self, msg) -> None:
         self.rate.tick()
@@ -142,8 +163,9 @@ class SilhouetteNode(Node):
     def _diagnostics(self) -> None:
         s = DiagnosticStatus(name=f"{self.get_name()}: silhouettes", hardware_id=self.cam.name)
         ready = self.params.silhouettes == "threshold" or self.background is not None
-        s.level = DiagnosticStatus.OK if ready else DiagnosticStatus.WARN
-        s.message = "ok" if ready else "no background: call ~/capture_background with the scene empty"
+        awaited = self._awaited()
+        s.level = DiagnosticStatus.OK if ready and not awaited else DiagnosticStatus.WARN
+        s.message = awaited or ("ok" if ready else "no background: call ~/capture_background with the scene empty")
         sm = self.timing.summary()
         s.values = [KeyValue(key="input_rate_hz", value=f"{self.rate.rate():.3g}"),
                     KeyValue(key="published", value=str(self.published)),
