@@ -504,3 +504,18 @@ def test_carve_votes_live_and_refused_beyond_the_cameras(env, small_capture):
     h.frame(0)
     assert h.wait(1)
     assert h.node._reconstructor(tuple(h.cap.rig.names)).params.carve_votes == 2
+
+
+def test_unknown_parameter_in_a_params_file_is_refused(tmp_path, capsys, monkeypatch, small_capture):
+    """rclpy ignores overrides of undeclared parameters: `resolutoin: 64` in a params file must stop
+    the node with one line naming the key and the closest parameter, not run at resolution 128."""
+    from voxel_carving_ros.ros import spin
+    from voxel_carving_ros.ros.carver_node import main
+
+    monkeypatch.setattr(spin, "use_large_image_profile", lambda: "transport: as the test process has it")
+    params = tmp_path / "p.yaml"
+    params.write_text(f"voxel_carver:\n  ros__parameters:\n    rig_file: {small_capture / 'rig.yaml'}\n"
+                      f"    resolutoin: 64\n")
+    assert main(["--ros-args", "--params-file", str(params)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0] == "carver_node: error: voxel_carver: unknown parameter(s) resolutoin (did you mean resolution?)"

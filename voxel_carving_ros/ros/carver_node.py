@@ -73,6 +73,7 @@ class CarverNode(Node):
         self._sync_clock = sync_clock or time.monotonic
         self.on_output = None  # called with (frame set, outputs) after each publication
         self.params = parameters.declare(self)
+        parameters.refuse_undeclared(self)
         if self.params.silhouettes == "masks":  # live, masks can only come from each camera's mask topic
             self.params = self.params.replace(silhouettes="mask_topic")
         self.rig = rig or self._load_rig(self.params.rig_file)

@@ -86,3 +86,19 @@ def check_change(current: CarverParams, params: list[Parameter]) -> tuple[SetPar
     except ParamError as e:
         return SetParametersResult(successful=False, reason=str(e)), current, set()
     return SetParametersResult(successful=True), new, rebuild
+
+
+def refuse_undeclared(node) -> None:
+    """Raise ParamError for overrides (-p, --params-file) of parameters the node never declared: rclpy
+    drops them silently, so a typo (`resolutoin`) would run with the default. Call after declaring."""
+    import difflib
+
+    overrides = getattr(node, "_parameter_overrides", {})  # rclpy's: the -p and params-file values for this node
+    extra = sorted(n for n in overrides if not node.has_parameter(n) and not n.startswith("qos_overrides."))
+    if extra:
+        names = [p.name for p in node._parameters.values()]
+        hints = []
+        for k in extra:
+            close = difflib.get_close_matches(k, names, n=1)
+            hints.append(f"{k} (did you mean {close[0]}?)" if close else k)
+        raise ParamError(f"{node.get_name()}: unknown parameter(s) {', '.join(hints)}")

@@ -41,6 +41,7 @@ class SilhouetteNode(Node):
             description="camera name in rig_file (gives the topics and the background file name)")).value
         colour_scale = self.declare_parameter("colour_scale", 0.0, ParameterDescriptor(
             description="also publish ~/colour, the image scaled by this factor (0 = off)")).value
+        parameters.refuse_undeclared(self)
         if not self.params.rig_file or not camera:
             raise ParamError("rig_file/camera: both are needed (which camera of which rig this node serves)")
         rig = Rig.load(self.params.rig_file, require_intrinsics=False)
