@@ -29,6 +29,7 @@ class Camera:
     camera_info_topic: str | None = None
     mask_topic: str | None = None
     _maps: tuple | None = field(default=None, init=False, repr=False, compare=False)
+    _unseen: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # K None: intrinsics to come from CameraInfo (the node); width = height = 0 until then
@@ -48,7 +49,7 @@ class Camera:
         self.K = np.asarray(K, dtype=np.float64).reshape(3, 3)
         self.D = np.asarray(D, dtype=np.float64).reshape(-1)
         self.width, self.height = int(width), int(height)
-        self._maps = None
+        self._maps = self._unseen = None
 
     # --- geometry -----------------------------------------------------------------------------
     @property
@@ -108,6 +109,32 @@ class Camera:
         m1, m2 = self._undistort_maps()
         interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
         return cv2.remap(image, m1, m2, interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+    def unseen_pixels(self) -> np.ndarray | None:
+        """bool (H, W): undistorted pixels whose source lies outside the distorted image (undistort
+        fills them with 0, which is not background: the camera does not see there); None without D."""
+        if not self.has_distortion:
+            return None
+        if self._unseen is None:
+            m1, m2 = self._undistort_maps()
+            ones = np.ones((self.height, self.width), np.uint8)
+            self._unseen = cv2.remap(ones, m1, m2, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                                     borderValue=0) == 0
+        return self._unseen
+
+    def distort(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
+        """Apply the lens distortion to a pinhole (undistorted) image of the same K: what the camera
+        would have recorded (synthetic distorted captures; the inverse of undistort)."""
+        if not self.has_distortion:
+            return image
+        cols, rows = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
+        pts = np.stack([cols, rows], -1).reshape(-1, 1, 2)
+        # each distorted pixel looks up the undistorted point it images
+        und = cv2.undistortPoints(pts, self.K, self.D, None, self.K,
+                                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9))
+        maps = und.reshape(self.height, self.width, 2).astype(np.float32)
+        interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+        return cv2.remap(image, maps[..., 0], maps[..., 1], interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
     def check_image(self, image: np.ndarray, what: str) -> None:
         """Raise ValueError naming `what` when an image does not match this camera's size."""

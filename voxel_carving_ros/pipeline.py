@@ -203,7 +203,10 @@ class Reconstructor:
             hull, cells = np.ones(self.grid.shape, np.uint8), 0
         else:
             # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
-            stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree, reuse=self._stack)
+            # under outside: keep, the pixels undistortion filled do not vote (the camera does not see there)
+            unseen = [c.unseen_pixels() for c in self.rig.cameras] if p.outside == "keep" else None
+            stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree, reuse=self._stack,
+                                                        unseen=unseen)
             hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside,
                                                                                    votes=p.carve_votes)
             cells = stats.cells_tested
@@ -222,7 +225,7 @@ class Reconstructor:
         views = None
         if photo:
             undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
-            views = PhotoViews.build(self._P, undistorted, sils)
+            views = PhotoViews.build(self._P, undistorted, sils, [c.unseen_pixels() for c in self.rig.cameras])
             test = self.photo_test(undistorted, sils)
             method = photo_method(p.method)
             if why:

@@ -56,8 +56,10 @@ class PhotoViews:
         self.fx = focal_lengths(self.P)
 
     @classmethod
-    def build(cls, P: np.ndarray, images: list[np.ndarray], gates: list[np.ndarray] | None = None) -> "PhotoViews":
-        """images: list of (H, W, 3) uint8 RGB; gates: list of (H, W), nonzero = may count (None: all)."""
+    def build(cls, P: np.ndarray, images: list[np.ndarray], gates: list[np.ndarray] | None = None,
+              unseen: list | None = None) -> "PhotoViews":
+        """images: list of (H, W, 3) uint8 RGB; gates: list of (H, W), nonzero = may count (None: all);
+        unseen: per camera None or bool (H, W) of pixels undistortion filled (never count)."""
         P = np.ascontiguousarray(P, dtype=np.float64)
         if P.ndim != 3 or P.shape[1:] != (3, 4) or len(images) != len(P):
             raise ValueError(f"photo views: {len(images)} images for projections of shape {P.shape}")
@@ -78,6 +80,8 @@ class PhotoViews:
                 gate[c, :h, :w] = 1
             else:
                 np.not_equal(gates[c], 0, out=gate[c, :h, :w].view(np.bool_))
+            if unseen is not None and unseen[c] is not None:
+                gate[c, :h, :w][unseen[c]] = 0
             sizes[c] = (w, h)
         return cls(P, sizes, stack, gate, gates is not None)
 

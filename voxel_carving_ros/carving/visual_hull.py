@@ -43,9 +43,11 @@ class SilhouetteStack:
 
     @classmethod
     def build(cls, P: np.ndarray, masks: list[np.ndarray], with_sat: bool = True,
-              reuse: "SilhouetteStack | None" = None) -> "SilhouetteStack":
+              reuse: "SilhouetteStack | None" = None, unseen: list | None = None) -> "SilhouetteStack":
         """Pack masks (nonzero = foreground). `reuse`: a previous stack of the same shape whose
-        buffers are overwritten instead of allocating (and page-faulting) 12 MB per frame set."""
+        buffers are overwritten instead of allocating (and page-faulting) 12 MB per frame set.
+        `unseen`: per camera None or a bool (H, W) of pixels it does not see (undistortion's fill),
+        packed as foreground: under outside 'keep' a camera does not vote where it does not see."""
         P = np.ascontiguousarray(P, dtype=np.float64)
         if P.ndim != 3 or P.shape[1:] != (3, 4):
             raise ValueError(f"projections: expected (C, 3, 4), got {P.shape}")
@@ -70,6 +72,8 @@ class SilhouetteStack:
             if (h, w) != (hmax, wmax):
                 stack[c] = 0
             np.not_equal(m, 0, out=stack[c, :h, :w].view(np.bool_))  # any nonzero -> 1, in one pass (10x np.minimum)
+            if unseen is not None and unseen[c] is not None:
+                stack[c, :h, :w][unseen[c]] = 1
             sizes[c] = (w, h)
             if with_sat:
                 if (h, w) == (hmax, wmax):
