@@ -2,9 +2,9 @@
 
 Each surface voxel is splatted into every camera's depth buffer over its projected footprint; a
 voxel is visible in a camera when its depth at its centre's pixel is within `tol` voxels of the
-nearest depth there. Its colour is the mean of its centre's pixels over those cameras (voxels no
-camera sees get the mean over all views that image them). Interior voxels never reach a buffer:
-a surface voxel always lies in front of them.
+nearest depth there. Its colour is the mean of its centre's pixels over those cameras (a voxel no
+camera sees within `tol`, grazing, takes the views where it is least hidden). Interior voxels never
+reach a buffer: a surface voxel always lies in front of them.
 """
 from __future__ import annotations
 
@@ -31,28 +31,32 @@ def _colour_kernel(centres, P, sizes, zbuf, tol, images, out):
     C = P.shape[0]
     for n in nb.prange(centres.shape[0]):
         x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
-        acc = np.zeros(3)
-        acc_all = np.zeros(3)
-        nvis = 0
-        nall = 0
+        # how far behind the nearest surface each view has the voxel (inf: not imaged)
+        excess = np.full(C, np.inf)
+        best = np.inf
         for c in range(C):
             col, row, inside = pixel_of(P, sizes, c, x, y, z)
-            if not inside:
-                continue
+            if inside:
+                excess[c] = depth(P, c, x, y, z) - zbuf[c, row, col]
+                best = min(best, excess[c])
+        if best == np.inf:
             for ch in range(3):
-                acc_all[ch] += images[c, row, col, ch]
-            nall += 1
-            if depth(P, c, x, y, z) <= zbuf[c, row, col] + tol:
+                out[n, ch] = 128
+            continue
+        # the views that see it (within tol of the nearest depth); seen by none (a grazing voxel its
+        # neighbours' footprints cover in every view): the views where it is least hidden, never one
+        # that another object hides it from
+        limit = tol if best <= tol else best + tol
+        acc = np.zeros(3)
+        k = 0
+        for c in range(C):
+            if excess[c] <= limit:
+                col, row, _ = pixel_of(P, sizes, c, x, y, z)
                 for ch in range(3):
                     acc[ch] += images[c, row, col, ch]
-                nvis += 1
+                k += 1
         for ch in range(3):
-            if nvis > 0:
-                out[n, ch] = np.uint8(acc[ch] / nvis + 0.5)
-            elif nall > 0:
-                out[n, ch] = np.uint8(acc_all[ch] / nall + 0.5)
-            else:
-                out[n, ch] = 128
+            out[n, ch] = np.uint8(acc[ch] / k + 0.5)
 
 
 class ColourBuffers:

@@ -1,0 +1,62 @@
+"""Surface colours come from the views that see each voxel: a view whose line of sight to a voxel is
+blocked by another object must not lend that object's colour (visibility, colour.py). Truth is the
+geometry (an analytic slab test against the occluder), not any depth buffer."""
+import numpy as np
+
+from voxel_carving_ros.camera import look_at
+from voxel_carving_ros.colour import colour_voxels
+from voxel_carving_ros.grid import VoxelGrid, surface_indices
+from voxel_carving_ros.synth import BOX, SPHERE, occupancy, prim, render, to_uint8
+
+CENTRE, RADIUS = np.array([0.0, 0.0, 0.5]), 0.25
+BOX_C, BOX_H = np.array([0.42, 0.0, 0.5]), np.array([0.05, 0.22, 0.22])
+
+
+def segment_hits_box(p, q, lo, hi):
+    """Plain slab test: does the segment p -> q (N, 3 each) pass through the box [lo, hi]?"""
+    d = q - p
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (lo - p) / d, (hi - p) / d
+    tmin = np.nanmax(np.minimum(t0, t1), axis=1)
+    tmax = np.nanmin(np.maximum(t0, t1), axis=1)
+    return (tmax >= np.maximum(tmin, 0.0)) & (tmin <= 1.0)
+
+
+def scene():
+    prims = np.stack([prim(SPHERE, (0.9, 0.1, 0.1), CENTRE, r=RADIUS),
+                      prim(BOX, (0.1, 0.9, 0.1), BOX_C, BOX_H)])
+    cams = [look_at(f"c{i}", CENTRE + 2.2 * np.array([np.cos(a), np.sin(a), 0.15]), CENTRE, [0, 0, 1], 200, 150, 40)
+            for i, a in enumerate(np.radians([0, 55, -55, 125, -125, 180]))]
+    return prims, cams
+
+
+def test_occluded_view_does_not_colour_the_voxel():
+    prims, cams = scene()
+    rng = np.random.default_rng(0)
+    images = [to_uint8(render(prims, c, floor=False)[0], 0.0, rng) for c in cams]
+    grid = VoxelGrid.auto([-0.4, -0.4, 0.1], [0.55, 0.4, 0.9], 64)
+    ijk = surface_indices(occupancy(prims, grid))
+    X = grid.centres(ijk)
+    on_sphere = np.abs(np.linalg.norm(X - CENTRE, axis=1) - RADIUS) < grid.voxel_size
+    # sphere voxels whose line of sight to camera 0 runs through the green box, but which camera 1 or 2
+    # sees (front-facing, unblocked): truth from geometry, not from any buffer
+    n = (X - CENTRE) / np.linalg.norm(X - CENTRE, axis=1)[:, None]
+    lifted = X + 1.5 * grid.voxel_size * n
+    blocked0 = segment_hits_box(lifted, np.broadcast_to(cams[0].centre, X.shape), BOX_C - BOX_H, BOX_C + BOX_H)
+    seen_by_other = np.zeros(len(X), bool)
+    for c in cams[1:3]:
+        d = c.centre - X
+        front = np.einsum("ij,ij->i", n, d / np.linalg.norm(d, axis=1)[:, None]) > 0.3
+        seen_by_other |= front & ~segment_hits_box(lifted, np.broadcast_to(c.centre, X.shape), BOX_C - BOX_H,
+                                                   BOX_C + BOX_H)
+    sel = on_sphere & blocked0 & seen_by_other & (X[:, 0] > 0.05)
+    assert sel.sum() >= 30
+    P = np.stack([c.P for c in cams])
+    # the sphere is (0.9, 0.1, 0.1): green equals blue in its pixels, the box's green adds to green only
+    rgb = colour_voxels(grid, ijk, P, images).astype(int)
+    green = rgb[sel, 1] - rgb[sel, 2]
+    assert (green <= 3).mean() >= 0.98, np.percentile(green, [50, 90, 99])
+    assert (rgb[sel, 0] > rgb[sel, 1]).all()
+    # the control: every view that images the voxel votes (no visibility): camera 0's green mixes in
+    everyone = colour_voxels(grid, ijk, P, images, tol_voxels=1e9).astype(int)
+    assert (everyone[sel, 1] - everyone[sel, 2] <= 3).mean() < 0.1
