@@ -192,8 +192,10 @@ def test_camera_info_only_intrinsics(env, small_capture, tmp_path):
     env.spin_for(0.1)
     for c in h.cap.rig.cameras:
         h.pub.image_pubs[c.name].publish(rgb_to_image_msg(h.pub.image(c.name, h.cap.frames[0]), header(10**9, c.name)))
-    env.spin_for(0.3)
-    assert h.clouds == [] and "cam0" in h.node.state and not h.node.rig.camera("cam0").has_intrinsics
+    # the set forms and is refused (cam0 has no trusted intrinsics): wait for that, not for a time
+    assert env.spin_until(lambda: h.node.drops["not_ready"] == 1, timeout=5), dict(h.node.drops)
+    assert h.node.processed == 0 and h.clouds == []
+    assert "cam0" in h.node.state and not h.node.rig.camera("cam0").has_intrinsics
     assert h.node.rig.camera("cam1").has_intrinsics
     h.frame(1)  # proper CameraInfo for all
     assert h.wait(1)
@@ -256,10 +258,11 @@ def test_dead_camera_continue_and_wait(env, small_capture):
         w = Harness(env2, small_capture, camera_timeout=0.3, degraded_mode="wait")
         w.frame(0)
         assert w.wait(1)
-        for i in range(1, 25):
+        for i in range(1, 25):  # paced so that cam3 times out meanwhile (slower only makes it deader)
             w.frame(i, cameras=alive)
             env2.spin_for(0.03)
-        assert len(w.clouds) == 1
+        assert env2.spin_until(lambda: w.node.sync.stats["cam0"].received == 25, timeout=5)
+        assert len(w.clouds) == 1 and w.node.processed == 1
         assert w.node.sync.queued("cam0") == w.node.params.queue_size
         assert w.node.sync.stats["cam0"].drops["overflow"] == 24 - w.node.params.queue_size
     finally:
@@ -279,8 +282,8 @@ def test_malformed_image_rejected_node_keeps_running(env, small_capture):
             h.pub.image_pubs[c.name].publish(
                 __import__("voxel_carving_ros.ros.convert", fromlist=["x"]).rgb_to_image_msg(
                     h.pub.image(c.name, h.cap.frames[0]), header(10**9, c.name)))
-    env.spin_for(0.3)
-    assert h.node.bad["cam1"] == 1
+    assert env.spin_until(lambda: h.node.bad["cam1"] == 1, timeout=5)
+    assert h.node.processed == 1  # the set is carved from the other three (degraded_mode: continue)
     h.frame(1)
     assert h.wait(1)  # the next good frame set is carved
     assert h.occupancy().sum() > 100

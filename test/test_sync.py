@@ -69,15 +69,18 @@ def test_out_of_order_arrival_across_and_within_cameras():
     assert stamps == sorted(stamps)
     total = sum(sync.stats[c].used for c in chans) + sum(sum(sync.stats[c].drops.values()) for c in chans)
     assert total == sum(sync.stats[c].received for c in chans)  # every message accounted for
-    assert len(sets) >= 17
+    # the cameras share stamps; b's late even frame arrives ~1 ms after its odd successor and c's
+    # frame ~100 ms late (a queues 4 of 8), so frame f's set forms when c's frame f comes: all 20
+    assert [s.stamp_ns for s in sets] == [10**9 + f * 33 * MS for f in range(20)]
+    assert all(not sync.stats[c].drops for c in chans)
 
 
 def test_stale_message_is_dropped_and_counted():
     sync = ApproxTimeSync(["a", "b"], slop=0.005, clock=Clock())
     assert len(sync.add("a", 100 * MS, 1)) == 0
-    assert len(sync.add("b", 101 * MS, 2)) == 1
+    assert len(sync.add("b", 100 * MS, 2)) == 1  # same stamp: nothing to come can do better
     assert sync.add("a", 50 * MS, 3) == []   # older than the set already emitted
-    assert sync.add("b", 101 * MS, 4) == []  # duplicate
+    assert sync.add("b", 100 * MS, 4) == []  # duplicate
     assert sync.stats["a"].drops["stale"] == 1 and sync.stats["b"].drops["stale"] == 1
     assert sync.queued("a") == 0 and sync.queued("b") == 0  # nothing stale stays queued
 
@@ -97,11 +100,13 @@ def test_lagging_camera_beyond_queue_counts_overflow_but_still_matches():
     clock = Clock()
     sync = ApproxTimeSync(chans, slop=0.010, queue_size=3, timeout=5.0, clock=clock)
     sets = feed(sync, frames(chans, 60, lag={"b": 0.5}), clock)  # 15 frames late, queue of 3
-    assert sync.stats["a"].drops["overflow"] > 30
-    assert len(sets) >= 1
-    assert all(s.span_ns <= 10 * MS for s in sets)
+    # b's frame f arrives after a's frame f + 15 (0.495 s + < 2 ms vs 0.5 s), when a holds frames
+    # min(f + 15, 59) - 2 .. min(f + 15, 59): b's frames 0..56 find nothing within slop, 57..59 match
+    assert [s.stamp_ns for s in sets] == [10**9 + f * 33 * MS for f in (57, 58, 59)]
+    assert all(s.span_ns == 0 for s in sets)
     st = sync.stats
-    assert st["a"].received == st["a"].used + sum(st["a"].drops.values()) + sync.queued("a")
+    assert st["a"].drops == {"overflow": 57} and st["a"].used == 3 and sync.queued("a") == 0
+    assert st["b"].drops == {"unmatched": 57} and st["b"].used == 3
 
 
 def test_dead_camera_degraded_continue():
@@ -177,3 +182,124 @@ def test_time_going_back_restarts_matching():
     assert sum(st.drops["stale"] for st in sync.stats.values()) == 0
     assert sync.add("a", 10**9 + 19 * 100 * MS - 500 * MS, 0) == []  # 0.5 s back: late, not a restart
     assert sync.stats["a"].drops["stale"] == 1 and sync.jumps == 2
+
+
+def pairs(sets):
+    """Each set as its payloads (channel, stamp in ms, rounded), in channel order."""
+    return [tuple((c, round(s.stamps[c] / MS, 2)) for c in sorted(s.stamps)) for s in sets]
+
+
+def test_minimum_spread_not_greedy_issue_example():
+    """Issue 10: with a0, a8 and b9 (ms) greedy matching paired the heads a0 and b9 (within slop) and
+    left a8, 1 ms from b9; the minimum-spread set holding the pivot b9 is (a8, b9)."""
+    sync = ApproxTimeSync(["a", "b"], slop=0.010, clock=Clock())
+    assert sync.add("a", 0, None) == [] and sync.add("a", 8 * MS, None) == []
+    assert sync.add("b", 9 * MS, None) == []  # a's next frame could be nearer 9 ms still
+    sets = sync.add("a", 41 * MS, None)       # now it cannot: (a8, b9) is final
+    assert pairs(sets) == [(("a", 8), ("b", 9))]
+    assert sync.stats["a"].drops == {"unmatched": 1} and sync.queued("a") == 1
+
+
+def test_minimum_spread_is_not_nearest_to_pivot():
+    """Three channels: b's 95 and 104 are 5 and 4 ms from the pivot p100, but with c94 the set with b95
+    spans 6 ms and the one with b104 spans 10: the spread decides, not the distance to the pivot."""
+    sync = ApproxTimeSync(["p", "b", "c"], slop=0.010, clock=Clock())
+    for ch, ms in (("c", 94), ("b", 95), ("b", 104), ("p", 100)):
+        assert sync.add(ch, ms * MS, None) == []  # c's next could still be nearer 100
+    sets = sync.add("c", 127 * MS, None)
+    assert pairs(sets) == [(("b", 95), ("c", 94), ("p", 100))] and sets[0].span_ns == 6 * MS
+    assert sync.queued("b") == 1 and not any(st.drops for st in sync.stats.values())
+
+
+def test_minimum_spread_60hz_pair_nine_ms_apart():
+    """60 Hz, b stamped 9 ms after a, explicit 10 ms slop: each b frame is within slop of two a frames.
+    Greedy took (a_k, b_k), 9 ms; the minimum spread is (a_k+1, b_k), 7.67 ms. a0 has no partner and
+    b9 waits for a10."""
+    period = 16_666_667
+    sync = ApproxTimeSync(["a", "b"], slop=0.010, clock=Clock())
+    ev = [(k * period, "a", k * period) for k in range(10)] + [(k * period + 9 * MS, "b", k * period + 9 * MS)
+                                                                for k in range(10)]
+    sets = feed(sync, ev)
+    assert [(s.stamps["a"] // period, (s.stamps["b"] - 9 * MS) // period) for s in sets] == \
+           [(k + 1, k) for k in range(9)]
+    assert all(s.span_ns == period - 9 * MS for s in sets)
+    assert sync.stats["a"].drops == {"unmatched": 1} and sync.queued("b") == 1
+
+
+@pytest.mark.parametrize("hz, jitter_ms", [(30, 3.0), (60, 1.0)])
+def test_auto_slop_follows_the_frame_rate(hz, jitter_ms):
+    chans = ["a", "b", "c"]
+    clock = Clock()
+    sync = ApproxTimeSync(chans, slop=0, queue_size=5, clock=clock)
+    assert sync.slop_source == "fallback" and sync.slop_in_use_s == 0.010
+    period_ms = 1000 / hz
+    sets = feed(sync, frames(chans, 40, period_ms=period_ms, jitter_ms=jitter_ms, seed=hz), clock)
+    assert sync.slop_source == "auto"
+    assert abs(sync.slop_in_use_s - period_ms / 4e3) < 0.25e-3  # a quarter of the period, within 0.25 ms
+    assert len(sets) == 40  # all of them, the last at once: its spread is under a quarter period
+    for f, s in enumerate(sets):
+        assert {round((st - 10**9) / MS / period_ms) for st in s.stamps.values()} == {f}
+    assert all(sync.stats[c].used == 40 and not sync.stats[c].drops for c in chans)
+
+
+def test_auto_slop_at_60hz_refuses_what_10ms_mispairs():
+    """Two 60 Hz cameras 7 ms apart (free running, nearly half a period): with a 10 ms slop they are
+    paired, and when a's frame 5 and b's frame 6 are lost, b's frame 5 goes with a's frame 6 (9.67 ms,
+    different instants). Auto slop: 4.17 ms once a's rate is known (at a3), nothing more is paired."""
+    period = 16_666_667
+    ev = [(k * period, "a", k * period) for k in range(10) if k != 5]
+    ev += [(k * period + 7 * MS, "b", k * period + 7 * MS) for k in range(10) if k != 6]
+
+    def frame_pairs(sets):
+        return [(s.stamps["a"] // period, (s.stamps["b"] - 7 * MS) // period) for s in sets]
+
+    fixed = ApproxTimeSync(["a", "b"], slop=0.010, clock=Clock())
+    sets = feed(fixed, ev) + fixed.flush()
+    assert frame_pairs(sets) == [(0, 0), (1, 1), (2, 2), (3, 3), (4, 4), (6, 5), (7, 7), (8, 8), (9, 9)]
+
+    auto = ApproxTimeSync(["a", "b"], slop=0, clock=Clock())
+    sets = feed(auto, ev) + auto.flush()
+    assert frame_pairs(sets) == [(0, 0), (1, 1)]  # formed under the 10 ms fallback, before a3
+    assert abs(auto.slop_in_use_s - period / 4e9) < 1e-9 and auto.slop_source == "auto"
+    assert auto.stats["a"].drops == {"unmatched": 7} and auto.stats["b"].drops == {"unmatched": 6}
+    assert auto.queued("b") == 1  # b9: a has nothing left
+
+
+def test_fallback_slop_until_the_rate_is_known():
+    """30 Hz, b 9.5 ms after a: the 10 ms fallback pairs them until a has 4 stamps (3 differences);
+    then the slop is 33 / 4 = 8.25 ms and the pending pair (a2, b2) is dropped."""
+    sync = ApproxTimeSync(["a", "b"], slop=0, clock=Clock())
+    out = []
+    for f in range(3):
+        out += sync.add("a", f * 33 * MS, None) + sync.add("b", f * 33 * MS + 9_500_000, None)
+    assert pairs(out) == [(("a", 0), ("b", 9.5)), (("a", 33), ("b", 42.5))]
+    assert sync.slop_source == "fallback" and sync.slop_in_use_s == 0.010
+    assert sync.add("a", 99 * MS, None) == []
+    assert sync.slop_source == "auto" and sync.slop_in_use_s == 0.00825
+    assert sync.stats["a"].drops == {"unmatched": 1} and sync.stats["b"].drops == {"unmatched": 1}
+
+
+def test_explicit_slop_is_used_as_given():
+    """2 ms at 30 Hz: b is 1.5 ms after a on even frames (paired), 3 ms after on odd ones (refused)."""
+    sync = ApproxTimeSync(["a", "b"], slop=0.002, clock=Clock())
+    out = []
+    for f in range(8):
+        lag = 1_500_000 if f % 2 == 0 else 3 * MS
+        out += sync.add("a", f * 33 * MS, None) + sync.add("b", f * 33 * MS + lag, None)
+    assert [round(s.stamps["a"] / MS / 33) for s in out] == [0, 2, 4, 6]
+    assert sync.slop_source == "set" and sync.slop_in_use_s == 0.002 and sync.period_s("a") == 0.033
+    assert sync.stats["a"].drops == {"unmatched": 4} and sync.stats["b"].drops == {"unmatched": 3}
+    assert sync.queued("b") == 1
+
+
+def test_pending_set_survives_a_queue_of_one_and_a_pause():
+    """A set waiting for a better partner is completed by the next message before the queue bound
+    applies (queue of 1: no overflow), and emitted by poll once the whole stream has paused."""
+    clock = Clock()
+    sync = ApproxTimeSync(["a", "b"], slop=0.010, queue_size=1, timeout=0.5, clock=clock)
+    assert sync.add("a", 0, None) == [] and sync.add("b", 2 * MS, None) == []
+    assert pairs(sync.add("a", 33 * MS, None)) == [(("a", 0), ("b", 2))]
+    assert sync.add("b", 35 * MS, None) == [] and sync.poll() == []
+    clock.t += 0.6  # both silent: paused, nothing is coming that could do better
+    assert pairs(sync.poll()) == [(("a", 33), ("b", 35))]
+    assert not any(st.drops for st in sync.stats.values())

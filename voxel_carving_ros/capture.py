@@ -10,6 +10,7 @@ Images are returned as RGB uint8 (converted from OpenCV's BGR at this boundary).
 """
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -26,21 +27,43 @@ class CaptureError(ValueError):
     """A capture folder that does not follow the layout or does not match its rig."""
 
 
-def read_rgb(path: Path, what: str = "image") -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+def _decode(path: Path, flags: int, what: str, expected: str) -> np.ndarray:
+    """Decode an image file, or CaptureError naming it. OpenCV and libpng print their own lines about a
+    corrupt file on the C stderr before failing; that stream is muted for the call, our error says it."""
+    try:
+        data = np.fromfile(path, np.uint8)
+    except OSError as e:
+        raise CaptureError(f"{path}: unreadable {what} ({e.strerror or e})") from None
+    sys.stderr.flush()
+    saved, null = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 2)
+        img = cv2.imdecode(data, flags) if data.size else None
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(null)
     if img is None:
-        raise CaptureError(f"{path}: unreadable {what} (expected a PNG or JPEG file)")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-
-
-def read_mono(path: Path, what: str = "mask") -> np.ndarray:
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise CaptureError(f"{path}: unreadable {what} (expected an 8-bit PNG)")
+        raise CaptureError(f"{path}: unreadable {what} (expected {expected})")
     return img
 
 
+def read_rgb(path: Path, what: str = "image") -> np.ndarray:
+    return cv2.cvtColor(_decode(path, cv2.IMREAD_COLOR, what, "a PNG or JPEG file"), cv2.COLOR_BGR2RGB)
+
+
+def read_mono(path: Path, what: str = "mask") -> np.ndarray:
+    return _decode(path, cv2.IMREAD_GRAYSCALE, what, "an 8-bit PNG")
+
+
+def image_writable(path) -> bool:
+    """Whether OpenCV has a writer for the file name's extension (imwrite raises for one it lacks)."""
+    return cv2.haveImageWriter(str(path))
+
+
 def write_rgb(path: Path, rgb: np.ndarray) -> None:
+    if not image_writable(path):
+        raise CaptureError(f"{path}: not an image name OpenCV writes (use .png, .jpg or .jpeg)")
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
         raise OSError(f"{path}: could not write image")

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import statistics
 import sys
 import time
@@ -12,11 +13,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from .capture import Capture, CaptureError, load_truth, select_frames, write_rgb
+from .capture import Capture, CaptureError, image_writable, load_truth, select_frames, write_rgb
 from .export import save_result, write_ply
 from .grid import GridError
-from .metrics import compare, resample
-from .outputs import output_path
+from .metrics import compare, outside_share, resample
+from .outputs import output_path, prepare_folder
 from .params import METHODS, CarverParams, ParamError, unknown_parameters
 from .pipeline import FrameSetError, Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
@@ -24,6 +25,60 @@ from .progress import Progress
 from .rig import RigError
 
 USER_ERRORS = (CaptureError, RigError, ParamError, GridError, FrameSetError, FileNotFoundError, ValueError, OSError)
+MAX_PIXELS = 2**30  # OpenCV's default CV_IO_MAX_IMAGE_PIXELS: a larger image would not read back
+RECONSTRUCT_OUTPUTS = ("*.npz", "*.ply", "*_preview.png", "metrics.json")  # what --overwrite may replace
+OUTSIDE_WARN = 0.01  # eval warns when more of the truth than this lies outside the reconstructed box
+EXIT_SIGPIPE = 141  # 128 + SIGPIPE: what the shell reports for a C tool whose reader went away
+
+
+class _Parser(argparse.ArgumentParser):
+    """Usage errors in one line, `voxel-carving CMD: error: ...` and exit 2, like the commands' own errors."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return n
+
+
+def fraction(text: str) -> float:
+    """argparse type: a number in [0, 1]."""
+    try:
+        x = float(text)
+    except ValueError:
+        x = float("nan")
+    if not 0.0 <= x <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number from 0 to 1, got {text!r}")
+    return x
+
+
+def image_size(text: str) -> tuple[int, int]:
+    """argparse type: WIDTHxHEIGHT in pixels, at most MAX_PIXELS in all."""
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        w = h = 0
+    if w < 1 or h < 1:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 320x240, got {text!r}")
+    if w * h > MAX_PIXELS:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_PIXELS:,} pixels (OpenCV's read limit), got {text} "
+                                         f"= {w * h:,}")
+    return w, h
+
+
+def image_name(text: str) -> str:
+    """argparse type: an output file name whose extension OpenCV can write."""
+    if not image_writable(text):
+        raise argparse.ArgumentTypeError(f"expected an image file name ending in .png, .jpg or .jpeg, got {text!r}")
+    return text
 
 
 def _params_from(args, **defaults) -> CarverParams:
@@ -52,9 +107,9 @@ def _params_from(args, **defaults) -> CarverParams:
 def cmd_synth(args) -> int:
     from .synth import SCENES, synthesize
 
-    w, h = _size(args.size)
+    w, h = args.size
     scene = SCENES.get(args.scene)
-    n = args.frames or (scene.frames if scene else 1)
+    n = args.frames if args.frames is not None else (scene.frames if scene else 1)
     bar = Progress(n, f"synth {args.scene}")
     t = time.perf_counter()
     synthesize(args.scene, args.out, n_cameras=args.cameras, frames=n, size=(w, h), layout=args.layout,
@@ -62,16 +117,6 @@ def cmd_synth(args) -> int:
     print(f"wrote {args.out}: scene {args.scene}, {args.cameras} cameras ({args.layout}) at {w}x{h}, "
           f"{n} frame(s) with truth, in {time.perf_counter() - t:.1f} s")
     return 0
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-        if w > 0 and h > 0:
-            return w, h
-    except ValueError:
-        pass
-    raise ValueError(f"--size: expected WIDTHxHEIGHT such as 320x240, got {text!r}")
 
 
 def cmd_reconstruct(args) -> int:
@@ -89,8 +134,7 @@ def cmd_reconstruct(args) -> int:
     if not explicit and params.dynamic and not consecutive(frames):
         params = params.replace(dynamic=False)  # one stream only when the frames follow each other
     rec = Reconstructor(cap.rig, params, backgrounds)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_folder(args.out, RECONSTRUCT_OUTPUTS, [cap.root], args.overwrite)  # no stale frames for eval
     g = rec.grid
     print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
           f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
@@ -165,14 +209,21 @@ def cmd_eval(args) -> int:
                                    f"{''.join(', ' + k for k in extra if extra[k].ndim == 3)})")
             t_occ = extra[args.key]
         m = compare(occ, resample(t_occ, t_grid, grid))
-        rows.append({"frame": f.stem, **m})
+        rows.append({"frame": f.stem, **m, "truth_outside": outside_share(t_occ, t_grid, grid)})
     if not rows:
         raise CaptureError(f"{cap_dir}/truth: no truth matches any result in {result_dir}")
-    print(f"{'frame':>12} {'IoU':>7} {'precision':>9} {'recall':>7}   (against truth '{args.key}')")
+    print(f"{'frame':>12} {'IoU':>7} {'precision':>9} {'recall':>7} {'outside':>7}   (against truth '{args.key}'; "
+          f"outside: its share beyond the box)")
     for r in rows:
-        print(f"{r['frame']:>12} {r['iou']:7.4f} {r['precision']:9.4f} {r['recall']:7.4f}")
-    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("iou", "precision", "recall")}
-    print(f"{'mean':>12} {mean['iou']:7.4f} {mean['precision']:9.4f} {mean['recall']:7.4f}")
+        print(f"{r['frame']:>12} {r['iou']:7.4f} {r['precision']:9.4f} {r['recall']:7.4f} {r['truth_outside']:7.2%}")
+    mean = {k: float(np.mean([r[k] for r in rows])) for k in ("iou", "precision", "recall", "truth_outside")}
+    print(f"{'mean':>12} {mean['iou']:7.4f} {mean['precision']:9.4f} {mean['recall']:7.4f} "
+          f"{mean['truth_outside']:7.2%}")
+    worst = max(rows, key=lambda r: r["truth_outside"])
+    if worst["truth_outside"] > OUTSIDE_WARN:
+        print(f"warning: {worst['truth_outside']:.1%} of the truth of frame '{worst['frame']}' lies outside the "
+              f"reconstructed box, where the scores above do not look; reconstruct with --bounds around all of it",
+              file=sys.stderr)
     if args.json:
         Path(args.json).write_text(json.dumps({"key": args.key, "frames": rows, "mean": mean}, indent=1))
     return 0
@@ -187,9 +238,14 @@ def cmd_preview(args) -> int:
     image, up, from_cameras = None, (0.0, 0.0, 1.0), []
     if args.from_camera and not args.capture:
         raise CaptureError("preview --from-camera: needs --capture (the rig the camera belongs to)")
+    if args.camera and not args.capture:
+        raise CaptureError("preview --camera: needs --capture (the rig the camera belongs to)")
     if args.capture:
         cap = Capture(args.capture)
         cam = args.camera or cap.rig.names[0]
+        if cam not in cap.rig.names:
+            raise CaptureError(f"--camera {cam}: not a camera of {cap.rig.source} "
+                               f"(cameras: {', '.join(cap.rig.names)})")
         frame = Path(args.result).stem
         if frame not in cap.frames:
             raise CaptureError(f"{cap.root}: no frame '{frame}' to show beside {args.result}")
@@ -449,7 +505,7 @@ def cmd_import_middlebury(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="voxel-carving", description=__doc__)
+    ap = _Parser(prog="voxel-carving", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="render a synthetic calibrated capture with ground truth")
@@ -457,11 +513,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     s.add_argument("scene", choices=sorted(SCENES), help="; ".join(f"{k}: {v.doc}" for k, v in SCENES.items()))
     s.add_argument("out", help="capture folder to write")
-    s.add_argument("--cameras", type=int, default=8)
-    s.add_argument("--frames", type=int, default=None, help="frames (default: the scene's)")
-    s.add_argument("--size", default="320x240", help="image WIDTHxHEIGHT")
+    s.add_argument("--cameras", type=positive_int, default=8)
+    s.add_argument("--frames", type=positive_int, default=None, help="frames (default: the scene's)")
+    s.add_argument("--size", type=image_size, default="320x240", help="image WIDTHxHEIGHT")
     s.add_argument("--layout", default="ring", choices=LAYOUTS)
-    s.add_argument("--resolution", type=int, default=128, help="truth voxels along the longest volume edge")
+    s.add_argument("--resolution", type=positive_int, default=128, help="truth voxels along the longest volume edge")
     s.add_argument("--noise", type=float, default=2.0, help="image noise sigma (8-bit units)")
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=cmd_synth)
@@ -471,7 +527,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="output folder for <frame>.npz/.ply and metrics.json")
     r.add_argument("--method", choices=METHODS, default=None)
     r.add_argument("--voxel-size", dest="voxel_size", type=float, default=None, help="metres (default: auto)")
-    r.add_argument("--resolution", type=int, default=None, help="voxels along the longest edge when auto")
+    r.add_argument("--resolution", type=positive_int, default=None, help="voxels along the longest edge when auto")
     r.add_argument("--bounds", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
     r.add_argument("--frames", default=None, help="A:B slice of the sorted frames")
     r.add_argument("--silhouettes", choices=("masks", "background", "threshold", "none"), default=None)
@@ -483,6 +539,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="carve each frame from the previous one's result (default: when the frame names count "
                         "up by one)")
     r.add_argument("--preview", action="store_true", help="also write <frame>_preview.png renders")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace the results of an earlier run in OUT (refused if OUT holds other files)")
     r.add_argument("--params", help="YAML parameter file (plain or ROS params file)")
     r.add_argument("--set", action="append", metavar="NAME=VALUE", help="override any parameter")
     r.set_defaults(func=cmd_reconstruct)
@@ -497,12 +555,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     v = sub.add_parser("preview", help="PNG of a result from a few viewpoints, beside an input image")
     v.add_argument("result", help="a <frame>.npz written by reconstruct")
-    v.add_argument("-o", "--out", required=True, help="PNG to write")
+    v.add_argument("-o", "--out", required=True, type=image_name, help="PNG (or .jpg) to write")
     v.add_argument("--capture", help="capture folder: show this frame's input image first")
     v.add_argument("--camera", help="which camera's image to show (default: the first)")
     v.add_argument("--from-camera", action="store_true",
                    help="also draw the model from that camera's own pose, beside its image")
-    v.add_argument("--views", type=int, default=3, help="free viewpoints around the model")
+    v.add_argument("--views", type=positive_int, default=3, help="free viewpoints around the model")
     v.set_defaults(func=cmd_preview)
 
     pp = sub.add_parser("params", help="list every parameter (Markdown table, or a ROS params file)")
@@ -577,7 +635,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--pad", type=float, default=0.1, help="pad the README bounding box by this fraction")
     m.add_argument("--no-masks", action="store_true", help="do not threshold masks (README recipe)")
     m.add_argument("--good-only", action="store_true", help="only views in *_good_silhouette_images.txt")
-    m.add_argument("--threshold", type=float, default=0.19,
+    m.add_argument("--threshold", type=fraction, default=0.19,
                    help="mask threshold on max(R,G,B)/255 (README recipe 0.19; 0.3 drops the temple's backdrop cloth)")
     m.set_defaults(func=cmd_import_middlebury)
     return ap
@@ -586,13 +644,24 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        code = args.func(args)
+        sys.stdout.flush()  # a reader gone (`| head`) shows here when the output fit in the buffer
+        return code
+    except BrokenPipeError:
+        return _stdout_gone()
     except USER_ERRORS as e:
         print(f"voxel-carving {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"voxel-carving {args.command}: interrupted", file=sys.stderr)
         return 130
+
+
+def _stdout_gone() -> int:
+    """The reader of stdout went away: stop without a message, as `cat` would. stdout now goes to
+    /dev/null so the interpreter's own flush at exit does not fail again (Python docs, signal: Note on SIGPIPE)."""
+    os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+    return EXIT_SIGPIPE
 
 
 if __name__ == "__main__":

@@ -5,16 +5,38 @@ arrays are indexed [i, j, k] = [x, y, z] in C order. The grid's real max is min 
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numba as nb
 import numpy as np
 
 MAX_VOXELS = 2**31 - 1  # int32 indexing in the kernels; 2 GiB of uint8 occupancy
+# Peak memory per voxel while a frame is carved: occupancy and the kernels' scratch flags (1 + 1 byte),
+# colours (3), a surface mask (1), seeding's dilated copies (2) and its int64 flood-fill queue (8).
+BYTES_PER_VOXEL = 16
 
 
 class GridError(ValueError):
     """A working volume or voxel size that gives no usable grid."""
+
+
+def available_memory() -> int | None:
+    """Bytes that can be allocated without swapping (MemAvailable in /proc/meminfo); None where the
+    platform has no such file, and then no memory check is made."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def gib(n: float) -> str:
+    """Bytes as GiB for messages: '22.7 GiB'."""
+    return f"{n / 2**30:.3g} GiB"
 
 
 @dataclass(frozen=True)
@@ -24,7 +46,9 @@ class VoxelGrid:
     shape: tuple[int, int, int]
 
     @classmethod
-    def from_bounds(cls, vmin, vmax, voxel_size: float, what: str = "volume") -> "VoxelGrid":
+    def from_bounds(cls, vmin, vmax, voxel_size: float, what: str = "volume", by: str = "") -> "VoxelGrid":
+        """Grid of the box [vmin, vmax] at `voxel_size`; GridError when it is empty, too big to index or
+        does not fit in memory. `by` names the setting that chose the size (default: the voxel size)."""
         vmin = np.asarray(vmin, dtype=np.float64).reshape(3)
         vmax = np.asarray(vmax, dtype=np.float64).reshape(3)
         s = float(voxel_size)
@@ -34,21 +58,31 @@ class VoxelGrid:
             raise GridError(f"voxel_size: must be a positive number of metres, got {voxel_size!r}")
         if np.any(vmin >= vmax):
             raise GridError(f"{what}: min {vmin.tolist()} must be below max {vmax.tolist()} on every axis")
-        n = np.round((vmax - vmin) / s).astype(np.int64)
-        if np.any(n < 1):
-            raise GridError(
-                f"{what}: empty grid: extent {(vmax - vmin).tolist()} m holds {n.tolist()} voxels of {s} m"
-            )
-        if int(np.prod(n)) > MAX_VOXELS:
-            raise GridError(f"voxel_size: {s} m gives {n.tolist()} = {int(np.prod(n)):,} voxels "
-                            f"(at most {MAX_VOXELS:,}); use larger voxels or a smaller volume")
-        return cls(tuple(float(x) for x in vmin), s, tuple(int(x) for x in n))
+        by = by or f"voxel_size: {s} m"
+        counts = (vmax - vmin) / s
+        if not np.all(np.isfinite(counts)):
+            raise GridError(f"{by} gives more voxels than can be counted; use larger voxels or a smaller volume")
+        n = [round(float(c)) for c in counts]  # Python integers: the product below cannot overflow
+        if min(n) < 1:
+            raise GridError(f"{what}: empty grid: extent {(vmax - vmin).tolist()} m holds {n} voxels of {s} m")
+        total = math.prod(n)
+        if total > MAX_VOXELS:
+            raise GridError(f"{by} gives {n} = {total:,} voxels (at most {MAX_VOXELS:,}); "
+                            f"use larger voxels or a smaller volume")
+        free = available_memory()
+        if free is not None and total * BYTES_PER_VOXEL > free:
+            raise GridError(f"{by} gives {n} = {total:,} voxels, about {gib(total * BYTES_PER_VOXEL)} to carve "
+                            f"({BYTES_PER_VOXEL} bytes each), more than the {gib(free)} of memory available; "
+                            f"use larger voxels or a smaller volume")
+        return cls(tuple(float(x) for x in vmin), s, tuple(n))
 
     @classmethod
     def auto(cls, vmin, vmax, resolution: int = 128, what: str = "volume") -> "VoxelGrid":
         """Grid with `resolution` voxels along the longest axis of the box."""
+        if not resolution >= 1:
+            raise GridError(f"resolution: must be at least 1 voxel along the longest edge, got {resolution!r}")
         ext = np.asarray(vmax, float) - np.asarray(vmin, float)
-        return cls.from_bounds(vmin, vmax, float(ext.max()) / resolution, what)
+        return cls.from_bounds(vmin, vmax, float(ext.max()) / resolution, what, by=f"resolution: {resolution}")
 
     @property
     def min(self) -> np.ndarray:

@@ -158,6 +158,8 @@ def import_middlebury(src, out, pad: float = 0.1, masks: bool = True, good_only:
     threshold: max(R,G,B)/255 threshold of the mask recipe.
     """
     src, out = Path(src), Path(out)
+    if not 0.0 <= threshold <= 1.0:  # a share of full scale: above 1 no pixel is foreground
+        raise ImportFormatError(f"threshold: must be from 0 to 1 (of max(R,G,B)/255), got {threshold!r}")
     if not src.is_dir():
         raise ImportFormatError(f"{src}: source folder not found")
     par = _single(src, "*_par.txt", "calibration")

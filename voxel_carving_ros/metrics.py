@@ -19,6 +19,16 @@ def resample(occ: np.ndarray, grid: VoxelGrid, onto: VoxelGrid) -> np.ndarray:
     return out
 
 
+def outside_share(occ: np.ndarray, grid: VoxelGrid, box: VoxelGrid) -> float:
+    """Share of the occupied voxels of `occ` (on `grid`) whose centres lie outside `box`: truth that a
+    comparison on `box` cannot see, so its recall and IoU say nothing about it."""
+    total = np.count_nonzero(occ)
+    if not total:
+        return 0.0
+    inside = [(c >= lo) & (c < hi) for c, lo, hi in zip(grid.axis_centres(), box.min, box.max)]
+    return 1.0 - np.count_nonzero(occ[np.ix_(*inside)]) / total
+
+
 def compare(pred: np.ndarray, truth: np.ndarray) -> dict:
     """IoU, precision and recall of occupancy `pred` against `truth` on the same grid."""
     if pred.shape != truth.shape:

@@ -37,6 +37,32 @@ def check_output(out, inputs=(), overwrite: bool = False) -> Path:
     return out
 
 
+def prepare_folder(out, ours, inputs=(), overwrite: bool = False) -> Path:
+    """The output folder `out`, created empty, for a command that writes the files matching the glob
+    patterns `ours`. One that holds anything is refused without `overwrite`; with it, the files matching
+    `ours` are deleted, and a folder holding anything else is refused (not ours to delete)."""
+    out = check_output(out, inputs, overwrite=True)  # the inputs only: an existing folder is decided here
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: is a file, the output a folder")
+    held = sorted(out.iterdir()) if out.is_dir() else []
+    if held and not overwrite:
+        raise OutputError(f"{out}: not empty ({_names(held)}); choose another folder or give --overwrite "
+                          f"to replace an earlier run's results")
+    others = [p for p in held if not (p.is_file() and any(p.match(g) for g in ours))]
+    if others:
+        raise OutputError(f"{out}: holds {_names(others)}, not written by this command; --overwrite replaces "
+                          f"only {', '.join(ours)}: move them or choose another folder")
+    for p in held:
+        p.unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _names(paths) -> str:
+    """'a.npz' or 'a.npz and 3 more', for messages."""
+    return paths[0].name + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
+
+
 @contextmanager
 def output_path(out, inputs=(), overwrite: bool = False):
     """Yield a temporary path beside `out` (a file or a folder); on success it replaces `out`, on any

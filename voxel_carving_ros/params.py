@@ -120,7 +120,8 @@ class CarverParams:
     colour: bool = _p(True, "colour voxels from the views that see them", live=True)
     # --- live node (ROS); the offline CLI ignores these ----------------------------------------
     rig_file: str = _p("", "rig YAML (cameras, topics, extrinsics, volume)")
-    sync_slop: float = _p(0.010, "max stamp spread within a frame set, seconds (keep < half the frame period)",
+    sync_slop: float = _p(0.0, "max stamp spread within a frame set, seconds; 0 = auto: a quarter of the "
+                               "fastest camera's frame period (10 ms until the rate is known)",
                           lo=0.0, hi=10.0, rebuild=True)
     camera_timeout: float = _p(1.0, "seconds of silence after which a camera counts as dead", lo=0.01,
                                hi=3600.0, rebuild=True)

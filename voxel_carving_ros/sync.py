@@ -3,18 +3,33 @@
 Written for this package (message_filters is not on pip, and its Python ApproximateTimeSynchronizer
 emits sets out of order, keeps stale messages and drops silently). The rules:
 - each channel has a queue sorted by stamp, bounded by `queue_size`; overflow drops the oldest;
-- when every live channel has a message, the heads (oldest of each) form a set if their stamps lie
-  within `slop`; otherwise the oldest head can never be matched (the latest head's channel has
-  nothing earlier) and is dropped;
+- matching (the pivot rule of message_filters' C++ ApproximateTime policy): the pivot is the latest
+  of the live channels' oldest messages. Any set holds a message of the pivot's channel, none of which
+  is earlier than the pivot, so another channel's message more than `slop` before the pivot can never
+  be matched and is dropped. The set formed is the one of minimum spread (latest - earliest stamp)
+  among those holding the pivot: given its earliest stamp m, taking from every channel its first
+  message at or after m gives the smallest latest stamp, so trying every queued stamp in
+  [pivot - slop, pivot] as m finds the minimum (ties: the earliest m);
+- it is emitted once later messages cannot make it smaller: each other channel has a message at or
+  after the pivot (a later one could only replace it by a later stamp), or the next message it can
+  send, at least half a frame period after its newest (tolerates stamp jitter up to a quarter
+  period), would already spread the set wider. This assumes each camera's messages arrive in stamp
+  order; until a channel's period is known that means waiting for its next message. A pending set is
+  also emitted when a channel goes dead, the stream pauses (poll) or on flush() (end of a bag);
 - every message is used at most once, and sets come out with strictly increasing stamps: a message
-  no later than its channel's last one, or no later than the last set, is stale and dropped;
+  no later than its channel's last one, or no later than the last set, is stale and dropped; the
+  messages of a channel older than the one it gives a set can no longer be used and are dropped;
 - unless it is more than `jump_back` seconds older than the last set: then time went back (a bag
   looped, a replay restarted, a simulation reset), the queues are cleared and matching starts over
   from it (counted in `jumps`; the node logs it);
 - a channel silent for `timeout` seconds while others publish is dead (all silent = paused): with degraded 'continue' sets are formed from the
   other channels (the set lists what is missing), with 'wait' nothing is emitted until it returns.
 Every drop is counted per channel and cause. Pure Python, no ROS: the node and the tests feed it.
-Choose slop below half the frame period so that a camera's consecutive frames never compete.
+slop 0 = auto: a quarter of the smallest frame period (each channel's median stamp difference over
+its last RATE_WINDOW messages), FALLBACK_SLOP_S until a period is known. A quarter, not just under a
+half: two frames of one camera (at least period - 2 x jitter apart) are then never both within slop
+of another camera's frame while jitter stays under a quarter period, and no set spans more than a
+quarter of a frame's motion.
 """
 from __future__ import annotations
 
@@ -24,6 +39,10 @@ from collections import Counter
 from dataclasses import dataclass, field
 
 DROP_CAUSES = ("overflow", "unmatched", "stale", "missing")
+AUTO_FRACTION = 0.25     # auto slop = this x the smallest frame period (why: module docstring)
+FALLBACK_SLOP_S = 0.010  # auto slop until a period is known (the old default: fine below 50 Hz)
+RATE_WINDOW = 16         # stamp differences per channel for its period (median: robust to a lost frame)
+RATE_MIN = 3             # differences needed before a channel's period counts as known
 
 
 @dataclass
@@ -53,13 +72,13 @@ class ApproxTimeSync:
         if len(set(channels)) != len(channels):
             raise ValueError(f"sync: duplicate channels in {list(channels)}")
         if slop < 0:
-            raise ValueError(f"sync_slop: must be >= 0 seconds, got {slop}")
+            raise ValueError(f"sync_slop: must be >= 0 seconds (0 = auto), got {slop}")
         if queue_size < 1:
             raise ValueError(f"queue_size: must be >= 1, got {queue_size}")
         if degraded not in ("continue", "wait"):
             raise ValueError(f"degraded_mode: expected continue or wait, got {degraded!r}")
         self.channels = list(channels)
-        self.slop_ns = int(round(slop * 1e9))
+        self.slop_ns = int(round(slop * 1e9))  # 0: auto, see slop_in_use_s
         self.queue_size = int(queue_size)
         self.timeout = float(timeout)
         self.degraded = degraded
@@ -69,7 +88,7 @@ class ApproxTimeSync:
         self.reset()
 
     def reset(self) -> None:
-        """Forget queued messages and timing state (statistics are kept)."""
+        """Forget queued messages and timing state, frame periods included (statistics are kept)."""
         now = self.clock()
         self._stamps = {c: [] for c in self.channels}    # sorted stamps per channel
         self._payloads = {c: [] for c in self.channels}  # parallel to _stamps
@@ -77,6 +96,9 @@ class ApproxTimeSync:
         self._stream_start = now
         self._last_popped = {c: -1 for c in self.channels}
         self._last_set = -1
+        # recent stamps per channel, for its frame period; cleared too: a looped bag repeats stamps
+        self._recent = {c: [] for c in self.channels}
+        self._period_ns = {c: None for c in self.channels}
         if not hasattr(self, "stats"):
             self.stats = {c: ChannelStats() for c in self.channels}
             self.sets_emitted = 0
@@ -105,14 +127,30 @@ class ApproxTimeSync:
         i = bisect.bisect_right(stamps, stamp_ns)
         stamps.insert(i, stamp_ns)
         self._payloads[channel].insert(i, payload)
+        self._note_rate(channel, stamp_ns)
+        out = self._match()  # first: this message may complete a pending set that holds the oldest
         if len(stamps) > self.queue_size:
             self._pop(channel)
             st.drops["overflow"] += 1
-        return self._match()
+            out += self._match()
+        return out
+
+    def _note_rate(self, channel, stamp_ns: int) -> None:
+        recent = self._recent[channel]
+        bisect.insort(recent, stamp_ns)  # sorted, so transport reordering does not matter
+        del recent[:-(RATE_WINDOW + 1)]
+        if len(recent) > RATE_MIN:
+            diffs = sorted(b - a for a, b in zip(recent, recent[1:]))
+            self._period_ns[channel] = diffs[len(diffs) // 2]
 
     def poll(self) -> list[FrameSet]:
-        """Call periodically: applies camera timeouts, returns sets that became possible."""
+        """Call periodically: applies camera timeouts, returns sets that became possible (a pending
+        set is emitted once the whole stream has paused: nothing is coming to improve it)."""
         return self._match()
+
+    def flush(self) -> list[FrameSet]:
+        """End of input (a bag's last message): emit what is pending as if nothing more will come."""
+        return self._match(final=True)
 
     # --- state -----------------------------------------------------------------------------
     def dead(self) -> list:
@@ -126,13 +164,40 @@ class ApproxTimeSync:
     def queued(self, channel) -> int:
         return len(self._stamps[channel])
 
+    @property
+    def auto_slop(self) -> bool:
+        return self.slop_ns == 0
+
+    @property
+    def slop_in_use_s(self) -> float:
+        return self._slop_in_use_ns() / 1e9
+
+    @property
+    def slop_source(self) -> str:
+        """'set' (explicit sync_slop), 'auto' (from the frame period) or 'fallback' (auto, no period yet)."""
+        if not self.auto_slop:
+            return "set"
+        return "auto" if any(self._period_ns.values()) else "fallback"
+
+    def period_s(self, channel) -> float | None:
+        """The channel's frame period (median of recent stamp differences), None until known."""
+        p = self._period_ns[channel]
+        return None if p is None else p / 1e9
+
+    def _slop_in_use_ns(self) -> int:
+        if not self.auto_slop:
+            return self.slop_ns
+        known = [p for p in self._period_ns.values() if p]
+        # the fastest camera bounds it: its consecutive frames are the closest that could compete
+        return int(AUTO_FRACTION * min(known)) if known else int(round(FALLBACK_SLOP_S * 1e9))
+
     def _pop(self, channel):
         stamp = self._stamps[channel].pop(0)
         payload = self._payloads[channel].pop(0)
         self._last_popped[channel] = max(self._last_popped[channel], stamp)
         return stamp, payload
 
-    def _match(self) -> list[FrameSet]:
+    def _match(self, final: bool = False) -> list[FrameSet]:
         out = []
         dead = set(self.dead())
         if dead and self.degraded == "wait":
@@ -140,25 +205,61 @@ class ApproxTimeSync:
         live = [c for c in self.channels if c not in dead]
         for c in dead:  # what a dead channel still holds can only be older than what comes next
             while self._stamps[c]:
-                self._pop(c)
-                self.stats[c].drops["unmatched"] += 1
+                self._drop(c, "unmatched")
         if not live:
             return out
+        now = self.clock()
+        final = final or now - max(self._last_arrival.values()) > self.timeout  # paused: nothing coming
+        slop = self._slop_in_use_ns()
         while all(self._stamps[c] for c in live):
             heads = {c: self._stamps[c][0] for c in live}
-            oldest = min(heads, key=heads.get)
-            if max(heads.values()) - heads[oldest] > self.slop_ns:
-                self._pop(oldest)
-                self.stats[oldest].drops["unmatched"] += 1
+            pivot = max(live, key=heads.get)
+            tp = heads[pivot]
+            too_old = [c for c in live if heads[c] < tp - slop]
+            if too_old:
+                for c in too_old:
+                    self._drop(c, "unmatched")
                 continue
+            start, chosen = self._best_set(live, tp, slop)
+            spread = max(self._stamps[c][i] for c, i in chosen.items()) - start
+            if not final and not all(self._settled(c, tp, spread) for c in live if c != pivot):
+                break  # a message still to come could give a smaller spread
             items, stamps = {}, {}
-            for c in live:
+            for c, i in chosen.items():
+                for _ in range(i):  # older than the set's start: stale from now on
+                    self._drop(c, "unmatched")
                 stamps[c], items[c] = self._pop(c)
                 self.stats[c].used += 1
             for c in dead:
                 self.stats[c].drops["missing"] += 1
-            fs = FrameSet(min(stamps.values()), items, stamps, tuple(c for c in self.channels if c in dead))
+            fs = FrameSet(start, items, stamps, tuple(c for c in self.channels if c in dead))
             self._last_set = fs.stamp_ns
             self.sets_emitted += 1
             out.append(fs)
         return out
+
+    def _best_set(self, live, tp: int, slop: int) -> tuple[int, dict]:
+        """The minimum-spread set holding the pivot (stamp tp): (its earliest stamp, channel -> index)."""
+        starts = sorted({t for c in live for t in self._stamps[c] if tp - slop <= t <= tp})
+        best = None
+        for m in starts:
+            idx = {c: bisect.bisect_left(self._stamps[c], m) for c in live}
+            if any(i == len(self._stamps[c]) for c, i in idx.items()):
+                break  # a channel has nothing at or after m: neither has it for any later m
+            spread = max(self._stamps[c][i] for c, i in idx.items()) - m
+            if best is None or spread < best[0]:
+                best = (spread, m, idx)
+        # m = the earliest head is always feasible (every channel's first message), so best is set
+        return best[1], best[2]
+
+    def _settled(self, channel, tp: int, spread: int) -> bool:
+        """Whether no message still to come on `channel` can give a set holding the pivot (tp) a
+        spread below `spread`: it has one at or after tp, or its next, at least half a period after
+        its newest, would already be `spread` or more after the pivot."""
+        newest = self._stamps[channel][-1]
+        gap = (self._period_ns[channel] or 0) // 2
+        return newest >= tp or newest + gap >= tp + spread
+
+    def _drop(self, channel, cause: str) -> None:
+        self._pop(channel)
+        self.stats[channel].drops[cause] += 1

@@ -17,13 +17,16 @@ import numpy as np
 
 from .camera import Camera, look_at
 from .capture import save_truth, write_mono, write_rgb
-from .grid import VoxelGrid
+from .grid import VoxelGrid, available_memory, gib
 from .rig import Rig
 from .carving.visual_hull import visual_hull_reference
 
 SPHERE, BOX, CAPSULE, CYL_Z, ELLIPSOID = 0, 1, 2, 3, 4
 NCOL = 13  # prim row: type, op, r g b, p0 (3), p1 (3), radius, spare
 ENV_RADIUS = 8.0
+# Peak memory per image pixel while a view is rendered and stored: the float64 RGB image and to_uint8's
+# float64 temporaries (4 x 24 bytes), the uint8 image and its BGR copy (2 x 3); each camera's mask (1) on top.
+BYTES_PER_PIXEL = 102
 
 
 def prim(kind: int, colour, p0, p1=(0.0, 0.0, 0.0), r: float = 0.0, subtract: bool = False) -> np.ndarray:
@@ -367,15 +370,20 @@ def synthesize(scene: str, out, n_cameras: int = 8, frames: int | None = None, s
     n_frames = sc.frames if frames is None else int(frames)
     if n_frames < 1:
         raise ValueError(f"--frames: need at least 1 frame, got {n_frames}")
+    w, h = int(size[0]), int(size[1])
+    need, free = w * h * (BYTES_PER_PIXEL + n_cameras), available_memory()
+    if free is not None and need > free:
+        raise ValueError(f"--size: {w}x{h} images need about {gib(need)} to render, more than the {gib(free)} "
+                         f"of memory available; use smaller images")
+    grid = VoxelGrid.auto(*sc.volume, resolution=resolution)  # refused here, before anything is written
     out = Path(out)
-    rig = rig_for(sc.volume, n_cameras, int(size[0]), int(size[1]), layout)
+    rig = rig_for(sc.volume, n_cameras, w, h, layout)
     for cam in rig.cameras:
         cam.image_topic = f"/{cam.name}/image_raw"
         cam.camera_info_topic = f"/{cam.name}/camera_info"
     out.mkdir(parents=True, exist_ok=True)
     rig.save(out / "rig.yaml")
     rng = np.random.default_rng(seed)
-    grid = VoxelGrid.auto(*sc.volume, resolution=resolution)
     empty = np.zeros((0, NCOL))
     for cam in rig.cameras:
         write_rgb(out / "background" / f"{cam.name}.png", to_uint8(render(empty, cam)[0], noise, rng))

@@ -200,6 +200,8 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.01, report=print) -
             continue
         for fs in sync.add(cam_name + ("/mask" if kind == "mask" else ""), stamp, arr):
             write_set(fs)
+    for fs in sync.flush():  # the end of the bag: a set held for a better match is final now
+        write_set(fs)
     for p in contents.problems:
         report(p)
     if n_sets == 0:
@@ -305,6 +307,7 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
                              serialize_message(carver_diagnostics(node)), bm.log_time)
             if progress and n % 50 == 0:
                 progress(n)
+        node.flush_sync()  # the end of the bag: a set held for a better match is final now
         stats["left_incomplete"] = {c: node.sync.queued(c) for c in node.sync.channels if node.sync.queued(c)}
         writer.write("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray",
                      serialize_message(carver_diagnostics(node)), int(bag_now[0] * 1e9))

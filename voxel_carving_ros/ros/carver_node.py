@@ -269,6 +269,13 @@ class CarverNode(Node):
         for s in sets:
             self._submit(s)
 
+    def flush_sync(self) -> None:
+        """End of input (a bag): the synchroniser emits what it holds for a better match."""
+        with self._lock:
+            sets = self.sync.flush()
+        for s in sets:
+            self._submit(s)
+
     def _submit(self, fs: FrameSet) -> None:
         self.set_rate.tick()
         if not self._threaded:

@@ -37,6 +37,8 @@ def carver_diagnostics(node) -> DiagnosticArray:
             lost.append(link.topic)
     s.values.append(_kv("set_rate_hz", node.set_rate.rate()))
     s.values.append(_kv("time_went_back", sync.jumps))  # restarts of the synchroniser (a bag looped)
+    s.values.append(_kv("sync_slop_s", sync.slop_in_use_s))
+    s.values.append(_kv("sync_slop_source", sync.slop_source))  # set, auto (from the rate) or fallback
     topics = {link.channel: link.topic for link in getattr(node, "links", {}).values()}
     never = [topics.get(ch, ch) for ch, st in sync.stats.items() if st.received == 0]
     silent = sync.sets_emitted and not any(m.recent() for m in node.rates.values())
