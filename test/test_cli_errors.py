@@ -176,3 +176,24 @@ def test_outside_share():
     assert outside_share(occ, truth, truth) == 0.0
     assert outside_share(occ, truth, VoxelGrid.auto([0, 0, 0], [1, 1, 0.5], 4)) == 0.5
     assert outside_share(np.zeros_like(occ), truth, truth) == 0.0
+
+
+def test_a_bug_keeps_its_traceback_while_bad_input_is_one_line(tmp_path, monkeypatch, capsys):
+    """The CLI catches only what bad input raises (InputError, which names the input, and OSError); a
+    plain ValueError from inside a command is a bug and must not be reported as a user error."""
+    from voxel_carving_ros import cli
+    from voxel_carving_ros.errors import InputError
+
+    def buggy(*a, **k):
+        raise ValueError("operands could not be broadcast together")
+
+    monkeypatch.setattr(cli, "Capture", buggy)
+    with pytest.raises(ValueError, match="broadcast"):
+        cli.main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o")])
+
+    def bad_input(*a, **k):
+        raise InputError(f"{tmp_path}/rig.yaml: camera 'cam0': K is not 3x3")
+
+    monkeypatch.setattr(cli, "Capture", bad_input)
+    assert cli.main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
+    assert capsys.readouterr().err.strip() == f"voxel-carving reconstruct: error: {tmp_path}/rig.yaml: camera 'cam0': K is not 3x3"

@@ -6,13 +6,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import InputError
+
 
 class BackgroundLearner:
     """Collects `n` images per camera, then gives their per-pixel median."""
 
     def __init__(self, cameras, n: int):
         if n < 1:
-            raise ValueError(f"background_frames: need at least 1, got {n}")
+            raise InputError(f"background_frames: need at least 1, got {n}")
         self.n = int(n)
         self._images = {c: [] for c in cameras}
 

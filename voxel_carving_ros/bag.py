@@ -27,6 +27,8 @@ from mcap.records import (Attachment, AttachmentIndex, Channel, Chunk, ChunkInde
                           MessageIndex, Metadata, MetadataIndex, Schema, Statistics, SummaryOffset)
 from mcap.writer import CompressionType, Writer
 
+from .errors import InputError
+
 PROFILE = "ros2"
 RIG_ATTACHMENT = "rig.yaml"
 _PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
@@ -34,7 +36,7 @@ _PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "i
 _INF = {"sec": 9223372036, "nsec": 854775807}
 
 
-class BagError(ValueError):
+class BagError(InputError):
     """A bag that cannot be read at all, or an impossible request."""
 
 

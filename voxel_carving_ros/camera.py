@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .errors import InputError
+
 
 @dataclass
 class Camera:
@@ -140,7 +142,7 @@ class Camera:
         """Raise ValueError naming `what` when an image does not match this camera's size."""
         h, w = image.shape[:2]
         if (w, h) != (self.width, self.height):
-            raise ValueError(
+            raise InputError(
                 f"{what}: image is {w}x{h}, camera '{self.name}' expects {self.width}x{self.height}"
             )
 

@@ -17,13 +17,14 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .errors import InputError
 from .grid import VoxelGrid
 from .rig import Rig
 
 IMAGE_EXTS = (".png", ".jpg", ".jpeg")
 
 
-class CaptureError(ValueError):
+class CaptureError(InputError):
     """A capture folder that does not follow the layout or does not match its rig."""
 
 

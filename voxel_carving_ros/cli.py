@@ -14,17 +14,18 @@ import numpy as np
 import yaml
 
 from .capture import Capture, CaptureError, image_writable, load_truth, select_frames, write_rgb
+from .errors import InputError
 from .export import save_result, write_ply
-from .grid import GridError
 from .metrics import compare, outside_share, resample
 from .outputs import output_path, prepare_folder
 from .params import METHODS, CarverParams, ParamError, unknown_parameters
-from .pipeline import FrameSetError, Reconstruction, Reconstructor
+from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
 from .progress import Progress
-from .rig import RigError
 
-USER_ERRORS = (CaptureError, RigError, ParamError, GridError, FrameSetError, FileNotFoundError, ValueError, OSError)
+# bad input (every InputError names it) and files that cannot be read or written; anything else is a
+# bug and keeps its traceback
+USER_ERRORS = (InputError, OSError)
 MAX_PIXELS = 2**30  # OpenCV's default CV_IO_MAX_IMAGE_PIXELS: a larger image would not read back
 RECONSTRUCT_OUTPUTS = ("*.npz", "*.ply", "*_preview.png", "metrics.json")  # what --overwrite may replace
 OUTSIDE_WARN = 0.01  # eval warns when more of the truth than this lies outside the reconstructed box

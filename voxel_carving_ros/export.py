@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import InputError
 from .grid import VoxelGrid
 
 _PLY_DTYPE = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
@@ -33,7 +34,7 @@ def read_ply(path) -> tuple[np.ndarray, np.ndarray]:
     end = data.index(b"end_header\n") + len(b"end_header\n")
     header = data[:end].decode("ascii")
     if "format binary_little_endian 1.0" not in header:
-        raise ValueError(f"{path}: not a binary little-endian PLY")
+        raise InputError(f"{path}: not a binary little-endian PLY")
     n = int(header.split("element vertex ")[1].split()[0])
     v = np.frombuffer(data, _PLY_DTYPE, count=n, offset=end)
     return np.stack([v["x"], v["y"], v["z"]], 1), np.stack([v["red"], v["green"], v["blue"]], 1)

@@ -11,13 +11,15 @@ from dataclasses import dataclass
 import numba as nb
 import numpy as np
 
+from .errors import InputError
+
 MAX_VOXELS = 2**31 - 1  # int32 indexing in the kernels; 2 GiB of uint8 occupancy
 # Peak memory per voxel while a frame is carved: occupancy and the kernels' scratch flags (1 + 1 byte),
 # colours (3), a surface mask (1), seeding's dilated copies (2) and its int64 flood-fill queue (8).
 BYTES_PER_VOXEL = 16
 
 
-class GridError(ValueError):
+class GridError(InputError):
     """A working volume or voxel size that gives no usable grid."""
 
 

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 from .capture import read_rgb, write_mono
+from .errors import InputError
 from .params import CarverParams
 from .rig import ROTATION_TOL, Rig, RigError
 from .silhouette import from_threshold
@@ -44,7 +45,7 @@ FILE_ROTATION_TOL = 1e-4
 _TRIPLE = r"\(\s*([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)\s*\)"
 
 
-class ImportFormatError(ValueError):
+class ImportFormatError(InputError):
     """A source data set whose files do not follow the expected format."""
 
 

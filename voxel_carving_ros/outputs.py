@@ -12,8 +12,10 @@ import shutil
 from contextlib import contextmanager
 from pathlib import Path
 
+from .errors import InputError
 
-class OutputError(ValueError):
+
+class OutputError(InputError):
     """An output the command refuses to write (it is an input, or exists without --overwrite)."""
 
 

@@ -13,8 +13,10 @@ from pathlib import Path
 
 import yaml
 
+from .errors import InputError
 
-class ParamError(ValueError):
+
+class ParamError(InputError):
     """A parameter value outside its documented range or choices."""
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from . import health, silhouette
 from .colour import ColourBuffers, colour_voxels
+from .errors import InputError
 from .grid import VoxelGrid, surface_indices, surface_voxels
 from .params import CarverParams, ParamError
 from .rig import Rig
@@ -26,7 +27,7 @@ from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull
 from .temporal import SeedReport, SeededStart, StreamState
 
 
-class FrameSetError(ValueError):
+class FrameSetError(InputError):
     """A frame set that does not fit the rig (missing camera, wrong image size, no silhouette source)."""
 
 

@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 
 from .camera import Camera
+from .errors import InputError
 
 ROTATION_TOL = 1e-6
 _TOP_KEYS = {"frame_id", "volume", "cameras"}
@@ -24,7 +25,7 @@ _CAMERA_KEYS = {
 _TOPIC_KEYS = ("image_topic", "camera_info_topic", "mask_topic")
 
 
-class RigError(ValueError):
+class RigError(InputError):
     """A rig file or rig dictionary that does not follow the format."""
 
 
@@ -45,7 +46,7 @@ class Rig:
         for c in self.cameras:
             if c.name == name:
                 return c
-        raise KeyError(f"{self.source}: no camera named '{name}' (cameras: {', '.join(self.names)})")
+        raise RigError(f"{self.source}: no camera named '{name}' (cameras: {', '.join(self.names)})")
 
     def subset(self, names) -> "Rig":
         """The rig restricted to the named cameras, in the order given."""

@@ -10,6 +10,7 @@ import cv2
 import numba as nb
 import numpy as np
 
+from .errors import InputError
 from .params import CarverParams
 
 
@@ -78,7 +79,7 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) 
     object for a shadow.
     """
     if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
-        raise ValueError(f"background: image shape {image.shape} differs from background {background.shape} "
+        raise InputError(f"background: image shape {image.shape} differs from background {background.shape} "
                          f"(both must be RGB)")
     out = np.empty(image.shape[:2], np.uint8)
     shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))

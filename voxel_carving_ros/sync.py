@@ -38,6 +38,8 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
+from .errors import InputError
+
 DROP_CAUSES = ("overflow", "unmatched", "stale", "missing")
 AUTO_FRACTION = 0.25     # auto slop = this x the smallest frame period (why: module docstring)
 FALLBACK_SLOP_S = 0.010  # auto slop until a period is known (the old default: fine below 50 Hz)
@@ -68,15 +70,15 @@ class ApproxTimeSync:
     def __init__(self, channels, slop: float, queue_size: int = 10, timeout: float = 1.0,
                  degraded: str = "continue", clock=time.monotonic, jump_back: float = 1.0):
         if not channels:
-            raise ValueError("sync: needs at least one channel")
+            raise InputError("sync: needs at least one channel")
         if len(set(channels)) != len(channels):
-            raise ValueError(f"sync: duplicate channels in {list(channels)}")
+            raise InputError(f"sync: duplicate channels in {list(channels)}")
         if slop < 0:
-            raise ValueError(f"sync_slop: must be >= 0 seconds (0 = auto), got {slop}")
+            raise InputError(f"sync_slop: must be >= 0 seconds (0 = auto), got {slop}")
         if queue_size < 1:
-            raise ValueError(f"queue_size: must be >= 1, got {queue_size}")
+            raise InputError(f"queue_size: must be >= 1, got {queue_size}")
         if degraded not in ("continue", "wait"):
-            raise ValueError(f"degraded_mode: expected continue or wait, got {degraded!r}")
+            raise InputError(f"degraded_mode: expected continue or wait, got {degraded!r}")
         self.channels = list(channels)
         self.slop_ns = int(round(slop * 1e9))  # 0: auto, see slop_in_use_s
         self.queue_size = int(queue_size)

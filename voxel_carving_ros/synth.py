@@ -17,6 +17,7 @@ import numpy as np
 
 from .camera import Camera, look_at
 from .capture import save_truth, write_mono, write_rgb
+from .errors import InputError
 from .grid import VoxelGrid, available_memory, gib
 from .rig import Rig
 from .carving.visual_hull import visual_hull_reference
@@ -303,7 +304,7 @@ def rig_for(volume, n_cameras: int, width: int, height: int, layout: str = "ring
         elif layout == "oblique":
             az, el = 2 * np.pi * i / n_cameras, np.radians(45.0)
         else:
-            raise ValueError(f"--layout: expected one of {', '.join(LAYOUTS)}, got {layout!r}")
+            raise InputError(f"--layout: expected one of {', '.join(LAYOUTS)}, got {layout!r}")
         eye = centre + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         fov_short = 2 * np.degrees(np.arcsin(radius / dist)) * 1.08
         fov = np.degrees(2 * np.arctan(np.tan(np.radians(fov_short) / 2) * width / min(width, height)))
@@ -363,17 +364,17 @@ def synthesize(scene: str, out, n_cameras: int = 8, frames: int | None = None, s
                progress=None) -> Path:
     """Render a capture folder of `scene` with rig.yaml, images, masks, background and truth."""
     if scene not in SCENES:
-        raise ValueError(f"scene: expected one of {', '.join(SCENES)}, got {scene!r}")
+        raise InputError(f"scene: expected one of {', '.join(SCENES)}, got {scene!r}")
     if n_cameras < 1:
-        raise ValueError(f"--cameras: need at least 1 camera, got {n_cameras}")
+        raise InputError(f"--cameras: need at least 1 camera, got {n_cameras}")
     sc = SCENES[scene]
     n_frames = sc.frames if frames is None else int(frames)
     if n_frames < 1:
-        raise ValueError(f"--frames: need at least 1 frame, got {n_frames}")
+        raise InputError(f"--frames: need at least 1 frame, got {n_frames}")
     w, h = int(size[0]), int(size[1])
     need, free = w * h * (BYTES_PER_PIXEL + n_cameras), available_memory()
     if free is not None and need > free:
-        raise ValueError(f"--size: {w}x{h} images need about {gib(need)} to render, more than the {gib(free)} "
+        raise InputError(f"--size: {w}x{h} images need about {gib(need)} to render, more than the {gib(free)} "
                          f"of memory available; use smaller images")
     grid = VoxelGrid.auto(*sc.volume, resolution=resolution)  # refused here, before anything is written
     out = Path(out)

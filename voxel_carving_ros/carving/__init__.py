@@ -6,6 +6,9 @@ photo methods their visibility; voxel_coloring.py, space_carving.py and gvc.py a
 """
 from __future__ import annotations
 
+from ..errors import InputError
+
+
 
 def photo_method(name: str):
     """The carving function of a photo method: f(views, grid, start, test) -> CarveResult."""
@@ -17,4 +20,4 @@ def photo_method(name: str):
     try:
         return methods[name]
     except KeyError:
-        raise ValueError(f"method: expected one of {', '.join(methods)}, got {name!r}") from None
+        raise InputError(f"method: expected one of {', '.join(methods)}, got {name!r}") from None

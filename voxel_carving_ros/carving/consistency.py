@@ -32,6 +32,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from ..errors import InputError
 from .projection import footprint
 
 STDDEV, FTEST, R_CONSISTENT = 0, 1, 2
@@ -166,7 +167,7 @@ def test_code(name: str) -> int:
     try:
         return TESTS[name]
     except KeyError:
-        raise ValueError(f"consistency: expected one of {', '.join(TESTS)}, got {name!r}") from None
+        raise InputError(f"consistency: expected one of {', '.join(TESTS)}, got {name!r}") from None
 
 
 def estimate_noise(images: list[np.ndarray], masks: list[np.ndarray] | None = None) -> float:

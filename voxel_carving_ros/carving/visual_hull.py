@@ -23,6 +23,7 @@ import cv2
 import numba as nb
 import numpy as np
 
+from ..errors import InputError
 from ..grid import VoxelGrid
 from .projection import Z_MIN, pixel_of, project
 
@@ -251,12 +252,12 @@ def _policy(outside: str) -> int:
     try:
         return OUTSIDE_POLICIES[outside]
     except KeyError:
-        raise ValueError(f"outside: expected carve or keep, got {outside!r}") from None
+        raise InputError(f"outside: expected carve or keep, got {outside!r}") from None
 
 
 def _votes(votes: int, stack: SilhouetteStack) -> int:
     if not 1 <= votes <= stack.P.shape[0]:
-        raise ValueError(f"carve_votes: expected 1..{stack.P.shape[0]} (the number of cameras), got {votes}")
+        raise InputError(f"carve_votes: expected 1..{stack.P.shape[0]} (the number of cameras), got {votes}")
     return int(votes)
 
 

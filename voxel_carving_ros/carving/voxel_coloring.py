@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from ..errors import InputError
 from ..grid import VoxelGrid, surface_indices
 from .gvc import calibrated, surface_colours
 from .photo import CarveResult, PhotoTest, PhotoViews
@@ -25,7 +26,7 @@ from .sweep import bucket_order, layers_kernel
 from .visibility import ItemBuffers
 
 
-class OrdinalVisibilityError(ValueError):
+class OrdinalVisibilityError(InputError):
     """The rig and volume do not allow voxel coloring's single depth-ordered pass."""
 
 

@@ -22,6 +22,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from ..bag import RIG_ATTACHMENT, BagContents, BagError, BagWriter, qos_yaml, read_bag
 from ..capture import Capture, CaptureError, write_mono, write_rgb
+from ..errors import InputError
 from ..params import CarverParams
 from ..rig import Rig
 from ..sync import ApproxTimeSync
@@ -57,9 +58,9 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
     """Write a capture folder as a bag; returns counts. `compressed` is None, 'jpeg' or 'png'."""
     cap = capture if isinstance(capture, Capture) else Capture(capture)
     if rate <= 0:
-        raise ValueError(f"--rate: must be positive, got {rate}")
+        raise InputError(f"--rate: must be positive, got {rate}")
     if compressed not in (None, "jpeg", "png"):
-        raise ValueError(f"--compressed: expected jpeg or png, got {compressed!r}")
+        raise InputError(f"--compressed: expected jpeg or png, got {compressed!r}")
     frames = {}
     with BagWriter(out, compression=compression) as w:
         w.attach(RIG_ATTACHMENT, yaml.safe_dump(cap.rig.to_dict(), sort_keys=False).encode(), start_ns)

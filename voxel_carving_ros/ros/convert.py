@@ -18,8 +18,10 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
+from ..errors import InputError
 
-class ConversionError(ValueError):
+
+class ConversionError(InputError):
     """A message that cannot be converted; the text starts with the topic or camera name."""
 
 
@@ -169,7 +171,7 @@ def _convert_for(arr: np.ndarray, encoding: str) -> np.ndarray:
         return cv2.cvtColor(arr, cv2.COLOR_GRAY2BGR if mono else cv2.COLOR_RGB2BGR)
     if encoding == "mono8":
         return arr if mono else cv2.cvtColor(arr, cv2.COLOR_RGB2GRAY)
-    raise ValueError(f"encoding '{encoding}' not supported here, expected rgb8, bgr8, rgba8, bgra8 or mono8")
+    raise InputError(f"encoding '{encoding}' not supported here, expected rgb8, bgr8, rgba8, bgra8 or mono8")
 
 
 def rgb_to_image_msg(rgb: np.ndarray, header: Header | None = None,
@@ -194,7 +196,7 @@ def rgb_to_compressed_msg(rgb: np.ndarray, header: Header | None = None, fmt: st
     """RGB or mono uint8 -> CompressedImage with an image_transport style format string."""
     arr = _as_uint8_image(rgb)
     if fmt not in ("jpeg", "png"):
-        raise ValueError(f"compressed format '{fmt}' not supported, expected jpeg or png")
+        raise InputError(f"compressed format '{fmt}' not supported, expected jpeg or png")
     mono = arr.ndim == 2
     px = arr if mono else cv2.cvtColor(arr, cv2.COLOR_RGB2BGR)
     if fmt == "jpeg":
@@ -251,7 +253,7 @@ def camera_info_msg(camera, header: Header | None = None) -> CameraInfo:
     elif D.size == 4:
         D = np.append(D, 0.0)  # OpenCV k1 k2 p1 p2 -> plumb_bob with k3 = 0
     if D.size not in (5, 8):
-        raise ValueError(f"{camera.name}: {D.size} distortion coefficients, expected 0, 4, 5 or 8")
+        raise InputError(f"{camera.name}: {D.size} distortion coefficients, expected 0, 4, 5 or 8")
     K = np.asarray(camera.K, dtype=np.float64).reshape(3, 3)
     msg = CameraInfo(header=header or Header(), width=int(camera.width), height=int(camera.height))
     msg.distortion_model = "plumb_bob" if D.size == 5 else "rational_polynomial"

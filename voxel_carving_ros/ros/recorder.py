@@ -33,6 +33,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..bag import COMPRESSION, BagError, BagWriter, schema_text
+from ..errors import InputError
 from .msgtypes import message_class, qos_metadata
 
 PROG = "voxel-carving record"
@@ -99,7 +100,7 @@ class Recorder(Node):
         try:
             return self.resolve_topic_name(topic)
         except Exception:  # noqa: BLE001 (rclpy raises RuntimeError or InvalidTopicNameException)
-            raise ValueError(f"--topics: {topic!r} is not a valid topic name") from None
+            raise InputError(f"--topics: {topic!r} is not a valid topic name") from None
 
     def _wanted(self, names_and_types) -> list:
         if self.all_topics:

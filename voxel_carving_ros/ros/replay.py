@@ -14,6 +14,7 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 
 from ..bag import BagContents, read_bag
+from ..errors import InputError
 from ..progress import Progress
 from .msgtypes import message_class, qos_from_metadata
 
@@ -22,7 +23,7 @@ def parse_remaps(items) -> dict:
     out = {}
     for item in items or []:
         if ":=" not in item:
-            raise ValueError(f"--remap: expected FROM:=TO, got {item!r}")
+            raise InputError(f"--remap: expected FROM:=TO, got {item!r}")
         a, b = item.split(":=", 1)
         out[a.strip()] = b.strip()
     return out
@@ -52,7 +53,7 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
     """Publish the bag; returns per-topic counts. `stop()` ends a loop (Ctrl-C does too). `delay`:
     at most this many seconds waiting for subscribers before the first message (wait_for_subscribers)."""
     if not fast and rate <= 0:
-        raise ValueError(f"--rate: must be positive, got {rate}")
+        raise InputError(f"--rate: must be positive, got {rate}")
     remap = remap or {}
     own = context is None
     ctx = context or Context()

@@ -11,13 +11,12 @@ import rclpy
 from rclpy.exceptions import InvalidTopicNameException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
-from ..capture import CaptureError
-from ..params import ParamError
-from ..rig import RigError
+from ..errors import InputError
 from .transport import use_large_image_profile
 
-CONFIG_ERRORS = (RigError, ParamError, CaptureError, KeyError, ValueError, ParameterException,
-                 InvalidTopicNameException)
+# what bad configuration raises while the node is built (rig, parameters, backgrounds, topic names);
+# anything else is a bug and keeps its traceback
+CONFIG_ERRORS = (InputError, OSError, ParameterException, InvalidTopicNameException)
 
 
 def run_node(make_node, program: str, args=None) -> int:
@@ -29,8 +28,7 @@ def run_node(make_node, program: str, args=None) -> int:
         try:
             node = make_node()
         except CONFIG_ERRORS as e:
-            text = e.args[0] if isinstance(e, KeyError) and e.args else e  # KeyError's str() adds quotes
-            print(f"{program}: error: {text}", file=sys.stderr)
+            print(f"{program}: error: {e}", file=sys.stderr)
             return 2
         node.get_logger().info(transport)
         executor = SingleThreadedExecutor()
