@@ -522,3 +522,32 @@ def test_unknown_parameter_in_a_params_file_is_refused(tmp_path, capsys, monkeyp
     assert main(["--ros-args", "--params-file", str(params)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0] == "carver_node: error: voxel_carver: unknown parameter(s) resolutoin (did you mean resolution?)"
+
+
+def test_colour_off_then_sync_change_keeps_channels_and_subscriptions_consistent(env, small_capture):
+    """The issue's sequence: mask_topic, colour:=false, then sync_slop:=0.02 rebuilt the synchroniser
+    without the image channels while the image subscriptions still fed it (KeyError out of spin)."""
+    h = Harness(env, small_capture, silhouettes="mask_topic")
+    assert h.node.set_parameters([Parameter("colour", value=False)])[0].successful
+    assert h.node.set_parameters([Parameter("sync_slop", value=0.02)])[0].successful
+    assert set(h.node.sync.channels) == {link.channel for link in h.node.links.values()}
+    for i in range(2):
+        h.frame(i, masks=True)
+        assert h.wait(i + 1)
+    assert h.node.drops["error"] == 0 and h.node.sync.slop_in_use_s == 0.02
+    assert h.node.processed == 2
+
+
+def test_runtime_resolution_beyond_memory_is_refused_not_failed_per_set(env, small_capture, monkeypatch):
+    """A resolution whose grid cannot be carved is refused when set (the reason names it), and the node
+    keeps carving at the old one, instead of accepting it and failing every frame set."""
+    import voxel_carving_ros.grid as grid_module
+
+    h = Harness(env, small_capture)
+    r = h.node.set_parameters([Parameter("resolution", value=2048)])[0]
+    assert not r.successful and r.reason.startswith("resolution: 2048 gives") and "at most 2,147,483,647" in r.reason
+    monkeypatch.setattr(grid_module, "available_memory", lambda: 2**20)  # 1 MiB free
+    r = h.node.set_parameters([Parameter("resolution", value=96)])[0]
+    assert not r.successful and "memory available" in r.reason
+    h.frame(0)
+    assert h.wait(1) and h.node.params.resolution == 64 and h.node.drops["error"] == 0
