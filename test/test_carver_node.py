@@ -549,5 +549,6 @@ def test_runtime_resolution_beyond_memory_is_refused_not_failed_per_set(env, sma
     monkeypatch.setattr(grid_module, "available_memory", lambda: 2**20)  # 1 MiB free
     r = h.node.set_parameters([Parameter("resolution", value=96)])[0]
     assert not r.successful and "memory available" in r.reason
+    monkeypatch.undo()
     h.frame(0)
     assert h.wait(1) and h.node.params.resolution == 64 and h.node.drops["error"] == 0
