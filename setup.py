@@ -31,8 +31,9 @@ setup(
         # mcap-ros2-support decodes bag messages whose types are not installed, by their embedded schema
         "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces", "mcap-ros2-support>=0.5"],
         # rosbags: an independent rosbag2 reader, to prove the files we write are compatible
-        "test": ["pytest>=7", "rosbags>=0.9", "ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces",
-                 "mcap-ros2-support>=0.5"],
+        # flake8, pydocstyle: the checks of ament_flake8 / ament_pep257 (not on pip), configured in setup.cfg
+        "test": ["pytest>=7", "rosbags>=0.9", "flake8>=7", "pydocstyle>=6.3", "ros-jazzy-rclpy[fastrtps]",
+                 "ros-jazzy-common-interfaces", "mcap-ros2-support>=0.5"],
     },
     zip_safe=True,
     maintainer="voxel_carving_ros developers",

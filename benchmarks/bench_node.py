@@ -4,8 +4,9 @@
 Prints sustained output rate, drops, stamp-to-publish latency (median, p99) and the node's time per
 frame set split into conversion, silhouettes, carving, colouring and message building. With
 --scaleout it also runs the distributed layout (a silhouette_node per camera publishing masks and a
-quarter-size colour image, PNG and JPEG compressed, the carver on mask_topic) and prints the bytes per frame set that cross
-the network in each layout. Run by hand: `python benchmarks/bench_node.py [--seconds 10] [--scaleout]`.
+quarter-size colour image, PNG and JPEG compressed, the carver on mask_topic) and prints the bytes
+per frame set that cross the network in each layout. Run by hand:
+`python benchmarks/bench_node.py [--seconds 10] [--scaleout]`.
 
 --cross-process runs it as users do: the cameras (cameras_process.py: rgb8 images and mono8 masks,
 reliable unless --publisher-reliability says otherwise) and `carver_node` (silhouettes: mask_topic)
@@ -84,7 +85,8 @@ def run(cap_dir: Path, seconds: float, rate: float, scaleout: bool, resolution: 
                 Parameter("colour_scale", value=0.25)]))
         probe = Node("probe", context=ctx)
         probe.create_subscription(CompressedImage, "/cam0/mask/compressed",
-                                  lambda m: net_bytes.append(("mask", len(serialize_message(m)))), qos_profile_sensor_data)
+                                  lambda m: net_bytes.append(("mask", len(serialize_message(m)))),
+                                  qos_profile_sensor_data)
         probe.create_subscription(CompressedImage, "/sil_cam0/colour/compressed",
                                   lambda m: net_bytes.append(("colour", len(serialize_message(m)))),
                                   qos_profile_sensor_data)
@@ -166,7 +168,8 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
         try:
             cam_env = dict(env, **({"FASTRTPS_DEFAULT_PROFILES_FILE": os.environ["CAMERAS_PROFILE"]}
                                    if os.environ.get("CAMERAS_PROFILE") else {}))
-            cams = subprocess.Popen([sys.executable, str(Path(__file__).resolve().parents[1] / "test" / "cameras_process.py"),
+            script = Path(__file__).resolve().parents[1] / "test" / "cameras_process.py"
+            cams = subprocess.Popen([sys.executable, str(script),
                                      str(cap_dir), "--rate", str(rate), "--seconds", str(seconds), "--masks",
                                      "--reliability", publisher_reliability], env=cam_env, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
@@ -241,10 +244,13 @@ def report_cross(name: str, r: dict) -> list:
     lat = np.array(r["latency_ms"]) if r["latency_ms"] else np.array([np.nan])
     lost = sum(int(v) for k, v in diag.items() if k.endswith(".lost_in_transport"))
     qos = sorted({v for k, v in diag.items() if k.endswith(".qos")})
-    return [f"{name}: {'; '.join(qos) or '?'}", r["published"], r["clouds"], lost, ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) or "none",
-            ", ".join(f"{k} {v}" for k, v in sorted(causes.items())) or "0", f"{np.median(lat):.0f}", f"{np.percentile(lat, 99):.0f}",
+    return [f"{name}: {'; '.join(qos) or '?'}", r["published"], r["clouds"], lost,
+            ", ".join(f"{k} {v}" for k, v in sorted(drops.items())) or "none",
+            ", ".join(f"{k} {v}" for k, v in sorted(causes.items())) or "0",
+            f"{np.median(lat):.0f}", f"{np.percentile(lat, 99):.0f}",
             diag.get("total_ms.median", "-"),
-            " / ".join(diag.get(f"{k}_ms.median", "-") for k in ("convert", "silhouettes", "carve", "colour", "messages"))]
+            " / ".join(diag.get(f"{k}_ms.median", "-")
+                       for k in ("convert", "silhouettes", "carve", "colour", "messages"))]
 
 
 def main():
@@ -278,15 +284,16 @@ def main():
             rows.append(report_cross(q, r))
             if r.get("minutes") and len(r["minutes"]) > 1:
                 print(f"per minute ({q}): " + "; ".join(f"min {m['minute']}: {m['clouds']} clouds, latency median "
-                                                       f"{m['median_ms']:.0f} max {m['max_ms']:.0f} ms"
-                                                       for m in r["minutes"]))
+                                                        f"{m['median_ms']:.0f} max {m['max_ms']:.0f} ms"
+                                                        for m in r["minutes"]))
             if r.get("rss_mb"):
                 pts = r["rss_mb"][1::6] if len(r["rss_mb"]) > 12 else r["rss_mb"]
                 print(f"node RSS ({q}), MB at t s: " + ", ".join(f"{t:.0f}: {mb:.0f}" for t, mb in pts))
             print(f"node CPU seconds by thread ({q}): " + ", ".join(
                 f"{k} {v:.1f}" for k, v in sorted(r["threads"].items(), key=lambda kv: -kv[1]) if v >= 0.1))
-        print("| node image_reliability: QoS got | sets in | clouds out | lost in transport | set drops | message drops (sync) | latency median ms "
-              "| latency p99 ms | node ms per set | convert / silhouettes / carve / colour / messages ms |")
+        print("| node image_reliability: QoS got | sets in | clouds out | lost in transport | set drops "
+              "| message drops (sync) | latency median ms | latency p99 ms | node ms per set "
+              "| convert / silhouettes / carve / colour / messages ms |")
         print("|---|---:|---:|---:|---|---:|---:|---:|---:|---|")
         for row in rows:
             print("| " + " | ".join(str(x) for x in row) + " |")

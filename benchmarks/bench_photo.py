@@ -263,7 +263,8 @@ def part_speed(args, tmp: Path):
                                for k in keys)
                 rounds, tested = str(r.photo.rounds), f"{r.photo.tested:,d}"
             else:
-                bd, rounds, tested = f"carve {fmt_ms(med(runs, 'carve'))}, colour {fmt_ms(med(runs, 'colour'))}", "-", "-"
+                bd = f"carve {fmt_ms(med(runs, 'carve'))}, colour {fmt_ms(med(runs, 'colour'))}"
+                rounds = tested = "-"
             rows.append([f"{res}^3", m, photo, fmt_ms(med(runs, "total")), rounds, tested, bd])
     table(["grid", "method", "photo ms", "reconstruct() ms", "rounds", "voxels tested", "breakdown (ms)"], rows)
     print("rounds: space_carving = plane-sweep rounds (its final GVC check's iterations not counted), "

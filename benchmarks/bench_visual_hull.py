@@ -47,7 +47,8 @@ def main():
           f"numba threads {os.environ.get('NUMBA_NUM_THREADS', 'default')}, {os.cpu_count()} CPUs")
     print(f"first call (compile or cache load + first run): {first * 1e3:.0f} ms; "
           f"mask packing + summed-area tables per frame: median {statistics.median(preps) * 1e3:.2f} ms")
-    print(f"{'grid':>6} {'method':>7} {'median ms':>10} {'min ms':>8} {'cells tested':>13} {'occupied':>10} {'speed-up':>9}")
+    print(f"{'grid':>6} {'method':>7} {'median ms':>10} {'min ms':>8} {'cells tested':>13} {'occupied':>10} "
+          f"{'speed-up':>9}")
     for n in (128, 256, 512):
         grid = VoxelGrid.auto(*scene.volume, n)
         out = np.zeros(grid.shape, np.uint8)

@@ -9,9 +9,9 @@ from pathlib import Path
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "OFF")
 os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
 
-import pytest
+import pytest  # noqa: E402 (after the environment above)
 
-from voxel_carving_ros.synth import synthesize
+from voxel_carving_ros.synth import synthesize  # noqa: E402
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 

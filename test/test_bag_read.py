@@ -597,7 +597,7 @@ def test_replay_carries_on_past_unknown_types_and_bad_messages(tmp_path):
         sub.create_subscription(String, "/chatter", got.append, 10)
         lines, out = [], {}
         th = threading.Thread(target=lambda: out.update(replay(p, fast=True, context=env.context,
-                                                                report=lines.append)))
+                                                               report=lines.append)))
         th.start()
         env.spin_until(lambda: not th.is_alive() and len(got) >= 4, timeout=10)
         th.join()

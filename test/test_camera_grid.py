@@ -59,7 +59,8 @@ def test_undistort_inverts_opencv_distortion():
 def test_grid_contract():
     g = VoxelGrid.from_bounds([-1, -1, 0], [1, 1, 2], 0.1)
     assert g.shape == (20, 20, 20)
-    np.testing.assert_allclose(g.centres(np.array([[0, 0, 0], [19, 0, 5]])), [[-0.95, -0.95, 0.05], [0.95, -0.95, 0.55]])
+    np.testing.assert_allclose(g.centres(np.array([[0, 0, 0], [19, 0, 5]])),
+                               [[-0.95, -0.95, 0.05], [0.95, -0.95, 0.55]])
     g2 = VoxelGrid.from_bounds([0, 0, 0], [1.04, 0.5, 0.26], 0.1)  # n = round(extent / s)
     assert g2.shape == (10, 5, 3)
     ijk, inside = g.index_of(np.array([[-0.95, -0.95, 0.05], [1.5, 0, 0]]))

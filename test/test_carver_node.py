@@ -354,6 +354,7 @@ def test_markers_silhouettes_and_diagnostics(env, small_capture):
     truth_mask = h.cap.mask("cam2", h.cap.frames[0]) > 127
     inter = ((mask > 0) & truth_mask).sum()
     assert inter / ((mask > 0) | truth_mask).sum() > 0.9
+
     def processed(d):
         return any(kv.key == "processed" and kv.value == "1" for s in d.status for kv in s.values)
 
@@ -521,7 +522,7 @@ def test_unknown_parameter_in_a_params_file_is_refused(tmp_path, capsys, monkeyp
                       f"    resolutoin: 64\n")
     assert main(["--ros-args", "--params-file", str(params)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0] == "carver_node: error: voxel_carver: unknown parameter(s) resolutoin (did you mean resolution?)"
+    assert err == ["carver_node: error: voxel_carver: unknown parameter(s) resolutoin (did you mean resolution?)"]
 
 
 def test_colour_off_then_sync_change_keeps_channels_and_subscriptions_consistent(env, small_capture):

@@ -19,7 +19,8 @@ def test_synth_reconstruct_eval(scene, synth_capture, tmp_path, capsys):
     cap = synth_capture(scene, n_cameras=6, frames=frames)
     out = tmp_path / "rec"
     assert main(["reconstruct", str(cap), "--out", str(out), "--resolution", "64"]) == 0
-    assert main(["eval", str(out), "--truth", str(cap), "--key", "visual_hull", "--json", str(tmp_path / "vh.json")]) == 0
+    vh_json = str(tmp_path / "vh.json")
+    assert main(["eval", str(out), "--truth", str(cap), "--key", "visual_hull", "--json", vh_json]) == 0
     vh = json.loads((tmp_path / "vh.json").read_text())
     assert len(vh["frames"]) == (frames or 1)
     for row in vh["frames"]:  # octree hull vs the brute-force per-voxel reference
@@ -65,7 +66,8 @@ def test_background_and_threshold_silhouettes(synth_capture, tmp_path):
     cap = synth_capture("thin", n_cameras=6)
     out = tmp_path / "bg"
     assert main(["reconstruct", str(cap), "--out", str(out), "--silhouettes", "background", "--resolution", "64"]) == 0
-    assert main(["eval", str(out), "--truth", str(cap), "--key", "visual_hull", "--json", str(tmp_path / "m.json")]) == 0
+    m_json = str(tmp_path / "m.json")
+    assert main(["eval", str(out), "--truth", str(cap), "--key", "visual_hull", "--json", m_json]) == 0
     assert json.loads((tmp_path / "m.json").read_text())["mean"]["iou"] > 0.9
 
 

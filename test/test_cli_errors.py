@@ -196,4 +196,5 @@ def test_a_bug_keeps_its_traceback_while_bad_input_is_one_line(tmp_path, monkeyp
 
     monkeypatch.setattr(cli, "Capture", bad_input)
     assert cli.main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
-    assert capsys.readouterr().err.strip() == f"voxel-carving reconstruct: error: {tmp_path}/rig.yaml: camera 'cam0': K is not 3x3"
+    err = capsys.readouterr().err.strip()
+    assert err == f"voxel-carving reconstruct: error: {tmp_path}/rig.yaml: camera 'cam0': K is not 3x3"

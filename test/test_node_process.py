@@ -103,7 +103,8 @@ def test_node_in_its_own_process_carves_every_set(synth_capture, tmp_path):
 
 def _node_env(offset: int) -> dict:
     """Localhost discovery in a domain of this test's own (parallel runs on one machine stay apart)."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(140 + (os.getpid() + offset) % 90))
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               ROS_DOMAIN_ID=str(140 + (os.getpid() + offset) % 90))
     for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE", "FASTDDS_BUILTIN_TRANSPORTS"):
         env.pop(var, None)
     return env

@@ -218,7 +218,7 @@ def test_minimum_spread_60hz_pair_nine_ms_apart():
     period = 16_666_667
     sync = ApproxTimeSync(["a", "b"], slop=0.010, clock=Clock())
     ev = [(k * period, "a", k * period) for k in range(10)] + [(k * period + 9 * MS, "b", k * period + 9 * MS)
-                                                                for k in range(10)]
+                                                               for k in range(10)]
     sets = feed(sync, ev)
     assert [(s.stamps["a"] // period, (s.stamps["b"] - 9 * MS) // period) for s in sets] == \
            [(k + 1, k) for k in range(9)]

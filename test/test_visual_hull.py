@@ -7,7 +7,7 @@ from voxel_carving_ros.camera import look_at
 from voxel_carving_ros.grid import VoxelGrid
 from voxel_carving_ros.synth import CAPSULE, SPHERE, occupancy, prim, render
 from voxel_carving_ros.carving.visual_hull import (SilhouetteStack, visual_hull_dense, visual_hull_octree,
-                                           visual_hull_reference)
+                                                   visual_hull_reference)
 
 
 def random_rig(rng, n, inside_camera=False):

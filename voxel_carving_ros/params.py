@@ -41,7 +41,7 @@ SILHOUETTE_SOURCES = ("masks", "background", "threshold", "mask_topic", "none")
 class CarverParams:
     # --- grid --------------------------------------------------------------------------------
     voxel_size: float = _p(0.0, "voxel edge in metres; 0 = volume's longest edge / resolution", lo=0.0, hi=10.0,
-                          rebuild=True)
+                           rebuild=True)
     resolution: int = _p(128, "voxels along the longest volume edge when voxel_size is 0", lo=1, hi=2048,
                          rebuild=True)
     volume_min: list = _p([], "working volume min corner [x, y, z] in the rig frame; empty = rig's volume",
@@ -85,7 +85,7 @@ class CarverParams:
     seed_reset_share: float = _p(0.3, "dynamic: carve from scratch when this share of the silhouettes (or "
                                       "changed pixels) is unexplained by the seed", lo=0.0, hi=1.0, live=True)
     octree: bool = _p(True, "coarse-to-fine octree carving (identical result to dense, faster)",
-                     live=True)
+                      live=True)
     outside: str = _p("carve", "voxels outside a camera's image: carve (object in every view) or keep",
                       choices=("carve", "keep"), live=True)
     carve_votes: int = _p(1, "visual hull: a voxel is carved when at least this many cameras see it as background "
@@ -187,12 +187,14 @@ class CarverParams:
             raise ParamError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
         data = {} if data is None else data
         if not isinstance(data, dict):
+            kind = _KINDS.get(type(data), type(data).__name__)
             raise ParamError(f"{path}: expected a mapping of parameter names to values (or a ROS params file "
-                             f"`{node}: {{ros__parameters: ...}}`), got a {_KINDS.get(type(data), type(data).__name__)}")
+                             f"`{node}: {{ros__parameters: ...}}`), got a {kind}")
         if any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
             sections = [k for k in ("/**", node, "/" + node) if k in data]
             if not sections:
-                raise ParamError(f"{path}: no section for node '{node}' or '/**' (sections: {', '.join(map(str, data))})")
+                raise ParamError(
+                    f"{path}: no section for node '{node}' or '/**' (sections: {', '.join(map(str, data))})")
             merged = {}
             for k in sections:
                 params = (data[k] or {}).get("ros__parameters") if isinstance(data[k], dict) else None

@@ -120,7 +120,7 @@ class Reconstructor:
         occ, _ = visual_hull_octree(stack, tiny, self.params.outside)
         visual_hull_dense(stack, tiny, self.params.outside)
         colour_voxels(tiny, np.zeros((1, 3), np.int64), stack.P, [np.zeros((c.height, c.width, 3), np.uint8)
-                                                                   for c in cams])
+                                                                  for c in cams])
         surface_voxels(occ)
         if self.params.method != "visual_hull":
             images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
@@ -209,7 +209,7 @@ class Reconstructor:
             stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree, reuse=self._stack,
                                                         unseen=unseen)
             hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside,
-                                                                                   votes=p.carve_votes)
+                                                                                  votes=p.carve_votes)
             cells = stats.cells_tested
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
@@ -256,4 +256,3 @@ class Reconstructor:
         result.findings = findings
         self.stream.commit(result.occupancy, hull, views, stamp, seed)
         return result
-

@@ -38,7 +38,8 @@ def render_points(xyz: np.ndarray, rgb: np.ndarray, voxel_size: float, camera: C
     depth = np.full((camera.height, camera.width), np.inf)
     if len(xyz):
         _splat(np.ascontiguousarray(xyz, dtype=np.float64), np.ascontiguousarray(rgb, dtype=np.uint8),
-               np.ascontiguousarray(camera.P)[None], float(camera.K[0, 0]), 0.5 * voxel_size, camera.width, camera.height, image, depth)
+               np.ascontiguousarray(camera.P)[None], float(camera.K[0, 0]), 0.5 * voxel_size, camera.width,
+               camera.height, image, depth)
     # depth cue: darken with distance so the shape reads without lighting
     hit = np.isfinite(depth)
     if hit.any():

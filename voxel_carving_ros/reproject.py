@@ -19,7 +19,6 @@ from .carving.projection import Z_MIN, project
 from .grid import VoxelGrid, surface_voxels
 
 
-
 @nb.njit(cache=True, nogil=True)
 def _splat_kernel(P, centres, half_x, half_y, out):
     """P: (1, 3, 4). Fill, for every centre in front of the camera, the square of half-width ceil(half / z) pixels."""

@@ -35,7 +35,7 @@ def from_mask(mask: np.ndarray, threshold: int = 127) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _bg_kernel(I, B, thr_min, noise_k, shadow_min, chroma_thr, shadow, out):
+def _bg_kernel(I, B, thr_min, noise_k, shadow_min, chroma_thr, shadow, out):  # noqa: E741 (I: image, B: background)
     h, w = I.shape[0], I.shape[1]
     # noise sigma from a strided sample of pixels: the median pixel is background in any sensible framing
     step = 61  # ~5000 samples of a VGA image: plenty for a median, and 15x cheaper than every 7th

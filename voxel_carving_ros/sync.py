@@ -22,8 +22,9 @@ emits sets out of order, keeps stale messages and drops silently). The rules:
 - unless it is more than `jump_back` seconds older than the last set: then time went back (a bag
   looped, a replay restarted, a simulation reset), the queues are cleared and matching starts over
   from it (counted in `jumps`; the node logs it);
-- a channel silent for `timeout` seconds while others publish is dead (all silent = paused): with degraded 'continue' sets are formed from the
-  other channels (the set lists what is missing), with 'wait' nothing is emitted until it returns.
+- a channel silent for `timeout` seconds while others publish is dead (all silent = paused): with
+  degraded 'continue' sets are formed from the other channels (the set lists what is missing), with
+  'wait' nothing is emitted until it returns.
 Every drop is counted per channel and cause. Pure Python, no ROS: the node and the tests feed it.
 slop 0 = auto: a quarter of the smallest frame period (each channel's median stamp difference over
 its last RATE_WINDOW messages), FALLBACK_SLOP_S until a period is known. A quarter, not just under a

@@ -3,8 +3,9 @@
 A scene is a list of primitives (signed distance functions) per frame: the object is built from
 the primitives in row order, each additive one joined, each subtractive one cut. Surfaces are
 Lambertian under a fixed light with a solid (3-D) texture, so every point has one colour whatever the
-view: the photo-consistency assumption of voxel coloring and space carving holds exactly, up to pixel sampling and noise. The
-background (checkered floor, striped far sphere) is textured so background subtraction is not trivial.
+view: the photo-consistency assumption of voxel coloring and space carving holds exactly, up to pixel
+sampling and noise. The background (checkered floor, striped far sphere) is textured so background
+subtraction is not trivial.
 """
 from __future__ import annotations
 

@@ -129,7 +129,8 @@ class SeededStart:
       silhouette grew, so something came (this also finds a moved body whose pixels hull voxels that
       the photo method will carve cover in every view);
     - foreground pixels (silhouettes; without them, pixels that changed since the previous frame set)
-      whose ray misses the start, but not the hull: the hull in the blocks they project from."""
+      whose ray misses the start, but not the hull: the hull in the blocks they project from.
+    """
 
     def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
                  noise_sigma: float):

@@ -9,7 +9,6 @@ from __future__ import annotations
 from ..errors import InputError
 
 
-
 def photo_method(name: str):
     """The carving function of a photo method: f(views, grid, start, test) -> CarveResult."""
     from .gvc import gvc

@@ -87,6 +87,7 @@ def carver_diagnostics(node) -> DiagnosticArray:
     errors = node.error_rate.recent()
     r.values.append(_kv(f"errors_last_{node.error_rate.window:g}s", errors))
     if errors:  # a rate, not the total: a node that recovered is OK again
-        r.level, r.message = ERROR, f"{errors} frame set(s) failed in the last {node.error_rate.window:g} s (see the log)"
+        r.level = ERROR
+        r.message = f"{errors} frame set(s) failed in the last {node.error_rate.window:g} s (see the log)"
     arr.status.append(r)
     return arr

@@ -75,8 +75,8 @@ def check_change(current: CarverParams, params: list[Parameter]) -> tuple[SetPar
             continue
         apply = f.metadata["apply"]
         if apply == "restart":
-            return SetParametersResult(successful=False, reason=f"{p.name}: cannot change while running "
-                                                                f"(restart the node with the new value)"), current, set()
+            reason = f"{p.name}: cannot change while running (restart the node with the new value)"
+            return SetParametersResult(successful=False, reason=reason), current, set()
         if apply == "rebuild":
             rebuild.add("sync" if p.name in ("sync_slop", "camera_timeout", "degraded_mode", "queue_size")
                         else "grid")

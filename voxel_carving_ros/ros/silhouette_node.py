@@ -112,7 +112,8 @@ class SilhouetteNode(Node):
         self.rate.tick()
         t0 = time.perf_counter()
         try:
-            rgb = compressed_to_rgb(msg, self.topic) if isinstance(msg, CompressedImage) else image_to_rgb(msg, self.topic)
+            convert = compressed_to_rgb if isinstance(msg, CompressedImage) else image_to_rgb
+            rgb = convert(msg, self.topic)
         except ConversionError as e:
             self.rejected += 1
             if time.monotonic() - self._last_warn > 5:
