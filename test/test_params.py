@@ -53,7 +53,9 @@ def test_shipped_params_file_is_valid():
 
     cfg = Path(__file__).resolve().parents[1] / "config" / "carver.yaml"
     p = CarverParams.from_yaml(cfg)
-    assert p.silhouettes == "background" and p.volume_max == [1.0, 1.0, 2.0]
+    # the volume is the rig's (a volume here would override every rig's, the sample bag's too)
+    assert p.silhouettes == "background" and p.volume_min == [] and p.volume_max == []
+    assert p.sync_slop == 0.0 and p.image_reliability == "auto"  # the defaults: auto slop, follow publishers
 
 
 def test_params_command_lists_every_field(capsys):

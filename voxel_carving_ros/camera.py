@@ -4,7 +4,10 @@ Conventions (OpenCV/ROS): x_cam = R x_world + t, camera z forward, x right, y do
 at integer coordinates, so a point projecting to (u, v) falls in pixel (col, row) = (round(u),
 round(v)) with round(x) = floor(x + 0.5). A point with z_cam <= 0 is never inside the image.
 Distortion is removed from images and masks with OpenCV remap maps built once per camera; every
-kernel then projects with the plain pinhole model K [R | t].
+kernel then projects with the plain pinhole model K [R | t]. Lens models, as CameraInfo names them:
+plumb_bob (D = k1 k2 p1 p2 [k3]) and rational_polynomial (8 coefficients) through cv2's standard
+functions; equidistant (fisheye, D = k1 k2 k3 k4 of theta_d = theta (1 + k1 theta^2 + ...)) through
+cv2.fisheye. An equidistant camera is never a pinhole, even with D = 0 (r = f theta, not f tan theta).
 """
 from __future__ import annotations
 
@@ -15,10 +18,16 @@ import numpy as np
 
 from .errors import InputError
 
+DISTORTION_MODELS = ("plumb_bob", "rational_polynomial", "equidistant")
+_ITERATE = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9)  # undistortPoints to far below a pixel
+
 
 @dataclass
 class Camera:
-    """One calibrated view: intrinsics K, distortion D (plumb_bob, may be empty), pose R, t."""
+    """One calibrated view: intrinsics K, distortion D of `distortion_model` (may be empty), pose R, t.
+
+    rectification (3x3) and rectified_projection (3x4) are a CameraInfo's R and P (stereo
+    rectification), kept to be published again; the carving never uses them."""
 
     name: str
     width: int
@@ -30,6 +39,9 @@ class Camera:
     image_topic: str | None = None
     camera_info_topic: str | None = None
     mask_topic: str | None = None
+    distortion_model: str = "plumb_bob"
+    rectification: np.ndarray | None = None
+    rectified_projection: np.ndarray | None = None
     _maps: tuple | None = field(default=None, init=False, repr=False, compare=False)
     _unseen: np.ndarray | None = field(default=None, init=False, repr=False, compare=False)
 
@@ -41,16 +53,26 @@ class Camera:
         self.D = np.asarray(self.D, dtype=np.float64).reshape(-1)
         self.width = int(self.width)
         self.height = int(self.height)
+        if self.distortion_model not in DISTORTION_MODELS:
+            raise ValueError(f"distortion_model must be one of {DISTORTION_MODELS}, got {self.distortion_model!r}")
+        if self.rectification is not None:
+            self.rectification = np.asarray(self.rectification, dtype=np.float64).reshape(3, 3)
+        if self.rectified_projection is not None:
+            self.rectified_projection = np.asarray(self.rectified_projection, dtype=np.float64).reshape(3, 4)
 
     @property
     def has_intrinsics(self) -> bool:
         return self.width > 0 and self.height > 0 and bool(np.all(np.isfinite(self.K)))
 
-    def set_intrinsics(self, K, D, width: int, height: int) -> None:
-        """Adopt intrinsics (e.g. from CameraInfo); the undistortion maps are rebuilt on next use."""
+    def set_intrinsics(self, K, D, width: int, height: int, distortion_model: str = "plumb_bob") -> None:
+        """Adopt intrinsics (e.g. from CameraInfo, a re-calibration); the undistortion maps are rebuilt
+        on next use."""
+        if distortion_model not in DISTORTION_MODELS:
+            raise ValueError(f"distortion_model must be one of {DISTORTION_MODELS}, got {distortion_model!r}")
         self.K = np.asarray(K, dtype=np.float64).reshape(3, 3)
         self.D = np.asarray(D, dtype=np.float64).reshape(-1)
         self.width, self.height = int(width), int(height)
+        self.distortion_model = distortion_model
         self._maps = self._unseen = None
 
     # --- geometry -----------------------------------------------------------------------------
@@ -73,8 +95,18 @@ class Camera:
         return T
 
     @property
+    def is_fisheye(self) -> bool:
+        return self.distortion_model == "equidistant"
+
+    @property
     def has_distortion(self) -> bool:
-        return self.D.size > 0 and bool(np.any(self.D != 0.0))
+        """Whether images differ from the pinhole K [R | t] (always, for a fisheye)."""
+        return self.is_fisheye or (self.D.size > 0 and bool(np.any(self.D != 0.0)))
+
+    def _fisheye_D(self) -> np.ndarray:
+        if self.D.size not in (0, 4):
+            raise ValueError(f"camera '{self.name}': equidistant needs 4 coefficients, D has {self.D.size}")
+        return np.zeros(4) if self.D.size == 0 else self.D
 
     def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pinhole projection of world points (N, 3): returns uv (N, 2) and depth z_cam (N,)."""
@@ -98,10 +130,13 @@ class Camera:
     # --- images -------------------------------------------------------------------------------
     def _undistort_maps(self) -> tuple:
         if self._maps is None:
-            D = np.zeros(5) if self.D.size == 0 else self.D
-            self._maps = cv2.initUndistortRectifyMap(
-                self.K, D, None, self.K, (self.width, self.height), cv2.CV_16SC2
-            )
+            size = (self.width, self.height)
+            if self.is_fisheye:
+                self._maps = cv2.fisheye.initUndistortRectifyMap(self.K, self._fisheye_D(), np.eye(3), self.K,
+                                                                 size, cv2.CV_16SC2)
+            else:
+                D = np.zeros(5) if self.D.size == 0 else self.D
+                self._maps = cv2.initUndistortRectifyMap(self.K, D, None, self.K, size, cv2.CV_16SC2)
         return self._maps
 
     def undistort(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
@@ -132,8 +167,11 @@ class Camera:
         cols, rows = np.meshgrid(np.arange(self.width, dtype=np.float64), np.arange(self.height, dtype=np.float64))
         pts = np.stack([cols, rows], -1).reshape(-1, 1, 2)
         # each distorted pixel looks up the undistorted point it images
-        und = cv2.undistortPoints(pts, self.K, self.D, None, self.K,
-                                  criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-9))
+        if self.is_fisheye:
+            und = cv2.fisheye.undistortPoints(pts, self.K, self._fisheye_D(), R=np.eye(3), P=self.K,
+                                              criteria=_ITERATE)
+        else:
+            und = cv2.undistortPoints(pts, self.K, self.D, None, self.K, criteria=_ITERATE)
         maps = und.reshape(self.height, self.width, 2).astype(np.float32)
         interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
         return cv2.remap(image, maps[..., 0], maps[..., 1], interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

@@ -21,7 +21,7 @@ import numpy as np
 from .capture import read_rgb, write_mono
 from .errors import InputError
 from .params import CarverParams
-from .rig import ROTATION_TOL, Rig, RigError
+from .rig import Rig, RigError
 from .silhouette import from_threshold
 
 FRAME = "0000"
@@ -37,10 +37,9 @@ MIDDLEBURY_THRESHOLD = 0.19
 MIDDLEBURY_DILATE = 10
 MIDDLEBURY_ERODE = 7
 
-# Middlebury rotations are printed to ~7 significant digits: the dino's have |R R^T - I| up to
-# 1.5e-6, just above the rig format's ROTATION_TOL (1e-6). Below this looser bound R is snapped to
-# the nearest rotation (a change far below 0.01 px); above it the Rig check rejects it as usual.
-FILE_ROTATION_TOL = 1e-4
+# Middlebury rotations are printed to ~7 significant digits (the dino's have |R R^T - I| up to
+# 1.5e-6): the rig loader re-orthonormalises such rounded rotations (rig.ROTATION_TOL), a change far
+# below 0.01 px, and refuses what is not a rotation.
 
 _TRIPLE = r"\(\s*([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)[\s,]+([-+0-9.eE]+)\s*\)"
 
@@ -190,10 +189,6 @@ def import_middlebury(src, out, pad: float = 0.1, masks: bool = True, good_only:
             raise ImportFormatError(f"{par}:{no}: {e}") from None
         stem = Path(name).stem
         images[stem] = (img_path, rgb, no)
-        err = np.abs(R @ R.T - np.eye(3)).max()
-        if ROTATION_TOL < err <= FILE_ROTATION_TOL and np.linalg.det(R) > 0:
-            u, _, vt = np.linalg.svd(R)
-            R = u @ vt
         cams.append({"name": stem, "width": int(rgb.shape[1]), "height": int(rgb.shape[0]),
                      "K": K.ravel().tolist(), "R": R.ravel().tolist(), "t": t.tolist()})
 

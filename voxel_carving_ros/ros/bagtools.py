@@ -222,11 +222,17 @@ def _has_mask_topics(path, rig: Rig) -> bool:
     return any(ch.topic in masks for ch in contents.channels.values())
 
 
-def resolve_silhouettes(path, meta: BagRig, p: CarverParams) -> CarverParams:
-    """The offline default `masks` means, in a bag: its mask topics if it has them, else backgrounds."""
+def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None) -> CarverParams:
+    """The offline default `masks` means, in a bag: its mask topics if it has them, else background
+    subtraction (said through `report`: the user asked for masks)."""
     p = p.validate()
     if p.silhouettes == "masks":
-        p = p.replace(silhouettes="mask_topic" if _has_mask_topics(path, meta.rig) else "background")
+        if _has_mask_topics(path, meta.rig):
+            return p.replace(silhouettes="mask_topic")
+        p = p.replace(silhouettes="background")
+        if report is not None:
+            report(f"{path} has no mask topics for the rig's cameras: silhouettes from background subtraction "
+                   f"of the bag's background images (--set silhouettes=threshold for a dark backdrop)")
     return p
 
 
