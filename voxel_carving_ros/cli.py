@@ -17,7 +17,7 @@ from .capture import Capture, CaptureError, image_writable, load_truth, select_f
 from .errors import InputError
 from .export import save_result, write_ply
 from .metrics import compare, outside_share, resample
-from .outputs import output_path, prepare_folder
+from .outputs import check_output, output_path, prepare_folder
 from .params import METHODS, CarverParams, ParamError, unknown_parameters
 from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
@@ -32,8 +32,29 @@ OUTSIDE_WARN = 0.01  # eval warns when more of the truth than this lies outside 
 EXIT_SIGPIPE = 141  # 128 + SIGPIPE: what the shell reports for a C tool whose reader went away
 
 
+class _Formatter(argparse.HelpFormatter):
+    """Help that states each option's default and choices; a fixed width, so that the README's synopsis
+    (voxel-carving synopsis) does not depend on the terminal."""
+
+    def __init__(self, prog):
+        super().__init__(prog, width=100, max_help_position=32)
+
+    def _get_help_string(self, action):
+        text = action.help or ""  # choices show in the option's {a,b}
+        d = action.default
+        shown = d not in (None, False, argparse.SUPPRESS, []) and "default" not in text
+        if shown and (action.option_strings or action.nargs in ("?", "*")):
+            text += " (default: %(default)s)"
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
-    """Usage errors in one line, `voxel-carving CMD: error: ...` and exit 2, like the commands' own errors."""
+    """Usage errors in one line, `voxel-carving CMD: error: ...` and exit 2, like the commands' own errors;
+    the subcommands' parsers are of this class too (argparse makes them with the parent's class)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Formatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message):
         self.exit(2, f"{self.prog}: error: {message}\n")
@@ -227,7 +248,26 @@ def cmd_eval(args) -> int:
               file=sys.stderr)
     if args.json:
         Path(args.json).write_text(json.dumps({"key": args.key, "frames": rows, "mean": mean}, indent=1))
+    if args.plot:
+        _plot_eval(args.plot, rows, result_dir, args.key)
     return 0
+
+
+def _plot_eval(path, rows: list, result_dir: Path, key: str) -> None:
+    """eval --plot: the per-frame scores, and the reconstruction time per frame from metrics.json (the
+    stages of reconstruct, without reading and writing files)."""
+    from .plot import frame_chart
+
+    ms = None
+    metrics = result_dir / "metrics.json"
+    if metrics.is_file():
+        per = {f["frame"]: f.get("ms", {}) for f in json.loads(metrics.read_text()).get("frames", [])}
+        if all(r["frame"] in per for r in rows):
+            ms = [sum(v for k, v in per[r["frame"]].items() if k not in ("load", "write")) for r in rows]
+    scores = {k: [r[k] for r in rows] for k in ("iou", "precision", "recall")}
+    write_rgb(Path(path), frame_chart([r["frame"] for r in rows], scores, ms,
+                                      f"{result_dir} against truth '{key}': {len(rows)} frames"))
+    print(f"wrote {path}")
 
 
 def cmd_preview(args) -> int:
@@ -494,19 +534,79 @@ def _compare_with_scratch(bag: Path, out_bag: Path, params, st: dict) -> None:
           f"per set; from scratch: {scratch_ms:.1f} ms; the two agree to IoU {worst:.4f} or better on every frame set")
 
 
-def cmd_import_middlebury(args) -> int:
-    from .importers import import_middlebury
-
-    out = import_middlebury(args.src, args.out, pad=args.pad, masks=not args.no_masks, good_only=args.good_only,
-                            threshold=args.threshold)
+def _print_import(out: Path) -> None:
     cap = Capture(out)
     print(f"wrote {out}: {len(cap.rig.cameras)} cameras, volume {cap.rig.volume[0].round(4).tolist()} .. "
           f"{cap.rig.volume[1].round(4).tolist()}")
+
+
+def cmd_import_viff(args) -> int:
+    from .importers import import_viff
+
+    check_output(args.out, [args.src], args.overwrite)
+    lo, hi = args.volume[:3], args.volume[3:]
+    _print_import(import_viff(args.src, args.out, (lo, hi), masks=not args.no_masks, v_threshold=args.v_threshold,
+                              calibration=args.calibration))
+    return 0
+
+
+def cmd_import_middlebury(args) -> int:
+    from .importers import import_middlebury
+
+    check_output(args.out, [args.src], args.overwrite)
+    out = import_middlebury(args.src, args.out, pad=args.pad, masks=not args.no_masks, good_only=args.good_only,
+                            threshold=args.threshold)
+    _print_import(out)
+    return 0
+
+
+def cmd_synopsis(args) -> int:
+    """Every command's usage, as the README's command synopsis shows it (a test keeps the two equal)."""
+    ap = build_parser()
+    sub = next(a for a in ap._actions if isinstance(a, argparse._SubParsersAction))
+    for name, p in sub.choices.items():
+        if name != "synopsis":
+            first, *rest = p.format_usage().removeprefix("usage: ").rstrip().splitlines()
+            print("\n".join([first] + ["    " + line.strip() for line in rest]))
+    return 0
+
+
+def cmd_import_calibration(args) -> int:
+    from .calibration import estimate_volume, load_rig
+    from .outputs import check_output
+    from .rig import Rig
+
+    check_output(args.out, [args.src], args.overwrite)  # refuse before reading anything
+    rig = load_rig(args.format, args.src, args.world_transform)
+    if args.volume:
+        lo, hi = np.array(args.volume[:3], float), np.array(args.volume[3:], float)
+        if np.any(lo >= hi):
+            raise InputError(f"--volume: min {lo.tolist()} must be below max {hi.tolist()} on every axis")
+        how = "given (--volume)"
+    else:
+        est = estimate_volume(rig.cameras)
+        lo, hi, how = est.lo, est.hi, f"estimated: {est.describe()}; give --volume to set it"
+    rig.volume = (lo, hi)
+    with output_path(args.out, [args.src], args.overwrite) as tmp:
+        rig.save(tmp)
+        Rig.load(tmp)  # what we write must load (paths are relative to it, none are written)
+    print(f"wrote {args.out}: {len(rig.cameras)} camera(s) from {args.format} {args.src} (world: "
+          f"{'--world-transform' if args.world_transform else 'the source frame'})")
+    for c in rig.cameras:
+        lens = c.distortion_model if c.has_distortion else "none"
+        print(f"  {c.name}: {c.width}x{c.height}, fx {c.K[0, 0]:.1f}, distortion {lens}"
+              + (f", image_topic {c.image_topic}" if c.image_topic else ""))
+    for note in rig.notes():
+        print(f"note: {note}")
+    print(f"volume {np.round(lo, 4).tolist()} .. {np.round(hi, 4).tolist()} ({how})")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
     ap = _Parser(prog="voxel-carving", description=__doc__)
+    ap.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = ap.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="render a synthetic calibrated capture with ground truth")
@@ -514,27 +614,30 @@ def build_parser() -> argparse.ArgumentParser:
 
     s.add_argument("scene", choices=sorted(SCENES), help="; ".join(f"{k}: {v.doc}" for k, v in SCENES.items()))
     s.add_argument("out", help="capture folder to write")
-    s.add_argument("--cameras", type=positive_int, default=8)
+    s.add_argument("--cameras", type=positive_int, default=8, help="cameras of the rig")
     s.add_argument("--frames", type=positive_int, default=None, help="frames (default: the scene's)")
     s.add_argument("--size", type=image_size, default="320x240", help="image WIDTHxHEIGHT")
-    s.add_argument("--layout", default="ring", choices=LAYOUTS)
+    s.add_argument("--layout", default="ring", choices=LAYOUTS, help="where the cameras stand")
     s.add_argument("--resolution", type=positive_int, default=128, help="truth voxels along the longest volume edge")
     s.add_argument("--noise", type=float, default=2.0, help="image noise sigma (8-bit units)")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=0, help="random seed of the noise and textures")
     s.set_defaults(func=cmd_synth)
 
     r = sub.add_parser("reconstruct", help="reconstruct every frame set of a capture folder")
-    r.add_argument("capture")
+    r.add_argument("capture", help="capture folder (rig.yaml, images/, masks/ or background/)")
     r.add_argument("--out", required=True, help="output folder for <frame>.npz/.ply and metrics.json")
-    r.add_argument("--method", choices=METHODS, default=None)
+    r.add_argument("--method", choices=METHODS, default=None, help="reconstruction method (default: visual_hull)")
     r.add_argument("--voxel-size", dest="voxel_size", type=float, default=None, help="metres (default: auto)")
-    r.add_argument("--resolution", type=positive_int, default=None, help="voxels along the longest edge when auto")
-    r.add_argument("--bounds", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"))
-    r.add_argument("--frames", default=None, help="A:B slice of the sorted frames")
-    r.add_argument("--silhouettes", choices=("masks", "background", "threshold", "none"), default=None)
+    r.add_argument("--resolution", type=positive_int, default=None,
+                   help=f"voxels along the longest edge when auto (default: {CarverParams().resolution})")
+    r.add_argument("--bounds", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+                   help="working volume in the rig frame, metres (default: the rig's volume)")
+    r.add_argument("--frames", default=None, help="A:B slice of the sorted frames (default: all)")
+    r.add_argument("--silhouettes", choices=("masks", "background", "threshold", "none"), default=None,
+                   help="silhouette source (default: masks)")
     r.add_argument("--outside", choices=("carve", "keep"), default=None,
                    help="voxels outside a camera's image: carve (default) or keep")
-    r.add_argument("--ply", choices=("surface", "all"), default=None, help="which voxels go to the PLY")
+    r.add_argument("--ply", choices=("surface", "all"), default=None, help="which voxels go to the PLY (default: surface)")
     r.add_argument("--dense", action="store_true", help="dense kernel instead of the octree")
     r.add_argument("--dynamic", action=argparse.BooleanOptionalAction, default=None,
                    help="carve each frame from the previous one's result (default: when the frame names count "
@@ -552,6 +655,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--key", default="occupancy",
                    help="truth array: occupancy (the object) or visual_hull (brute-force hull reference)")
     e.add_argument("--json", help="also write the table as JSON here")
+    e.add_argument("--plot", type=image_name, metavar="PNG",
+                   help="also draw per-frame IoU, precision, recall and the time per frame (from metrics.json)")
     e.set_defaults(func=cmd_eval)
 
     v = sub.add_parser("preview", help="PNG of a result from a few viewpoints, beside an input image")
@@ -564,6 +669,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--views", type=positive_int, default=3, help="free viewpoints around the model")
     v.set_defaults(func=cmd_preview)
 
+    sy = sub.add_parser("synopsis", help="every command's usage (the README's synopsis)")
+    sy.set_defaults(func=cmd_synopsis)
+
     pp = sub.add_parser("params", help="list every parameter (Markdown table, or a ROS params file)")
     pp.add_argument("--yaml", action="store_true", help="print a params file with the defaults")
     pp.set_defaults(func=cmd_params)
@@ -573,8 +681,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--set", action="append", metavar="NAME=VALUE", help="override any parameter")
 
     b = sub.add_parser("capture-to-bag", help="capture folder -> rosbag2 MCAP (Image/CameraInfo, rig attached)")
-    b.add_argument("capture")
-    b.add_argument("-o", "--out", required=True)
+    b.add_argument("capture", help="capture folder to record")
+    b.add_argument("-o", "--out", required=True, help="MCAP file to write")
     b.add_argument("--rate", type=float, default=30.0, help="frame rate for the stamps (Hz)")
     b.add_argument("--compressed", nargs="?", const="jpeg", choices=("jpeg", "png"), default=None,
                    help="CompressedImage on <image_topic>/compressed (jpeg unless png)")
@@ -584,15 +692,15 @@ def build_parser() -> argparse.ArgumentParser:
     b.set_defaults(func=cmd_capture_to_bag)
 
     c = sub.add_parser("bag-to-capture", help="rosbag2 MCAP -> capture folder")
-    c.add_argument("bag")
-    c.add_argument("capture")
+    c.add_argument("bag", help="MCAP file with camera images (and CameraInfo, masks)")
+    c.add_argument("capture", help="capture folder to write")
     c.add_argument("--rig", help="rig file (default: the bag's rig.yaml attachment)")
     c.add_argument("--slop", type=float, default=0.01, help="max stamp spread of a frame set (s)")
     c.add_argument("--overwrite", action="store_true", help="replace the CAPTURE folder if it exists")
     c.set_defaults(func=cmd_bag_to_capture)
 
     pr = sub.add_parser("process", help="run the carver node on every frame set of a bag (deterministic)")
-    pr.add_argument("bag")
+    pr.add_argument("bag", help="MCAP file with camera images (the rig attached, or --rig)")
     pr.add_argument("-o", "--out", required=True, help="output MCAP: occupancy, markers, diagnostics")
     pr.add_argument("--rig", help="rig file (default: the bag's rig.yaml attachment)")
     pr.add_argument("--copy-inputs", action="store_true", help="copy the input topics through")
@@ -604,14 +712,15 @@ def build_parser() -> argparse.ArgumentParser:
                                                 "(export FASTRTPS_DEFAULT_PROFILES_FILE=$(voxel-carving fastdds-profile))")
     fp.set_defaults(func=cmd_fastdds_profile)
     rp = sub.add_parser("replay", help="publish a bag's messages with their timing")
-    rp.add_argument("bag")
+    rp.add_argument("bag", help="MCAP file to publish")
     rp.add_argument("--rate", type=float, default=1.0, help="speed factor")
     rp.add_argument("--fast", action="store_true", help="no waiting between messages")
-    rp.add_argument("--loop", action="store_true")
+    rp.add_argument("--loop", action="store_true", help="start over at the end (stamps go back: the node restarts "
+                                                         "its synchroniser)")
     rp.add_argument("--delay", type=float, default=5.0,
-                    help="seconds at most to wait for subscribers before the first message (default 5)")
-    rp.add_argument("--topics", nargs="+")
-    rp.add_argument("--remap", nargs="+", metavar="FROM:=TO", default=[])
+                    help="seconds at most to wait for subscribers before the first message")
+    rp.add_argument("--topics", nargs="+", help="publish only these topics (default: all)")
+    rp.add_argument("--remap", nargs="+", metavar="FROM:=TO", default=[], help="publish topic FROM as TO")
     rp.set_defaults(func=cmd_replay)
 
     d = sub.add_parser("demo", help="process the bundled sample bag; write demo_out.mcap and PNG renders")
@@ -638,7 +747,36 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--good-only", action="store_true", help="only views in *_good_silhouette_images.txt")
     m.add_argument("--threshold", type=fraction, default=0.19,
                    help="mask threshold on max(R,G,B)/255 (README recipe 0.19; 0.3 drops the temple's backdrop cloth)")
+    m.add_argument("--overwrite", action="store_true", help="write into OUT although it exists")
     m.set_defaults(func=cmd_import_middlebury)
+
+    ic = sub.add_parser("import-calibration", help="rig file from another tool's calibration (Kalibr, camera_info, "
+                                                   "OpenCV, COLMAP)")
+    ic.add_argument("format", choices=("kalibr", "camera-info", "opencv", "colmap"),
+                    help="kalibr: camchain.yaml; camera-info: ROS camera_info YAML; opencv: FileStorage YAML/XML "
+                         "(a file or a folder of them); colmap: a text model folder (cameras.txt, images.txt)")
+    ic.add_argument("src", help="the calibration file or folder; or a rig file whose cameras reference such files "
+                                "(calibration: {format, file}) with poses beside (required for camera-info)")
+    ic.add_argument("-o", "--out", required=True, help="rig file to write (required)")
+    ic.add_argument("--volume", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+                    help="working volume in the rig's world (default: estimated as the box the cameras see together)")
+    ic.add_argument("--world-transform", type=float, nargs=16, metavar="T", default=None,
+                    help="4x4 row-major pose of the source frame in the rig's world, x_world = T x_source (default: "
+                         "the source frame is the world: Kalibr's cam0, COLMAP's model, OpenCV's R/T frame)")
+    ic.add_argument("--overwrite", action="store_true", help="replace OUT if it exists (default: refuse)")
+    ic.set_defaults(func=cmd_import_calibration)
+
+    vf = sub.add_parser("import-viff", help="capture folder from images with an OpenCV FileStorage of 3x4 projections "
+                                            "(viff.xml: viffNNN_matrix for image_N.jpg)")
+    vf.add_argument("src", help="folder with viff.xml and image_N.jpg")
+    vf.add_argument("out", help="capture folder to write")
+    vf.add_argument("--volume", type=float, nargs=6, required=True, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+                    help="working volume in the projections' world frame (the file carries none)")
+    vf.add_argument("--calibration", default="viff.xml", help="the FileStorage file in SRC")
+    vf.add_argument("--v-threshold", type=int, default=30, help="mask: HSV value >= this is foreground (black backdrop)")
+    vf.add_argument("--no-masks", action="store_true", help="do not threshold masks")
+    vf.add_argument("--overwrite", action="store_true", help="write into OUT although it exists")
+    vf.set_defaults(func=cmd_import_viff)
     return ap
 
 

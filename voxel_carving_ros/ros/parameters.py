@@ -102,3 +102,14 @@ def refuse_undeclared(node) -> None:
             close = difflib.get_close_matches(k, names, n=1)
             hints.append(f"{k} (did you mean {close[0]}?)" if close else k)
         raise ParamError(f"{node.get_name()}: unknown parameter(s) {', '.join(hints)}")
+
+
+def usage(program: str, summary: str, extra: dict | None = None) -> str:
+    """`PROGRAM --help`: how to run the node and every parameter it takes (extra: name -> (default, doc))."""
+    rows = [(f.name, _default(f), f.metadata["doc"]) for f in FIELDS.values()]
+    rows += [(name, default, doc) for name, (default, doc) in (extra or {}).items()]
+    width = max(len(r[0]) for r in rows)
+    lines = [f"usage: {program} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r FROM:=TO ...]]", "",
+             summary, "", "parameters (default; README has the ranges and which change live):"]
+    lines += [f"  {name:<{width}}  {default!r:<14} {doc}" for name, default, doc in rows]
+    return "\n".join(lines)

@@ -180,7 +180,11 @@ class SilhouetteNode(Node):
 
 
 def main(args=None) -> int:
-    return run_node(SilhouetteNode, "silhouette_node", args)
+    return run_node(SilhouetteNode, "silhouette_node", args, usage=parameters.usage(
+        "silhouette_node", "One camera's images in, its mono8 silhouette out on the camera's mask_topic (raw and "
+                           "/compressed); rig_file and camera are required.",
+        {"camera": ("", "camera name in rig_file (its topics and background file name)"),
+         "colour_scale": (0.0, "also publish ~/colour, the image scaled by this factor (0 = off)")}))
 
 
 if __name__ == "__main__":

@@ -5,6 +5,7 @@ out of spinning is a bug and keeps its traceback (the node itself survives bad m
 """
 from __future__ import annotations
 
+import os
 import sys
 
 import rclpy
@@ -19,8 +20,17 @@ from .transport import use_large_image_profile
 CONFIG_ERRORS = (InputError, OSError, ParameterException, InvalidTopicNameException)
 
 
-def run_node(make_node, program: str, args=None) -> int:
-    """rclpy.init, build the node with `make_node()`, spin until shutdown; exit code 2 on bad config."""
+def run_node(make_node, program: str, args=None, usage: str | None = None) -> int:
+    """rclpy.init, build the node with `make_node()`, spin until shutdown; exit code 2 on bad config.
+    `-h`/`--help` before any --ros-args prints `usage` instead."""
+    argv = sys.argv[1:] if args is None else list(args)
+    ours = argv[:argv.index("--ros-args")] if "--ros-args" in argv else argv
+    if usage is not None and ("-h" in ours or "--help" in ours):
+        try:
+            print(usage, flush=True)
+        except BrokenPipeError:  # `carver_node --help | head`: the reader left, quietly
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     transport = use_large_image_profile()
     rclpy.init(args=args)
     node = None
