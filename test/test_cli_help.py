@@ -101,3 +101,13 @@ def test_eval_plot(synth_capture, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:  # a name OpenCV cannot write: a usage error, before any work
         main(["eval", str(out), "--truth", str(cap), "--plot", str(tmp_path / "eval")])
     assert e.value.code == 2 and "--plot: expected an image file name" in capsys.readouterr().err
+
+
+def test_process_says_it_falls_back_to_background_silhouettes(tmp_path, capsys):
+    """The bundled bag has no mask topics: the default `masks` becomes background subtraction, and the
+    command says so (one line, not a warning)."""
+    pytest.importorskip("rclpy")
+    assert main(["process", str(ROOT / "bags" / "sample.mcap"), "-o", str(tmp_path / "o.mcap")]) == 0
+    err = capsys.readouterr().err
+    assert "sample.mcap has no mask topics for the rig's cameras: silhouettes from background subtraction" in err
+    assert "warning" not in err and "[INFO]" not in err

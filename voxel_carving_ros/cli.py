@@ -371,7 +371,8 @@ def cmd_process(args) -> int:
     t = time.perf_counter()
     with output_path(args.out, [args.bag] + ([args.rig] if args.rig else []), args.overwrite) as tmp:
         st = process_bag(args.bag, tmp, params, rig_file=args.rig, copy_inputs=args.copy_inputs,
-                         report=lambda line: print(f"warning: {line}", file=sys.stderr))
+                         report=lambda line: print(f"warning: {line}", file=sys.stderr),
+                         info=lambda line: print(line, file=sys.stderr))
         if not st["clouds"]:  # nothing carved: no output, and say why (the bag is kept as it was)
             why = "; ".join(f"{label}: {_counts(st[key])}" for key, label in _SUMMARY if st.get(key))
             raise CaptureError(f"{args.bag}: no frame set carved from {st['sets']} formed"
@@ -447,7 +448,7 @@ def cmd_demo(args) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     meta = bag_attachments(bag)
     # every occupied voxel, not just the surface, so the table below scores volumes against the truth
-    params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96))
+    params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96), print)
     print(f"demo: {bag} ({bag.stat().st_size / 1e6:.1f} MB): {len(meta.rig.cameras)} cameras, "
           f"{len(meta.frames) or '?'} frame sets; carving with silhouettes from {params.silhouettes}")
     t = time.perf_counter()

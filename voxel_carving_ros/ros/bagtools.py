@@ -237,13 +237,14 @@ def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None) -> Car
 
 
 def process_bag(path, out, params: CarverParams | None = None, rig_file=None, copy_inputs: bool = False,
-                compression: str = "zstd", report=print, progress=None) -> dict:
-    """Run the carver on every frame set of a bag; write occupancy, markers and diagnostics."""
+                compression: str = "zstd", report=print, progress=None, info=None) -> dict:
+    """Run the carver on every frame set of a bag; write occupancy, markers and diagnostics. `report`
+    gets what went wrong, `info` what was decided for the user (silhouettes from background)."""
     from .carver_node import CarverNode
     from .diagnostics import carver_diagnostics
 
     meta = bag_attachments(path, rig_file)
-    p = resolve_silhouettes(path, meta, params or CarverParams())
+    p = resolve_silhouettes(path, meta, params or CarverParams(), info)
     if p.silhouettes == "background" and not p.background_dir and len(meta.backgrounds) < len(meta.rig.cameras):
         missing = [c for c in meta.rig.names if c not in meta.backgrounds]
         raise BagError(f"{path}: silhouettes 'background' but no background attachment for {', '.join(missing)}; "
@@ -257,6 +258,9 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
     writer = BagWriter(out, compression=compression)
     stats = {"sets": 0, "clouds": 0, "skipped": {}, "carve_ms": [], "total_ms": []}
     try:
+        # offline, the node's info lines (QoS links to publishers that will never exist) are noise; its
+        # warnings and errors still show
+        rclpy.logging.set_logger_level("voxel_carver", rclpy.logging.LoggingSeverity.WARN)
         node = CarverNode(context=ctx, threaded=False, rig=meta.rig, sync_clock=lambda: bag_now[0],
                           backgrounds={c: bg for c, bg in meta.backgrounds.items() if c in meta.rig.names},
                           parameter_overrides=overrides)
