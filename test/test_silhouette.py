@@ -69,3 +69,58 @@ def test_chroma_key_green_screen():
     fg = silhouette.from_threshold(img, p)
     np.testing.assert_array_equal(fg, truth)
     assert silhouette.from_threshold(img, p.replace(chroma_key=[])).all()  # without the key: all bright
+
+
+def test_clean_on_the_foreground_box_equals_whole_image_morphology():
+    """clean() opens and closes only the padded foreground box: the result must equal OpenCV's on the
+    whole image, pixel for pixel, also where the foreground touches the image border."""
+    import cv2
+
+    from voxel_carving_ros.silhouette import _disk, clean
+
+    def whole(m, o, c):
+        if o > 0:
+            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _disk(o))
+        if c > 0:
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(c))
+        return m
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        h, w = (int(v) for v in rng.integers(5, 120, 2))
+        m = np.zeros((h, w), np.uint8)
+        for _ in range(int(rng.integers(0, 6))):
+            cv2.circle(m, (int(rng.integers(0, w)), int(rng.integers(0, h))), int(rng.integers(0, 15)), 1, -1)
+        m[rng.random((h, w)) < rng.uniform(0, 0.05)] = 1
+        m[rng.random((h, w)) < 0.02] = 0
+        o, c = int(rng.integers(0, 4)), int(rng.integers(0, 4))
+        np.testing.assert_array_equal(clean(m.copy(), o, c), whole(m.copy(), o, c))
+
+
+def test_background_kernel_matches_a_plain_numpy_rule():
+    """The integer, vectorised subtraction kernel against the rule written out in float64 numpy:
+    distance above the noise-adaptive threshold, unless a shadow (darker, same chromaticity)."""
+    from voxel_carving_ros.params import CarverParams
+    from voxel_carving_ros.silhouette import from_background
+
+    rng = np.random.default_rng(1)
+    h, w = 97, 131
+    bg = rng.integers(20, 230, (h, w, 3)).astype(np.uint8)
+    img = np.clip(bg.astype(int) + rng.normal(0, 3, bg.shape), 0, 255).astype(np.uint8)
+    img[10:40, 20:60] = rng.integers(0, 255, (30, 40, 3))              # an object
+    img[50:80, 70:120] = (bg[50:80, 70:120] * 0.6).astype(np.uint8)   # a cast shadow
+    img[60:70, 20:30] = 255 - bg[60:70, 20:30]                          # an object of inverted colour
+    p = CarverParams(morph_open=0, morph_close=0)
+    got = from_background(img, bg, p)
+    I, B = img.astype(np.float64), bg.astype(np.float64)
+    d = np.sqrt(((I - B) ** 2).sum(-1))
+    sample = d.reshape(-1)[::61]
+    thr = max(p.bg_threshold, p.bg_noise_k * 1.4826 * np.median(sample.astype(np.float32)))
+    fg = d ** 2 > thr ** 2
+    bb = (B ** 2).sum(-1)
+    a = (I * B).sum(-1) / np.maximum(bb, 1e-9)
+    e = ((I - a[..., None] * B) ** 2).sum(-1)
+    shadow = (bb > 300) & (a >= p.bg_shadow_min) & (a < 1.0) & (e < p.bg_chroma_threshold ** 2)
+    want = (fg & ~shadow).astype(np.uint8)
+    assert want[10:40, 20:60].mean() > 0.8 and want[50:80, 70:120].sum() == 0  # the scene is what it says
+    assert (got != want).sum() <= 2, np.argwhere(got != want)  # float32 rounding at the threshold only

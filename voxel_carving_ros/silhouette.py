@@ -19,12 +19,28 @@ def _disk(radius: int) -> np.ndarray:
 
 
 def clean(mask: np.ndarray, open_radius: int, close_radius: int) -> np.ndarray:
-    """Opening removes speckle smaller than the radius, then closing fills pinholes."""
+    """Opening removes speckle smaller than the radius, then closing fills pinholes.
+
+    Only the foreground's bounding box, padded by open_radius + 2 close_radius, is processed: outside
+    it both results are 0 (an opening stays inside the foreground's box grown by open_radius, a
+    closing inside the opened box grown by close_radius), and every pixel that can be 1 has its whole
+    neighbourhood inside the padded box, so the result equals the whole-image one pixel for pixel."""
+    if open_radius <= 0 and close_radius <= 0:
+        return mask
+    x, y, w, h = cv2.boundingRect(mask)
+    if w == 0:
+        return mask  # no foreground: nothing to open or close
+    pad = max(open_radius, 0) + 2 * max(close_radius, 0) + 1
+    r0, r1 = max(y - pad, 0), min(y + h + pad, mask.shape[0])
+    c0, c1 = max(x - pad, 0), min(x + w + pad, mask.shape[1])
+    box = mask[r0:r1, c0:c1]
     if open_radius > 0:
-        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _disk(open_radius))
+        box = cv2.morphologyEx(box, cv2.MORPH_OPEN, _disk(open_radius))
     if close_radius > 0:
-        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, _disk(close_radius))
-    return mask
+        box = cv2.morphologyEx(box, cv2.MORPH_CLOSE, _disk(close_radius))
+    out = np.zeros_like(mask)
+    out[r0:r1, c0:c1] = box
+    return out
 
 
 def from_mask(mask: np.ndarray, threshold: int = 127) -> np.ndarray:
@@ -34,38 +50,55 @@ def from_mask(mask: np.ndarray, threshold: int = 127) -> np.ndarray:
     return (mask > threshold).astype(np.uint8)
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
-def _bg_kernel(I, B, thr_min, noise_k, shadow_min, chroma_thr, shadow, out):  # noqa: E741 (I: image, B: background)
+@nb.njit(cache=True, nogil=True)
+def _noise_threshold(I, B, thr_min, noise_k):
+    """max(thr_min, noise_k robust sigmas): 1.4826 x the median colour distance over a strided sample of
+    pixels (the median pixel is background in any sensible framing)."""
     h, w = I.shape[0], I.shape[1]
-    # noise sigma from a strided sample of pixels: the median pixel is background in any sensible framing
     step = 61  # ~5000 samples of a VGA image: plenty for a median, and 15x cheaper than every 7th
     ns = (h * w + step - 1) // step
     sample = np.empty(ns, np.float32)
-    for n in nb.prange(ns):
+    for n in range(ns):
         q = n * step
         r, c = q // w, q % w
         d0 = np.float32(I[r, c, 0]) - B[r, c, 0]
         d1 = np.float32(I[r, c, 1]) - B[r, c, 1]
         d2 = np.float32(I[r, c, 2]) - B[r, c, 2]
         sample[n] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    thr = max(thr_min, noise_k * 1.4826 * np.median(sample))
-    thr2 = thr * thr
-    for r in nb.prange(h):
-        for c in range(w):
-            i0, i1, i2 = np.float32(I[r, c, 0]), np.float32(I[r, c, 1]), np.float32(I[r, c, 2])
-            b0, b1, b2 = np.float32(B[r, c, 0]), np.float32(B[r, c, 1]), np.float32(B[r, c, 2])
-            d0, d1, d2 = i0 - b0, i1 - b1, i2 - b2
-            fg = d0 * d0 + d1 * d1 + d2 * d2 > thr2
-            if fg and shadow:
+    return max(thr_min, noise_k * 1.4826 * np.median(sample))
+
+
+ROW_CHUNKS = 16  # rows are split into this many parallel chunks (a few per thread: balance, low overhead)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out):  # noqa: E741 (I: image, B: background)
+    """out = squared RGB distance > thr^2, on integers in a loop LLVM vectorises; then the shadow test
+    on the few foreground pixels. d^2 is an integer, so d^2 > thr^2 <=> d^2 > floor(thr^2)."""
+    h, w = I.shape[0], I.shape[1]
+    t2 = np.int32(min(np.floor(thr * thr), 3 * 255 * 255))
+    for q in nb.prange(ROW_CHUNKS):
+        for r in range(q * h // ROW_CHUNKS, (q + 1) * h // ROW_CHUNKS):
+            Ir, Br, o = I[r].ravel(), B[r].ravel(), out[r]
+            for c in range(w):
+                d0 = np.int32(Ir[3 * c]) - np.int32(Br[3 * c])
+                d1 = np.int32(Ir[3 * c + 1]) - np.int32(Br[3 * c + 1])
+                d2 = np.int32(Ir[3 * c + 2]) - np.int32(Br[3 * c + 2])
+                o[c] = d0 * d0 + d1 * d1 + d2 * d2 > t2
+            if not shadow:
+                continue
+            for c in range(w):
+                if not o[c]:
+                    continue
+                i0, i1, i2 = np.float32(Ir[3 * c]), np.float32(Ir[3 * c + 1]), np.float32(Ir[3 * c + 2])
+                b0, b1, b2 = np.float32(Br[3 * c]), np.float32(Br[3 * c + 1]), np.float32(Br[3 * c + 2])
                 bb = b0 * b0 + b1 * b1 + b2 * b2
                 if bb > 300.0:
                     a = (i0 * b0 + i1 * b1 + i2 * b2) / bb
                     if shadow_min <= a < 1.0:
                         e0, e1, e2 = i0 - a * b0, i1 - a * b1, i2 - a * b2
                         if e0 * e0 + e1 * e1 + e2 * e2 < chroma_thr * chroma_thr:
-                            fg = False
-            out[r, c] = fg
-    return thr
+                            o[c] = 0
 
 
 def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) -> np.ndarray:
@@ -83,8 +116,9 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) 
                          f"(both must be RGB)")
     out = np.empty(image.shape[:2], np.uint8)
     shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
-    _bg_kernel(np.ascontiguousarray(image), np.ascontiguousarray(background), np.float32(p.bg_threshold),
-               np.float32(p.bg_noise_k), np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out)
+    image, background = np.ascontiguousarray(image), np.ascontiguousarray(background)
+    thr = _noise_threshold(image, background, np.float32(p.bg_threshold), np.float32(p.bg_noise_k))
+    _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out)
     return clean(out, p.morph_open, p.morph_close)
 
 
