@@ -278,6 +278,42 @@ def test_camera_info_rejections(change, pattern):
         cv.camera_info_to_intrinsics(msg, "/cam0/camera_info")
 
 
+def test_camera_info_binning_and_roi_as_image_geometry():
+    """binning 2 and an ROI: K and P as image_geometry's PinholeCameraModel adjusts them, by hand."""
+    msg = cv.camera_info_msg(_camera())
+    msg.width, msg.height = 1280, 960
+    msg.k = [1000.0, 0, 641.5, 0, 1004.0, 479.25, 0, 0, 1]
+    msg.p = [990.0, 0, 640, -99.0, 0, 990, 480, 0, 0, 0, 1, 0]
+    msg.binning_x = msg.binning_y = 2
+    msg.roi.x_offset, msg.roi.y_offset, msg.roi.width, msg.roi.height = 100, 60, 800, 600
+    info = cv.camera_info_intrinsics(msg, "/cam0/camera_info")
+    np.testing.assert_allclose(info.K, [[500.0, 0, 270.75], [0, 502.0, 209.625], [0, 0, 1]])
+    np.testing.assert_allclose(info.P, [[495.0, 0, 270, -49.5], [0, 495, 210, 0], [0, 0, 1, 0]])
+    assert (info.width, info.height) == (400, 300)
+    K, D, w, h = cv.camera_info_to_intrinsics(msg, "/cam0/camera_info")  # the node's form agrees
+    np.testing.assert_array_equal(K, info.K)
+    assert (w, h) == (400, 300)
+    msg.roi.x_offset = 600  # 600 + 800 > 1280
+    with pytest.raises(ConversionError, match="^/cam0/camera_info: roi .* not inside the 1280x960 image"):
+        cv.camera_info_intrinsics(msg, "/cam0/camera_info")
+
+
+def test_camera_info_fisheye_and_kept_R_P_round_trip():
+    cam = _camera(D=(0.02, -0.01, 0.003, -0.001))
+    cam.distortion_model = "equidistant"
+    cam.rectification = cv2.Rodrigues(np.array([0.01, 0.02, -0.03]))[0]
+    cam.rectified_projection = np.array([[480.0, 0, 330, -48.0], [0, 480, 236, 0], [0, 0, 1, 0]])
+    msg = deserialize_message(serialize_message(cv.camera_info_msg(cam)), CameraInfo)
+    assert msg.distortion_model == "equidistant" and list(msg.d) == [0.02, -0.01, 0.003, -0.001]
+    info = cv.camera_info_intrinsics(msg, "c")
+    assert info.distortion_model == "equidistant"
+    np.testing.assert_array_equal(info.K, cam.K)
+    np.testing.assert_allclose(info.R, cam.rectification, atol=1e-15)
+    np.testing.assert_array_equal(info.P, cam.rectified_projection)
+    with pytest.raises(ConversionError, match="^c: distortion_model 'equidistant' .*not supported here"):
+        cv.camera_info_to_intrinsics(msg, "c")  # the 4-tuple has no model: refused, not read as plumb_bob
+
+
 # --- PointCloud2 ----------------------------------------------------------------------------
 
 def _cloud(n=1000):

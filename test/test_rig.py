@@ -76,6 +76,11 @@ def test_pose_forms_agree():
     (_cam(width=0), ["camera 'cam0'", "'width'", "positive integer"]),
     (_cam(height=480.5), ["camera 'cam0'", "'height'"]),
     (_cam(D=[0.1, 0.2]), ["camera 'cam0'", "'D'", "plumb_bob"]),
+    (_cam(distortion_model="fisheye"), ["camera 'cam0'", "'distortion_model'", "equidistant"]),
+    (_cam(distortion_model="equidistant"), ["camera 'cam0'", "'D' has 5 coefficients", "'equidistant' takes 4"]),
+    (_cam(distortion_model="rational_polynomial"), ["camera 'cam0'", "'rational_polynomial' takes 8"]),
+    (_cam(calibration={"format": "kalibr", "file": "c.yaml", "camera": "cam0"}),
+     ["camera 'cam0'", "'calibration' conflicts with K"]),
     (_cam(focal=3), ["camera 'cam0'", "unknown key", "focal"]),
     (_cam(K="diag"), ["camera 'cam0'", "'K'", "list"]),
     ({**BASE, "cameras": BASE["cameras"] * 2}, ["duplicate camera name 'cam0'"]),
@@ -108,3 +113,15 @@ def test_rotation_tolerance_accepts_rounded_decimals():
                                       "R": rounded, "t": cam.t.tolist()}]})
     R = rig.cameras[0].R
     assert np.abs(R @ R.T - np.eye(3)).max() < 1e-12  # re-orthonormalised
+
+
+def test_distortion_model_round_trip(tmp_path):
+    fisheye = _cam(D=[0.02, -0.01, 0.003, -0.001], distortion_model="equidistant")
+    rig = Rig.from_dict(fisheye)
+    assert rig.cameras[0].is_fisheye and rig.cameras[0].has_distortion
+    rig.save(tmp_path / "rig.yaml")
+    again = Rig.load(tmp_path / "rig.yaml").cameras[0]
+    assert again.distortion_model == "equidistant" and again.D.tolist() == [0.02, -0.01, 0.003, -0.001]
+    # without a model: plumb_bob for 4 or 5 coefficients, rational_polynomial for 8
+    assert Rig.from_dict(_cam(D=[0.1, 0, 0, 0])).cameras[0].distortion_model == "plumb_bob"
+    assert Rig.from_dict(_cam(D=[0.01] * 8)).cameras[0].distortion_model == "rational_polynomial"

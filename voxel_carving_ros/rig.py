@@ -370,6 +370,8 @@ def _parse_referenced(c: dict, name: str, where: str, sources: _Sources, correct
                        f"({fmt} holds one camera per file)")
     try:
         cal = sources.get(fmt, file)
+        if not multi and len(cal.cameras) != 1:
+            raise CalibrationError(f"{cal.source}: holds {len(cal.cameras)} cameras, expected one {fmt} file")
         src = cal.camera(spec["camera"]) if multi else cal.cameras[0]
     except CalibrationError as e:
         raise RigError(f"{key_where}: {e}") from None

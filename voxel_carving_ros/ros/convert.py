@@ -18,6 +18,7 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2, PointField
 from std_msgs.msg import Header
 
+from ..calibration import CalibrationError, Intrinsics, camera_info_intrinsics as intrinsics_from_camera_info
 from ..errors import InputError
 
 
@@ -215,52 +216,54 @@ def rgb_to_compressed_msg(rgb: np.ndarray, header: Header | None = None, fmt: st
 
 # --- sensor_msgs/CameraInfo -------------------------------------------------------------------
 
-_N_DIST = {"plumb_bob": (0, 5), "rational_polynomial": (8,), "": (0,)}
+
+def camera_info_intrinsics(msg, what: str) -> Intrinsics:
+    """CameraInfo -> the intrinsics of the images it describes, as image_geometry reads it: binning and
+    ROI adjust K (and P) and the size; R and P are kept; plumb_bob, rational_polynomial, equidistant."""
+    roi = msg.roi
+    try:
+        return intrinsics_from_camera_info(
+            what, width=msg.width, height=msg.height, K=msg.k, D=msg.d, distortion_model=msg.distortion_model,
+            R=msg.r, P=msg.p, binning_x=msg.binning_x, binning_y=msg.binning_y,
+            roi=(roi.x_offset, roi.y_offset, roi.width, roi.height))
+    except CalibrationError as e:
+        raise ConversionError(str(e)) from None
 
 
 def camera_info_to_intrinsics(msg, what: str) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """CameraInfo -> (K 3x3, D (n,), width, height), refusing uncalibrated or unsupported models."""
-    w, h = int(msg.width), int(msg.height)
-    if w <= 0 or h <= 0:
-        raise ConversionError(f"{what}: camera_info size is {w}x{h}, expected width and height > 0")
-    K = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ConversionError(
-            f"{what}: camera_info K {K.ravel().tolist()} is not calibrated, expected finite with"
-            " fx > 0 and fy > 0"
-        )
-    model = msg.distortion_model
-    D = np.asarray(msg.d, dtype=np.float64).reshape(-1)
-    if model == "equidistant":
-        raise ConversionError(f"{what}: distortion_model 'equidistant' (fisheye) is not supported,"
-                              " expected plumb_bob or rational_polynomial")
-    if model not in _N_DIST:
-        raise ConversionError(f"{what}: unknown distortion_model '{model}', expected plumb_bob,"
-                              " rational_polynomial or '' with empty d")
-    if D.size not in _N_DIST[model]:
-        raise ConversionError(f"{what}: distortion_model '{model}' has {D.size} coefficients in d,"
-                              f" expected {' or '.join(map(str, _N_DIST[model]))}")
-    if not np.all(np.isfinite(D)):
-        raise ConversionError(f"{what}: camera_info d {D.tolist()} has non-finite values")
-    return K, D, w, h
+    """CameraInfo -> (K 3x3, D (n,), width, height) of a pinhole-family lens, binning and ROI applied;
+    an equidistant one is refused (this form has no model: use camera_info_intrinsics)."""
+    info = camera_info_intrinsics(msg, what)
+    if info.distortion_model == "equidistant":
+        raise ConversionError(f"{what}: distortion_model 'equidistant' (fisheye) is not supported here, expected"
+                              " plumb_bob or rational_polynomial (give a fisheye's intrinsics in the rig file)")
+    return info.K, info.D, info.width, info.height
 
 
 def camera_info_msg(camera, header: Header | None = None) -> CameraInfo:
-    """Camera -> CameraInfo: K, D (plumb_bob; rational_polynomial for 8), R = I, P = K [I | 0]."""
+    """Camera -> CameraInfo: K, D (plumb_bob; rational_polynomial for 8; equidistant for a fisheye), and
+    the camera's kept R and P (default R = I, P = K [I | 0]); no binning or ROI (the image as sent)."""
     D = np.asarray(camera.D, dtype=np.float64).reshape(-1)
-    if D.size == 0:
+    fisheye = getattr(camera, "distortion_model", "plumb_bob") == "equidistant"
+    if fisheye:
+        D = np.zeros(4) if D.size == 0 else D
+        if D.size != 4:
+            raise InputError(f"{camera.name}: equidistant with {D.size} distortion coefficients, expected 4")
+    elif D.size == 0:
         D = np.zeros(5)
     elif D.size == 4:
         D = np.append(D, 0.0)  # OpenCV k1 k2 p1 p2 -> plumb_bob with k3 = 0
-    if D.size not in (5, 8):
+    if not fisheye and D.size not in (5, 8):
         raise InputError(f"{camera.name}: {D.size} distortion coefficients, expected 0, 4, 5 or 8")
     K = np.asarray(camera.K, dtype=np.float64).reshape(3, 3)
+    R = getattr(camera, "rectification", None)
+    P = getattr(camera, "rectified_projection", None)
     msg = CameraInfo(header=header or Header(), width=int(camera.width), height=int(camera.height))
-    msg.distortion_model = "plumb_bob" if D.size == 5 else "rational_polynomial"
+    msg.distortion_model = "equidistant" if fisheye else "plumb_bob" if D.size == 5 else "rational_polynomial"
     msg.d = D.tolist()
     msg.k = K.ravel().tolist()
-    msg.r = np.eye(3).ravel().tolist()
-    msg.p = np.hstack([K, np.zeros((3, 1))]).ravel().tolist()
+    msg.r = (np.eye(3) if R is None else np.asarray(R, dtype=np.float64)).ravel().tolist()
+    msg.p = (np.hstack([K, np.zeros((3, 1))]) if P is None else np.asarray(P, dtype=np.float64)).ravel().tolist()
     return msg
 
 
