@@ -36,7 +36,7 @@ from ..sync import ApproxTimeSync, FrameSet
 from . import cdr, parameters
 from .qos import NO_PUBLISHER, CameraLink, camera_qos
 from .spin import run_node
-from .convert import (ConversionError, box_lines, camera_info_to_intrinsics, compressed_to_mono, compressed_to_rgb,
+from .convert import (ConversionError, box_lines, camera_info_intrinsics, compressed_to_mono, compressed_to_rgb,
                       cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg)
 from .diagnostics import carver_diagnostics
 
@@ -323,19 +323,21 @@ class CarverNode(Node):
             return
         topic, msg = item
         try:
-            K, D, w, h = camera_info_to_intrinsics(msg, topic)
+            info = camera_info_intrinsics(msg, topic)  # binning, ROI and the lens model as image_geometry reads them
         except ConversionError as e:
             self.bad[cam.name] += 1
             self._warn_once(("info", cam.name), str(e))
             return
+        K, D, w, h, model = info.K, info.D, info.width, info.height, info.distortion_model
         ih, iw = image_shape[:2]
         if (w, h) != (iw, ih):
             self._warn_once(("info", cam.name), f"{topic}: CameraInfo says {w}x{h} but camera '{cam.name}' "
                                                 f"images are {iw}x{ih}; not trusted")
             return
-        if not cam.has_intrinsics or not np.allclose(cam.K, K) or not np.array_equal(cam.D, D):
+        if not cam.has_intrinsics or not np.allclose(cam.K, K) or not np.array_equal(cam.D, D) or \
+                cam.distortion_model != model:
             with self._lock:
-                cam.set_intrinsics(K, D, w, h)
+                cam.set_intrinsics(K, D, w, h, model)
                 self._reconstructors.clear()
                 self._reset_reason = f"intrinsics of camera '{cam.name}' changed"
             self.get_logger().info(f"camera '{cam.name}': intrinsics from {topic} (fx {K[0, 0]:.1f}, {w}x{h})")
