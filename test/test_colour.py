@@ -60,3 +60,23 @@ def test_occluded_view_does_not_colour_the_voxel():
     # the control: every view that images the voxel votes (no visibility): camera 0's green mixes in
     everyone = colour_voxels(grid, ijk, P, images, tol_voxels=1e9).astype(int)
     assert (everyone[sel, 1] - everyone[sel, 2] <= 3).mean() < 0.1
+
+
+def test_depth_buffers_clear_only_where_voxels_reach_and_that_is_enough():
+    """The buffers are cleared only in the rectangle the voxels can reach; stale values elsewhere (here
+    0, which would hide every voxel) must never be read: colours equal those from fresh buffers."""
+    from voxel_carving_ros.colour import ColourBuffers
+
+    prims, cams = scene()
+    rng = np.random.default_rng(0)
+    images = [to_uint8(render(prims, c, floor=False)[0], 0.0, rng) for c in cams]
+    grid = VoxelGrid.auto([-0.4, -0.4, 0.1], [0.55, 0.4, 0.9], 48)
+    ijk = surface_indices(occupancy(prims, grid))
+    P = np.stack([c.P for c in cams])
+    whole = ColourBuffers()
+    whole.get(len(cams), 150, 200)[...] = np.inf  # every pixel cleared: the reference
+    fresh = colour_voxels(grid, ijk, P, images, buffers=whole)
+    stale = ColourBuffers()
+    stale.get(len(cams), 150, 200)[...] = 0.0
+    np.testing.assert_array_equal(colour_voxels(grid, ijk, P, images, buffers=stale), fresh)
+    assert np.isinf(stale.zbuf).mean() < 0.9  # the clearing did not just cover everything

@@ -118,7 +118,7 @@ def test_float_and_bool_masks_mean_nonzero_is_foreground():
     assert st.masks.dtype == np.uint8
     assert np.array_equal(st.masks[0], np.ones((4, 5), np.uint8))
     assert np.array_equal(st.masks[1], masks[1].astype(np.uint8))
-    assert st.sat[0, -1, -1] == 20 and st.sat[1, -1, -1] == 4
+    assert list(st.count) == [20, 4] and st.box.tolist() == [[0, 0, 5, 4], [0, 0, 1, 4]]
 
 
 @pytest.mark.parametrize("seed", range(6))

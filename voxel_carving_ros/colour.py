@@ -11,7 +11,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .carving.projection import depth, focal_lengths, footprint, pixel_of
+from .carving.projection import depth, focal_lengths, footprint, pixel_of, project
 from .grid import VoxelGrid
 
 
@@ -52,35 +52,74 @@ def _colour_kernel(centres, P, sizes, zbuf, tol, images, out):
         for c in range(C):
             if excess[c] <= limit:
                 col, row, _ = pixel_of(P, sizes, c, x, y, z)
+                im = images[c]
                 for ch in range(3):
-                    acc[ch] += images[c, row, col, ch]
+                    acc[ch] += im[row, col, ch]
                 k += 1
         for ch in range(3):
             out[n, ch] = np.uint8(acc[ch] / k + 0.5)
 
 
 class ColourBuffers:
-    """Image stack and depth buffers kept between frame sets (allocating ~20 MB a frame costs more
-    than the colouring itself under load). One user at a time."""
+    """Depth buffers kept between frame sets (allocating ~10 MB a frame costs more than the colouring
+    itself under load). One user at a time."""
 
     def __init__(self):
-        self.images = None
         self.zbuf = None
+        self._fx = (None, None)  # (P bytes, focal lengths): the rig's P rarely changes
 
-    def get(self, n: int, hmax: int, wmax: int) -> tuple[np.ndarray, np.ndarray]:
-        if self.images is None or self.images.shape != (n, hmax, wmax, 3):
-            self.images = np.zeros((n, hmax, wmax, 3), np.uint8)
+    def get(self, n: int, hmax: int, wmax: int) -> np.ndarray:
+        if self.zbuf is None or self.zbuf.shape != (n, hmax, wmax):
             self.zbuf = np.empty((n, hmax, wmax), np.float32)
-        return self.images, self.zbuf
+        return self.zbuf
+
+    def focal_lengths(self, P: np.ndarray) -> np.ndarray:
+        key = P.tobytes()
+        if self._fx[0] != key:
+            self._fx = (key, focal_lengths(P))
+        return self._fx[1]
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _clear_reach(lo, hi, P, sizes, zbuf):
+    """Set to +inf, in each camera's buffer, a pixel rectangle that holds every footprint and centre
+    pixel of the voxels whose centres lie in the box [lo, hi] grown by s (lo, hi given grown): each
+    voxel's sphere of radius s lies in the grown box and its image holds the voxel's footprint square
+    (half-width s/2 f / z); a convex box projects inside the bounding rectangle of its corners'
+    projections (one pixel of margin for rounding). The whole image where the camera's plane cuts the
+    box. Elsewhere the buffer keeps stale values that are never read."""
+    for c in nb.prange(P.shape[0]):
+        w, h = sizes[c, 0], sizes[c, 1]
+        umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
+        whole = False
+        for a in range(2):
+            for b in range(2):
+                for d in range(2):
+                    x, y, z = (lo[0], hi[0])[a], (lo[1], hi[1])[b], (lo[2], hi[2])[d]
+                    u, v, zc = project(P, c, x, y, z)
+                    if zc <= 1e-9:
+                        whole = True
+                    umin, umax, vmin, vmax = min(umin, u), max(umax, u), min(vmin, v), max(vmax, v)
+        c0, c1, r0, r1 = 0, w - 1, 0, h - 1
+        if not whole:
+            c0 = max(int(np.floor(max(umin, -2.0))) - 1, 0)
+            c1 = min(int(np.ceil(min(umax, w + 1.0))) + 1, w - 1)
+            r0 = max(int(np.floor(max(vmin, -2.0))) - 1, 0)
+            r1 = min(int(np.ceil(min(vmax, h + 1.0))) + 1, h - 1)
+        for row in range(r0, r1 + 1):
+            for col in range(c0, c1 + 1):
+                zbuf[c, row, col] = np.inf
 
 
 def depth_buffers(centres: np.ndarray, voxel_size: float, P: np.ndarray, sizes: np.ndarray,
-                  out: np.ndarray | None = None) -> np.ndarray:
-    """(C, Hmax, Wmax) float32 nearest z_cam of the voxels (cubes of `voxel_size`) in each view."""
+                  out: np.ndarray | None = None, fx: np.ndarray | None = None) -> np.ndarray:
+    """(C, Hmax, Wmax) float32 nearest z_cam of the voxels (cubes of `voxel_size`) in each view. Only
+    the rectangle the voxels can reach is cleared (`_clear_reach`): the colour kernel reads at voxel
+    centres' pixels only."""
     hmax, wmax = int(sizes[:, 1].max()), int(sizes[:, 0].max())
     zbuf = np.empty((len(P), hmax, wmax), np.float32) if out is None else out
-    zbuf.fill(np.inf)
-    _depth_kernel(centres, P, focal_lengths(P), sizes, 0.5 * voxel_size, zbuf)
+    _clear_reach(centres.min(0) - voxel_size, centres.max(0) + voxel_size, P, sizes, zbuf)
+    _depth_kernel(centres, P, focal_lengths(P) if fx is None else fx, sizes, 0.5 * voxel_size, zbuf)
     return zbuf
 
 
@@ -94,15 +133,15 @@ def colour_voxels(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, images: list[
             raise ValueError(f"colour_voxels: images[{c}] must be RGB (H, W, 3), got {im.shape}")
     hmax = max(im.shape[0] for im in images)
     wmax = max(im.shape[1] for im in images)
-    stack, zbuf = (buffers or ColourBuffers()).get(len(images), hmax, wmax)
-    sizes = np.zeros((len(images), 2), np.int64)
-    for c, im in enumerate(images):
-        stack[c, : im.shape[0], : im.shape[1]] = im
-        sizes[c] = (im.shape[1], im.shape[0])
+    buffers = buffers or ColourBuffers()
+    zbuf = buffers.get(len(images), hmax, wmax)
+    sizes = np.array([(im.shape[1], im.shape[0]) for im in images], np.int64).reshape(-1, 2)
     out = np.zeros((len(ijk), 3), np.uint8)
     if len(ijk):
         P = np.ascontiguousarray(P, dtype=np.float64)
         centres = np.ascontiguousarray(grid.centres(ijk), dtype=np.float64)
-        depth_buffers(centres, grid.voxel_size, P, sizes, out=zbuf)
-        _colour_kernel(centres, P, sizes, zbuf, tol_voxels * grid.voxel_size, stack, out)
+        depth_buffers(centres, grid.voxel_size, P, sizes, out=zbuf, fx=buffers.focal_lengths(P))
+        # the images as they are, a tuple the kernel indexes by camera (no 7 MB stack copied per set)
+        views = tuple(np.ascontiguousarray(im) for im in images)
+        _colour_kernel(centres, P, sizes, zbuf, tol_voxels * grid.voxel_size, views, out)
     return out

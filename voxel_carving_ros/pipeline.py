@@ -218,10 +218,7 @@ class Reconstructor:
         findings = list(self._geometry)
         if sils is not None:
             pixels = stack.sizes[:, 0] * stack.sizes[:, 1]
-            if p.octree:  # a summed-area table's last cell is the mask's foreground count
-                fg = stack.sat[np.arange(len(pixels)), stack.sizes[:, 1], stack.sizes[:, 0]].astype(np.int64)
-            else:
-                fg = np.count_nonzero(stack.masks.reshape(len(pixels), -1), axis=1)
+            fg = stack.count
             findings += health.silhouette_findings(self.rig.names, fg, pixels, p.carve_votes)
         views = None
         if photo:

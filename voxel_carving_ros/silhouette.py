@@ -50,7 +50,7 @@ def from_mask(mask: np.ndarray, threshold: int = 127) -> np.ndarray:
     return (mask > threshold).astype(np.uint8)
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _noise_threshold(I, B, thr_min, noise_k):
     """max(thr_min, noise_k robust sigmas): 1.4826 x the median colour distance over a strided sample of
     pixels (the median pixel is background in any sensible framing)."""
@@ -58,14 +58,18 @@ def _noise_threshold(I, B, thr_min, noise_k):
     step = 61  # ~5000 samples of a VGA image: plenty for a median, and 15x cheaper than every 7th
     ns = (h * w + step - 1) // step
     sample = np.empty(ns, np.float32)
-    for n in range(ns):
+    for n in nb.prange(ns):  # scattered reads of images not yet in cache: in parallel
         q = n * step
         r, c = q // w, q % w
         d0 = np.float32(I[r, c, 0]) - B[r, c, 0]
         d1 = np.float32(I[r, c, 1]) - B[r, c, 1]
         d2 = np.float32(I[r, c, 2]) - B[r, c, 2]
         sample[n] = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    return max(thr_min, noise_k * 1.4826 * np.median(sample))
+    # np.median's value by selection, not a sort: the middle one (odd count) or the mean of the two
+    k = ns // 2
+    part = np.partition(sample, k)
+    med = part[k] if ns % 2 else 0.5 * (part[k] + np.max(part[:k]))
+    return max(thr_min, noise_k * 1.4826 * med)
 
 
 ROW_CHUNKS = 16  # rows are split into this many parallel chunks (a few per thread: balance, low overhead)
@@ -125,7 +129,10 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) 
 def _is_grey(img: np.ndarray) -> bool:
     if img.ndim == 2:
         return True
-    sub = img[::9, ::9]  # a colour image fails on the sample at once; only grey ones pay the full check
+    tiny = img[::53, ::47]  # about a hundred pixels: a colour image almost always fails here at once
+    if not (np.array_equal(tiny[..., 0], tiny[..., 1]) and np.array_equal(tiny[..., 1], tiny[..., 2])):
+        return False
+    sub = img[::9, ::9]  # then a sample; only grey ones pay the full check
     if not (np.array_equal(sub[..., 0], sub[..., 1]) and np.array_equal(sub[..., 1], sub[..., 2])):
         return False
     return np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2])

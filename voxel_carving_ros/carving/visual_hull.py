@@ -39,8 +39,10 @@ class SilhouetteStack:
 
     P: np.ndarray      # (C, 3, 4) float64
     masks: np.ndarray  # (C, Hmax, Wmax) uint8 0/1
-    sat: np.ndarray    # (C, Hmax + 1, Wmax + 1) int32
+    sat: np.ndarray    # (C, Hmax + 1, Wmax + 1) int32: the table of each mask's foreground box (see box)
     sizes: np.ndarray  # (C, 2) int64 width, height
+    box: np.ndarray | None = None    # (C, 4) int64 x, y, w, h: the foreground's bounding box (0 0 0 0: none)
+    count: np.ndarray | None = None  # (C,) int64 foreground pixels
 
     @classmethod
     def build(cls, P: np.ndarray, masks: list[np.ndarray], with_sat: bool = True,
@@ -63,11 +65,13 @@ class SilhouetteStack:
         hmax = max(m.shape[0] for m in masks)
         wmax = max(m.shape[1] for m in masks)
         if reuse is not None and reuse.masks.shape == (C, hmax, wmax) and (reuse.sat.shape[0] == C) == with_sat:
-            stack, sat, sizes = reuse.masks, reuse.sat, reuse.sizes
+            stack, sat, sizes, box, count = reuse.masks, reuse.sat, reuse.sizes, reuse.box, reuse.count
         else:
             stack = np.empty((C, hmax, wmax), np.uint8)
             sat = np.empty((C, hmax + 1, wmax + 1), np.int32) if with_sat else np.zeros((0, 1, 1), np.int32)
             sizes = np.zeros((C, 2), np.int64)
+            box = np.zeros((C, 4), np.int64)
+            count = np.zeros(C, np.int64)
         for c, m in enumerate(masks):
             h, w = m.shape
             if (h, w) != (hmax, wmax):
@@ -76,13 +80,16 @@ class SilhouetteStack:
             if unseen is not None and unseen[c] is not None:
                 stack[c, :h, :w][unseen[c]] = 1
             sizes[c] = (w, h)
-            if with_sat:
-                if (h, w) == (hmax, wmax):
-                    cv2.integral(stack[c], sum=sat[c], sdepth=cv2.CV_32S)
-                else:
-                    sat[c] = 0
-                    sat[c, : h + 1, : w + 1] = cv2.integral(stack[c, :h, :w], sdepth=cv2.CV_32S)
-        return cls(P, stack, sat, sizes)
+            # the table covers the foreground's bounding box only (outside it every count is 0): its cost
+            # follows the object's size, not the image's
+            x, y, bw, bh = cv2.boundingRect(stack[c, :h, :w])
+            box[c] = (x, y, bw, bh)
+            if with_sat and bw:
+                sat[c, : bh + 1, : bw + 1] = cv2.integral(stack[c, y:y + bh, x:x + bw], sdepth=cv2.CV_32S)
+                count[c] = sat[c, bh, bw]
+            else:
+                count[c] = int(np.count_nonzero(stack[c, :h, :w])) if bw else 0
+        return cls(P, stack, sat, sizes, box, count)
 
 
 @nb.njit(cache=True, inline="always")
@@ -119,12 +126,19 @@ def _dense_kernel(P, masks, sizes, origin, s, nx, ny, nz, policy, votes, occ):
 
 
 @nb.njit(cache=True, inline="always")
-def _rect_fg(sat, c, r0, r1, c0, c1):
-    return sat[c, r1 + 1, c1 + 1] - sat[c, r0, c1 + 1] - sat[c, r1 + 1, c0] + sat[c, r0, c0]
+def _rect_fg(sat, box, c, r0, r1, c0, c1):
+    """Foreground pixels in rows r0..r1, columns c0..c1 of camera c: the part inside its foreground box,
+    from the box's summed-area table."""
+    bx, by = box[c, 0], box[c, 1]
+    a0, a1 = max(c0, bx) - bx, min(c1, bx + box[c, 2] - 1) - bx
+    b0, b1 = max(r0, by) - by, min(r1, by + box[c, 3] - 1) - by
+    if a0 > a1 or b0 > b1:
+        return 0
+    return sat[c, b1 + 1, a1 + 1] - sat[c, b0, a1 + 1] - sat[c, b1 + 1, a0] + sat[c, b0, a0]
 
 
 @nb.njit(cache=True)
-def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
+def _cell_test(P, sat, box, sizes, c, x0, y0, z0, ex, ey, ez, policy):
     """Camera c on the box of centres [x0, x0+ex] x ...: 0 = rejects all, 1 = accepts all, 2 = mixed."""
     zmin, zmax = 1e300, -1e300
     umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
@@ -158,7 +172,7 @@ def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
     fg = 0
     inside = 0
     if ic0 <= ic1 and ir0 <= ir1:
-        fg = _rect_fg(sat, c, ir0, ir1, ic0, ic1)
+        fg = _rect_fg(sat, box, c, ir0, ir1, ic0, ic1)
         inside = (ic1 - ic0 + 1) * (ir1 - ir0 + 1)
     if policy == KEEP:
         fg += area - inside  # unseen pixels vote yes
@@ -170,7 +184,7 @@ def _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy):
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)
-def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, votes, occ, tested):
+def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, votes, occ, tested):
     C = P.shape[0]
     all_cams = (np.int64(1) << C) - 1
     tx = (nx + top - 1) // top
@@ -211,7 +225,7 @@ def _octree_kernel(P, masks, sat, sizes, origin, s, nx, ny, nz, top, levels, lea
             mixed = 0
             for c in range(C):
                 if (mask >> c) & 1:
-                    r = _cell_test(P, sat, sizes, c, x0, y0, z0, ex, ey, ez, policy)
+                    r = _cell_test(P, sat, box, sizes, c, x0, y0, z0, ex, ey, ez, policy)
                     if r != 2:
                         mask &= ~(np.int64(1) << c)
                         rejected += r == 0
@@ -292,7 +306,7 @@ def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "
     n_top = int(np.prod([(n + top - 1) // top for n in grid.shape]))
     tested = np.zeros(n_top, np.int64)
     t = time.perf_counter()
-    _octree_kernel(stack.P, stack.masks, stack.sat, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
+    _octree_kernel(stack.P, stack.masks, stack.sat, stack.box, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
                    *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), votes, occ, tested)
     return occ, CarveStats(time.perf_counter() - t, int(tested.sum()))
 
