@@ -35,7 +35,8 @@ def test_end_to_end_against_truth(env, synth_capture):
     got = []
     tester.create_subscription(PointCloud2, "/voxel_carver/occupancy", got.append, 10)
     pub = CapturePublisher(tester, cap)
-    env.spin_for(0.2)  # discovery
+    assert env.spin_until(lambda: all(p.get_subscription_count() for p in pub.image_pubs.values())
+                          and node.pub_cloud.get_subscription_count(), timeout=5)  # discovery
     for i, frame in enumerate(cap.frames):
         pub.publish(frame, 10**9 + i * 33_000_000)
         assert env.spin_until(lambda: len(got) > i, timeout=10), f"no cloud for frame {frame}"
@@ -66,7 +67,18 @@ class Harness:
         self.clouds = []
         self.tester.create_subscription(PointCloud2, "/voxel_carver/occupancy", self.clouds.append, 50)
         self.pub = CapturePublisher(self.tester, self.cap)
-        env.spin_for(0.15)
+        self.wait_matched()
+
+    def wait_matched(self, timeout=5.0):
+        """Discovery done: every camera publisher reaches the node, and the node's cloud the tester."""
+        pubs = list(self.pub.image_pubs.values()) + list(self.pub.info_pubs.values())
+        assert self.env.spin_until(lambda: all(p.get_subscription_count() for p in pubs
+                                               if p.topic_name in self.node_topics())
+                                   and self.node.pub_cloud.get_subscription_count(), timeout)
+
+    def node_topics(self):
+        return {t for t, _ in self.node.get_subscriber_names_and_types_by_node(self.node.get_name(), "/")} | \
+            {link.topic for link in self.node.links.values()}
 
     def frame(self, i, **kw):
         self.pub.publish(self.cap.frames[i % len(self.cap.frames)], 10**9 + i * 33_000_000, **kw)
@@ -118,7 +130,7 @@ def test_mono8_with_learned_background(env, small_capture):
     for i in range(3):  # the empty scene
         for c in h.cap.rig.cameras:
             h.pub.image_pubs[c.name].publish(rgb_to_image_msg(bgs[c.name], header(10**9 + i * 33_000_000), "mono8"))
-        env.spin_for(0.05)
+        assert env.spin_until(lambda: h.node.sync.sets_emitted == i + 1, timeout=5)
     assert env.spin_until(lambda: len(h.node.backgrounds) == 4)
     # nothing published while there was no background; the set that completed it is empty space
     assert len(h.clouds) <= 1 and all(c.width == 0 for c in h.clouds)
@@ -159,7 +171,7 @@ def test_step_padding_and_compressed(env, small_capture):
         pubs = {c.name: h2.tester.create_publisher(CompressedImage, f"/{c.name}/image_raw/compressed",
                                                    h2.pub.image_pubs[c.name].qos_profile)
                 for c in h2.cap.rig.cameras}
-        env2.spin_for(0.15)
+        assert env2.spin_until(lambda: all(p.get_subscription_count() for p in pubs.values()), timeout=5)
         for c in h2.cap.rig.cameras:
             pubs[c.name].publish(rgb_to_compressed_msg(h2.pub.image(c.name, h2.cap.frames[0]),
                                                        header(10**9, c.name), fmt="png"))
@@ -189,7 +201,7 @@ def test_camera_info_only_intrinsics(env, small_capture, tmp_path):
         if c.name == "cam0":
             info.width, info.height = 320, 240
         h.pub.info_pubs[c.name].publish(info)
-    env.spin_for(0.1)
+    assert env.spin_until(lambda: len(h.node._info_pending) == 4, timeout=5)  # every CameraInfo is in
     for c in h.cap.rig.cameras:
         h.pub.image_pubs[c.name].publish(rgb_to_image_msg(h.pub.image(c.name, h.cap.frames[0]), header(10**9, c.name)))
     # the set forms and is refused (cam0 has no trusted intrinsics): wait for that, not for a time
@@ -317,8 +329,7 @@ def test_reset_service_clears_queues(env, small_capture):
 
     h = Harness(env, small_capture)
     h.frame(0, cameras=h.cap.rig.names[:2])
-    env.spin_for(0.1)
-    assert h.node.sync.queued("cam0") == 1
+    assert env.spin_until(lambda: h.node.sync.queued("cam0") == 1 and h.node.sync.queued("cam1") == 1, timeout=5)
     cli = h.tester.create_client(Trigger, "/voxel_carver/reset")
     assert cli.wait_for_service(timeout_sec=5)
     fut = cli.call_async(Trigger.Request())
@@ -337,7 +348,8 @@ def test_markers_silhouettes_and_diagnostics(env, small_capture):
     h.tester.create_subscription(MarkerArray, "/voxel_carver/markers", markers.append, 10)
     h.tester.create_subscription(Image, "/voxel_carver/silhouette/cam2", sils.append, 10)
     h.tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
-    env.spin_for(0.2)
+    assert env.spin_until(lambda: h.node.pub_markers.get_subscription_count()
+                          and h.node.pub_diag.get_subscription_count(), timeout=5)  # discovery
     h.frame(0)
     assert h.wait(1) and env.spin_until(lambda: markers and sils and diags, timeout=5)
     xyz, rgb = read_pointcloud2(h.clouds[0])
@@ -553,3 +565,37 @@ def test_runtime_resolution_beyond_memory_is_refused_not_failed_per_set(env, sma
     monkeypatch.undo()
     h.frame(0)
     assert h.wait(1) and h.node.params.resolution == 64 and h.node.drops["error"] == 0
+
+
+def test_params_file_errors_are_one_line_before_rcl(tmp_path, capsys, monkeypatch):
+    from voxel_carving_ros.ros import spin
+    from voxel_carving_ros.ros.carver_node import main
+
+    monkeypatch.setattr(spin, "use_large_image_profile", lambda: "transport: as the test process has it")
+    cases = {"missing.yaml": (None, "No such file or directory"), "bad.yaml": ("[1, 2", "not valid YAML at line 1"),
+             "list.yaml": ("- 1\n", "expected node sections"), "binary.yaml": (b"\xff\xfe\x00\x81", "not a text file")}
+    for name, (content, expected) in cases.items():
+        path = tmp_path / name
+        if isinstance(content, bytes):
+            path.write_bytes(content)
+        elif content is not None:
+            path.write_text(content)
+        assert main(["--ros-args", "--params-file", str(path)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"carver_node: error: --params-file {path}: ") and expected in err[0]
+
+
+def test_runtime_resolution_refused_without_intrinsics_too(env, small_capture, tmp_path):
+    """A CameraInfo-only rig (no intrinsics yet) still has a volume: an impossible grid is refused when
+    set, not accepted and failed on every frame set."""
+    import yaml
+
+    rig = yaml.safe_load((small_capture / "rig.yaml").read_text())
+    for c in rig["cameras"]:
+        for k in ("K", "D", "width", "height"):
+            c.pop(k, None)
+    rig_file = tmp_path / "pose_only.yaml"
+    rig_file.write_text(yaml.safe_dump(rig))
+    h = Harness(env, small_capture, rig_file=rig_file)
+    r = h.node.set_parameters([Parameter("resolution", value=2048)])[0]
+    assert not r.successful and r.reason.startswith("resolution: 2048 gives")

@@ -61,3 +61,17 @@ def test_camera_that_does_not_see_the_volume_and_volume_outside_every_view(cap):
 def test_carve_votes_more_than_cameras_is_refused(cap):
     with pytest.raises(ParamError, match="carve_votes: 7 is more than the 6 cameras"):
         Reconstructor(cap.rig, CarverParams(resolution=16, carve_votes=7))
+
+
+@pytest.mark.parametrize("kind", ["0/255", "0/1", "bool", "float", "uint16"])
+def test_masks_of_every_dtype_mean_the_same_at_the_pipeline(cap, kind):
+    """What a mask value means is defined at the boundary (silhouette.from_mask): 0/1 PNG masks, bool,
+    float in [0, 1] and 16-bit masks give the hull 0/255 masks give (0/1 masks used to give nothing)."""
+    images, masks = frame(cap)
+    ref = Reconstructor(cap.rig, CarverParams(resolution=32)).reconstruct(images, masks).occupancy
+    assert ref.sum() > 50
+    convert = {"0/255": lambda m: m, "0/1": lambda m: (m > 127).astype(np.uint8), "bool": lambda m: m > 127,
+               "float": lambda m: (m > 127).astype(np.float32) * 0.9, "uint16": lambda m: m.astype(np.uint16) * 257}
+    other = {c: convert[kind](m) for c, m in masks.items()}
+    got = Reconstructor(cap.rig, CarverParams(resolution=32)).reconstruct(images, other).occupancy
+    np.testing.assert_array_equal(got, ref)

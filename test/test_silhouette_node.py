@@ -85,3 +85,27 @@ def test_silhouette_node_says_what_it_awaits(env, synth_capture):
     assert env.spin_until(lambda: diags, timeout=5)
     s = diags[-1].status[0]
     assert s.level == DiagnosticStatus.OK and s.message == "ok"
+
+
+def test_silhouette_node_says_when_its_background_does_not_fit(env, synth_capture, tmp_path):
+    """A background of another size gives no masks: /diagnostics WARNs why, not 'ok'."""
+    import cv2
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    cap_dir = synth_capture("moving", n_cameras=4, frames=2)
+    cap = Capture(cap_dir)
+    bg = tmp_path / "bg"
+    bg.mkdir()
+    cv2.imwrite(str(bg / "cam0.png"), np.zeros((60, 80, 3), np.uint8))  # half the camera's 160x120
+    env.add(SilhouetteNode("sil_cam0", context=env.context, parameter_overrides=[
+        Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("camera", value="cam0"),
+        Parameter("background_dir", value=str(bg)), Parameter("diagnostics_period", value=0.1)]))
+    tester = env.add(Node("tester", context=env.context))
+    diags = []
+    tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    pub = CapturePublisher(tester, cap)
+    assert env.spin_until(lambda: pub.image_pubs["cam0"].get_subscription_count(), timeout=5)
+    pub.publish(cap.frames[0], 10**9, cameras=["cam0"])
+    assert env.spin_until(lambda: diags and "no masks published" in diags[-1].status[0].message, timeout=5)
+    s = diags[-1].status[0]
+    assert s.level == DiagnosticStatus.WARN and s.message.startswith("the background is 80x60 but /cam0/image_raw")

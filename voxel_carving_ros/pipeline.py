@@ -122,6 +122,9 @@ class Reconstructor:
         colour_voxels(tiny, np.zeros((1, 3), np.int64), stack.P, [np.zeros((c.height, c.width, 3), np.uint8)
                                                                   for c in cams])
         surface_voxels(occ)
+        if self.params.silhouettes == "background":  # its kernels, compiled before the first frame set
+            tiny_rgb = np.zeros((4, 4, 3), np.uint8)
+            silhouette.from_background(tiny_rgb, tiny_rgb, self.params)
         if self.params.method != "visual_hull":
             images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
             test = PhotoTest.from_params(self.params, 1.0)

@@ -44,10 +44,24 @@ def clean(mask: np.ndarray, open_radius: int, close_radius: int) -> np.ndarray:
 
 
 def from_mask(mask: np.ndarray, threshold: int = 127) -> np.ndarray:
-    """Binary 0/1 silhouette from a mono mask image (or the first channel of a colour one)."""
+    """Binary 0/1 silhouette from a mask image (a colour one: its first channel). What a value means
+    is defined here, for every source: 8-bit masks are 0/255 (foreground above `threshold`), except
+    that one holding only 0 and 1 is a 0/1 mask; 16-bit ones are scaled (above threshold x 257); bool
+    masks are themselves; float masks are in [0, 1] (above threshold / 255)."""
     if mask.ndim == 3:
         mask = mask[..., 0]
-    return (mask > threshold).astype(np.uint8)
+    if mask.dtype == np.bool_:
+        return mask.astype(np.uint8)
+    if mask.dtype == np.uint8:
+        if mask.max(initial=0) <= 1:
+            return mask.copy()  # a 0/1 mask: 1 is foreground whatever the threshold
+        return (mask > threshold).astype(np.uint8)
+    if mask.dtype == np.uint16:
+        return (mask > threshold * 257).astype(np.uint8)
+    if np.issubdtype(mask.dtype, np.floating):
+        return (mask > threshold / 255.0).astype(np.uint8)
+    raise InputError(f"mask: dtype {mask.dtype} is not a mask (expected uint8 0/255 or 0/1, uint16, bool or "
+                     f"float in [0, 1])")
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)

@@ -15,24 +15,27 @@ class RateMeter:
         self.window, self.clock = window, clock
         self._t = deque()
         self.count = 0
+        self._lock = threading.Lock()  # ticked by the worker, read by the diagnostics timer
 
     def tick(self) -> None:
-        now = self.clock()
-        self._t.append(now)
-        self.count += 1
-        self._trim(now)
+        with self._lock:
+            now = self.clock()
+            self._t.append(now)
+            self.count += 1
+            self._trim(now)
 
     def rate(self) -> float:
-        now = self.clock()
-        self._trim(now)
-        if len(self._t) < 2:
-            return 0.0
-        return (len(self._t) - 1) / max(self._t[-1] - self._t[0], 1e-9)
+        with self._lock:
+            self._trim(self.clock())
+            if len(self._t) < 2:
+                return 0.0
+            return (len(self._t) - 1) / max(self._t[-1] - self._t[0], 1e-9)
 
     def recent(self) -> int:
         """Events in the last `window` seconds."""
-        self._trim(self.clock())
-        return len(self._t)
+        with self._lock:
+            self._trim(self.clock())
+            return len(self._t)
 
     def _trim(self, now: float) -> None:
         while self._t and now - self._t[0] > self.window:

@@ -28,8 +28,9 @@ from visualization_msgs.msg import MarkerArray
 
 from ..background import BackgroundLearner
 from ..capture import CaptureError, read_rgb
+from ..errors import InputError
 from ..params import PHOTO_METHODS, CarverParams, ParamError
-from ..pipeline import FrameSetError, Reconstructor
+from ..pipeline import FrameSetError, Reconstructor, grid_for
 from ..rig import Rig
 from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
@@ -549,11 +550,14 @@ class CarverNode(Node):
             result.reason = (f"{what} needs the camera images, which this node does not subscribe to (it started "
                              f"with silhouettes: mask_topic, colour: false, method visual_hull): restart it with "
                              f"the new values")
-        if result.successful and self.rig.has_intrinsics:
+        if result.successful:
             try:  # what the rig cannot run (voxel_coloring around the volume, a grid larger than memory,
-                # more carve_votes than cameras) is refused here, not per frame
-                Reconstructor(self.rig, new)
-            except ValueError as e:
+                # more carve_votes than cameras) is refused here, not per frame; the grid needs no intrinsics
+                if self.rig.has_intrinsics:
+                    Reconstructor(self.rig, new)
+                else:
+                    grid_for(self.rig, new)
+            except InputError as e:
                 result.successful, result.reason = False, str(e)
         if result.successful:
             with self._lock:

@@ -57,6 +57,7 @@ class SilhouetteNode(Node):
             except CaptureError:
                 raise CaptureError(f"background_dir: no readable {f} for camera '{self.cam.name}'") from None
         self.learner = None
+        self._mismatch = ""  # why images get no mask (a background of another size), for /diagnostics
         self.rate, self.timing, self.rejected, self.published = RateMeter(), Samples(), 0, 0
         self._last_warn = -1e9
         p = self.params
@@ -129,8 +130,17 @@ class SilhouetteNode(Node):
             mask = silhouette.from_threshold(rgb, p)
         elif self.background is not None and self.background.shape == rgb.shape:
             mask = silhouette.from_background(rgb, self.background, p)
-        else:
-            return  # no background yet: publish nothing misleading (diagnostics say so)
+            self._mismatch = ""
+        else:  # no (fitting) background: publish nothing misleading, and say why
+            if self.background is not None:
+                bh, bw = self.background.shape[:2]
+                self._mismatch = (f"the background is {bw}x{bh} but {self.topic} images are {rgb.shape[1]}x"
+                                  f"{rgb.shape[0]}: no masks published (call ~/capture_background with the scene "
+                                  f"empty, or give a background_dir of this camera's size)")
+                if time.monotonic() - self._last_warn > 30:
+                    self._last_warn = time.monotonic()
+                    self.get_logger().warning(self._mismatch)
+            return
         mask255 = mask * np.uint8(255)
         if self.pub_mask.get_subscription_count():
             self.pub_mask.publish(mono_to_image_msg(mask255, msg.header))
@@ -166,8 +176,9 @@ class SilhouetteNode(Node):
         s = DiagnosticStatus(name=f"{self.get_name()}: silhouettes", hardware_id=self.cam.name)
         ready = self.params.silhouettes == "threshold" or self.background is not None
         awaited = self._awaited()
-        s.level = DiagnosticStatus.OK if ready and not awaited else DiagnosticStatus.WARN
-        s.message = awaited or ("ok" if ready else "no background: call ~/capture_background with the scene empty")
+        s.level = DiagnosticStatus.OK if ready and not awaited and not self._mismatch else DiagnosticStatus.WARN
+        s.message = awaited or self._mismatch or (
+            "ok" if ready else "no background: call ~/capture_background with the scene empty")
         sm = self.timing.summary()
         s.values = [KeyValue(key="input_rate_hz", value=f"{self.rate.rate():.3g}"),
                     KeyValue(key="published", value=str(self.published)),

@@ -9,6 +9,7 @@ import os
 import sys
 
 import rclpy
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import InvalidTopicNameException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
@@ -18,6 +19,32 @@ from .transport import use_large_image_profile
 # what bad configuration raises while the node is built (rig, parameters, backgrounds, topic names);
 # anything else is a bug and keeps its traceback
 CONFIG_ERRORS = (InputError, OSError, ParameterException, InvalidTopicNameException)
+
+
+def _params_file_problem(argv: list) -> str:
+    """What is wrong with a --params-file given after --ros-args ('' when nothing): missing,
+    unreadable, not YAML or not a mapping of node sections."""
+    import yaml
+
+    ros = argv[argv.index("--ros-args") + 1:] if "--ros-args" in argv else []
+    for flag, path in zip(ros, ros[1:]):
+        if flag != "--params-file":
+            continue
+        try:
+            with open(path, encoding="utf-8") as f:
+                data = yaml.safe_load(f)
+        except OSError as e:
+            return f"--params-file {path}: {e.strerror or e}"
+        except UnicodeDecodeError:
+            return f"--params-file {path}: not a text file (expected a ROS params YAML file)"
+        except yaml.YAMLError as e:
+            mark = getattr(e, "problem_mark", None)
+            where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+            return f"--params-file {path}: not valid YAML{where} ({getattr(e, 'problem', None) or e})"
+        if not isinstance(data, dict):
+            return (f"--params-file {path}: expected node sections `<node>: {{ros__parameters: ...}}`, got "
+                    f"{type(data).__name__}")
+    return ""
 
 
 def run_node(make_node, program: str, args=None, usage: str | None = None) -> int:
@@ -31,8 +58,16 @@ def run_node(make_node, program: str, args=None, usage: str | None = None) -> in
         except BrokenPipeError:  # `carver_node --help | head`: the reader left, quietly
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    bad = _params_file_problem(argv)
+    if bad:  # before rcl, which would log its own lines first
+        print(f"{program}: error: {bad}", file=sys.stderr)
+        return 2
     transport = use_large_image_profile()
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except RCLError as e:  # a malformed --ros-args: one line, rcl's reason without its source locations
+        print(f"{program}: error: {str(e).strip().splitlines()[-1].split(', at /')[0]}", file=sys.stderr)
+        return 2
     node = None
     try:
         try:
