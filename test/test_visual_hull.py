@@ -63,7 +63,7 @@ def test_dense_octree_reference_identical(seed, outside):
     np.testing.assert_array_equal(octree, ref)
     for leaf in (1, 4):
         np.testing.assert_array_equal(visual_hull_octree(stack, grid, outside, leaf=leaf)[0], ref)
-    assert stats.cells_tested >= 1
+    assert stats.cells_tested >= 1 and stats.occupied == int(ref.sum())  # counted as carved, not by a pass
 
 
 def test_sphere_hull_contains_sphere_and_is_tight():

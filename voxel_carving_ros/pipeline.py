@@ -55,6 +55,7 @@ class Reconstruction:
     photo: object = None  # CarveResult of a photo method (rounds, voxels tested, carved, timings)
     seed: SeedReport | None = None  # what seeding from the previous frame set did
     findings: list = field(default_factory=list)  # degenerate inputs or result (health.py)
+    occupied: int = -1  # occupied voxels (counted once, by the octree where it carved)
 
     _surface: np.ndarray | None = field(default=None, repr=False)
 
@@ -107,6 +108,7 @@ class Reconstructor:
         self._noise = None  # image noise sigma for ftest, estimated once
         self.stream = StreamState()  # one stream's temporal state (moving scenes)
         self.backgrounds = {}
+        self._bg_noise: dict = {}  # camera -> its background-subtraction threshold, kept across frame sets
         for name, bg in (backgrounds or {}).items():
             self.set_background(name, bg)
 
@@ -137,6 +139,7 @@ class Reconstructor:
         cam = self.rig.camera(camera)
         cam.check_image(image, f"background of camera '{camera}'")
         self.backgrounds[camera] = cam.undistort(image)
+        self._bg_noise[camera] = silhouette.NoiseThreshold()  # re-estimated for the new background
 
     def silhouettes(self, images: dict, masks: dict | None = None) -> list[np.ndarray] | None:
         """0/1 undistorted silhouettes, one per rig camera, from the configured source (None: none)."""
@@ -162,7 +165,7 @@ class Reconstructor:
                     if bg is None:
                         raise FrameSetError(f"camera '{cam.name}': no background image "
                                             f"(silhouettes: background needs one per camera)")
-                    sil = silhouette.from_background(img, bg, p)
+                    sil = silhouette.from_background(img, bg, p, self._bg_noise[cam.name])
                 else:
                     sil = silhouette.from_threshold(img, p)
             out.append(sil)
@@ -204,7 +207,7 @@ class Reconstructor:
         t1 = time.perf_counter()
         timings["silhouettes"] = t1 - t0
         if sils is None:
-            hull, cells = np.ones(self.grid.shape, np.uint8), 0
+            hull, cells, n_hull = np.ones(self.grid.shape, np.uint8), 0, self.grid.size
         else:
             # the mask/summed-area buffers are reused from the previous frame set (one caller at a time)
             # under outside: keep, the pixels undistortion filled do not vote (the camera does not see there)
@@ -214,6 +217,7 @@ class Reconstructor:
             hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside,
                                                                                   votes=p.carve_votes)
             cells = stats.cells_tested
+            n_hull = stats.occupied if stats.occupied >= 0 else int(np.count_nonzero(hull))
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
         why, reset = self.stream.begin(p.dynamic, stamp, p.seed_max_gap)
@@ -230,7 +234,7 @@ class Reconstructor:
             test = self.photo_test(undistorted, sils)
             method = photo_method(p.method)
             if why:
-                seed = SeedReport(False, why, reset, start_voxels=int(np.count_nonzero(hull)))
+                seed = SeedReport(False, why, reset, start_voxels=n_hull)
                 carved = method(views, self.grid, hull, test, hull=hull)
             else:
                 seeded = SeededStart(self.stream, views, hull, self.grid, p, test.noise2 ** 0.5)
@@ -244,15 +248,16 @@ class Reconstructor:
             # the visual hull: the octree carves 128^3 in about a millisecond, less than any bookkeeping
             # of what changed would cost, and from scratch it is exact
             seed = SeedReport(False, why or "visual_hull: the octree carves from scratch, cheaper than seeding",
-                              reset, start_voxels=int(np.count_nonzero(hull)))
+                              reset, start_voxels=n_hull)
             if p.colour and all(n in images for n in self.rig.names):
                 result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
                                                    [c.undistort(images[c.name]) for c in self.rig.cameras],
                                                    buffers=self._colour_buffers)
                 timings["colour"] = time.perf_counter() - t2
         result.seed = seed
+        result.occupied = n_hull if result.occupancy is hull else int(np.count_nonzero(result.occupancy))
         if sils is not None:
-            findings += health.result_findings(int(np.count_nonzero(result.occupancy)), bool(fg.any()))
+            findings += health.result_findings(result.occupied, bool(fg.any()))
         result.findings = findings
         self.stream.commit(result.occupancy, hull, views, stamp, seed)
         return result

@@ -119,7 +119,26 @@ def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out):  # noqa: E741 (I
                             o[c] = 0
 
 
-def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) -> np.ndarray:
+NOISE_EVERY = 8  # frames between estimates of a camera's noise threshold (sensor noise drifts slowly)
+
+
+class NoiseThreshold:
+    """One camera's background-subtraction threshold, re-estimated every NOISE_EVERY frames: the
+    estimate reads ~5000 scattered pixels of images not yet in cache, a fifth of the subtraction's cost."""
+
+    def __init__(self):
+        self.value, self.age = None, 0
+
+    def get(self, image: np.ndarray, background: np.ndarray, p: CarverParams) -> float:
+        if self.value is None or self.age >= NOISE_EVERY:
+            self.value = _noise_threshold(image, background, np.float32(p.bg_threshold), np.float32(p.bg_noise_k))
+            self.age = 0
+        self.age += 1
+        return self.value
+
+
+def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams,
+                    noise: NoiseThreshold | None = None) -> np.ndarray:
     """Foreground where the RGB image differs from the empty-scene image, shadows excluded.
 
     The threshold adapts to the image noise: at least `bg_noise_k` robust sigmas (1.4826 x median
@@ -127,7 +146,8 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) 
     [bg_shadow_min, 1) whose colour keeps the background's chromaticity (chroma distortion after
     scaling below bg_chroma_threshold) is a cast shadow (Horprasert 1999). Grey images (mono
     cameras) carry no chromaticity, so there the shadow test is skipped: it would take every darker
-    object for a shadow.
+    object for a shadow. `noise`: the camera's threshold kept across frames (without it, estimated
+    from this image).
     """
     if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
         raise InputError(f"background: image shape {image.shape} differs from background {background.shape} "
@@ -135,7 +155,7 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams) 
     out = np.empty(image.shape[:2], np.uint8)
     shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
     image, background = np.ascontiguousarray(image), np.ascontiguousarray(background)
-    thr = _noise_threshold(image, background, np.float32(p.bg_threshold), np.float32(p.bg_noise_k))
+    thr = (noise or NoiseThreshold()).get(image, background, p)
     _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out)
     return clean(out, p.morph_open, p.morph_close)
 

@@ -184,7 +184,8 @@ def _cell_test(P, sat, box, sizes, c, x0, y0, z0, ex, ey, ez, policy):
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)
-def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, votes, occ, tested):
+def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, votes, occ, tested,
+                   filled):
     C = P.shape[0]
     all_cams = (np.int64(1) << C) - 1
     tx = (nx + top - 1) // top
@@ -204,6 +205,7 @@ def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels
         st_i[0], st_j[0], st_k[0], st_b[0], st_m[0], st_r[0] = ti * top, tj * top, tk * top, top, all_cams, 0
         sp = 1
         n_tested = 0
+        n_filled = 0  # occupied voxels of this top cell (the result's count, without a pass over the grid)
         while sp > 0:
             sp -= 1
             i0, j0, k0, b, mask, rejected = st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp], st_r[sp]
@@ -216,7 +218,9 @@ def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels
                         y = origin[1] + (j + 0.5) * s
                         for k in range(k0, k1):
                             z = origin[2] + (k + 0.5) * s
-                            occ[i, j, k] = _centre_kept(P, masks, sizes, mask, rejected, votes, x, y, z, policy)
+                            kept = _centre_kept(P, masks, sizes, mask, rejected, votes, x, y, z, policy)
+                            occ[i, j, k] = kept
+                            n_filled += kept
                 continue
             x0 = origin[0] + (i0 + 0.5) * s
             y0 = origin[1] + (j0 + 0.5) * s
@@ -237,6 +241,7 @@ def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels
                 continue
             if rejected + mixed < votes:  # full: even the undecided cameras cannot carve a voxel
                 occ[i0:i1, j0:j1, k0:k1] = 1
+                n_filled += (i1 - i0) * (j1 - j0) * (k1 - k0)
                 continue
             h = b // 2
             for a in range(2):
@@ -254,12 +259,14 @@ def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels
                         st_i[sp], st_j[sp], st_k[sp], st_b[sp], st_m[sp], st_r[sp] = ci, cj, ck, h, mask, rejected
                         sp += 1
         tested[t] = n_tested
+        filled[t] = n_filled
 
 
 @dataclass
 class CarveStats:
     seconds: float
     cells_tested: int
+    occupied: int = -1  # occupied voxels (-1: not counted)
 
 
 def _policy(outside: str) -> int:
@@ -305,10 +312,11 @@ def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "
     levels = max(1, int(np.log2(top)) + 1)
     n_top = int(np.prod([(n + top - 1) // top for n in grid.shape]))
     tested = np.zeros(n_top, np.int64)
+    filled = np.zeros(n_top, np.int64)
     t = time.perf_counter()
     _octree_kernel(stack.P, stack.masks, stack.sat, stack.box, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
-                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), votes, occ, tested)
-    return occ, CarveStats(time.perf_counter() - t, int(tested.sum()))
+                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), votes, occ, tested, filled)
+    return occ, CarveStats(time.perf_counter() - t, int(tested.sum()), int(filled.sum()))
 
 
 def _out(out, grid: VoxelGrid) -> np.ndarray:

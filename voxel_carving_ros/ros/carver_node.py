@@ -467,7 +467,7 @@ class CarverNode(Node):
         t4 = time.perf_counter()
         self.out_rate.tick()
         self.processed += 1
-        self.occupied = int(r.occupancy.sum())
+        self.occupied = r.occupied
         tm = self.timing
         tm["convert"].add(t1 - t0)
         tm["silhouettes"].add(r.timings.get("silhouettes", 0.0))
