@@ -91,6 +91,19 @@ class Harness:
         return occupancy_from_cloud(self.clouds[k], grid)
 
 
+def pose_only_rig(cap_dir, tmp_path):
+    """The capture's rig without intrinsics: they are to come from CameraInfo."""
+    import yaml
+
+    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
+    for c in rig["cameras"]:
+        for k in ("K", "D", "width", "height"):
+            c.pop(k, None)
+    rig_file = tmp_path / "pose_only.yaml"
+    rig_file.write_text(yaml.safe_dump(rig))
+    return rig_file
+
+
 @pytest.fixture
 def small_capture(synth_capture):
     return synth_capture("moving", n_cameras=4, frames=2)
@@ -182,15 +195,7 @@ def test_step_padding_and_compressed(env, small_capture):
 
 
 def test_camera_info_only_intrinsics(env, small_capture, tmp_path):
-    import yaml
-
-    rig = yaml.safe_load((small_capture / "rig.yaml").read_text())
-    for c in rig["cameras"]:
-        for k in ("K", "D", "width", "height"):
-            c.pop(k, None)
-    rig_file = tmp_path / "pose_only.yaml"
-    rig_file.write_text(yaml.safe_dump(rig))
-    h = Harness(env, small_capture, rig_file=rig_file)
+    h = Harness(env, small_capture, rig_file=pose_only_rig(small_capture, tmp_path))
     assert h.node.state.startswith("waiting for camera_info of cam0")
     # a CameraInfo that disagrees with the image size is reported, not trusted
     from voxel_carving_ros.ros.convert import camera_info_msg, rgb_to_image_msg
@@ -588,14 +593,6 @@ def test_params_file_errors_are_one_line_before_rcl(tmp_path, capsys, monkeypatc
 def test_runtime_resolution_refused_without_intrinsics_too(env, small_capture, tmp_path):
     """A CameraInfo-only rig (no intrinsics yet) still has a volume: an impossible grid is refused when
     set, not accepted and failed on every frame set."""
-    import yaml
-
-    rig = yaml.safe_load((small_capture / "rig.yaml").read_text())
-    for c in rig["cameras"]:
-        for k in ("K", "D", "width", "height"):
-            c.pop(k, None)
-    rig_file = tmp_path / "pose_only.yaml"
-    rig_file.write_text(yaml.safe_dump(rig))
-    h = Harness(env, small_capture, rig_file=rig_file)
+    h = Harness(env, small_capture, rig_file=pose_only_rig(small_capture, tmp_path))
     r = h.node.set_parameters([Parameter("resolution", value=2048)])[0]
     assert not r.successful and r.reason.startswith("resolution: 2048 gives")
