@@ -170,8 +170,9 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
                                    if os.environ.get("CAMERAS_PROFILE") else {}))
             script = Path(__file__).resolve().parents[1] / "test" / "cameras_process.py"
             cams = subprocess.Popen([sys.executable, str(script),
-                                     str(cap_dir), "--rate", str(rate), "--seconds", str(seconds), "--masks",
-                                     "--reliability", publisher_reliability], env=cam_env, stdout=subprocess.PIPE,
+                                     str(cap_dir), "--rate", str(rate), "--seconds", str(seconds)]
+                                    + (["--masks"] if params["silhouettes"] == "mask_topic" else [])  # else unread
+                                    + ["--reliability", publisher_reliability], env=cam_env, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
             lines, before, after = [], {}, {}
             rss, sampling = [], [True]
@@ -274,9 +275,11 @@ def main():
         print(f"rendered {args.cameras} cameras x 4 frames at 640x480 in {time.perf_counter() - t:.1f} s")
     if args.cross_process:
         extra = {k: yaml.safe_load(v) for k, v in (a.split("=", 1) for a in args.set)}
-        print(f"{args.cameras} cameras 640x480 rgb8 + mono8 mask at {args.rate:g} Hz for {args.seconds:g} s from "
-              f"another process ({args.publisher_reliability} publishers), carver_node {args.resolution}^3 visual "
-              f"hull on mask_topic {extra or ''}, {os.cpu_count()} CPUs\n")
+        sil = extra.get("silhouettes", "mask_topic")
+        sent = "rgb8 + mono8 mask" if sil == "mask_topic" else "rgb8"
+        print(f"{args.cameras} cameras 640x480 {sent} at {args.rate:g} Hz for {args.seconds:g} s from another process "
+              f"({args.publisher_reliability} publishers), carver_node {args.resolution}^3 visual hull, silhouettes "
+              f"from {sil} {extra or ''}, {os.cpu_count()} CPUs\n")
         rows = []
         for q in args.node_qos:
             r = run_cross_process(cap_dir, args.seconds, args.rate, args.resolution, q, args.publisher_reliability,
