@@ -274,3 +274,163 @@ def test_process_that_carves_nothing_fails_with_a_reason(cap_dir, tmp_path, caps
     assert len(err) == 1 and "no frame set carved" in err[0] and "not written" in err[0], err
     assert "nan" not in err[0] and "{" not in err[0]
     assert not out.exists() and not [p for p in tmp_path.iterdir() if ".partial" in p.name]
+
+
+def _refused(capsys, argv, *fragments):
+    """Exit 2 with one line naming what is wrong (lines before it: replay's transport note)."""
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as e:  # argparse's usage errors
+        code = e.code
+    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in err if not line.startswith(("transport:", "warning:"))]
+    assert code == 2 and len(err) == 1 and ": error: " in err[0] and "Traceback" not in err[0], err
+    for f in fragments:
+        assert f in err[0], (f, err)
+    return err[0]
+
+
+def _files(folder: Path) -> dict:
+    return {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_outputs_never_go_into_an_input_folder(cap_dir, tmp_path, capsys, monkeypatch):
+    """An output inside an input folder is refused, --overwrite or not: the capture's rig.yaml, the .mcap
+    of a rosbag2 folder, or a new file in a rosbag2 folder of an input .mcap (the folder would then hold
+    two bags); '.', a file for a folder output or a folder for a file output: one line, nothing left."""
+    import shutil
+
+    cap = tmp_path / "cap"
+    shutil.copytree(cap_dir, cap)
+    before = _files(cap)
+    _refused(capsys, ["capture-to-bag", cap, "-o", cap / "rig.yaml", "--overwrite"], "inside the input folder")
+    _refused(capsys, ["capture-to-bag", cap, "-o", cap / "new.mcap"], "inside the input folder")
+    assert _files(cap) == before
+    bag_dir = tmp_path / "recorded"
+    bag_dir.mkdir()
+    capture_to_bag(cap, bag_dir / "rec_0.mcap")
+    (bag_dir / "metadata.yaml").write_text("rosbag2_bagfile_information: {}\n")
+    bag_files = _files(bag_dir)
+    _refused(capsys, ["process", bag_dir, "-o", bag_dir / "rec_0.mcap", "--overwrite"], "inside the input folder")
+    _refused(capsys, ["process", bag_dir / "rec_0.mcap", "-o", bag_dir / "out.mcap"], "rosbag2 folder")
+    _refused(capsys, ["bag-to-capture", bag_dir, bag_dir / "cap", "--overwrite"], "inside the input folder")
+    assert _files(bag_dir) == bag_files
+    bag = bag_dir / "rec_0.mcap"
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    _refused(capsys, ["process", bag, "-o", ".", "--overwrite"], ".: is a folder, the output a file")
+    _refused(capsys, ["capture-to-bag", cap, "-o", ".", "--overwrite"], ".: is a folder, the output a file")
+    _refused(capsys, ["bag-to-capture", bag, ".", "--overwrite"], "working directory")
+    (work / "file").write_text("keep me")
+    _refused(capsys, ["bag-to-capture", bag, "file", "--overwrite"], "file: is a file, the output a folder")
+    assert (work / "file").read_text() == "keep me" and sorted(p.name for p in work.iterdir()) == ["file"]
+
+
+def test_bag_to_capture_replaces_only_its_own_files(cap_dir, tmp_path, capsys):
+    bag = tmp_path / "x.mcap"
+    capture_to_bag(cap_dir, bag)
+    out = tmp_path / "back"
+    assert main(["bag-to-capture", str(bag), str(out)]) == 0
+    (out / "notes.txt").write_text("mine")
+    (out / "images" / "cam0" / "000000.png.orig").write_bytes(b"mine too")
+    before = _files(out)
+    _refused(capsys, ["bag-to-capture", bag, out, "--overwrite"], "not written by this command", "notes.txt and 1 more")
+    assert _files(out) == before
+    (out / "notes.txt").unlink()
+    (out / "images" / "cam0" / "000000.png.orig").unlink()
+    assert main(["bag-to-capture", str(bag), str(out), "--overwrite"]) == 0
+    assert Capture(out).frames == Capture(cap_dir).frames
+
+
+def test_demo_refuses_its_input_and_foreign_files_but_reruns(tmp_path, capsys, monkeypatch):
+    """demo --bag X.mcap --out X would write over its input; a rerun replaces demo's own outputs; an
+    OUT.mcap that demo did not write needs --overwrite; other files in OUT/ are never replaced."""
+    import shutil
+
+    from voxel_carving_ros.cli import find_sample_bag
+
+    sample = find_sample_bag().resolve()
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(sample, tmp_path / "X.mcap")
+    original = (tmp_path / "X.mcap").read_bytes()
+    _refused(capsys, ["demo", "--bag", "X.mcap", "--out", "X"], "X.mcap: is the input")
+    _refused(capsys, ["demo", "--bag", "X.mcap", "--out", "X", "--overwrite"], "X.mcap: is the input")
+    assert (tmp_path / "X.mcap").read_bytes() == original and not (tmp_path / "X").exists()
+    args = ["demo", "--bag", "X.mcap", "--out", "d", "--set", "resolution=24"]
+    for _ in range(2):  # a rerun replaces demo's own outputs
+        assert main(args) == 0
+        assert "12 occupancy clouds" in capsys.readouterr().out
+    assert len(list((tmp_path / "d").glob("frame_*.png"))) == 3
+    (tmp_path / "mine.mcap").write_bytes(original)
+    _refused(capsys, ["demo", "--bag", "X.mcap", "--out", "mine"], "mine.mcap: exists", "--overwrite")
+    assert (tmp_path / "mine.mcap").read_bytes() == original
+    assert main(["demo", "--bag", "X.mcap", "--out", "mine", "--overwrite", "--set", "resolution=24"]) == 0
+    assert (tmp_path / "mine.mcap").read_bytes() != original
+    (tmp_path / "d" / "notes.txt").write_text("mine")
+    _refused(capsys, args + ["--overwrite"], "notes.txt", "not written by this command")
+    assert (tmp_path / "d" / "notes.txt").read_text() == "mine"
+
+
+def test_bag_to_capture_reports_what_the_synchroniser_dropped(cap_dir, tmp_path, capsys):
+    """Frames that share a stamp form one set, the others are stale: said by camera and cause, not
+    '1 frame sets (0 messages skipped)'."""
+    from rclpy.serialization import serialize_message
+
+    from voxel_carving_ros.bag import BagWriter
+
+    src = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, src)
+    same = tmp_path / "same.mcap"
+    contents = BagContents()
+    with BagWriter(same) as w:
+        for m in read_bag(src, contents=contents):
+            cls = Image if m.type_name == "sensor_msgs/msg/Image" else CameraInfo
+            msg = deserialize_message(m.data, cls)
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 1_767_225_600, 0  # every frame the same stamp
+            w.write(m.topic, m.type_name, serialize_message(msg), m.log_time)
+        for name, blob in contents.attachments.items():
+            w.attach(name, blob)
+    assert main(["bag-to-capture", str(same), str(tmp_path / "back")]) == 0
+    out = capsys.readouterr().out
+    assert "1 frame sets" in out
+    assert "messages dropped by the synchroniser: cam0 stale 3, cam1 stale 3, cam2 stale 3, cam3 stale 3" in out, out
+    r = bag_to_capture(same, tmp_path / "again", report=lambda line: None)
+    assert r["sync_drops"] == {c: {"stale": 3} for c in ("cam0", "cam1", "cam2", "cam3")}
+
+
+@pytest.mark.parametrize("argv, fragments", [
+    (["capture-to-bag", "{cap}", "-o", "{tmp}/o.mcap", "--rate", "inf"], ["--rate", "from 0.001 to 1,000,000 Hz"]),
+    (["capture-to-bag", "{cap}", "-o", "{tmp}/o.mcap", "--rate", "nan"], ["--rate"]),
+    (["capture-to-bag", "{cap}", "-o", "{tmp}/o.mcap", "--rate", "1e-12"], ["--rate"]),
+    (["capture-to-bag", "{cap}", "-o", "{tmp}/o.mcap", "--rate", "2e6"], ["--rate"]),
+    (["bag-to-capture", "{tmp}/x.mcap", "{tmp}/o", "--slop", "nan"], ["--slop", "finite"]),
+    (["bag-to-capture", "{tmp}/x.mcap", "{tmp}/o", "--slop", "-1"], ["--slop"]),
+    (["replay", "{tmp}/x.mcap", "--rate", "nan"], ["--rate"]),
+    (["replay", "{tmp}/x.mcap", "--delay", "-1"], ["--delay"]),
+    (["replay", "{tmp}/x.mcap", "--remap", "/cam0/image_raw:=bad topic"],
+     ["--remap", "/cam0/image_raw:=bad topic", "'bad topic' is not a valid topic name", "alphanumerics"]),
+    (["replay", "{tmp}/x.mcap", "--topics", "/nosuch", "/cam0/image_raw", "--delay", "0"],
+     ["--topics: /nosuch not in", "its topics: /cam0/camera_info, /cam0/image_raw"]),
+    (["replay", "{tmp}/x.mcap", "--remap", "/nosuch:=/other", "--delay", "0"], ["--remap: /nosuch not in"]),
+])
+def test_bag_command_values_are_checked(cap_dir, tmp_path, capsys, monkeypatch, argv, fragments):
+    from voxel_carving_ros.ros.transport import PROFILE
+
+    monkeypatch.setenv("FASTRTPS_DEFAULT_PROFILES_FILE", str(PROFILE))  # replay's note, without changing os.environ
+    capture_to_bag(cap_dir, tmp_path / "x.mcap")
+    before = sorted(p.name for p in tmp_path.iterdir())
+    _refused(capsys, [a.replace("{cap}", str(cap_dir)).replace("{tmp}", str(tmp_path)) for a in argv], *fragments)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_bag_to_capture_slop_is_auto_by_default():
+    from voxel_carving_ros.cli import build_parser
+
+    args = build_parser().parse_args(["bag-to-capture", "x.mcap", "out"])
+    assert args.slop == 0.0
+    from voxel_carving_ros.errors import InputError
+    from voxel_carving_ros.sync import ApproxTimeSync
+
+    with pytest.raises(InputError, match="sync_slop: must be a finite number"):
+        ApproxTimeSync(["a"], float("nan"))

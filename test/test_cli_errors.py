@@ -61,6 +61,16 @@ def result(synth_capture, tmp_path):
     (["preview", "nowhere.npz", "-o", "{out}.png", "--views", "0"], "--views"),
     (["preview", "nowhere.npz", "-o", "{out}"], "--out"),
     (["import-middlebury", "nowhere", "{out}", "--threshold", "2"], "--threshold"),
+    # small, so that today's code (which took these) would not render for long
+    (["synth", "moving", "{out}", "--seed", "-5", "--size", "16x12", "--frames", "1", "--resolution", "8"], "--seed"),
+    (["synth", "moving", "{out}", "--noise", "nan", "--size", "16x12", "--frames", "1", "--resolution", "8"],
+     "--noise"),
+    (["synth", "moving", "{out}", "--noise", "-1", "--size", "16x12", "--frames", "1", "--resolution", "8"], "--noise"),
+    (["synth", "moving", "{out}", "--cameras", "70", "--size", "16x12", "--frames", "1", "--resolution", "8"],
+     "from 1 to 63"),
+    (["preview", "nowhere.npz", "-o", "{out}.png", "--views", "100000"], "from 1 to 64"),
+    (["import-middlebury", "nowhere", "{out}", "--pad", "1e9"], "--pad"),
+    (["import-middlebury", "nowhere", "{out}", "--pad", "nan"], "--pad"),
 ])
 def test_option_values_are_checked(capfd, tmp_path, argv, option):
     one_error(capfd, [a.replace("{out}", str(tmp_path / "written")) for a in argv], option, "expected")
@@ -164,7 +174,7 @@ def test_eval_reports_truth_outside_the_box(capfd, synth_capture, tmp_path):
                        "--bounds", "-0.5", "-0.5", "0", "0.5", "0.5", "0.3"])[0] == 0
     capfd.readouterr()
     for rec, outside in ((full, False), (cut, True)):
-        code, printed, err = run(capfd, ["eval", rec, "--truth", cap, "--json", tmp_path / "m.json"])
+        code, printed, err = run(capfd, ["eval", rec, "--truth", cap, "--json", tmp_path / "m.json", "--overwrite"])
         assert code == 0 and "outside" in printed
         shares = [r["truth_outside"] for r in json.loads((tmp_path / "m.json").read_text())["frames"]]
         assert (max(shares) > 0.01) == outside and ("outside the reconstructed box" in err) == outside, err
@@ -198,3 +208,129 @@ def test_a_bug_keeps_its_traceback_while_bad_input_is_one_line(tmp_path, monkeyp
     assert cli.main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
     assert err == f"voxel-carving reconstruct: error: {tmp_path}/rig.yaml: camera 'cam0': K is not 3x3"
+
+
+def test_synth_writes_a_folder_of_its_own(capfd, tmp_path):
+    """synth refuses a non-empty OUT without --overwrite; with it, an earlier synth's files are replaced
+    (no stale frames of the other scene), and a folder holding anything else is refused, left as it was."""
+    out = tmp_path / "cap"
+    small = ["--cameras", "2", "--size", "32x24", "--resolution", "8", "--noise", "0"]
+    assert run(capfd, ["synth", "moving", out, "--frames", "3"] + small)[0] == 0
+    frames = lambda: sorted(p.name for p in (out / "images" / "cam0").iterdir())  # noqa: E731
+    assert frames() == ["000000.png", "000001.png", "000002.png"]
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    one_error(capfd, ["synth", "bowl", out, "--frames", "1"] + small, str(out), "not empty", "--overwrite")
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert run(capfd, ["synth", "bowl", out, "--frames", "1", "--overwrite"] + small)[0] == 0
+    assert frames() == ["000000.png"] and sorted(p.name for p in (out / "truth").iterdir()) == ["000000.npz"]
+    (out / "images" / "notes.txt").write_text("mine")
+    one_error(capfd, ["synth", "moving", out, "--frames", "1", "--overwrite"] + small, "images/notes.txt",
+              "not written by this command")
+    assert (out / "images" / "notes.txt").read_text() == "mine" and frames() == ["000000.png"]
+    assert not [p for p in tmp_path.iterdir() if ".partial" in p.name]
+
+
+def test_synth_budgets_the_memory_its_truth_needs(capfd, monkeypatch, tmp_path):
+    """The truth (visual_hull_reference) peaks at about 140 bytes a voxel, measured here; synth refuses a
+    --resolution whose truth would not fit, where the grid's 16 bytes/voxel check lets it through."""
+    import tracemalloc
+
+    from voxel_carving_ros.carving.visual_hull import visual_hull_reference
+    from voxel_carving_ros.synth import SCENES, TRUTH_BYTES_PER_VOXEL, render, rig_for
+
+    sc = SCENES["moving"]
+    grid = VoxelGrid.auto(*sc.volume, resolution=40)
+    rig = rig_for(sc.volume, 4, 64, 48, "ring")
+    masks = [render(sc.prims_at(0, 2), c)[1] for c in rig.cameras]
+    tracemalloc.start()
+    try:
+        visual_hull_reference(rig.projections(), masks, grid, "carve")
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert 120 * grid.size < peak <= TRUTH_BYTES_PER_VOXEL * grid.size, peak / grid.size
+    # memory for the images and for the grid's 16 bytes/voxel, not for the truth
+    free = 64 * 48 * (synth_module.BYTES_PER_PIXEL + 4) + 60 * grid.size
+    monkeypatch.setattr(synth_module, "available_memory", lambda: free)
+    monkeypatch.setattr(grid_module, "available_memory", lambda: free)
+    out = tmp_path / "cap"
+    one_error(capfd, ["synth", "moving", out, "--cameras", "4", "--size", "64x48", "--frames", "1",
+                      "--resolution", "40"], "--resolution: 40", f"{TRUTH_BYTES_PER_VOXEL} bytes each",
+              "memory available")
+    assert not out.exists()
+
+
+@pytest.fixture
+def own_capture(synth_capture, tmp_path):
+    """A copy of a small capture (a test that writes into it must not damage the shared one)."""
+    dst = tmp_path / "cap"
+    shutil.copytree(synth_capture("moving", n_cameras=3, frames=2), dst)
+    return dst
+
+
+def _files(folder: Path) -> dict:
+    return {p: p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_outputs_never_go_into_an_input(capfd, own_capture, tmp_path):
+    """An output inside an input folder is refused like the input itself, --overwrite or not: reconstruct
+    into the capture's truth/, preview over its image, eval --json over a truth file."""
+    cap = own_capture
+    before = _files(cap)
+    one_error(capfd, ["reconstruct", cap, "--out", cap / "truth", "--resolution", "16", "--overwrite"],
+              str(cap / "truth"), "inside the input folder")
+    one_error(capfd, ["reconstruct", cap, "--out", cap / "results", "--resolution", "16"], "inside the input folder")
+    rec = tmp_path / "rec"
+    assert run(capfd, ["reconstruct", cap, "--out", rec, "--resolution", "16"])[0] == 0
+    image = cap / "images" / "cam0" / "000000.png"
+    one_error(capfd, ["preview", rec / "000000.npz", "-o", image, "--capture", cap, "--overwrite"],
+              str(image), "inside the input folder")
+    for target in (cap / "truth" / "000000.npz", rec / "000000.npz", rec / "eval.json"):
+        one_error(capfd, ["eval", rec, "--truth", cap, "--json", target, "--overwrite"], str(target), "inside")
+    one_error(capfd, ["eval", rec, "--truth", cap, "--plot", cap / "truth" / "plot.png"], "inside")
+    assert _files(cap) == before and not (cap / "results").exists()
+
+
+def test_preview_and_eval_keep_an_existing_file_unless_overwrite(capfd, own_capture, tmp_path):
+    cap, rec = own_capture, tmp_path / "rec"
+    assert run(capfd, ["reconstruct", cap, "--out", rec, "--resolution", "16"])[0] == 0
+    png, js = tmp_path / "p.png", tmp_path / "m.json"
+    png.write_bytes(b"keep me")
+    js.write_text("keep me")
+    one_error(capfd, ["preview", rec / "000000.npz", "-o", png], str(png), "exists", "--overwrite")
+    one_error(capfd, ["eval", rec, "--truth", cap, "--json", js], str(js), "exists", "--overwrite")
+    assert png.read_bytes() == b"keep me" and js.read_text() == "keep me"
+    assert run(capfd, ["preview", rec / "000000.npz", "-o", png, "--overwrite"])[0] == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert run(capfd, ["eval", rec, "--truth", cap, "--json", js, "--overwrite"])[0] == 0
+    assert json.loads(js.read_text())["mean"]["iou"] > 0.5
+    assert not [p for p in tmp_path.iterdir() if ".partial" in p.name]
+
+
+def test_rig_file_errors_are_one_line(capfd, own_capture, tmp_path):
+    """A binary rig.yaml (UnicodeDecodeError) and a YAML syntax error (PyYAML's four lines) give one line
+    naming the file, and for YAML the line:column and the problem."""
+    cap = own_capture
+    rig = cap / "rig.yaml"
+    rig.write_bytes((cap / "images" / "cam0" / "000000.png").read_bytes())
+    one_error(capfd, ["reconstruct", cap, "--out", tmp_path / "o"], str(rig), "not a text file", "YAML rig file")
+    rig.write_text("frame_id: world\ncameras:\n  - name: cam0\n    K: [1, 2\n")
+    one_error(capfd, ["reconstruct", cap, "--out", tmp_path / "o"], f"{rig}:5:1: not valid YAML: expected ','")
+    assert not (tmp_path / "o").exists()
+
+
+def test_reconstruct_warns_once_per_degenerate_cause(tmp_path, capsys):
+    """A camera whose masks are all background in every frame: one warning naming it, not one a frame."""
+    import cv2
+
+    from voxel_carving_ros.synth import synthesize
+
+    cap = synthesize("moving", tmp_path / "cap", n_cameras=4, frames=3, size=(80, 60), resolution=16)
+    for f in (cap / "masks" / "cam1").iterdir():
+        cv2.imwrite(str(f), np.zeros((60, 80), np.uint8))
+    assert main(["reconstruct", str(cap), "--out", str(tmp_path / "o"), "--resolution", "16"]) == 0
+    err = capsys.readouterr().err
+    lines = [ln for ln in err.splitlines() if ln.startswith("warning:")]
+    assert [ln.split(": ", 2)[2][:40] for ln in lines] == ["camera 'cam1': empty silhouette while 3 ",
+                                                           "no voxel occupied although the cameras s"]
+    assert lines[0].startswith("warning: frame 000000: ")

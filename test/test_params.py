@@ -115,3 +115,60 @@ def test_params_files_refuse_what_they_would_silently_ignore(tmp_path, capsys):
     assert main(["reconstruct", str(tmp_path), "--params", str(write("- 1\n")), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "got a list" in err[0], err
+
+
+NUMBERS = ("voxel_carver:\n  ros__parameters:\n    voxel_size: 1e-2\n    sync_slop: 5E-3\n"
+           "    diagnostics_period: 1.5e0\n    resolution: 64\n")
+
+
+def test_numbers_read_as_ros_reads_a_params_file(tmp_path, capsys):
+    """PyYAML (YAML 1.1) reads 1e-2 as a string, ROS's params file parser (rcl, as YAML 1.2) as a float:
+    the loader reads plain numbers as ROS does, so one file means the same to the CLI and the node; a
+    quoted '1e-2' stays a string, as it does for ROS."""
+    f = tmp_path / "p.yaml"
+    f.write_text(NUMBERS)
+    p = CarverParams.from_yaml(f)
+    assert (p.voxel_size, p.sync_slop, p.diagnostics_period, p.resolution) == (0.01, 0.005, 1.5, 64)
+    assert isinstance(p.voxel_size, float) and isinstance(p.resolution, int)
+    quoted = tmp_path / "q.yaml"
+    quoted.write_text('voxel_size: "1e-2"\n')
+    with pytest.raises(ParamError, match="voxel_size: expected a finite number, got '1e-2'"):
+        CarverParams.from_yaml(quoted)
+    from voxel_carving_ros.cli import _params_from, build_parser
+
+    args = build_parser().parse_args(["reconstruct", "c", "--out", "o", "--set", "voxel_size=1e-2"])
+    assert _params_from(args).voxel_size == 0.01
+
+
+def test_numbers_match_the_ros_parser(tmp_path):
+    """The same file through rcl's own parser (a node's parameter overrides from --params-file)."""
+    rclpy = pytest.importorskip("rclpy")
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    f = tmp_path / "p.yaml"
+    f.write_text(NUMBERS)
+    ctx = Context()
+    rclpy.init(context=ctx, args=["--ros-args", "--params-file", str(f)])
+    try:
+        node = Node("voxel_carver", context=ctx)
+        ros = {k: v.value for k, v in node._parameter_overrides.items()}
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    ours = CarverParams.from_yaml(f).to_dict()
+    assert ros == {k: ours[k] for k in ros} and len(ros) == 4
+    assert all(type(v) is type(ours[k]) for k, v in ros.items())
+
+
+def test_binary_params_file_is_one_error_naming_it(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR")
+    with pytest.raises(ParamError, match=r"p\.yaml: not a text file \(byte 0 is not UTF-8\)"):
+        CarverParams.from_yaml(f)
+    f.write_bytes(b"voxel_size: 0.1\x00\x01")  # UTF-8, but control characters: no YAML either
+    with pytest.raises(ParamError, match=r"p\.yaml: not valid YAML: character #x0000"):
+        CarverParams.from_yaml(f)
+    f.write_text("resolution: [64\noutside: keep\n")
+    with pytest.raises(ParamError, match=r"p\.yaml:2:8: not valid YAML: expected ',' or '\]'"):
+        CarverParams.from_yaml(f)

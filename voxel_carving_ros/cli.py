@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import statistics
 import sys
@@ -14,11 +15,13 @@ import numpy as np
 import yaml
 
 from .capture import Capture, CaptureError, image_writable, load_truth, select_frames, write_rgb
+from .carving.visual_hull import MAX_CAMERAS
 from .errors import InputError
 from .export import save_result, write_ply
+from .importers import MAX_PAD
 from .metrics import compare, outside_share, resample
-from .outputs import check_output, output_path, prepare_folder
-from .params import METHODS, CarverParams, ParamError, unknown_parameters
+from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, output_path, prepare_folder
+from .params import METHODS, CarverParams, ParamError, load_yaml, unknown_parameters
 from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
 from .progress import Progress
@@ -30,6 +33,13 @@ MAX_PIXELS = 2**30  # OpenCV's default CV_IO_MAX_IMAGE_PIXELS: a larger image wo
 RECONSTRUCT_OUTPUTS = ("*.npz", "*.ply", "*_preview.png", "metrics.json")  # what --overwrite may replace
 OUTSIDE_WARN = 0.01  # eval warns when more of the truth than this lies outside the reconstructed box
 EXIT_SIGPIPE = 141  # 128 + SIGPIPE: what the shell reports for a C tool whose reader went away
+MAX_VIEWS = 64  # preview --views: a contact sheet of more tiles than this is no longer a preview
+# capture-to-bag --rate: stamps are integer nanoseconds from 2026; a frame at least every 1000 s and at most
+# every microsecond (no camera is faster; the rounding of a stamp stays under 0.1 % of a period) keeps them exact
+# and, for any number of frames a capture holds, within int64
+MIN_RATE_HZ, MAX_RATE_HZ = 1e-3, 1e6  # ros.bagtools' (which needs rclpy to import)
+DEMO_RENDERS = ("frame_*.png",)  # what demo writes in OUT/ (and replaces there on a rerun)
+DEMO_MARK = "voxel-carving-demo.yaml"  # attachment that marks OUT.mcap as demo's own (a rerun may replace it)
 
 
 class _Formatter(argparse.HelpFormatter):
@@ -69,6 +79,58 @@ def positive_int(text: str) -> int:
     if n < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
     return n
+
+
+def int_range(lo: int, hi: int | None = None, why: str = ""):
+    """argparse type: an integer from `lo` to `hi` (no upper bound when None); `why` explains the bound."""
+    def parse(text: str) -> int:
+        try:
+            n = int(text)
+        except ValueError:
+            n = None
+        if n is None or n < lo or (hi is not None and n > hi):
+            want = f"an integer from {lo} to {hi}" if hi is not None else f"an integer >= {lo}"
+            raise argparse.ArgumentTypeError(f"expected {want}{why}, got {text!r}")
+        return n
+    return parse
+
+
+def number(lo: float = 0.0, hi: float | None = None, above: bool = False, unit: str = ""):
+    """argparse type: a finite number >= lo (> lo with `above`), at most `hi` when given."""
+    def parse(text: str) -> float:
+        try:
+            x = float(text)
+        except ValueError:
+            x = math.nan
+        low_ok = x > lo if above else x >= lo
+        if not (math.isfinite(x) and low_ok and (hi is None or x <= hi)):
+            if hi is not None:
+                want = f"a number from {_num(lo)} to {_num(hi)}{unit}"
+            else:
+                want = f"a finite number {'>' if above else '>='} {_num(lo)}{unit}"
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}")
+        return x
+    return parse
+
+
+def _num(x: float) -> str:
+    """1000000.0 -> '1,000,000', 0.001 -> '0.001' (bounds in messages)."""
+    return f"{x:,.0f}" if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
+
+
+def remap_item(text: str) -> str:
+    """argparse type: FROM:=TO, both valid ROS topic names (rclpy's own check, where rclpy is installed)."""
+    if ":=" not in text:
+        raise argparse.ArgumentTypeError(f"expected FROM:=TO, got {text!r}")
+    try:
+        from .ros.replay import topic_problem
+    except ImportError:  # no ROS here: the replay command says so
+        return text
+    for name in (part.strip() for part in text.split(":=", 1)):
+        why = topic_problem(name)
+        if why:
+            raise argparse.ArgumentTypeError(f"{text!r}: {name!r} is not a valid topic name ({why})")
+    return text
 
 
 def fraction(text: str) -> float:
@@ -111,7 +173,7 @@ def _params_from(args, **defaults) -> CarverParams:
         if "=" not in item:
             raise ParamError(f"--set: expected NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
-        changes[k.strip()] = yaml.safe_load(v)
+        changes[k.strip()] = load_yaml(v)  # numbers read as a ROS params file reads them (1e-2 is a float)
     for flag, name in (("method", "method"), ("voxel_size", "voxel_size"), ("resolution", "resolution"),
                        ("silhouettes", "silhouettes"), ("outside", "outside"), ("ply", "output_voxels")):
         if getattr(args, flag, None) is not None:
@@ -134,8 +196,10 @@ def cmd_synth(args) -> int:
     n = args.frames if args.frames is not None else (scene.frames if scene else 1)
     bar = Progress(n, f"synth {args.scene}")
     t = time.perf_counter()
-    synthesize(args.scene, args.out, n_cameras=args.cameras, frames=n, size=(w, h), layout=args.layout,
-               resolution=args.resolution, noise=args.noise, seed=args.seed, progress=bar.update)
+    # a folder of its own: old files of another scene would be reconstructed with the new ones
+    with output_path(args.out, (), args.overwrite, ours=CAPTURE_FILES) as tmp:
+        synthesize(args.scene, tmp, n_cameras=args.cameras, frames=n, size=(w, h), layout=args.layout,
+                   resolution=args.resolution, noise=args.noise, seed=args.seed, progress=bar.update)
     print(f"wrote {args.out}: scene {args.scene}, {args.cameras} cameras ({args.layout}) at {w}x{h}, "
           f"{n} frame(s) with truth, in {time.perf_counter() - t:.1f} s")
     return 0
@@ -156,7 +220,8 @@ def cmd_reconstruct(args) -> int:
     if not explicit and params.dynamic and not consecutive(frames):
         params = params.replace(dynamic=False)  # one stream only when the frames follow each other
     rec = Reconstructor(cap.rig, params, backgrounds)
-    out = prepare_folder(args.out, RECONSTRUCT_OUTPUTS, [cap.root], args.overwrite)  # no stale frames for eval
+    out = prepare_folder(args.out, RECONSTRUCT_OUTPUTS, [cap.root] + _param_files(args),
+                         args.overwrite)  # no stale frames for eval
     g = rec.grid
     print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
           f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
@@ -165,12 +230,17 @@ def cmd_reconstruct(args) -> int:
     print(f"numba start-up {rec.warmup():.2f} s (compile on first run, cache load after)", file=sys.stderr)
     bar = Progress(len(frames), "reconstruct")
     records = []
+    warned: set = set()  # degenerate inputs and results, warned once per cause and camera
     for n, frame in enumerate(frames, 1):
         t0 = time.perf_counter()
         images = {c: cap.image(c, frame) for c in cap.rig.names}
         masks = {c: cap.mask(c, frame) for c in cap.rig.names} if params.silhouettes == "masks" else None
         t_load = time.perf_counter() - t0
         r = rec.reconstruct(images, masks)
+        for finding in r.findings:
+            if finding.key not in warned:
+                warned.add(finding.key)
+                print(f"warning: frame {frame}: {finding.text}", file=sys.stderr)
         t1 = time.perf_counter()
         save_result(out / f"{frame}.npz", r.occupancy, r.grid, r.dense_colours())
         write_ply(out / f"{frame}.ply", *r.points(params.output_voxels))
@@ -181,7 +251,7 @@ def cmd_reconstruct(args) -> int:
         ms = {k: round(v * 1e3, 3) for k, v in r.timings.items()}
         ms["load"] = round(t_load * 1e3, 3)
         ms["write"] = round((time.perf_counter() - t1) * 1e3, 3)
-        occupied = int(r.occupancy.sum())
+        occupied = r.occupied
         record = {"frame": frame, "occupied": occupied, "points": int(len(r.voxels(params.output_voxels))),
                   "cells_tested": r.cells_tested, "ms": ms}
         if r.photo is not None:
@@ -203,6 +273,11 @@ def cmd_reconstruct(args) -> int:
     return 0
 
 
+def _param_files(args) -> list:
+    """--params FILE, an input like any other (never written over)."""
+    return [args.params] if getattr(args, "params", None) else []
+
+
 def consecutive(frames: list[str]) -> bool:
     """Frame names that are integers counting up by one (a sequence, not a set of stills)."""
     try:
@@ -214,6 +289,9 @@ def consecutive(frames: list[str]) -> bool:
 
 def cmd_eval(args) -> int:
     result_dir, cap_dir = Path(args.results), Path(args.truth)
+    for out in (args.json, args.plot):  # refused before anything is computed
+        if out:
+            check_output(out, [result_dir, cap_dir], args.overwrite)
     files = sorted(result_dir.glob("*.npz"))
     if not files:
         raise CaptureError(f"{result_dir}: no <frame>.npz results (run `voxel-carving reconstruct` first)")
@@ -247,7 +325,8 @@ def cmd_eval(args) -> int:
               f"reconstructed box, where the scores above do not look; reconstruct with --bounds around all of it",
               file=sys.stderr)
     if args.json:
-        Path(args.json).write_text(json.dumps({"key": args.key, "frames": rows, "mean": mean}, indent=1))
+        with output_path(args.json, [result_dir, cap_dir], args.overwrite) as tmp:
+            tmp.write_text(json.dumps({"key": args.key, "frames": rows, "mean": mean}, indent=1))
     if args.plot:
         _plot_eval(args.plot, rows, result_dir, args.key)
     return 0
@@ -265,12 +344,15 @@ def _plot_eval(path, rows: list, result_dir: Path, key: str) -> None:
         if all(r["frame"] in per for r in rows):
             ms = [sum(v for k, v in per[r["frame"]].items() if k not in ("load", "write")) for r in rows]
     scores = {k: [r[k] for r in rows] for k in ("iou", "precision", "recall")}
-    write_rgb(Path(path), frame_chart([r["frame"] for r in rows], scores, ms,
-                                      f"{result_dir} against truth '{key}': {len(rows)} frames"))
+    with output_path(path, [result_dir], True) as tmp:  # checked against the inputs before eval began
+        write_rgb(tmp, frame_chart([r["frame"] for r in rows], scores, ms,
+                                   f"{result_dir} against truth '{key}': {len(rows)} frames"))
     print(f"wrote {path}")
 
 
 def cmd_preview(args) -> int:
+    inputs = [args.result] + ([args.capture] if args.capture else [])
+    check_output(args.out, inputs, args.overwrite)  # refused before anything is read
     occ, grid, extra = load_truth(Path(args.result))
     r = Reconstruction(occ, grid)
     if "colours" in extra:
@@ -293,8 +375,9 @@ def cmd_preview(args) -> int:
         image, up = cap.image(cam, frame), estimate_up(cap.rig.cameras)
         if args.from_camera:
             from_cameras = [cap.rig.camera(cam)]
-    write_rgb(Path(args.out), contact_sheet(*r.points("surface"), grid, image, n=args.views, up=up,
-                                            from_cameras=from_cameras))
+    with output_path(args.out, inputs, args.overwrite) as tmp:
+        write_rgb(tmp, contact_sheet(*r.points("surface"), grid, image, n=args.views, up=up,
+                                     from_cameras=from_cameras))
     print(f"wrote {args.out}")
     return 0
 
@@ -338,7 +421,7 @@ def cmd_capture_to_bag(args) -> int:
     from .ros.bagtools import capture_to_bag
 
     bar = Progress(1, "capture-to-bag")
-    with output_path(args.out, [args.capture], args.overwrite) as tmp:
+    with output_path(args.out, [args.capture], args.overwrite) as tmp:  # also refused: OUT inside the capture
         r = capture_to_bag(args.capture, tmp, rate=args.rate, compressed=args.compressed, masks=args.masks,
                            compression=args.compression,
                            progress=lambda i, n: (setattr(bar, "total", n), bar.update(i)))
@@ -352,10 +435,15 @@ def cmd_bag_to_capture(args) -> int:
     _ros("bag-to-capture")
     from .ros.bagtools import bag_to_capture
 
-    with output_path(args.capture, [args.bag] + ([args.rig] if args.rig else []), args.overwrite) as tmp:
+    # an existing CAPTURE is replaced (with --overwrite) only when it holds nothing but what we write
+    with output_path(args.capture, [args.bag] + ([args.rig] if args.rig else []), args.overwrite,
+                     ours=CAPTURE_FILES) as tmp:
         r = bag_to_capture(args.bag, tmp, rig_file=args.rig, slop=args.slop,
                            report=lambda line: print(f"warning: {line}", file=sys.stderr))
     print(f"wrote {args.capture}: {r['frames']} frame sets ({r['skipped_messages']} messages skipped)")
+    for key, label in _SUMMARY:
+        if r.get(key):
+            print(f"  {label}: {_counts(r[key])}")
     return 0
 
 
@@ -369,7 +457,8 @@ def cmd_process(args) -> int:
 
     params = _params_for_bag(args)
     t = time.perf_counter()
-    with output_path(args.out, [args.bag] + ([args.rig] if args.rig else []), args.overwrite) as tmp:
+    with output_path(args.out, [args.bag] + ([args.rig] if args.rig else []) + _param_files(args),
+                     args.overwrite) as tmp:
         st = process_bag(args.bag, tmp, params, rig_file=args.rig, copy_inputs=args.copy_inputs,
                          report=lambda line: print(f"warning: {line}", file=sys.stderr),
                          info=lambda line: print(line, file=sys.stderr))
@@ -416,6 +505,10 @@ def cmd_replay(args) -> int:
         print("replay: stopped", file=sys.stderr)
         return 0
     n = sum(r["sent"].values())
+    if not n:  # nothing published: not a success
+        why = "; ".join([f"{t}: {w}" for t, w in sorted(r["skipped"].items())]
+                        + [f"{t}: {k} message(s) that do not deserialize" for t, k in sorted(r["bad"].items())])
+        raise InputError(f"{args.bag}: no message replayed{' (' + why + ')' if why else ''}")
     print(f"replayed {n} messages on {len(r['sent'])} topics in {time.perf_counter() - t:.1f} s")
     for topic, k in sorted(r["sent"].items()):
         print(f"  {topic}: {k}")
@@ -427,7 +520,8 @@ def cmd_replay(args) -> int:
 def find_sample_bag() -> Path:
     """The bundled sample: bags/ in a clone (or cwd), else the installed share folder."""
     here = Path(__file__).resolve().parents[1] / "bags" / "sample.mcap"
-    for p in (Path("bags") / "sample.mcap", here, Path(sys.prefix) / "share" / "voxel_carving_ros" / "bags" / "sample.mcap"):
+    installed = Path(sys.prefix) / "share" / "voxel_carving_ros" / "bags" / "sample.mcap"
+    for p in (Path("bags") / "sample.mcap", here, installed):
         if p.is_file():
             return p
     raise CaptureError("demo: no bags/sample.mcap here or in the installed package (run from the repository, "
@@ -445,16 +539,29 @@ def cmd_demo(args) -> int:
 
     bag = Path(args.bag) if args.bag else find_sample_bag()
     out_bag, out_dir = Path(f"{args.out}.mcap"), Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    sources = [bag] + _param_files(args)
+    # decided before any work: OUT.mcap and OUT/ are never an input, in one or holding one; OUT/ holds
+    # nothing but demo's renders; an existing OUT.mcap is replaced when an earlier demo wrote it
+    check_output(out_dir, sources, overwrite=True)
+    check_folder(out_dir, DEMO_RENDERS, overwrite=True)
+    replace = args.overwrite or _written_by_demo(out_bag)
+    check_output(out_bag, sources, overwrite=True)
+    if out_bag.exists() and not replace:
+        raise OutputError(f"{out_bag}: exists and was not written by demo (no {DEMO_MARK} attachment); choose "
+                          f"another --out or give --overwrite to replace it")
     meta = bag_attachments(bag)
     # every occupied voxel, not just the surface, so the table below scores volumes against the truth
     params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96), print)
     print(f"demo: {bag} ({bag.stat().st_size / 1e6:.1f} MB): {len(meta.rig.cameras)} cameras, "
           f"{len(meta.frames) or '?'} frame sets; carving with silhouettes from {params.silhouettes}")
     t = time.perf_counter()
-    st = process_bag(bag, out_bag, params, report=lambda line: print(f"warning: {line}", file=sys.stderr))
-    if not st["clouds"]:
-        raise CaptureError(f"{bag}: no frame set carved from {st['sets']} formed; see the warnings above")
+    with output_path(out_bag, sources, replace) as tmp:
+        st = process_bag(bag, tmp, params, report=lambda line: print(f"warning: {line}", file=sys.stderr),
+                         attachments={DEMO_MARK: yaml.safe_dump({"written_by": "voxel-carving demo",
+                                                                 "input": str(bag)}).encode()})
+        if not st["clouds"]:
+            raise CaptureError(f"{bag}: no frame set carved from {st['sets']} formed; see the warnings above; "
+                               f"{out_bag} not written")
     _print_process_summary(st, out_bag, time.perf_counter() - t)
     if params.method == "visual_hull":
         print("visual_hull: every frame set from the octree, which is exact and cheaper than seeding (about 1 ms "
@@ -472,6 +579,7 @@ def cmd_demo(args) -> int:
     from .pipeline import grid_for
 
     grid = grid_for(meta.rig, params)
+    prepare_folder(out_dir, DEMO_RENDERS, sources, overwrite=True)  # the renders of an earlier run go
     rows, pngs = [], []
     clouds = [deserialize_message(bm.data, PointCloud2) for bm in read_bag(out_bag, topics=["/voxel_carver/occupancy"])]
     for k, cloud in enumerate(clouds):
@@ -503,6 +611,22 @@ def cmd_demo(args) -> int:
         print(f"{'mean':>8} {'':>8} {np.mean([r[2] for r in rows]):13.3f} {np.mean([r[3] for r in rows]):11.3f}")
     print(f"renders: {', '.join(str(p) for p in pngs)}")
     return 0
+
+
+def _written_by_demo(path: Path) -> bool:
+    """Whether `path` is a bag that an earlier `demo` wrote (it carries DEMO_MARK): demo replaces it
+    without --overwrite, and nothing else."""
+    from .bag import BagContents, read_bag
+
+    if not path.is_file():
+        return False
+    contents = BagContents()
+    try:
+        for _ in read_bag(path, topics=(), contents=contents):
+            pass
+    except InputError:  # not a bag: not ours
+        return False
+    return DEMO_MARK in contents.attachments
 
 
 def _compare_with_scratch(bag: Path, out_bag: Path, params, st: dict) -> None:
@@ -614,14 +738,17 @@ def build_parser() -> argparse.ArgumentParser:
     from .synth import LAYOUTS, SCENES
 
     s.add_argument("scene", choices=sorted(SCENES), help="; ".join(f"{k}: {v.doc}" for k, v in SCENES.items()))
-    s.add_argument("out", help="capture folder to write")
-    s.add_argument("--cameras", type=positive_int, default=8, help="cameras of the rig")
+    s.add_argument("out", help="capture folder to write (new or empty)")
+    s.add_argument("--cameras", type=int_range(1, MAX_CAMERAS, " (the carving kernels' limit)"), default=8,
+                   help=f"cameras of the rig, at most {MAX_CAMERAS}")
     s.add_argument("--frames", type=positive_int, default=None, help="frames (default: the scene's)")
     s.add_argument("--size", type=image_size, default="320x240", help="image WIDTHxHEIGHT")
     s.add_argument("--layout", default="ring", choices=LAYOUTS, help="where the cameras stand")
     s.add_argument("--resolution", type=positive_int, default=128, help="truth voxels along the longest volume edge")
-    s.add_argument("--noise", type=float, default=2.0, help="image noise sigma (8-bit units)")
-    s.add_argument("--seed", type=int, default=0, help="random seed of the noise and textures")
+    s.add_argument("--noise", type=number(0.0), default=2.0, help="image noise sigma (8-bit units), >= 0")
+    s.add_argument("--seed", type=int_range(0), default=0, help="random seed of the noise and textures, >= 0")
+    s.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier synth's capture in OUT (refused if OUT holds other files)")
     s.set_defaults(func=cmd_synth)
 
     r = sub.add_parser("reconstruct", help="reconstruct every frame set of a capture folder")
@@ -638,7 +765,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="silhouette source (default: masks)")
     r.add_argument("--outside", choices=("carve", "keep"), default=None,
                    help="voxels outside a camera's image: carve (default) or keep")
-    r.add_argument("--ply", choices=("surface", "all"), default=None, help="which voxels go to the PLY (default: surface)")
+    r.add_argument("--ply", choices=("surface", "all"), default=None,
+                   help="which voxels go to the PLY (default: surface)")
     r.add_argument("--dense", action="store_true", help="dense kernel instead of the octree")
     r.add_argument("--dynamic", action=argparse.BooleanOptionalAction, default=None,
                    help="carve each frame from the previous one's result (default: when the frame names count "
@@ -655,9 +783,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--truth", required=True, help="capture folder with truth/<frame>.npz")
     e.add_argument("--key", default="occupancy",
                    help="truth array: occupancy (the object) or visual_hull (brute-force hull reference)")
-    e.add_argument("--json", help="also write the table as JSON here")
+    e.add_argument("--json", help="also write the table as JSON here (not inside RESULTS or TRUTH)")
     e.add_argument("--plot", type=image_name, metavar="PNG",
                    help="also draw per-frame IoU, precision, recall and the time per frame (from metrics.json)")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing JSON or PNG")
     e.set_defaults(func=cmd_eval)
 
     v = sub.add_parser("preview", help="PNG of a result from a few viewpoints, beside an input image")
@@ -667,7 +796,9 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--camera", help="which camera's image to show (default: the first)")
     v.add_argument("--from-camera", action="store_true",
                    help="also draw the model from that camera's own pose, beside its image")
-    v.add_argument("--views", type=positive_int, default=3, help="free viewpoints around the model")
+    v.add_argument("--views", type=int_range(1, MAX_VIEWS), default=3,
+                   help=f"free viewpoints around the model, at most {MAX_VIEWS}")
+    v.add_argument("--overwrite", action="store_true", help="replace OUT if it exists (never an input)")
     v.set_defaults(func=cmd_preview)
 
     sy = sub.add_parser("synopsis", help="every command's usage (the README's synopsis)")
@@ -684,7 +815,8 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("capture-to-bag", help="capture folder -> rosbag2 MCAP (Image/CameraInfo, rig attached)")
     b.add_argument("capture", help="capture folder to record")
     b.add_argument("-o", "--out", required=True, help="MCAP file to write")
-    b.add_argument("--rate", type=float, default=30.0, help="frame rate for the stamps (Hz)")
+    b.add_argument("--rate", type=number(MIN_RATE_HZ, MAX_RATE_HZ, unit=" Hz"), default=30.0,
+                   help=f"frame rate for the stamps (Hz), {_num(MIN_RATE_HZ)} to {_num(MAX_RATE_HZ)}")
     b.add_argument("--compressed", nargs="?", const="jpeg", choices=("jpeg", "png"), default=None,
                    help="CompressedImage on <image_topic>/compressed (jpeg unless png)")
     b.add_argument("--masks", action="store_true", help="also write masks on each camera's mask_topic")
@@ -696,8 +828,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("bag", help="MCAP file with camera images (and CameraInfo, masks)")
     c.add_argument("capture", help="capture folder to write")
     c.add_argument("--rig", help="rig file (default: the bag's rig.yaml attachment)")
-    c.add_argument("--slop", type=float, default=0.01, help="max stamp spread of a frame set (s)")
-    c.add_argument("--overwrite", action="store_true", help="replace the CAPTURE folder if it exists")
+    c.add_argument("--slop", type=number(0.0), default=0.0,
+                   help="max stamp spread of a frame set (s); 0 = auto: a quarter of the fastest camera's frame "
+                        "period")
+    c.add_argument("--overwrite", action="store_true",
+                   help="replace an earlier capture in CAPTURE (refused if it holds other files)")
     c.set_defaults(func=cmd_bag_to_capture)
 
     pr = sub.add_parser("process", help="run the carver node on every frame set of a bag (deterministic)")
@@ -709,24 +844,29 @@ def build_parser() -> argparse.ArgumentParser:
     carve_options(pr)
     pr.set_defaults(func=cmd_process)
 
-    fp = sub.add_parser("fastdds-profile", help="path of the Fast DDS profile for large images "
-                                                "(export FASTRTPS_DEFAULT_PROFILES_FILE=$(voxel-carving fastdds-profile))")
+    fp = sub.add_parser("fastdds-profile",
+                        help="path of the Fast DDS profile for large images "
+                             "(export FASTRTPS_DEFAULT_PROFILES_FILE=$(voxel-carving fastdds-profile))")
     fp.set_defaults(func=cmd_fastdds_profile)
     rp = sub.add_parser("replay", help="publish a bag's messages with their timing")
     rp.add_argument("bag", help="MCAP file to publish")
-    rp.add_argument("--rate", type=float, default=1.0, help="speed factor")
+    rp.add_argument("--rate", type=number(0.0, above=True), default=1.0, help="speed factor (> 0)")
     rp.add_argument("--fast", action="store_true", help="no waiting between messages")
-    rp.add_argument("--loop", action="store_true", help="start over at the end (stamps go back: the node restarts "
-                                                         "its synchroniser)")
-    rp.add_argument("--delay", type=float, default=5.0,
+    rp.add_argument("--loop", action="store_true",
+                    help="start over at the end (stamps go back: the node restarts its synchroniser)")
+    rp.add_argument("--delay", type=number(0.0), default=5.0,
                     help="seconds at most to wait for subscribers before the first message")
     rp.add_argument("--topics", nargs="+", help="publish only these topics (default: all)")
-    rp.add_argument("--remap", nargs="+", metavar="FROM:=TO", default=[], help="publish topic FROM as TO")
+    rp.add_argument("--remap", nargs="+", type=remap_item, metavar="FROM:=TO", default=[],
+                    help="publish topic FROM as TO")
     rp.set_defaults(func=cmd_replay)
 
     d = sub.add_parser("demo", help="process the bundled sample bag; write demo_out.mcap and PNG renders")
     d.add_argument("--bag", help="another bag (default: bags/sample.mcap)")
-    d.add_argument("--out", default="demo_out", help="writes OUT.mcap and OUT/*.png")
+    d.add_argument("--out", default="demo_out",
+                   help="writes OUT.mcap and OUT/frame_*.png; a rerun replaces them (an OUT.mcap that demo did not "
+                        "write needs --overwrite; an input, or other files in OUT, are never replaced)")
+    d.add_argument("--overwrite", action="store_true", help="also replace an OUT.mcap that demo did not write")
     carve_options(d)
     d.set_defaults(func=cmd_demo)
 
@@ -743,7 +883,8 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("import-middlebury", help="capture folder from a Middlebury multi-view set (_par.txt)")
     m.add_argument("src", help="folder with *_par.txt, images and README.txt")
     m.add_argument("out", help="capture folder to write")
-    m.add_argument("--pad", type=float, default=0.1, help="pad the README bounding box by this fraction")
+    m.add_argument("--pad", type=number(0.0, MAX_PAD), default=0.1,
+                   help=f"pad the README bounding box by this fraction of its size on every side (0 to {MAX_PAD:g})")
     m.add_argument("--no-masks", action="store_true", help="do not threshold masks (README recipe)")
     m.add_argument("--good-only", action="store_true", help="only views in *_good_silhouette_images.txt")
     m.add_argument("--threshold", type=fraction, default=0.19,
@@ -771,10 +912,12 @@ def build_parser() -> argparse.ArgumentParser:
                                             "(viff.xml: viffNNN_matrix for image_N.jpg)")
     vf.add_argument("src", help="folder with viff.xml and image_N.jpg")
     vf.add_argument("out", help="capture folder to write")
-    vf.add_argument("--volume", type=float, nargs=6, required=True, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+    vf.add_argument("--volume", type=float, nargs=6, required=True,
+                    metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
                     help="working volume in the projections' world frame (the file carries none)")
     vf.add_argument("--calibration", default="viff.xml", help="the FileStorage file in SRC")
-    vf.add_argument("--v-threshold", type=int, default=30, help="mask: HSV value >= this is foreground (black backdrop)")
+    vf.add_argument("--v-threshold", type=int, default=30,
+                    help="mask: HSV value >= this is foreground (black backdrop)")
     vf.add_argument("--no-masks", action="store_true", help="do not threshold masks")
     vf.add_argument("--overwrite", action="store_true", help="write into OUT although it exists")
     vf.set_defaults(func=cmd_import_viff)

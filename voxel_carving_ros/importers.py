@@ -36,6 +36,9 @@ FRAME = "0000"
 MIDDLEBURY_THRESHOLD = 0.19
 MIDDLEBURY_DILATE = 10
 MIDDLEBURY_ERODE = 7
+# import-middlebury --pad, at most: the box 5x the README's on each axis; beyond, the object fills under 1 % of
+# the voxels (and a pad of 1e9 makes a box whose every voxel is larger than the object)
+MAX_PAD = 2.0
 
 # Middlebury rotations are printed to ~7 significant digits (the dino's have |R R^T - I| up to
 # 1.5e-6): the rig loader re-orthonormalises such rounded rotations (rig.ROTATION_TOL), a change far
@@ -173,8 +176,9 @@ def import_middlebury(src, out, pad: float = 0.1, masks: bool = True, good_only:
         if box is None:
             raise ImportFormatError(f"{src}: no bounding box found in README.txt (expected two '(x y z)' lines "
                                     f"after 'bounding box'); pass volume=(min, max)")
-        if not (np.isfinite(pad) and pad >= 0):
-            raise ImportFormatError(f"pad: must be a non-negative number, got {pad!r}")
+        if not (np.isfinite(pad) and 0 <= pad <= MAX_PAD):
+            raise ImportFormatError(f"pad: must be a number from 0 to {MAX_PAD:g} (of the box's size on every "
+                                    f"side), got {pad!r}")
         ext = box[1] - box[0]
         lo, hi = box[0] - pad * ext, box[1] + pad * ext
 

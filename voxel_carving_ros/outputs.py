@@ -10,9 +10,14 @@ from __future__ import annotations
 import os
 import shutil
 from contextlib import contextmanager
-from pathlib import Path
+from fnmatch import fnmatchcase
+from pathlib import Path, PurePosixPath
 
 from .errors import InputError
+
+
+# what synth and bag-to-capture write in a capture folder (an earlier run's files that --overwrite replaces)
+CAPTURE_FILES = ("rig.yaml", "images/*/*.png", "masks/*/*.png", "background/*.png", "truth/*.npz")
 
 
 class OutputError(InputError):
@@ -26,14 +31,37 @@ def _same(a: Path, b: Path) -> bool:
         return False
 
 
+def _inside(a: Path, b: Path) -> bool:
+    """Whether `a` is `b` or lies inside it (symbolic links and '..' resolved)."""
+    try:
+        return Path(a).resolve().is_relative_to(Path(b).resolve())
+    except (OSError, RuntimeError):  # a link loop
+        return False
+
+
+def covered(i) -> Path:
+    """What an input covers: itself, or for a file in a rosbag2 folder (metadata.yaml beside it) the
+    folder: one more .mcap written there and the folder no longer reads as one bag."""
+    i = Path(i)
+    if i.is_file() and (i.parent / "metadata.yaml").is_file():
+        return i.parent
+    return i
+
+
 def check_output(out, inputs=(), overwrite: bool = False) -> Path:
-    """The output path, refused (OutputError naming it) when it is, or holds, one of the inputs, or
-    exists and `overwrite` is off."""
+    """The output path, refused (OutputError naming it) when it is, holds or lies inside one of the
+    inputs (a folder input, a capture or a rosbag2 folder, covers everything in it), or exists and
+    `overwrite` is off."""
     out = Path(out)
     for i in inputs:
         i = Path(i)
-        if _same(out, i) or (out.is_dir() and i.resolve().is_relative_to(out.resolve())):
+        if _same(out, i) or (out.is_dir() and _inside(i, out)):
             raise OutputError(f"{out}: is the input {i} (or holds it); choose another output")
+        area = covered(i)
+        if area.is_dir() and _inside(out, area):
+            what = "the rosbag2 folder of the input" if area != i else "the input folder"
+            raise OutputError(f"{out}: is inside {what} {area}; outputs never go into an input: choose a "
+                              f"path outside it")
     if out.exists() and not overwrite:
         raise OutputError(f"{out}: exists (choose another name or give --overwrite)")
     return out
@@ -41,48 +69,105 @@ def check_output(out, inputs=(), overwrite: bool = False) -> Path:
 
 def prepare_folder(out, ours, inputs=(), overwrite: bool = False) -> Path:
     """The output folder `out`, created empty, for a command that writes the files matching the glob
-    patterns `ours`. One that holds anything is refused without `overwrite`; with it, the files matching
-    `ours` are deleted, and a folder holding anything else is refused (not ours to delete)."""
+    patterns `ours` (relative to the folder: '*.npz', 'images/*/*.png'). One that holds anything is
+    refused without `overwrite`; with it, the files matching `ours` are deleted, and a folder holding
+    anything else is refused (not ours to delete)."""
     out = check_output(out, inputs, overwrite=True)  # the inputs only: an existing folder is decided here
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"{out}: is a file, the output a folder")
-    held = sorted(out.iterdir()) if out.is_dir() else []
-    if held and not overwrite:
-        raise OutputError(f"{out}: not empty ({_names(held)}); choose another folder or give --overwrite "
-                          f"to replace an earlier run's results")
-    others = [p for p in held if not (p.is_file() and any(p.match(g) for g in ours))]
-    if others:
-        raise OutputError(f"{out}: holds {_names(others)}, not written by this command; --overwrite replaces "
-                          f"only {', '.join(ours)}: move them or choose another folder")
-    for p in held:
+    mine = check_folder(out, ours, overwrite)
+    for p in mine:
         p.unlink()
+    subs = {out.joinpath(*p.relative_to(out).parts[:k]) for p in mine for k in range(1, len(p.relative_to(out).parts))}
+    for d in sorted(subs, key=lambda q: -len(q.parts)):  # our sub-folders, deepest first, once emptied
+        if not any(d.iterdir()):
+            d.rmdir()
     out.mkdir(parents=True, exist_ok=True)
     return out
 
 
-def _names(paths) -> str:
-    """'a.npz' or 'a.npz and 3 more', for messages."""
-    return paths[0].name + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
+def check_folder(out, ours, overwrite: bool = False) -> list[Path]:
+    """The files of an existing output folder `out` that `overwrite` may replace (those matching the
+    patterns `ours`, see prepare_folder); refused (OutputError) when `out` is a file, holds anything
+    without `overwrite`, or holds anything else (a file or folder that matches no pattern)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"{out}: is a file, the output a folder")
+    if not out.is_dir():
+        return []
+    mine, others = _contents(out, ours)
+    if (mine or others) and not overwrite:
+        raise OutputError(f"{out}: exists and is not empty ({_names(out, mine + others)}); choose another folder "
+                          f"or give --overwrite to replace an earlier run's results")
+    if others:
+        raise OutputError(f"{out}: holds {_names(out, others)}, not written by this command; --overwrite replaces "
+                          f"only {', '.join(ours)}: move them or choose another folder")
+    return mine
+
+
+def _contents(out: Path, ours) -> tuple[list[Path], list[Path]]:
+    """(the files under `out` that match a pattern of `ours`, everything else: files that match none,
+    and folders on no pattern's way, not looked into). Symbolic links are not followed."""
+    patterns = [PurePosixPath(g).parts for g in ours]
+
+    def fits(parts, whole: bool) -> bool:
+        return any((len(p) == len(parts) if whole else len(p) > len(parts))
+                   and all(fnmatchcase(a, b) for a, b in zip(parts, p)) for p in patterns)
+
+    mine, others = [], []
+    todo = [(out, ())]
+    while todo:
+        folder, rel = todo.pop()
+        for e in sorted(folder.iterdir()):
+            r = rel + (e.name,)
+            if e.is_dir() and not e.is_symlink():
+                if fits(r, whole=False):
+                    todo.append((e, r))
+                else:
+                    others.append(e)
+            elif fits(r, whole=True):
+                mine.append(e)
+            else:
+                others.append(e)
+    return sorted(mine), sorted(others)
+
+
+def _names(out: Path, paths) -> str:
+    """'a.npz' or 'images/cam0/a.npz and 3 more' (relative to `out`), for messages."""
+    first = sorted(paths, key=lambda p: (len(p.parts), p))[0]
+    return first.relative_to(out).as_posix() + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
 
 
 @contextmanager
-def output_path(out, inputs=(), overwrite: bool = False):
-    """Yield a temporary path beside `out` (a file or a folder); on success it replaces `out`, on any
-    error it is removed and `out` is left as it was."""
-    out = check_output(out, inputs, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+def output_path(out, inputs=(), overwrite: bool = False, ours=None):
+    """Yield a temporary path beside `out`; on success it replaces `out`, on any error it is removed
+    and `out` is left as it was. `out` is a file, or with `ours` (glob patterns, see prepare_folder) a
+    folder of such files: an existing folder is replaced only when it holds nothing else, and only with
+    `overwrite` unless it is empty. Everything is decided before the caller writes anything."""
+    folder = ours is not None
+    out = check_output(out, inputs, overwrite or folder)
+    place = Path(os.path.abspath(out))  # '.' and 'a/..' name a folder too; links are kept as links
+    if folder:
+        if place.is_symlink():
+            raise OutputError(f"{out}: is a symbolic link; give the folder it points to")
+        check_folder(out, ours, overwrite)
+        if _inside(Path.cwd(), place):
+            raise OutputError(f"{out}: is the working directory (or holds it); choose another folder")
+    elif out.is_dir():
+        raise OutputError(f"{out}: is a folder, the output a file")
+    place.parent.mkdir(parents=True, exist_ok=True)
+    # the output's suffix at the end too: image writers pick the format by it
+    tmp = place.with_name(f".{place.name}.partial-{os.getpid()}{place.suffix}")
     _remove(tmp)
     try:
         yield tmp
     except BaseException:
         _remove(tmp)
         raise
-    if out.is_dir() and not tmp.is_dir():
+    if place.is_dir() and not tmp.is_dir():
+        _remove(tmp)
         raise OutputError(f"{out}: is a folder, the output a file")
-    if out.is_dir():
-        shutil.rmtree(out)  # --overwrite of a folder output (bag-to-capture)
-    os.replace(tmp, out)
+    if place.is_dir():
+        shutil.rmtree(place)  # an earlier run's folder, checked above to hold nothing else
+    os.replace(tmp, place)
 
 
 def _remove(p: Path) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -181,11 +182,7 @@ class CarverParams:
         `/**` (every node), then `node` or `/node`, the node's own values winning. Unknown keys, a file
         that is not YAML or not a mapping, or no section for the node are errors naming the file."""
         path = Path(path)
-        try:
-            data = yaml.safe_load(path.read_text())
-        except yaml.YAMLError as e:
-            raise ParamError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
-        data = {} if data is None else data
+        data = {} if (data := load_yaml_file(path, ParamError, "params file")) is None else data
         if not isinstance(data, dict):
             kind = _KINDS.get(type(data), type(data).__name__)
             raise ParamError(f"{path}: expected a mapping of parameter names to values (or a ROS params file "
@@ -209,6 +206,52 @@ class CarverParams:
 
 
 _KINDS = {int: "number", float: "number", str: "string", list: "list", bool: "boolean"}
+
+
+class _Loader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading plain numbers as YAML 1.2 (and ROS's params file parser) does:
+    PyYAML follows YAML 1.1, where a float needs a '.' and a signed exponent, so `1e-2`, `1e3` and
+    `1.5e3` are strings there but floats for rcl, which gives the node the same file."""
+
+
+# YAML 1.2 core schema floats with an exponent or a '.', which YAML 1.1's resolver leaves as strings
+# (integers, '.inf' and '.nan' keep the resolvers they have); quoted scalars stay strings, as in ROS
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float",
+                              re.compile(r"^[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?$"),
+                              list("-+0123456789."))
+
+
+def load_yaml(text: str):
+    """yaml.safe_load, with numbers read as ROS reads a params file (1e-2 is a float): see _Loader."""
+    return yaml.load(text, Loader=_Loader)
+
+
+def yaml_problem(e: yaml.YAMLError) -> tuple[str, str]:
+    """(where, what) of a YAML error in one line each: ('3:5', "could not find expected ':'"); PyYAML's
+    own text takes four lines, with the context and a caret. `where` is '' when it has no position."""
+    mark = getattr(e, "problem_mark", None)
+    if isinstance(e, yaml.reader.ReaderError):  # a control character: binary data that decoded as text
+        char = e.character if isinstance(e.character, int) else ord(e.character)
+        return "", f"character #x{char:04x} at offset {e.position} ({e.reason}); not a text file?"
+    problem = getattr(e, "problem", None) or (str(e).strip().splitlines() or [type(e).__name__])[0]
+    return (f"{mark.line + 1}:{mark.column + 1}" if mark is not None else ""), problem
+
+
+def load_yaml_file(path, error=InputError, what: str = "YAML file"):
+    """The YAML document of a file, numbers as load_yaml reads them; a file that cannot be read, is not
+    UTF-8 text (a binary file) or not valid YAML is `error`, one line naming the file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise error(f"{path}: not a text file (byte {e.start} is not UTF-8); expected a YAML {what}") from None
+    except OSError as e:
+        raise error(f"{path}: cannot read {what} ({e.strerror})") from None
+    try:
+        return load_yaml(text)
+    except yaml.YAMLError as e:
+        where, problem = yaml_problem(e)
+        raise error(f"{path}{':' + where if where else ''}: not valid YAML: {problem}") from None
 
 
 def unknown_parameters(d: dict, source: str) -> None:

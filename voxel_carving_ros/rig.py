@@ -91,15 +91,20 @@ class Rig:
     # --- (de)serialisation --------------------------------------------------------------------
     @classmethod
     def load(cls, path, require_intrinsics: bool = True) -> "Rig":
+        from .params import yaml_problem
+
         path = Path(path)
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError as e:  # a binary file (an image, a bag) given as the rig
+            raise RigError(f"{path}: not a text file (byte {e.start} is not UTF-8); expected a YAML rig file") from None
         except OSError as e:
             raise RigError(f"{path}: cannot read rig file ({e.strerror})") from None
         try:
             data = yaml.safe_load(text)
-        except yaml.YAMLError as e:
-            raise RigError(f"{path}: not valid YAML ({e})") from None
+        except yaml.YAMLError as e:  # one line: file:line:column, the problem
+            where, problem = yaml_problem(e)
+            raise RigError(f"{path}{':' + where if where else ''}: not valid YAML: {problem}") from None
         return cls.from_dict(data, source=str(path), require_intrinsics=require_intrinsics, base_dir=path.parent)
 
     @property

@@ -35,6 +35,7 @@ quarter of a frame's motion.
 from __future__ import annotations
 
 import bisect
+import math
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -74,8 +75,8 @@ class ApproxTimeSync:
             raise InputError("sync: needs at least one channel")
         if len(set(channels)) != len(channels):
             raise InputError(f"sync: duplicate channels in {list(channels)}")
-        if slop < 0:
-            raise InputError(f"sync_slop: must be >= 0 seconds (0 = auto), got {slop}")
+        if not (math.isfinite(slop) and slop >= 0):  # nan passes `slop < 0`, and int(nan) is a traceback
+            raise InputError(f"sync_slop: must be a finite number >= 0 seconds (0 = auto), got {slop}")
         if queue_size < 1:
             raise InputError(f"queue_size: must be >= 1, got {queue_size}")
         if degraded not in ("continue", "wait"):

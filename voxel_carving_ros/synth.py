@@ -21,7 +21,7 @@ from .capture import save_truth, write_mono, write_rgb
 from .errors import InputError
 from .grid import VoxelGrid, available_memory, gib
 from .rig import Rig
-from .carving.visual_hull import visual_hull_reference
+from .carving.visual_hull import MAX_CAMERAS, visual_hull_reference
 
 SPHERE, BOX, CAPSULE, CYL_Z, ELLIPSOID = 0, 1, 2, 3, 4
 NCOL = 13  # prim row: type, op, r g b, p0 (3), p1 (3), radius, spare
@@ -29,6 +29,12 @@ ENV_RADIUS = 8.0
 # Peak memory per image pixel while a view is rendered and stored: the float64 RGB image and to_uint8's
 # float64 temporaries (4 x 24 bytes), the uint8 image and its BGR copy (2 x 3); each camera's mask (1) on top.
 BYTES_PER_PIXEL = 102
+# Peak memory per truth voxel while a frame's truth is made (the grid's own 16 bytes/voxel budget is the
+# carver's, not this): visual_hull_reference holds the float64 centres (24) and their homogeneous copy (32),
+# int64 rejections (8) and, per camera, the projected points and the float64/int64 index temporaries; its
+# peak measured 139 bytes/voxel (tracemalloc at 48^3 and 96^3, 8 cameras; VmHWM growth 133 from 128^3 to
+# 200^3), plus the uint8 occupancy and hull kept for save_truth (2). Rounded up.
+TRUTH_BYTES_PER_VOXEL = 144
 
 
 def prim(kind: int, colour, p0, p1=(0.0, 0.0, 0.0), r: float = 0.0, subtract: bool = False) -> np.ndarray:
@@ -366,8 +372,12 @@ def synthesize(scene: str, out, n_cameras: int = 8, frames: int | None = None, s
     """Render a capture folder of `scene` with rig.yaml, images, masks, background and truth."""
     if scene not in SCENES:
         raise InputError(f"scene: expected one of {', '.join(SCENES)}, got {scene!r}")
-    if n_cameras < 1:
-        raise InputError(f"--cameras: need at least 1 camera, got {n_cameras}")
+    if not 1 <= n_cameras <= MAX_CAMERAS:
+        raise InputError(f"--cameras: from 1 to {MAX_CAMERAS} cameras (the carving kernels' limit), got {n_cameras}")
+    if not (np.isfinite(noise) and noise >= 0):
+        raise InputError(f"--noise: expected a finite sigma >= 0, got {noise!r}")
+    if not (isinstance(seed, (int, np.integer)) and seed >= 0):
+        raise InputError(f"--seed: expected an integer >= 0, got {seed!r}")
     sc = SCENES[scene]
     n_frames = sc.frames if frames is None else int(frames)
     if n_frames < 1:
@@ -378,6 +388,11 @@ def synthesize(scene: str, out, n_cameras: int = 8, frames: int | None = None, s
         raise InputError(f"--size: {w}x{h} images need about {gib(need)} to render, more than the {gib(free)} "
                          f"of memory available; use smaller images")
     grid = VoxelGrid.auto(*sc.volume, resolution=resolution)  # refused here, before anything is written
+    need = grid.size * TRUTH_BYTES_PER_VOXEL + w * h * n_cameras  # the truth, with every camera's mask held
+    if free is not None and need > free:
+        raise InputError(f"--resolution: {resolution} gives {grid.size:,} truth voxels, about {gib(need)} to make "
+                         f"the truth ({TRUTH_BYTES_PER_VOXEL} bytes each), more than the {gib(free)} of memory "
+                         f"available; use a lower --resolution")
     out = Path(out)
     rig = rig_for(sc.volume, n_cameras, w, h, layout)
     for cam in rig.cameras:

@@ -8,6 +8,7 @@ lack of time), and the outputs are written with the input stamps. Same bag in, s
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +34,9 @@ from .msgtypes import message_class
 FRAMES_ATTACHMENT = "frames.yaml"      # frame name -> stamp (ns): keeps names through a round trip
 DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so the same capture gives the same bag
 SENSOR_QOS = qos_yaml("best_effort", "volatile", 5)
+# capture_to_bag's rate, Hz: a frame at least every 1000 s and at most every microsecond keeps the integer-ns
+# stamps exact to 0.1 % of a period and, for any capture's frame count, far inside int64
+MIN_RATE_HZ, MAX_RATE_HZ = 1e-3, 1e6
 
 
 def _topics(cam) -> tuple[str, str, str]:
@@ -57,8 +61,8 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
                    compression: str = "zstd", start_ns: int = DEFAULT_START_NS, progress=None) -> dict:
     """Write a capture folder as a bag; returns counts. `compressed` is None, 'jpeg' or 'png'."""
     cap = capture if isinstance(capture, Capture) else Capture(capture)
-    if rate <= 0:
-        raise InputError(f"--rate: must be positive, got {rate}")
+    if not (isinstance(rate, (int, float)) and math.isfinite(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
+        raise InputError(f"--rate: expected a frame rate from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:,.0f} Hz, got {rate!r}")
     if compressed not in (None, "jpeg", "png"):
         raise InputError(f"--compressed: expected jpeg or png, got {compressed!r}")
     frames = {}
@@ -154,8 +158,11 @@ def _decode(bm, cls, report, bad: dict):
         return None
 
 
-def bag_to_capture(path, out, rig_file=None, slop: float = 0.01, report=print) -> dict:
-    """Write a bag's camera images (and masks) as a capture folder; frame sets by stamp within `slop`."""
+def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) -> dict:
+    """Write a bag's camera images (and masks) as a capture folder; frame sets by stamp within `slop`
+    (0 = auto: a quarter of the fastest camera's frame period, see sync.py). Returns counts, with what
+    was not written by channel and cause (the keys of process_bag's: sync_drops, left_incomplete,
+    bad_messages)."""
     meta = bag_attachments(path, rig_file)
     rig = meta.rig
     out = Path(out)
@@ -198,6 +205,7 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.01, report=print) -
                 arr = compressed_to_rgb(msg, bm.topic) if compressed else image_to_rgb(msg, bm.topic)
         except ConversionError as e:
             report(f"{e}; skipped")
+            bad[bm.topic] = bad.get(bm.topic, 0) + 1
             continue
         for fs in sync.add(cam_name + ("/mask" if kind == "mask" else ""), stamp, arr):
             write_set(fs)
@@ -205,13 +213,20 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.01, report=print) -
         write_set(fs)
     for p in contents.problems:
         report(p)
+    sync_drops = {c: dict(s.drops) for c, s in sync.stats.items() if s.drops}
+    left = {c: sync.queued(c) for c in sync.channels if sync.queued(c)}
     if n_sets == 0:
-        raise BagError(f"{path}: no complete frame set of cameras {', '.join(rig.names)} on their image topics")
+        lost = "; ".join(f"{what}: {', '.join(f'{c} {v}' for c, v in sorted(d.items()))}" for what, d in
+                         (("dropped by the synchroniser", {c: sum(v.values()) for c, v in sync_drops.items()}),
+                          ("left in incomplete sets", left)) if d)
+        raise BagError(f"{path}: no complete frame set of cameras {', '.join(rig.names)} on their image topics"
+                       + (f" ({lost})" if lost else ""))
     out.mkdir(parents=True, exist_ok=True)
     rig.save(out / "rig.yaml")
     for cam, bg in meta.backgrounds.items():
         write_rgb(out / "background" / f"{cam}.png", bg)
-    return {"frames": n_sets, "skipped_messages": sum(bad.values())}
+    return {"frames": n_sets, "skipped_messages": sum(bad.values()), "sync_drops": sync_drops,
+            "left_incomplete": left, "bad_messages": dict(bad)}
 
 
 def _has_mask_topics(path, rig: Rig) -> bool:
@@ -237,9 +252,10 @@ def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None) -> Car
 
 
 def process_bag(path, out, params: CarverParams | None = None, rig_file=None, copy_inputs: bool = False,
-                compression: str = "zstd", report=print, progress=None, info=None) -> dict:
+                compression: str = "zstd", report=print, progress=None, info=None, attachments=None) -> dict:
     """Run the carver on every frame set of a bag; write occupancy, markers and diagnostics. `report`
-    gets what went wrong, `info` what was decided for the user (silhouettes from background)."""
+    gets what went wrong, `info` what was decided for the user (silhouettes from background);
+    `attachments` (name -> bytes) go into the output beside the rig."""
     from .carver_node import CarverNode
     from .diagnostics import carver_diagnostics
 
@@ -266,6 +282,8 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
                           parameter_overrides=overrides)
         rig_yaml = yaml.safe_dump(meta.rig.to_dict(), sort_keys=False).encode()
         writer.attach(RIG_ATTACHMENT, rig_yaml)
+        for name, data in (attachments or {}).items():
+            writer.attach(name, data)
         base = f"/{node.get_name()}"
         cloud_qos = qos_yaml("reliable", "volatile", 2)
 

@@ -5,6 +5,7 @@ each checked once by deserialising it, so a damaged message is reported and skip
 """
 from __future__ import annotations
 
+import math
 import time
 
 import rclpy
@@ -19,13 +20,29 @@ from ..progress import Progress
 from .msgtypes import message_class, qos_from_metadata
 
 
+def topic_problem(name: str) -> str | None:
+    """Why `name` is not a valid ROS topic name (rclpy's own check, in one line), None when it is."""
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.validate_topic_name import validate_topic_name
+
+    try:
+        validate_topic_name(name)
+    except InvalidTopicNameException as e:
+        return str(e).splitlines()[0].removeprefix("Invalid topic name: ").rstrip(":")
+    return None
+
+
 def parse_remaps(items) -> dict:
     out = {}
     for item in items or []:
         if ":=" not in item:
             raise InputError(f"--remap: expected FROM:=TO, got {item!r}")
-        a, b = item.split(":=", 1)
-        out[a.strip()] = b.strip()
+        a, b = (part.strip() for part in item.split(":=", 1))
+        for name in (a, b):
+            why = topic_problem(name)
+            if why:
+                raise InputError(f"--remap {item!r}: {name!r} is not a valid topic name ({why})")
+        out[a] = b
     return out
 
 
@@ -52,8 +69,10 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
            delay: float = 5.0, report=print, context=None, stop=lambda: False) -> dict:
     """Publish the bag; returns per-topic counts. `stop()` ends a loop (Ctrl-C does too). `delay`:
     at most this many seconds waiting for subscribers before the first message (wait_for_subscribers)."""
-    if not fast and rate <= 0:
-        raise InputError(f"--rate: must be positive, got {rate}")
+    if not fast and not (math.isfinite(rate) and rate > 0):
+        raise InputError(f"--rate: must be a finite number > 0, got {rate}")
+    if not (math.isfinite(delay) and delay >= 0):
+        raise InputError(f"--delay: must be a finite number >= 0 seconds, got {delay}")
     remap = remap or {}
     own = context is None
     ctx = context or Context()
@@ -69,6 +88,12 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
             total += 1
         for line in contents.problems:
             report(line)
+        in_bag = sorted({ch.topic for ch in contents.channels.values()})
+        for option, asked in (("--topics", topics or []), ("--remap", remap)):
+            missing = [t for t in asked if t not in in_bag]
+            if missing:  # a typo would replay nothing (or not rename) and say nothing
+                raise InputError(f"{option}: {', '.join(missing)} not in {path} (its topics: "
+                                 f"{', '.join(in_bag) or 'none'})")
         for ch in contents.channels.values():
             if topics is not None and ch.topic not in topics:
                 continue
