@@ -23,7 +23,6 @@ from pathlib import Path
 
 import cv2
 import numba
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -86,7 +85,8 @@ def main() -> int:
     med = {k: 1e3 * statistics.median(v) for k, v in stages.items()}
     print(f"{args.cameras} cameras {w}x{h}, {args.resolution}^3, silhouettes from background, octree, colour; "
           f"median of {args.repeats} frame sets\n")
-    print("| silhouettes ms | carve ms (pack + octree) | colour ms | message ms | frame set ms | yardstick ms | ratio |")
+    print("| silhouettes ms | carve ms (pack + octree) | colour ms | message ms | frame set ms | yardstick ms "
+          "| ratio |")
     print("|---:|---:|---:|---:|---:|---:|---:|")
     print(f"| {med['silhouettes']:.2f} | {med['carve']:.2f} | {med['colour']:.2f} | {med['message']:.2f} | "
           f"{med['total']:.2f} | {med['yardstick']:.2f} | {med['total'] / med['yardstick']:.1f}x |")

@@ -65,7 +65,7 @@ def from_mask(mask: np.ndarray, threshold: int = 127) -> np.ndarray:
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _noise_threshold(I, B, thr_min, noise_k):
+def _noise_threshold(I, B, thr_min, noise_k):  # noqa: E741 (I: image, B: background)
     """max(thr_min, noise_k robust sigmas): 1.4826 x the median colour distance over a strided sample of
     pixels (the median pixel is background in any sensible framing)."""
     h, w = I.shape[0], I.shape[1]

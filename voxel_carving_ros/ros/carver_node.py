@@ -585,8 +585,8 @@ class CarverNode(Node):
 
 def main(args=None) -> int:
     return run_node(CarverNode, "carver_node", args, usage=parameters.usage(
-        "carver_node", "The live carver: synchronised camera images (and masks) in; occupancy (PointCloud2 ~/occupancy), "
-                       "markers (~/markers) and /diagnostics out. rig_file is required."))
+        "carver_node", "The live carver: synchronised camera images (and masks) in; occupancy (PointCloud2 "
+                       "~/occupancy), markers (~/markers) and /diagnostics out. rig_file is required."))
 
 
 if __name__ == "__main__":
