@@ -87,6 +87,9 @@ def test_import_viff_command(tmp_path, capsys):
         np.testing.assert_allclose(Q * np.sign(Q[2, 3] * P[2, 3]), P, atol=1e-9)
     assert main(["import-viff", str(src), str(out), "--volume", "-1", "-1", "-1", "1", "1", "1"]) == 2
     assert "exists" in capsys.readouterr().err
+    (out / "notes.txt").write_text("mine")  # --overwrite replaces the import's own files, never others
+    assert main(["import-viff", str(src), str(out), "--volume", "-1", "-1", "-1", "1", "1", "1", "--overwrite"]) == 2
+    assert "holds notes.txt" in capsys.readouterr().err and (out / "notes.txt").read_text() == "mine"
 
 
 def test_eval_plot(synth_capture, tmp_path, capsys):

@@ -30,6 +30,7 @@ from .progress import Progress
 # bug and keeps its traceback
 USER_ERRORS = (InputError, OSError)
 MAX_PIXELS = 2**30  # OpenCV's default CV_IO_MAX_IMAGE_PIXELS: a larger image would not read back
+IMPORT_FILES = ("rig.yaml", "images/*/*", "masks/*/*.png")  # what the image importers write (and may replace)
 RECONSTRUCT_OUTPUTS = ("*.npz", "*.ply", "*_preview.png", "metrics.json")  # what --overwrite may replace
 OUTSIDE_WARN = 0.01  # eval warns when more of the truth than this lies outside the reconstructed box
 EXIT_SIGPIPE = 141  # 128 + SIGPIPE: what the shell reports for a C tool whose reader went away
@@ -668,7 +669,7 @@ def _print_import(out: Path) -> None:
 def cmd_import_viff(args) -> int:
     from .importers import import_viff
 
-    check_output(args.out, [args.src], args.overwrite)
+    prepare_folder(args.out, IMPORT_FILES, [args.src], args.overwrite)
     lo, hi = args.volume[:3], args.volume[3:]
     _print_import(import_viff(args.src, args.out, (lo, hi), masks=not args.no_masks, v_threshold=args.v_threshold,
                               calibration=args.calibration))
@@ -678,7 +679,7 @@ def cmd_import_viff(args) -> int:
 def cmd_import_middlebury(args) -> int:
     from .importers import import_middlebury
 
-    check_output(args.out, [args.src], args.overwrite)
+    prepare_folder(args.out, IMPORT_FILES, [args.src], args.overwrite)
     out = import_middlebury(args.src, args.out, pad=args.pad, masks=not args.no_masks, good_only=args.good_only,
                             threshold=args.threshold)
     _print_import(out)
