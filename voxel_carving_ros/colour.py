@@ -13,6 +13,7 @@ import numpy as np
 
 from .carving.projection import depth, focal_lengths, footprint, pixel_of, project
 from .grid import VoxelGrid
+from .images import readonly
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -142,6 +143,6 @@ def colour_voxels(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, images: list[
         centres = np.ascontiguousarray(grid.centres(ijk), dtype=np.float64)
         depth_buffers(centres, grid.voxel_size, P, sizes, out=zbuf, fx=buffers.focal_lengths(P))
         # the images as they are, a tuple the kernel indexes by camera (no 7 MB stack copied per set)
-        views = tuple(np.ascontiguousarray(im) for im in images)
+        views = tuple(readonly(np.ascontiguousarray(im)) for im in images)
         _colour_kernel(centres, P, sizes, zbuf, tol_voxels * grid.voxel_size, views, out)
     return out

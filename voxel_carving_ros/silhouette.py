@@ -11,6 +11,7 @@ import numba as nb
 import numpy as np
 
 from .errors import InputError
+from .images import readonly
 from .params import CarverParams
 
 
@@ -154,7 +155,7 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams,
                          f"(both must be RGB)")
     out = np.empty(image.shape[:2], np.uint8)
     shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
-    image, background = np.ascontiguousarray(image), np.ascontiguousarray(background)
+    image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
     thr = (noise or NoiseThreshold()).get(image, background, p)
     _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out)
     return clean(out, p.morph_open, p.morph_close)
