@@ -61,6 +61,19 @@ def _colour_kernel(centres, P, sizes, zbuf, tol, images, out):
             out[n, ch] = np.uint8(acc[ch] / k + 0.5)
 
 
+TUPLE_STEP = 8  # image tuples are padded to a multiple of this many entries
+_PAD = readonly(np.zeros((1, 1, 3), np.uint8))
+
+
+def image_tuple(images: list) -> tuple:
+    """The images as they are, as a tuple the kernels index by camera (no 7 MB stack copied per set).
+    A tuple's type includes its length, and numba compiles a kernel per type: padded to a multiple of
+    TUPLE_STEP (entries past the cameras are never read), a camera dropping out of an 8-camera rig
+    does not compile a new kernel in the middle of a live stream."""
+    views = [readonly(np.ascontiguousarray(im)) for im in images]
+    return tuple(views + [_PAD] * (-len(views) % TUPLE_STEP))
+
+
 class ColourBuffers:
     """Depth buffers kept between frame sets (allocating ~10 MB a frame costs more than the colouring
     itself under load). One user at a time."""
@@ -142,7 +155,6 @@ def colour_voxels(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, images: list[
         P = np.ascontiguousarray(P, dtype=np.float64)
         centres = np.ascontiguousarray(grid.centres(ijk), dtype=np.float64)
         depth_buffers(centres, grid.voxel_size, P, sizes, out=zbuf, fx=buffers.focal_lengths(P))
-        # the images as they are, a tuple the kernel indexes by camera (no 7 MB stack copied per set)
-        views = tuple(readonly(np.ascontiguousarray(im)) for im in images)
+        views = image_tuple(images)
         _colour_kernel(centres, P, sizes, zbuf, tol_voxels * grid.voxel_size, views, out)
     return out

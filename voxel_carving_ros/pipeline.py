@@ -124,6 +124,7 @@ class Reconstructor:
         colour_voxels(tiny, np.zeros((1, 3), np.int64), stack.P, [np.zeros((c.height, c.width, 3), np.uint8)
                                                                   for c in cams])
         surface_voxels(occ)
+        surface_indices(occ)
         if self.params.silhouettes == "background":  # its kernels, compiled before the first frame set
             tiny_rgb = np.zeros((4, 4, 3), np.uint8)
             silhouette.from_background(tiny_rgb, tiny_rgb, self.params)
