@@ -43,8 +43,9 @@ setup(
     entry_points={
         "console_scripts": [
             "voxel-carving = voxel_carving_ros.cli:main",
-            "carver_node = voxel_carving_ros.ros.carver_node:main",
-            "silhouette_node = voxel_carving_ros.ros.silhouette_node:main",
+            # through the CLI module: without ROS 2 they say what to install instead of a traceback
+            "carver_node = voxel_carving_ros.cli:carver_node_main",
+            "silhouette_node = voxel_carving_ros.cli:silhouette_node_main",
         ],
     },
 )

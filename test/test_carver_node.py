@@ -246,19 +246,20 @@ def test_jittered_out_of_order_lagging(env, small_capture):
 
 
 def test_dead_camera_continue_and_wait(env, small_capture):
-    from diagnostic_msgs.msg import DiagnosticArray
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
 
-    h = Harness(env, small_capture, camera_timeout=0.3, diagnostics_period=0.2)
-    diags = []
-    h.tester.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    h = Harness(env, small_capture, camera_timeout=0.3)
     h.frame(0)
     assert h.wait(1)
     alive = h.cap.rig.names[:3]
-    dead_seen = set()
+    dead_seen, while_dead = set(), []
     for i in range(1, 25):  # cam3 dies; the others go on at ~30 Hz
         h.frame(i, cameras=alive)
         env.spin_for(0.03)
-        dead_seen.update(h.node.sync.dead())
+        dead = h.node.sync.dead()
+        dead_seen.update(dead)
+        if dead:  # what /diagnostics says while it is dead (read now: the stream pauses after the loop)
+            while_dead.append(carver_diagnostics(h.node).status[0])
     assert h.wait(10)
     assert dead_seen == {"cam3"}
     full, degraded = h.occupancy(0), h.occupancy(-1)
@@ -266,9 +267,8 @@ def test_dead_camera_continue_and_wait(env, small_capture):
     st = h.node.sync.stats
     # every degraded set is carved and published (the last clouds may still be in flight)
     assert env.spin_until(lambda: st["cam3"].drops["missing"] == len(h.clouds) - 1, timeout=3)
-    assert env.spin_until(lambda: any("cam3" in s.message for d in diags for s in d.status), timeout=3)
-    warn = [s for d in diags for s in d.status if "cam3" in s.message][-1]
-    assert warn.level == b"\x01" and "carving without it" in warn.message
+    assert while_dead and all(s.level == b"\x01" and "cam3" in s.message and "carving without it" in s.message
+                              for s in while_dead)
 
     env2 = RosEnv()
     try:

@@ -114,3 +114,16 @@ def test_process_says_it_falls_back_to_background_silhouettes(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "sample.mcap has no mask topics for the rig's cameras: silhouettes from background subtraction" in err
     assert "warning" not in err and "[INFO]" not in err
+
+
+def test_node_executables_without_ros_say_what_to_install(monkeypatch, capsys):
+    """`carver_node` from a core-only install (`pip install .`): one line, not a ModuleNotFoundError."""
+    import importlib.util
+
+    from voxel_carving_ros import cli
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "rclpy" else real(name, *a))
+    assert cli.carver_node_main() == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("carver_node: error: carver_node needs ROS 2 (rclpy): pip install") and "\n" not in err

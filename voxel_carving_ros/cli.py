@@ -925,6 +925,26 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _node_main(program: str, module: str) -> int:
+    """The node executables' entry: without ROS 2 installed, one line saying what to install."""
+    try:
+        _ros(program)
+    except InputError as e:
+        print(f"{program}: error: {e}", file=sys.stderr)
+        return 2
+    import importlib
+
+    return importlib.import_module(f"voxel_carving_ros.ros.{module}").main()
+
+
+def carver_node_main() -> int:
+    return _node_main("carver_node", "carver_node")
+
+
+def silhouette_node_main() -> int:
+    return _node_main("silhouette_node", "silhouette_node")
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
