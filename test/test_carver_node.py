@@ -596,3 +596,24 @@ def test_runtime_resolution_refused_without_intrinsics_too(env, small_capture, t
     h = Harness(env, small_capture, rig_file=pose_only_rig(small_capture, tmp_path))
     r = h.node.set_parameters([Parameter("resolution", value=2048)])[0]
     assert not r.successful and r.reason.startswith("resolution: 2048 gives")
+
+
+def test_carve_votes_refused_beyond_the_cameras_without_intrinsics(env, small_capture, tmp_path):
+    h = Harness(env, small_capture, rig_file=pose_only_rig(small_capture, tmp_path))
+    r = h.node.set_parameters([Parameter("carve_votes", value=7)])[0]
+    assert not r.successful and r.reason == "carve_votes: 7 is more than the 4 cameras of the rig"
+
+
+def test_mask_only_node_rates_come_from_the_masks(env, small_capture):
+    """With mask_topic, colour off and the visual hull, the node takes no images: its cameras' rates
+    (and the 'stream paused' check) follow the masks."""
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, small_capture, silhouettes="mask_topic", colour=False)
+    assert not h.node._image_subscriptions
+    for i in range(3):
+        h.pub.publish(h.cap.frames[i % 2], 10**9 + i * 33_000_000, masks=True)
+        assert h.wait(i + 1)
+    assert all(h.node.rates[c].count == 3 for c in h.cap.rig.names)
+    s = carver_diagnostics(h.node).status[0]
+    assert "paused" not in s.message

@@ -75,3 +75,46 @@ def test_masks_of_every_dtype_mean_the_same_at_the_pipeline(cap, kind):
     other = {c: convert[kind](m) for c, m in masks.items()}
     got = Reconstructor(cap.rig, CarverParams(resolution=32)).reconstruct(images, other).occupancy
     np.testing.assert_array_equal(got, ref)
+
+
+def test_unseen_pixels_are_not_foreground_and_narrow_views_see_the_volume():
+    """Under outside: keep a distorted camera's unseen pixels are packed as 'does not vote', but they
+    are not silhouette: an empty mask is still empty. A 3-degree camera into the volume sees it."""
+    from voxel_carving_ros.camera import look_at
+    from voxel_carving_ros.grid import VoxelGrid
+    from voxel_carving_ros.health import volume_seen
+    from voxel_carving_ros.rig import Rig
+
+    cams = [look_at(f"c{i}", [2.5 * np.cos(a), 2.5 * np.sin(a), 0.5], [0, 0, 0.5], [0, 0, 1], 80, 60, 60)
+            for i, a in enumerate(np.linspace(0, 2 * np.pi, 3, endpoint=False))]
+    for c in cams:
+        c.D = np.array([0.3, 0.1, 0.0, 0.0, 0.0])
+    rig = Rig(cams, volume=(np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 1.0])))
+    masks = {c.name: np.full((60, 80), 255, np.uint8) for c in cams}
+    masks["c0"][:] = 0
+    images = {c.name: np.zeros((60, 80, 3), np.uint8) for c in cams}
+    r = Reconstructor(rig, CarverParams(resolution=16, outside="keep", colour=False)).reconstruct(images, masks)
+    assert ("empty_silhouette", "c0") in causes(r)
+    narrow = look_at("n", [4.0, 0.125, 0.125], [0.0, 0.125, 0.125], [0, 0, 1], 64, 48, 3)
+    grid = VoxelGrid.auto([-1, -1, -1], [1, 1, 1], 64)
+    assert volume_seen(narrow.P[None], np.array([[64, 48]]), grid)[0] == 1.0
+    away = look_at("a", [4.0, 0, 0], [8.0, 0, 0], [0, 0, 1], 64, 48, 30)
+    assert volume_seen(away.P[None], np.array([[64, 48]]), grid)[0] == 0.0
+
+
+def test_bool_masks_with_distortion_and_zero_one_decided_once(cap):
+    """Masks are normalised before undistortion (remap takes no bool); a camera's 0/1 convention is
+    decided by its first mask with foreground, not guessed again on a nearly empty frame."""
+    images, masks = frame(cap)
+    for c in cap.rig.cameras:
+        c.D = np.array([0.05, 0.0, 0.0, 0.0, 0.0])
+    rec = Reconstructor(cap.rig, CarverParams(resolution=32))
+    ref = rec.reconstruct(images, masks).occupancy
+    got = Reconstructor(cap.rig, CarverParams(resolution=32)).reconstruct(
+        images, {k: m > 127 for k, m in masks.items()}).occupancy
+    np.testing.assert_array_equal(got, ref)
+    faint = {k: np.zeros_like(m) for k, m in masks.items()}
+    for m in faint.values():
+        m[0, 0] = 1  # a 0/255 stream's nearly empty frame with one faint pixel: not a 0/1 mask now
+    r = rec.reconstruct(images, faint)
+    assert r.occupancy.sum() == 0 and causes(r) == []

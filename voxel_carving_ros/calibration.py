@@ -98,7 +98,11 @@ def _read_yaml(path: Path) -> dict:
     except OSError as e:
         raise CalibrationError(f"{path}: cannot read ({e.strerror})") from None
     except (yaml.YAMLError, UnicodeDecodeError) as e:
-        raise CalibrationError(f"{path}: not valid YAML ({e})") from None
+        from .params import yaml_problem
+
+        at, what = yaml_problem(e)
+        raise CalibrationError(f"{path}{':' + at if at else ''}: not valid YAML: {what} (an OpenCV FileStorage file? "
+                               f"use the opencv format)") from None
     if not isinstance(data, dict):
         raise CalibrationError(f"{path}: expected a YAML mapping, got {type(data).__name__}")
     return data
@@ -348,9 +352,13 @@ def _read_opencv_file(f: Path, corrections: dict) -> tuple[Camera, bool]:
             node = fs.getNode(key)
             if node.empty() or node.isNone():
                 return None
-            m = node.mat()
+            try:
+                m = node.mat() if node.isMap() else None
+            except cv2.error:
+                m = None
             if m is None:
-                raise CalibrationError(f"{where}: {key} is not a matrix (expected an opencv-matrix)")
+                raise CalibrationError(f"{where}: {key} is not a matrix (expected an opencv-matrix; a ROS camera_info "
+                                       f"YAML? use the camera-info format)")
             return m.astype(np.float64)
 
         def number(key):

@@ -171,7 +171,10 @@ class Camera:
             und = cv2.fisheye.undistortPoints(pts, self.K, self._fisheye_D(), R=np.eye(3), P=self.K,
                                               criteria=_ITERATE)
         else:
-            und = cv2.undistortPoints(pts, self.K, self.D, None, self.K, criteria=_ITERATE)
+            if hasattr(cv2, "undistortPointsIter"):  # OpenCV 4.x names the overload with criteria so
+                und = cv2.undistortPointsIter(pts, self.K, self.D, None, self.K, _ITERATE)
+            else:
+                und = cv2.undistortPoints(pts, self.K, self.D, None, self.K, criteria=_ITERATE)
         maps = und.reshape(self.height, self.width, 2).astype(np.float32)
         interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
         return cv2.remap(image, maps[..., 0], maps[..., 1], interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)

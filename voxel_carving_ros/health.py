@@ -14,7 +14,6 @@ import numpy as np
 from .grid import VoxelGrid
 
 ALL_FOREGROUND = 0.98  # a silhouette covering this share of its image carves nothing
-VOLUME_SAMPLES = 9     # points per box edge sampled to see whether a camera images the volume
 
 
 @dataclass(frozen=True)
@@ -29,18 +28,24 @@ class Finding:
 
 
 def volume_seen(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> np.ndarray:
-    """Per camera, the share of points sampled evenly over the working volume's box (corners included)
-    that project in front of it and inside its image."""
-    axes = [np.linspace(lo, hi, VOLUME_SAMPLES) for lo, hi in zip(grid.min, grid.max)]
-    X = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    Xh = np.hstack([X, np.ones((len(X), 1))])
+    """Per camera, whether the working volume can reach its image (1.0) or surely does not (0.0): the
+    box's corners all behind the camera, or all in front with the rectangle around their projections
+    (which holds the projection of the whole box, a convex set) missing the image. A camera whose
+    plane cuts the box may see it: 1.0. A test on the box, not a sample: a narrow view sees a sliver."""
+    lo, hi = grid.min, grid.max
+    corners = np.array([[(lo, hi)[a][0], (lo, hi)[b][1], (lo, hi)[d][2], 1.0]
+                        for a in (0, 1) for b in (0, 1) for d in (0, 1)])
     seen = np.zeros(len(P))
     for c, (Pc, (w, h)) in enumerate(zip(P, sizes)):
-        p = Xh @ np.asarray(Pc, float).T
-        front = p[:, 2] > 1e-9
-        z = np.where(front, p[:, 2], 1.0)
-        u, v = p[:, 0] / z, p[:, 1] / z
-        seen[c] = np.mean(front & (u >= -0.5) & (u < w - 0.5) & (v >= -0.5) & (v < h - 0.5))
+        q = corners @ np.asarray(Pc, float).T
+        front = q[:, 2] > 1e-9
+        if not front.any():
+            continue
+        if not front.all():
+            seen[c] = 1.0
+            continue
+        u, v = q[:, 0] / q[:, 2], q[:, 1] / q[:, 2]
+        seen[c] = float(u.max() >= -0.5 and u.min() < w - 0.5 and v.max() >= -0.5 and v.min() < h - 0.5)
     return seen
 
 

@@ -109,6 +109,7 @@ class Reconstructor:
         self.stream = StreamState()  # one stream's temporal state (moving scenes)
         self.backgrounds = {}
         self._bg_noise: dict = {}  # camera -> its background-subtraction threshold, kept across frame sets
+        self._mask01: dict = {}    # camera -> its uint8 masks are 0/1 (not 0/255), from its first non-empty one
         for name, bg in (backgrounds or {}).items():
             self.set_background(name, bg)
 
@@ -155,7 +156,12 @@ class Reconstructor:
                     raise FrameSetError(f"camera '{cam.name}': no mask in this frame set "
                                         f"(silhouettes: {p.silhouettes})")
                 cam.check_image(m, f"mask of camera '{cam.name}'")
-                sil = silhouette.from_mask(cam.undistort(m, nearest=True), p.mask_threshold)
+                # normalised first (remap takes no bool), then undistorted: nearest keeps it 0/1; whether a
+                # camera's masks are 0/1 is decided once, by its first mask with foreground
+                if cam.name not in self._mask01 and m.dtype == np.uint8 and m.any():
+                    self._mask01[cam.name] = int(m.max()) == 1
+                sil = cam.undistort(silhouette.from_mask(m, p.mask_threshold, self._mask01.get(cam.name, False)),
+                                    nearest=True)
             else:
                 img = images.get(cam.name)
                 if img is None:
@@ -226,6 +232,8 @@ class Reconstructor:
         findings = list(self._geometry)
         if sils is not None:
             pixels = stack.sizes[:, 0] * stack.sizes[:, 1]
+            if unseen is not None:  # a share of the pixels the camera sees
+                pixels = pixels - np.array([0 if u is None else int(u.sum()) for u in unseen])
             fg = stack.count
             findings += health.silhouette_findings(self.rig.names, fg, pixels, p.carve_votes)
         views = None

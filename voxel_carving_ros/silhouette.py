@@ -44,18 +44,19 @@ def clean(mask: np.ndarray, open_radius: int, close_radius: int) -> np.ndarray:
     return out
 
 
-def from_mask(mask: np.ndarray, threshold: int = 127) -> np.ndarray:
+def from_mask(mask: np.ndarray, threshold: int = 127, zero_one: bool | None = None) -> np.ndarray:
     """Binary 0/1 silhouette from a mask image (a colour one: its first channel). What a value means
-    is defined here, for every source: 8-bit masks are 0/255 (foreground above `threshold`), except
-    that one holding only 0 and 1 is a 0/1 mask; 16-bit ones are scaled (above threshold x 257); bool
+    is defined here, for every source: 8-bit masks are 0/255 (foreground above `threshold`), or 0/1
+    (1 is foreground) when `zero_one`: the caller decides that per camera, once (None: this mask alone
+    decides, 0/1 when it holds nothing above 1); 16-bit ones are scaled (above threshold x 257); bool
     masks are themselves; float masks are in [0, 1] (above threshold / 255)."""
     if mask.ndim == 3:
         mask = mask[..., 0]
     if mask.dtype == np.bool_:
         return mask.astype(np.uint8)
     if mask.dtype == np.uint8:
-        if mask.max(initial=0) <= 1:
-            return mask.copy()  # a 0/1 mask: 1 is foreground whatever the threshold
+        if zero_one if zero_one is not None else mask.max(initial=0) <= 1:
+            return (mask != 0).astype(np.uint8)  # a 0/1 mask: 1 is foreground whatever the threshold
         return (mask > threshold).astype(np.uint8)
     if mask.dtype == np.uint16:
         return (mask > threshold * 257).astype(np.uint8)

@@ -42,7 +42,7 @@ class SilhouetteStack:
     sat: np.ndarray    # (C, Hmax + 1, Wmax + 1) int32: the table of each mask's foreground box (see box)
     sizes: np.ndarray  # (C, 2) int64 width, height
     box: np.ndarray | None = None    # (C, 4) int64 x, y, w, h: the foreground's bounding box (0 0 0 0: none)
-    count: np.ndarray | None = None  # (C,) int64 foreground pixels
+    count: np.ndarray | None = None  # (C,) int64 foreground pixels of the silhouettes (unseen pixels not counted)
 
     @classmethod
     def build(cls, P: np.ndarray, masks: list[np.ndarray], with_sat: bool = True,
@@ -77,7 +77,9 @@ class SilhouetteStack:
             if (h, w) != (hmax, wmax):
                 stack[c] = 0
             np.not_equal(m, 0, out=stack[c, :h, :w].view(np.bool_))  # any nonzero -> 1, in one pass (10x np.minimum)
-            if unseen is not None and unseen[c] is not None:
+            fill = unseen is not None and unseen[c] is not None
+            if fill:  # the silhouette's own count first: the unseen pixels packed as 1 are not foreground
+                count[c] = int(np.count_nonzero(stack[c, :h, :w]))
                 stack[c, :h, :w][unseen[c]] = 1
             sizes[c] = (w, h)
             # the table covers the foreground's bounding box only (outside it every count is 0): its cost
@@ -86,9 +88,8 @@ class SilhouetteStack:
             box[c] = (x, y, bw, bh)
             if with_sat and bw:
                 sat[c, : bh + 1, : bw + 1] = cv2.integral(stack[c, y:y + bh, x:x + bw], sdepth=cv2.CV_32S)
-                count[c] = sat[c, bh, bw]
-            else:
-                count[c] = int(np.count_nonzero(stack[c, :h, :w])) if bw else 0
+            if not fill:
+                count[c] = (sat[c, bh, bw] if with_sat else np.count_nonzero(stack[c, :h, :w])) if bw else 0
         return cls(P, stack, sat, sizes, box, count)
 
 

@@ -78,6 +78,9 @@ class CarverNode(Node):
         if self.params.silhouettes == "masks":  # live, masks can only come from each camera's mask topic
             self.params = self.params.replace(silhouettes="mask_topic")
         self.rig = rig or self._load_rig(self.params.rig_file)
+        if self.params.carve_votes > len(self.rig.cameras):
+            raise ParamError(f"carve_votes: {self.params.carve_votes} is more than the {len(self.rig.cameras)} cameras "
+                             f"of {self.rig.source}")
         self.frame_id = self.rig.frame_id
         self._lock = threading.RLock()
         self._threaded = threaded
@@ -242,8 +245,8 @@ class CarverNode(Node):
         cam = channel[: -len(MASK)] if channel.endswith(MASK) else channel
 
         def cb(msg):
-            if not channel.endswith(MASK):
-                self.rates[cam].tick()
+            if not channel.endswith(MASK) or not self._image_subscriptions:  # a camera's rate: its images,
+                self.rates[cam].tick()                                          # or its masks where no images come
             stamp = cdr.stamp_ns(msg) if isinstance(msg, bytes) else stamp_ns(msg.header)
             if stamp < 0:
                 self.bad[cam] += 1
@@ -388,8 +391,9 @@ class CarverNode(Node):
             missing = [n for n in self.rig.names if n not in self.backgrounds]
             self.state = (f"no background for {', '.join(missing)}: call ~/capture_background with the scene "
                           f"empty, or set background_dir")
-            if self.learner is not None:
-                got, n = self.learner.progress
+            learner = self.learner  # the worker clears it when learning is done: read it once
+            if learner is not None:
+                got, n = learner.progress
                 self.state = f"learning background: {got}/{n} frame sets"
         else:
             self.state = "ok"
@@ -550,6 +554,9 @@ class CarverNode(Node):
             result.reason = (f"{what} needs the camera images, which this node does not subscribe to (it started "
                              f"with silhouettes: mask_topic, colour: false, method visual_hull): restart it with "
                              f"the new values")
+        if result.successful and new.carve_votes > len(self.rig.cameras):
+            result.successful = False
+            result.reason = f"carve_votes: {new.carve_votes} is more than the {len(self.rig.cameras)} cameras of the rig"
         if result.successful:
             try:  # what the rig cannot run (voxel_coloring around the volume, a grid larger than memory,
                 # more carve_votes than cameras) is refused here, not per frame; the grid needs no intrinsics
