@@ -469,3 +469,19 @@ def test_cli_import_calibration(tmp_path, capsys):
     assert main(["import-calibration", "kalibr", str(tmp_path / "rounded.yaml"), "-o", str(tmp_path / "r2.yaml")]) == 0
     notes = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("note: ")]
     assert len(notes) == 1 and "camera 'cam1': rotation re-orthonormalised (largest entry change" in notes[0]
+
+
+def test_import_calibration_never_writes_over_a_referenced_file(tmp_path, capsys):
+    """A rig file given as SRC makes its cameras' calibration files inputs too: -o onto one is refused,
+    also with --overwrite (it would replace the camchain the rig reads)."""
+    from voxel_carving_ros.cli import main
+
+    truth = truth_rig()
+    write_camchain(tmp_path / "camchain.yaml", truth)
+    before = (tmp_path / "camchain.yaml").read_text()
+    (tmp_path / "ref.yaml").write_text(yaml.safe_dump({"cameras": [
+        {"name": "left", "calibration": {"format": "kalibr", "file": "camchain.yaml", "camera": "cam0"}}]}))
+    assert main(["import-calibration", "kalibr", str(tmp_path / "ref.yaml"), "-o", str(tmp_path / "camchain.yaml"),
+                 "--overwrite"]) == 2
+    assert "is the input" in capsys.readouterr().err
+    assert (tmp_path / "camchain.yaml").read_text() == before

@@ -334,3 +334,26 @@ def test_reconstruct_warns_once_per_degenerate_cause(tmp_path, capsys):
     assert [ln.split(": ", 2)[2][:40] for ln in lines] == ["camera 'cam1': empty silhouette while 3 ",
                                                            "no voxel occupied although the cameras s"]
     assert lines[0].startswith("warning: frame 000000: ")
+
+
+def test_a_failed_overwrite_leaves_the_earlier_results(tmp_path, capsys):
+    """--overwrite replaces an earlier run's results only when the new run succeeds: an import from a
+    missing source, or a reconstruct that fails on a frame, leaves them as they were."""
+    import cv2
+
+    from voxel_carving_ros.synth import synthesize
+
+    cap = synthesize("moving", tmp_path / "cap", n_cameras=3, frames=2, size=(64, 48), resolution=16)
+    out = tmp_path / "rec"
+    assert main(["reconstruct", str(cap), "--out", str(out), "--resolution", "12"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    cv2.imwrite(str(cap / "images" / "cam1" / "000001.png"), np.zeros((10, 10, 3), np.uint8))  # a bad frame
+    assert main(["reconstruct", str(cap), "--out", str(out), "--resolution", "16", "--overwrite"]) == 2
+    assert "image is 10x10" in capsys.readouterr().err
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    imported = tmp_path / "imp"
+    (imported / "images" / "c0").mkdir(parents=True)
+    (imported / "rig.yaml").write_text("cameras: []\n")
+    (imported / "images" / "c0" / "0000.png").write_bytes(b"x")
+    assert main(["import-middlebury", str(tmp_path / "nowhere"), str(imported), "--overwrite"]) == 2
+    assert (imported / "rig.yaml").read_text() == "cameras: []\n" and (imported / "images" / "c0" / "0000.png").exists()

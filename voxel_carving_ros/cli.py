@@ -221,52 +221,54 @@ def cmd_reconstruct(args) -> int:
     if not explicit and params.dynamic and not consecutive(frames):
         params = params.replace(dynamic=False)  # one stream only when the frames follow each other
     rec = Reconstructor(cap.rig, params, backgrounds)
-    out = prepare_folder(args.out, RECONSTRUCT_OUTPUTS, [cap.root] + _param_files(args),
-                         args.overwrite)  # no stale frames for eval
-    g = rec.grid
-    print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
-          f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
-          f"{'octree' if params.octree else 'dense'}, {'dynamic' if params.dynamic else 'each frame from scratch'}",
-          file=sys.stderr)
-    print(f"numba start-up {rec.warmup():.2f} s (compile on first run, cache load after)", file=sys.stderr)
-    bar = Progress(len(frames), "reconstruct")
-    records = []
-    warned: set = set()  # degenerate inputs and results, warned once per cause and camera
-    for n, frame in enumerate(frames, 1):
-        t0 = time.perf_counter()
-        images = {c: cap.image(c, frame) for c in cap.rig.names}
-        masks = {c: cap.mask(c, frame) for c in cap.rig.names} if params.silhouettes == "masks" else None
-        t_load = time.perf_counter() - t0
-        r = rec.reconstruct(images, masks)
-        for finding in r.findings:
-            if finding.key not in warned:
-                warned.add(finding.key)
-                print(f"warning: frame {frame}: {finding.text}", file=sys.stderr)
-        t1 = time.perf_counter()
-        save_result(out / f"{frame}.npz", r.occupancy, r.grid, r.dense_colours())
-        write_ply(out / f"{frame}.ply", *r.points(params.output_voxels))
-        if args.preview:
-            write_rgb(out / f"{frame}_preview.png",
-                      contact_sheet(*r.points("surface"), r.grid, images[cap.rig.names[0]],
-                                    up=estimate_up(cap.rig.cameras)))
-        ms = {k: round(v * 1e3, 3) for k, v in r.timings.items()}
-        ms["load"] = round(t_load * 1e3, 3)
-        ms["write"] = round((time.perf_counter() - t1) * 1e3, 3)
-        occupied = r.occupied
-        record = {"frame": frame, "occupied": occupied, "points": int(len(r.voxels(params.output_voxels))),
-                  "cells_tested": r.cells_tested, "ms": ms}
-        if r.photo is not None:
-            record["photo"] = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved}
-        record["seed"] = dataclasses.asdict(r.seed)
-        records.append(record)
-        bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve'] + ms.get('photo', 0.0):.1f} ms")
-    carve = [r["ms"]["carve"] + r["ms"].get("photo", 0.0) for r in records]  # hull + photo carving
-    (out / "metrics.json").write_text(json.dumps({
-        "capture": str(cap.root), "grid": {"origin": list(g.origin), "voxel_size": g.voxel_size,
-                                           "shape": list(g.shape)},
-        "params": params.to_dict(), "frames": records,
-        "carve_ms_median": statistics.median(carve)}, indent=1))
-    st = rec.stream
+    # results are built beside --out and renamed into place at the end: no stale frames for eval, and a
+    # failed run leaves an earlier run's results as they were
+    with output_path(args.out, [cap.root] + _param_files(args), args.overwrite, ours=RECONSTRUCT_OUTPUTS) as out:
+        out.mkdir(parents=True)
+        g = rec.grid
+        print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
+              f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
+              f"{'octree' if params.octree else 'dense'}, {'dynamic' if params.dynamic else 'each frame from scratch'}",
+              file=sys.stderr)
+        print(f"numba start-up {rec.warmup():.2f} s (compile on first run, cache load after)", file=sys.stderr)
+        bar = Progress(len(frames), "reconstruct")
+        records = []
+        warned: set = set()  # degenerate inputs and results, warned once per cause and camera
+        for n, frame in enumerate(frames, 1):
+            t0 = time.perf_counter()
+            images = {c: cap.image(c, frame) for c in cap.rig.names}
+            masks = {c: cap.mask(c, frame) for c in cap.rig.names} if params.silhouettes == "masks" else None
+            t_load = time.perf_counter() - t0
+            r = rec.reconstruct(images, masks)
+            for finding in r.findings:
+                if finding.key not in warned:
+                    warned.add(finding.key)
+                    print(f"warning: frame {frame}: {finding.text}", file=sys.stderr)
+            t1 = time.perf_counter()
+            save_result(out / f"{frame}.npz", r.occupancy, r.grid, r.dense_colours())
+            write_ply(out / f"{frame}.ply", *r.points(params.output_voxels))
+            if args.preview:
+                write_rgb(out / f"{frame}_preview.png",
+                          contact_sheet(*r.points("surface"), r.grid, images[cap.rig.names[0]],
+                                        up=estimate_up(cap.rig.cameras)))
+            ms = {k: round(v * 1e3, 3) for k, v in r.timings.items()}
+            ms["load"] = round(t_load * 1e3, 3)
+            ms["write"] = round((time.perf_counter() - t1) * 1e3, 3)
+            occupied = r.occupied
+            record = {"frame": frame, "occupied": occupied, "points": int(len(r.voxels(params.output_voxels))),
+                      "cells_tested": r.cells_tested, "ms": ms}
+            if r.photo is not None:
+                record["photo"] = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved}
+            record["seed"] = dataclasses.asdict(r.seed)
+            records.append(record)
+            bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve'] + ms.get('photo', 0.0):.1f} ms")
+        carve = [r["ms"]["carve"] + r["ms"].get("photo", 0.0) for r in records]  # hull + photo carving
+        (out / "metrics.json").write_text(json.dumps({
+            "capture": str(cap.root), "grid": {"origin": list(g.origin), "voxel_size": g.voxel_size,
+                                               "shape": list(g.shape)},
+            "params": params.to_dict(), "frames": records,
+            "carve_ms_median": statistics.median(carve)}, indent=1))
+    st, out = rec.stream, Path(args.out)
     print(f"wrote {len(records)} frame(s) to {out}: occupied voxels median "
           f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms"
           + (f"; seeded {st.seeded_frames}/{st.frames} frame(s), {st.resets} reset(s), {st.detections} voxel(s) "
@@ -669,20 +671,22 @@ def _print_import(out: Path) -> None:
 def cmd_import_viff(args) -> int:
     from .importers import import_viff
 
-    prepare_folder(args.out, IMPORT_FILES, [args.src], args.overwrite)
     lo, hi = args.volume[:3], args.volume[3:]
-    _print_import(import_viff(args.src, args.out, (lo, hi), masks=not args.no_masks, v_threshold=args.v_threshold,
-                              calibration=args.calibration))
+    # built beside OUT and renamed at the end: a failed import leaves an earlier one as it was
+    with output_path(args.out, [args.src], args.overwrite, ours=IMPORT_FILES) as tmp:
+        import_viff(args.src, tmp, (lo, hi), masks=not args.no_masks, v_threshold=args.v_threshold,
+                    calibration=args.calibration)
+    _print_import(Path(args.out))
     return 0
 
 
 def cmd_import_middlebury(args) -> int:
     from .importers import import_middlebury
 
-    prepare_folder(args.out, IMPORT_FILES, [args.src], args.overwrite)
-    out = import_middlebury(args.src, args.out, pad=args.pad, masks=not args.no_masks, good_only=args.good_only,
-                            threshold=args.threshold)
-    _print_import(out)
+    with output_path(args.out, [args.src], args.overwrite, ours=IMPORT_FILES) as tmp:  # as import-viff
+        import_middlebury(args.src, tmp, pad=args.pad, masks=not args.no_masks, good_only=args.good_only,
+                          threshold=args.threshold)
+    _print_import(Path(args.out))
     return 0
 
 
@@ -697,12 +701,29 @@ def cmd_synopsis(args) -> int:
     return 0
 
 
+def _referenced_files(src) -> list:
+    """The calibration files a rig file's cameras reference (`calibration: {file: ...}`), resolved
+    against the rig file's folder; [] for anything that is not such a rig file."""
+    path = Path(src)
+    if not path.is_file():
+        return []
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return []  # not a rig file: the importer says what it is
+    cams = data.get("cameras") if isinstance(data, dict) else None
+    refs = [c["calibration"].get("file") for c in cams or []
+            if isinstance(c, dict) and isinstance(c.get("calibration"), dict)]
+    return [path.parent / r for r in refs if isinstance(r, str)]
+
+
 def cmd_import_calibration(args) -> int:
     from .calibration import estimate_volume, load_rig
     from .outputs import check_output
     from .rig import Rig
 
-    check_output(args.out, [args.src], args.overwrite)  # refuse before reading anything
+    sources = [args.src] + _referenced_files(args.src)  # a rig file's calibration files are inputs too
+    check_output(args.out, sources, args.overwrite)  # refuse before reading anything
     rig = load_rig(args.format, args.src, args.world_transform)
     if args.volume:
         lo, hi = np.array(args.volume[:3], float), np.array(args.volume[3:], float)
@@ -713,7 +734,7 @@ def cmd_import_calibration(args) -> int:
         est = estimate_volume(rig.cameras)
         lo, hi, how = est.lo, est.hi, f"estimated: {est.describe()}; give --volume to set it"
     rig.volume = (lo, hi)
-    with output_path(args.out, [args.src], args.overwrite) as tmp:
+    with output_path(args.out, sources, args.overwrite) as tmp:
         rig.save(tmp)
         Rig.load(tmp)  # what we write must load (paths are relative to it, none are written)
     print(f"wrote {args.out}: {len(rig.cameras)} camera(s) from {args.format} {args.src} (world: "

@@ -556,7 +556,8 @@ class CarverNode(Node):
                              f"the new values")
         if result.successful and new.carve_votes > len(self.rig.cameras):
             result.successful = False
-            result.reason = f"carve_votes: {new.carve_votes} is more than the {len(self.rig.cameras)} cameras of the rig"
+            result.reason = (f"carve_votes: {new.carve_votes} is more than the {len(self.rig.cameras)} cameras of "
+                             f"the rig")
         if result.successful:
             try:  # what the rig cannot run (voxel_coloring around the volume, a grid larger than memory,
                 # more carve_votes than cameras) is refused here, not per frame; the grid needs no intrinsics
