@@ -218,6 +218,22 @@ def test_camera_info_only_intrinsics(env, small_capture, tmp_path):
     assert h.wait(1)
     np.testing.assert_allclose(h.node.rig.camera("cam0").K, cam0.K)
     assert h.occupancy().sum() > 100
+    # a re-calibration on camera_info (fx, fy 2 % longer, a fisheye lens model) is applied and rebuilds
+    import copy
+
+    recal = copy.deepcopy(h.cap.rig.camera("cam2"))
+    recal.K = recal.K @ np.diag([1.02, 1.02, 1.0])
+    recal.D, recal.distortion_model = np.array([0.01, 0.0, 0.0, 0.0]), "equidistant"
+    h.pub.info_pubs["cam2"].publish(camera_info_msg(recal, header(10**9 + 66_000_000, "cam2")))
+    for c in h.cap.rig.cameras:
+        h.pub.image_pubs[c.name].publish(rgb_to_image_msg(h.pub.image(c.name, h.cap.frames[0]),
+                                                          header(10**9 + 66_000_000, c.name)))
+    assert h.wait(2)
+    cam2 = h.node.rig.camera("cam2")
+    np.testing.assert_allclose(cam2.K, recal.K)
+    assert cam2.distortion_model == "equidistant"
+    assert h.node.seeding["last_reset"] == "intrinsics of camera 'cam2' changed"
+    assert h.node._reconstructor(tuple(h.cap.rig.names)).rig.camera("cam2").K[0, 0] == recal.K[0, 0]
 
 
 def test_jittered_out_of_order_lagging(env, small_capture):
