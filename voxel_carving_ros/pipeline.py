@@ -110,6 +110,7 @@ class Reconstructor:
         self.backgrounds = {}
         self._bg_noise: dict = {}  # camera -> its background-subtraction threshold, kept across frame sets
         self._mask01: dict = {}    # camera -> its uint8 masks are 0/1 (not 0/255), from its first non-empty one
+        self._unseen_count = None  # per camera, the pixels undistortion fills (outside: keep)
         for name, bg in (backgrounds or {}).items():
             self.set_background(name, bg)
 
@@ -232,8 +233,10 @@ class Reconstructor:
         findings = list(self._geometry)
         if sils is not None:
             pixels = stack.sizes[:, 0] * stack.sizes[:, 1]
-            if unseen is not None:  # a share of the pixels the camera sees
-                pixels = pixels - np.array([0 if u is None else int(u.sum()) for u in unseen])
+            if unseen is not None:  # a share of the pixels the camera sees (counted once: the lens is fixed)
+                if self._unseen_count is None:
+                    self._unseen_count = np.array([0 if u is None else int(np.count_nonzero(u)) for u in unseen])
+                pixels = pixels - self._unseen_count
             fg = stack.count
             findings += health.silhouette_findings(self.rig.names, fg, pixels, p.carve_votes)
         views = None
