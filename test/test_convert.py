@@ -246,16 +246,16 @@ def test_camera_info_round_trip(D):
     assert msg.distortion_model == ("rational_polynomial" if len(D) == 8 else "plumb_bob")
     np.testing.assert_array_equal(np.reshape(msg.r, (3, 3)), np.eye(3))
     np.testing.assert_array_equal(np.reshape(msg.p, (3, 4)), np.hstack([cam.K, np.zeros((3, 1))]))
-    K, Dout, w, h = cv.camera_info_to_intrinsics(msg, "cam0")
-    np.testing.assert_array_equal(K, cam.K)
-    np.testing.assert_array_equal(Dout, D if len(D) else np.zeros(5))
-    assert (w, h) == (640, 480)
+    info = cv.camera_info_intrinsics(msg, "cam0")
+    np.testing.assert_array_equal(info.K, cam.K)
+    np.testing.assert_array_equal(info.D, D if len(D) else np.zeros(5))
+    assert (info.width, info.height) == (640, 480)
 
 
 def test_camera_info_empty_model_with_empty_d():
     msg = cv.camera_info_msg(_camera())
     msg.distortion_model, msg.d = "", []
-    assert cv.camera_info_to_intrinsics(msg, "c")[1].size == 0
+    assert cv.camera_info_intrinsics(msg, "c").D.size == 0
 
 
 @pytest.mark.parametrize("change, pattern", [
@@ -263,7 +263,6 @@ def test_camera_info_empty_model_with_empty_d():
     ({"k": [500.0, 0, 320, 0, float("nan"), 240, 0, 0, 1]}, "not calibrated"),
     ({"k": [500.0, 0, 320, 0, -500.0, 240, 0, 0, 1]}, "fy > 0"),
     ({"width": 0}, "size is 0x480"),
-    ({"distortion_model": "equidistant", "d": [0.0] * 4}, "equidistant.*not supported"),
     ({"distortion_model": "kannala"}, "unknown distortion_model 'kannala'"),
     ({"d": [0.1, 0.2, 0.0, 0.0]}, "'plumb_bob' has 4 coefficients"),
     ({"distortion_model": "rational_polynomial"}, "'rational_polynomial' has 5 coefficients.*8"),
@@ -275,7 +274,7 @@ def test_camera_info_rejections(change, pattern):
     for k, v in change.items():
         setattr(msg, k, v)
     with pytest.raises(ConversionError, match="^/cam0/camera_info: .*" + pattern):
-        cv.camera_info_to_intrinsics(msg, "/cam0/camera_info")
+        cv.camera_info_intrinsics(msg, "/cam0/camera_info")
 
 
 def test_camera_info_binning_and_roi_as_image_geometry():
@@ -290,9 +289,6 @@ def test_camera_info_binning_and_roi_as_image_geometry():
     np.testing.assert_allclose(info.K, [[500.0, 0, 270.75], [0, 502.0, 209.625], [0, 0, 1]])
     np.testing.assert_allclose(info.P, [[495.0, 0, 270, -49.5], [0, 495, 210, 0], [0, 0, 1, 0]])
     assert (info.width, info.height) == (400, 300)
-    K, D, w, h = cv.camera_info_to_intrinsics(msg, "/cam0/camera_info")  # the node's form agrees
-    np.testing.assert_array_equal(K, info.K)
-    assert (w, h) == (400, 300)
     msg.roi.x_offset = 600  # 600 + 800 > 1280
     with pytest.raises(ConversionError, match="^/cam0/camera_info: roi .* not inside the 1280x960 image"):
         cv.camera_info_intrinsics(msg, "/cam0/camera_info")
@@ -310,8 +306,6 @@ def test_camera_info_fisheye_and_kept_R_P_round_trip():
     np.testing.assert_array_equal(info.K, cam.K)
     np.testing.assert_allclose(info.R, cam.rectification, atol=1e-15)
     np.testing.assert_array_equal(info.P, cam.rectified_projection)
-    with pytest.raises(ConversionError, match="^c: distortion_model 'equidistant' .*not supported here"):
-        cv.camera_info_to_intrinsics(msg, "c")  # the 4-tuple has no model: refused, not read as plumb_bob
 
 
 # --- PointCloud2 ----------------------------------------------------------------------------

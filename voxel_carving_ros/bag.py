@@ -29,6 +29,7 @@ from mcap.writer import CompressionType, Writer
 
 from .errors import InputError
 
+MIN_RATE_HZ, MAX_RATE_HZ = 1e-3, 1e6  # capture-to-bag stamps: a frame every 1000 s .. every microsecond
 PROFILE = "ros2"
 RIG_ATTACHMENT = "rig.yaml"
 _PRIMITIVES = {"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .bag import MAX_RATE_HZ, MIN_RATE_HZ
 from .capture import Capture, CaptureError, image_writable, load_truth, select_frames, write_rgb
 from .carving.visual_hull import MAX_CAMERAS
 from .errors import InputError
@@ -38,7 +39,6 @@ MAX_VIEWS = 64  # preview --views: a contact sheet of more tiles than this is no
 # capture-to-bag --rate: stamps are integer nanoseconds from 2026; a frame at least every 1000 s and at most
 # every microsecond (no camera is faster; the rounding of a stamp stays under 0.1 % of a period) keeps them exact
 # and, for any number of frames a capture holds, within int64
-MIN_RATE_HZ, MAX_RATE_HZ = 1e-3, 1e6  # ros.bagtools' (which needs rclpy to import)
 DEMO_RENDERS = ("frame_*.png",)  # what demo writes in OUT/ (and replaces there on a rerun)
 DEMO_MARK = "voxel-carving-demo.yaml"  # attachment that marks OUT.mcap as demo's own (a rerun may replace it)
 

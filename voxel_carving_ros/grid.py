@@ -19,6 +19,12 @@ MAX_VOXELS = 2**31 - 1  # int32 indexing in the kernels; 2 GiB of uint8 occupanc
 BYTES_PER_VOXEL = 16
 
 
+def box_corners(lo, hi) -> np.ndarray:
+    """(8, 3) corners of the axis-aligned box [lo, hi]."""
+    lo, hi = np.asarray(lo, float).reshape(3), np.asarray(hi, float).reshape(3)
+    return np.array([[(lo, hi)[a][0], (lo, hi)[b][1], (lo, hi)[d][2]] for a in (0, 1) for b in (0, 1) for d in (0, 1)])
+
+
 class GridError(InputError):
     """A working volume or voxel size that gives no usable grid."""
 

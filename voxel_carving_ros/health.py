@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .grid import VoxelGrid
+from .grid import VoxelGrid, box_corners
 
 ALL_FOREGROUND = 0.98  # a silhouette covering this share of its image carves nothing
 
@@ -32,9 +32,7 @@ def volume_seen(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> np.ndarray
     box's corners all behind the camera, or all in front with the rectangle around their projections
     (which holds the projection of the whole box, a convex set) missing the image. A camera whose
     plane cuts the box may see it: 1.0. A test on the box, not a sample: a narrow view sees a sliver."""
-    lo, hi = grid.min, grid.max
-    corners = np.array([[(lo, hi)[a][0], (lo, hi)[b][1], (lo, hi)[d][2], 1.0]
-                        for a in (0, 1) for b in (0, 1) for d in (0, 1)])
+    corners = np.hstack([box_corners(grid.min, grid.max), np.ones((8, 1))])
     seen = np.zeros(len(P))
     for c, (Pc, (w, h)) in enumerate(zip(P, sizes)):
         q = corners @ np.asarray(Pc, float).T

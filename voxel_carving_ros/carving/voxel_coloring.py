@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from ..errors import InputError
-from ..grid import VoxelGrid, surface_indices
+from ..grid import VoxelGrid, box_corners, surface_indices
 from .gvc import calibrated, surface_colours
 from .photo import CarveResult, PhotoTest, PhotoViews
 from .projection import ray_frames
@@ -36,8 +36,7 @@ def separating_plane(centres: np.ndarray, lo, hi) -> np.ndarray | None:
     Axis directions are tried first (their layers are voxel slices); otherwise the nearest points of
     the two convex hulls give the normal (Frank-Wolfe on their Minkowski difference), checked exactly."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    box = (lo, hi)
-    corners = np.array([[box[a][0], box[b][1], box[d][2]] for a in (0, 1) for b in (0, 1) for d in (0, 1)])
+    corners = box_corners(lo, hi)
 
     def separates(n):
         return float(np.min(centres @ n)) > float(np.max(corners @ n)) + 1e-9 * max(1.0, float(np.abs(hi - lo).max()))

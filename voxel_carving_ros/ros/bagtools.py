@@ -21,7 +21,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from ..bag import RIG_ATTACHMENT, BagContents, BagError, BagWriter, qos_yaml, read_bag
+from ..bag import MAX_RATE_HZ, MIN_RATE_HZ, RIG_ATTACHMENT, BagContents, BagError, BagWriter, qos_yaml, read_bag
 from ..capture import Capture, CaptureError, write_mono, write_rgb
 from ..errors import InputError
 from ..params import CarverParams
@@ -36,7 +36,6 @@ DEFAULT_START_NS = 1_767_225_600 * 10**9  # 2026-01-01T00:00:00Z: fixed, so the 
 SENSOR_QOS = qos_yaml("best_effort", "volatile", 5)
 # capture_to_bag's rate, Hz: a frame at least every 1000 s and at most every microsecond keeps the integer-ns
 # stamps exact to 0.1 % of a period and, for any capture's frame count, far inside int64
-MIN_RATE_HZ, MAX_RATE_HZ = 1e-3, 1e6
 
 
 def _topics(cam) -> tuple[str, str, str]:

@@ -230,16 +230,6 @@ def camera_info_intrinsics(msg, what: str) -> Intrinsics:
         raise ConversionError(str(e)) from None
 
 
-def camera_info_to_intrinsics(msg, what: str) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """CameraInfo -> (K 3x3, D (n,), width, height) of a pinhole-family lens, binning and ROI applied;
-    an equidistant one is refused (this form has no model: use camera_info_intrinsics)."""
-    info = camera_info_intrinsics(msg, what)
-    if info.distortion_model == "equidistant":
-        raise ConversionError(f"{what}: distortion_model 'equidistant' (fisheye) is not supported here, expected"
-                              " plumb_bob or rational_polynomial (give a fisheye's intrinsics in the rig file)")
-    return info.K, info.D, info.width, info.height
-
-
 def camera_info_msg(camera, header: Header | None = None) -> CameraInfo:
     """Camera -> CameraInfo: K, D (plumb_bob; rational_polynomial for 8; equidistant for a fisheye), and
     the camera's kept R and P (default R = I, P = K [I | 0]); no binning or ROI (the image as sent)."""
