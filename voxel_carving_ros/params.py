@@ -76,11 +76,12 @@ class CarverParams:
                                 "highlights, segmentation or calibration errors); refuting a voxel then takes "
                                 "photo_outliers + 2 views that see it", lo=0, hi=3, live=True)
     # --- moving scenes -------------------------------------------------------------------------
-    dynamic: bool = _p(True, "carve each frame set of a stream from the previous result dilated by seed_radius, "
-                             "plus the visual hull of what that seed leaves unexplained (an acceleration: the "
-                             "same answer as from scratch)", live=True)
-    seed_radius: float = _p(0.05, "dynamic: largest motion between frame sets, metres (the previous result "
-                                  "is dilated by it along each axis)", lo=0.0, hi=100.0, live=True)
+    dynamic: bool = _p(True, "photo methods carve each frame set of a stream from the previous result: only "
+                             "where a view changed, and what a change now hides, is carved again (an "
+                             "acceleration: the same answer as from scratch, to 0.01 IoU)", live=True)
+    seed_radius: float = _p(0.0, "dynamic: largest motion between frame sets, metres: where a view changed, "
+                                 "the carving starts from the previous result dilated by it (0: from the hull "
+                                 "there, which needs no bound)", lo=0.0, hi=100.0, live=True)
     seed_max_gap: float = _p(0.5, "dynamic: carve from scratch after a gap in the stream longer than this, "
                                   "seconds", lo=0.0, hi=1e6, live=True)
     seed_reset_share: float = _p(0.3, "dynamic: carve from scratch when this share of the silhouettes (or "

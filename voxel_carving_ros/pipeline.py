@@ -8,6 +8,7 @@ maps (built once per camera) and the background model, and validates every input
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -21,6 +22,7 @@ from .params import CarverParams, ParamError
 from .rig import Rig
 from .carving import photo_method, seeding
 from .carving.consistency import estimate_noise
+from .carving.gvc import calibrated
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.voxel_coloring import check_ordinal_visibility
 from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
@@ -107,6 +109,7 @@ class Reconstructor:
         self._colour_buffers = ColourBuffers()
         self._noise = None  # image noise sigma for ftest, estimated once
         self.stream = StreamState()  # one stream's temporal state (moving scenes)
+        self._spare_views = None
         self.backgrounds = {}
         self._bg_noise: dict = {}  # camera -> its background-subtraction threshold, kept across frame sets
         self._mask01: dict = {}    # camera -> its uint8 masks are 0/1 (not 0/255), from its first non-empty one
@@ -242,16 +245,20 @@ class Reconstructor:
         views = None
         if photo:
             undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
-            views = PhotoViews.build(self._P, undistorted, sils, [c.unseen_pixels() for c in self.rig.cameras])
+            views = PhotoViews.build(self._P, undistorted, sils, [c.unseen_pixels() for c in self.rig.cameras],
+                                     reuse=self._spare_views)
             test = self.photo_test(undistorted, sils)
             method = photo_method(p.method)
-            if why:
-                seed = SeedReport(False, why, reset, start_voxels=n_hull)
-                carved = method(views, self.grid, hull, test, hull=hull)
+            if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
+                test = dataclasses.replace(calibrated(views, self.grid, hull, test), calibrate=False)
+            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test)
+            seed = SeedReport(False, why, reset, start_voxels=n_hull) if seeded is None else seeded.report
+            if not p.dynamic or p.method == "voxel_coloring":  # layered: no buffers or voxel lists to carry
+                carved = method(views, self.grid, hull if seeded is None else seeded.start, test, hull=hull)
+            elif seed.seeded:
+                carved = method(views, self.grid, seeded.start, test, hull=hull, bufs=seeded.bufs, carry=seeded.carry)
             else:
-                seeded = SeededStart(self.stream, views, hull, self.grid, p, test.noise2 ** 0.5)
-                seed = seeded.report
-                carved = method(views, self.grid, seeded.start, test, hull=hull, bufs=seeded.bufs)
+                carved = method(views, self.grid, hull, test, hull=hull, carry=self.stream.fresh_carry(self.grid))
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2
             if not p.colour:
@@ -271,5 +278,8 @@ class Reconstructor:
         if sils is not None:
             findings += health.result_findings(result.occupied, bool(fg.any()))
         result.findings = findings
-        self.stream.commit(result.occupancy, hull, views, stamp, seed)
+        # the views of the frame set before this one are read by nobody now: the next frame set's go there
+        self._spare_views = self.stream.views if self.stream.views is not views else None
+        self.stream.commit(result.occupancy, hull, views, result.photo.bufs if photo else None, stamp, seed,
+                           result.photo.test.scale if photo and result.photo.test is not None else 1.0)
         return result

@@ -269,6 +269,17 @@ def _person(f, n):
     ])
 
 
+def _wave(f, n):
+    # the person standing still, waving one forearm about the elbow: most of the body does not move
+    rows = _person(f, n)
+    a = 0.9 * np.sin(2 * np.pi * f / max(n, 1))
+    elbow = np.array([0.45, 0.15, 0.95])
+    rows[4, 5:8] = (0.22, 0.0, 1.4)
+    rows[4, 8:11] = elbow
+    hand = elbow + 0.35 * np.array([np.sin(a), 0.2, np.cos(a)])
+    return np.vstack([rows, prim(CAPSULE, (0.85, 0.65, 0.5), elbow, hand, r=0.045)])
+
+
 SCENES: dict[str, Scene] = {
     "concave": Scene("concave", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 1, _concave,
                      "a cup with a deep hole and a box beside it"),
@@ -284,6 +295,8 @@ SCENES: dict[str, Scene] = {
                   "a ball jumping across the volume each frame and a box entering through its side"),
     "pair": Scene("pair", ((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 1, _pair,
                   "a ball and an ellipsoid a few voxels apart on a plate"),
+    "wave": Scene("wave", ((-1.0, -1.0, 0.0), (1.0, 1.0, 2.0)), 16, _wave,
+                  "the person standing still and waving one forearm (a moving scene whose most part is still)"),
     "person": Scene("person", ((-1.0, -1.0, 0.0), (1.0, 1.0, 2.0)), 1, _person,
                     "a person-sized blob with arms and legs in a 2 m volume"),
 }

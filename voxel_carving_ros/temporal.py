@@ -1,36 +1,41 @@
 """Moving scenes: the temporal state of one stream, and where each frame set's carving starts.
 
-Photo methods (Prock & Dyer; Dyer's survey, dynamic scenes): the previous result dilated by
-seed_radius is the seed, and the carving starts from the hull inside it instead of from the whole
-hull. What is new, or moved farther than the bound, is found in the same frame set and joins the
-start (SeededStart, carving/seeding.py).
+Photo methods (Prock & Dyer; Dyer's survey, dynamic scenes): where nothing changed in any view since
+the previous frame set, the previous result stands; where something did, the carving starts from the
+previous result dilated by seed_radius (the seed), within the hull. What is new, or moved farther
+than the bound, is found in the same frame set and joins the start (SeededStart, carving/seeding.py).
+Only the voxels whose views changed are tested: those that gained a pixel, and those whose footprint
+holds a changed pixel. The item buffers and the colours are carried over from the previous frame
+set and updated where it changed (visibility.ItemBuffers.update is exact). The test is calibrated
+from scratch every frame set (gvc.calibrated): its threshold moves every verdict.
 
 Why this is the answer carving from scratch gives: the photo test is monotone (carving/consistency.py),
-so carving from any start between the photo hull and the visual hull ends at the photo hull, and
-from a smaller start at a part of it: seeded never has a voxel scratch lacks. The start holds the
-photo hull when what moved moved at most seed_radius or is found as new; space a moving body hides
-reaches along rays beyond that, and something new hidden behind others in every camera is found by
-nothing: that is the residual (README, moving scenes).
+so carving from any start between the photo hull and the visual hull ends at the photo hull. Where no
+pixel of any view changed, a voxel is tested on the same pixels as before (to the noise), so it keeps
+its verdict. The start holds the photo hull when what moved moved at most seed_radius or is found as
+new; something new hidden behind others in every camera is found by nothing: that is the residual
+(README, moving scenes). Verdicts carried over drift with the noise, so each frame set refreshes one
+slab in REFRESH of the volume as if it had all changed: nothing is older than REFRESH frame sets.
 
 The visual hull is carved from scratch every frame set: the octree costs about a millisecond at 128^3,
 less than any bookkeeping of what changed (README, moving scenes).
 
 Carved from scratch instead of seeded: the first frame set, after reset() (the node's ~/reset, a
-parameter change), after a gap longer than seed_max_gap, when stamps go back, when the unexplained
-share passes seed_reset_share, and for a while when the seed holds nearly all of the hull (SEED_WORTH:
-seeding would save nothing).
+parameter change), after a gap longer than seed_max_gap, when stamps go back, and when the unexplained
+share passes seed_reset_share.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from .carving import seeding
-from .carving.photo import PhotoViews
+from .carving.photo import Carry, PhotoTest, PhotoViews, SurfaceColours
 from .carving.visibility import ItemBuffers
-from .grid import VoxelGrid, surface_indices
+from .grid import VoxelGrid, box_corners, surface_indices
 
 
 @dataclass
@@ -40,30 +45,35 @@ class SeedReport:
     seeded: bool
     reason: str = ""                # why it was carved from scratch
     reset: bool = False             # from scratch by a reset rule (not: dynamic off, visual_hull, no gain)
-    seed_share: float = 1.0         # seed voxels / grid voxels (1 from scratch)
+    seed_share: float = 1.0         # the share of the volume carved again (1 from scratch)
     unexplained_share: float = 0.0  # unexplained silhouette (or changed) cells / silhouette cells
-    detections: int = 0             # voxels added for unexplained pixels
+    detections: int = 0             # hull voxels new in the silhouettes, or added for unexplained pixels
     start_voxels: int = 0           # voxels the carving started from
 
 
 class StreamState:
-    """The temporal state of one stream: its previous result and stamp, the images a photo method
-    without silhouettes saw (copied: the caller's buffers may be reused), and counters."""
+    """The temporal state of one stream: its previous result, hull, views and item buffers (exact for
+    that result), stamp, the surface colours and last inconsistencies, and counters."""
 
     def __init__(self):
         self.previous: np.ndarray | None = None  # the method's result
         self.hull: np.ndarray | None = None      # and the visual hull it was carved from
-        self.images: np.ndarray | None = None    # PhotoViews.images / .gate of the previous frame set
-        self.gate: np.ndarray | None = None
+        self.views: PhotoViews | None = None     # what the previous frame set saw (built anew each frame set)
+        self.bufs: ItemBuffers | None = None     # item buffers of previous under views.gate (gvc, space carving)
+        self.colours: SurfaceColours | None = None
+        self.ratios: np.ndarray | None = None      # float32 over the grid: each voxel's last inconsistency
+        self.spare: np.ndarray | None = None       # and with one view fewer (Shadows)
+        self.everywhere: np.ndarray | None = None  # a seed of the whole grid (seed_radius 0), kept
+        self.owner_before = self.tent_before = None  # the buffers as the previous frame set left them
+        self.scale = 1.0  # how far calibration raised the test's limit in the previous frame set
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
-        self.pause = 0  # frame sets left carved from scratch because the seed held nearly all of the hull
+        self.phase = 0  # the slab this frame set refreshes
         self._reason = "first frame set"
 
     def reset(self, reason: str) -> None:
         """Carve the next frame set from scratch (and say why)."""
-        self.previous = self.hull = self.images = self.gate = self.stamp = None
-        self.pause = 0
+        self.previous = self.hull = self.views = self.bufs = self.stamp = self.colours = self.ratios = self.spare = None
         self._reason = reason
 
     def begin(self, dynamic: bool, stamp: float | None, max_gap: float) -> tuple[str, bool]:
@@ -75,31 +85,42 @@ class StreamState:
             return self._reason, True
         if stamp is not None and self.stamp is not None:
             if stamp < self.stamp:
-                self.pause = 0
                 return f"stamp went back {self.stamp - stamp:.3f} s", True
             if stamp - self.stamp > max_gap:
-                self.pause = 0
                 return f"gap {stamp - self.stamp:.3f} s > seed_max_gap {max_gap:g} s", True
-        if self.pause:
-            self.pause -= 1
-            return f"seeding paused ({self.pause} more frame sets): the seed held nearly all of the hull", False
         return "", False
 
-    def commit(self, occupancy: np.ndarray, hull: np.ndarray, views: PhotoViews | None, stamp: float | None,
-               report: SeedReport) -> None:
+    def fresh_carry(self, grid: VoxelGrid) -> Carry:
+        """What a frame set carved from scratch carries: nothing yet (every colour taken, every voxel
+        tested), and the arrays the next frame set reads."""
+        if self.colours is None or len(self.colours.valid) != grid.size:
+            self.colours, self.ratios = SurfaceColours(grid.size), np.zeros(grid.size, np.float32)
+            self.spare = np.zeros(grid.size, np.float32)
+        self.colours.valid[:] = 0
+        self.ratios[:] = 0
+        self.spare[:] = 0
+        return Carry(None, np.zeros(grid.size, np.uint8), self.colours, self.ratios, self.spare)
+
+    def keep_before(self, bufs: ItemBuffers, box: np.ndarray) -> None:
+        """A copy of the buffers, inside each camera's box (C, 4: x, y, w, h), before they are updated:
+        what the views saw in the previous result (Shadows compares the new result's with it there)."""
+        if self.owner_before is None or self.owner_before.shape != bufs.owner.shape:
+            self.owner_before, self.tent_before = np.empty_like(bufs.owner), np.empty_like(bufs.tent)
+        for c, (x, y, w, h) in enumerate(box):
+            roi = np.s_[c, y:y + h, x:x + w]
+            self.owner_before[roi] = bufs.owner[roi]
+            self.tent_before[roi] = bufs.tent[roi]
+
+    def commit(self, occupancy: np.ndarray, hull: np.ndarray, views: PhotoViews | None, bufs: ItemBuffers | None,
+               stamp: float | None, report: SeedReport, scale: float = 1.0) -> None:
         """Keep what the next frame set starts from."""
-        self.previous, self.hull, self.stamp = occupancy, hull, stamp
-        if views is None or views.has_silhouettes:  # the images are needed only to see what changed
-            self.images = self.gate = None
-        elif self.images is None or self.images.shape != views.images.shape:
-            self.images, self.gate = views.images.copy(), views.gate.copy()
-        else:
-            np.copyto(self.images, views.images)
-            np.copyto(self.gate, views.gate)
+        self.previous, self.hull, self.views, self.bufs, self.stamp = occupancy, hull, views, bufs, stamp
+        self.scale = scale
         self.resets += report.reset and self.frames > 0
         self.frames += 1
         self.seeded_frames += report.seeded
         self.detections += report.detections
+        self.phase = (self.phase + 1) % REFRESH
 
 
 def seed_voxels(grid: VoxelGrid, radius: float) -> int:
@@ -107,77 +128,182 @@ def seed_voxels(grid: VoxelGrid, radius: float) -> int:
     return int(math.ceil(radius / grid.voxel_size - 1e-9))
 
 
-# Seeding pays when the start is a part of the hull: a seed holding more than SEED_WORTH of it (the
-# photo hull is the hull, nearly: convex textured bodies) costs its bookkeeping and saves nothing, so
-# the stream then carves from scratch for the next PAUSE frame sets before it tries again (the frame
-# that found it is carved from scratch too). Same answer either way.
-SEED_WORTH = 0.9
-PAUSE = 8
+# Each frame set refreshes the voxels in one x-slab of blocks in REFRESH as if all its pixels had
+# changed (start from the seed there, test every voxel a view sees there, recolour it): nothing
+# carried over is older than REFRESH frame sets (half a second at 30 Hz).
+REFRESH = 16
 
-# Without silhouettes, a pixel changed when a channel moved by more than this many noise sigmas (of
-# the difference of two frames, sqrt(2) sigma) plus a margin.
+# A verdict is carried over only when it is clear: a voxel kept with an inconsistency above KEPT_DOUBT
+# (1 carves), or carved with one of at most CARVED_DOUBT, is tested again every frame set, because
+# image noise alone may turn it (scratch flickers there from frame set to frame set).
+KEPT_DOUBT = 0.8
+SHADOW_ROUNDS = 8
+CARVED_DOUBT = 1.25
+
+# Changed pixels: a channel moved by more than this many noise sigmas (of the difference of two
+# frames, sqrt(2) sigma) plus a margin.
 CHANGE_SIGMAS = 4.0
 CHANGE_MARGIN = 8.0
 
 
-class SeededStart:
-    """Where a photo method starts on a seeded frame set.
+def footprint_reach(views: PhotoViews, grid: VoxelGrid, r_pixels: int) -> int:
+    """Pixels around a changed pixel whose voxels read it: the largest half-extent of a voxel's cover
+    rectangle in any view (at the working volume's nearest point to the camera), plus the test's
+    r_pixels; at most 16."""
+    corners = box_corners(grid.origin, np.asarray(grid.origin) + np.asarray(grid.shape) * grid.voxel_size)
+    reach = 1.0
+    for c in range(len(views.P)):
+        z = corners @ views.P[c, :, :3].T + views.P[c, :, 3]
+        zmin = float(z[:, 2].min())
+        if zmin <= grid.voxel_size:
+            return 16
+        reach = max(reach, 0.87 * grid.voxel_size * float(views.fx[c]) / zmin)
+    return min(int(math.ceil(reach)) + 1 + int(r_pixels), 16)
 
-    The start is the hull inside the previous result dilated by seed_radius. What moved farther or is
-    new is found two ways, and the hull connected to what is found (with silhouettes) joins the start:
+
+class SeededStart:
+    """Where a photo method starts on a seeded frame set, the item buffers cast on that start, and the
+    voxels to test.
+
+    Changed pixels (the gate, or the colour beyond the noise) mark the blocks of the volume whose
+    cover meets one in some view. The start is the previous result within the hull, and in those
+    blocks also the seed (the previous result dilated by seed_radius) within the hull. What moved
+    farther or is new is found two ways, and the hull connected to it joins the start (with
+    silhouettes):
     - hull voxels outside the previous hull dilated by seed_radius: the hull only grows there when a
-      silhouette grew, so something came (this also finds a moved body whose pixels hull voxels that
-      the photo method will carve cover in every view);
-    - foreground pixels (silhouettes; without them, pixels that changed since the previous frame set)
-      whose ray misses the start, but not the hull: the hull in the blocks they project from.
+      silhouette grew, so something came;
+    - foreground pixels (silhouettes; without them, changed pixels) whose ray misses the start, but
+      not the hull: the hull in the blocks they project from.
     """
 
     def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
-                 noise_sigma: float):
+                 test: PhotoTest):
         self.bufs: ItemBuffers | None = None
+        self.carry: Carry | None = None  # what the method is handed: voxels to test, colours, verdicts
         self.start = hull
-        r = seed_voxels(grid, params.seed_radius)
         n_hull = np.count_nonzero(hull)
-        if not views.has_silhouettes:
-            if state.images is None or state.images.shape != views.images.shape:
-                self.report = SeedReport(False, "no previous images", True, start_voxels=n_hull)
-                return
-            threshold = CHANGE_SIGMAS * math.sqrt(2.0) * noise_sigma + CHANGE_MARGIN
-            foreground = seeding.changed_pixels(views.images, views.gate, state.images, state.gate, threshold)
-        else:
-            foreground = views.gate
-        # one dilation for two: 2 = the previous result, 1 = the rest of its hull (the result lies in it)
-        grown = seeding.dilate(state.hull + state.previous, r)
-        seed = grown >= 2
-        start = hull & seed
-        n_start = np.count_nonzero(start)
-        if n_start > SEED_WORTH * n_hull:
-            state.pause = PAUSE
-            self.report = SeedReport(False, f"the seed holds {n_start / max(n_hull, 1):.0%} of the hull: from "
-                                            f"scratch for {PAUSE} frame sets", start_voxels=n_hull)
+        before = state.views
+        if before is None or before.images.shape != views.images.shape:
+            self.report = SeedReport(False, "no previous views", True, start_voxels=n_hull)
             return
-        self.start = start
+        if state.ratios is None or len(state.ratios) != grid.size:  # a method that writes none (voxel coloring)
+            state.ratios, state.spare = np.zeros(grid.size, np.float32), np.zeros(grid.size, np.float32)
+        # the last inconsistencies were taken against the previous frame set's limit: in this one's, times
+        rescale = state.scale / test.scale
+        threshold = CHANGE_SIGMAS * math.sqrt(2.0) * math.sqrt(test.noise2) + CHANGE_MARGIN
+        box = views.box_with(before)
+        changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box)
+        foreground = views.gate if views.has_silhouettes else changed
+        r = seed_voxels(grid, params.seed_radius)
+        # one dilation for two: 2 = the previous result, 1 = the rest of its hull (the result lies in it)
+        if params.seed_radius > 0:
+            grown = seeding.dilate(state.hull + state.previous, r)
+        else:  # no motion bound: the hull wherever a view changed
+            if state.everywhere is None or state.everywhere.shape != hull.shape:
+                state.everywhere = np.full(hull.shape, 2, np.uint8)
+            grown = state.everywhere
+        candidates = np.zeros(seeding.block_shape(grid.shape), np.uint8)
+        counts = np.zeros((grid.shape[0], 2), np.int64)
+        seeding.seed_blocks(hull, state.hull, state.previous, grown, seeding.BLOCK, candidates, counts)
+        if state.bufs is not None:
+            blocks = seeding.changed_blocks(changed, state.bufs, views.P, views.sizes, grid, candidates)
+        else:  # no buffers of the previous result (voxel coloring): wherever a change projects
+            blocks = seeding.detection_blocks(changed, views.P, views.sizes, grid, candidates)
+        blocks[state.phase::REFRESH] = 1  # the slab refreshed this frame set
+        start = np.empty_like(hull)
+        seeding.start_kernel(hull, state.previous, grown, blocks, seeding.BLOCK, state.ratios, CARVED_DOUBT / rescale,
+                             start)
         added = 0
-        if views.has_silhouettes:
+        if views.has_silhouettes and counts[:, 0].any():
             new = hull & (grown == 0)
-            if new.any():
-                added += int(seeding.add_detections(start, hull, seeding.NO_BLOCKS, seeding.BLOCK, True, new))
-        self.bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
-        self.bufs.cast(start, surface_indices(start))
-        bad, total = seeding.unexplained(foreground, self.bufs.owner)
+            added += int(seeding.add_detections(start, hull, seeding.NO_BLOCKS, seeding.BLOCK, True, new))
+        gained = np.zeros(grid.size, np.uint8)
+        lost = np.zeros(grid.size, np.uint8)
+        bufs = state.bufs
+        updated = bufs is not None
+        if bufs is None:  # a method without item buffers of its own (voxel coloring): cast them
+            bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+            bufs.cast(start, surface_indices(start))
+        else:
+            state.keep_before(bufs, box)
+            bufs.update(start, views.gate, box, self._added(start, state.previous), gained, lost)
+        bad, total = seeding.unexplained(foreground, bufs.owner, box)
         if bad.any():
             bad = seeding.within_reach(bad, surface_indices(hull), views.P, views.sizes, grid)
         share = float(np.count_nonzero(bad)) / total if total else 0.0
         if share > params.seed_reset_share:
-            self.start, self.bufs = hull, None
+            state.bufs = None  # updated for a start that is not carved
             self.report = SeedReport(False, f"unexplained {share:.2f} > seed_reset_share {params.seed_reset_share:g}",
                                      True, 1.0, share, 0, n_hull)
             return
         found = seeding.detection_blocks(bad, views.P, views.sizes, grid)
         if found.any():
+            before_found = start.copy()
             more = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes))
             if more:
-                self.bufs.cast(start, surface_indices(start))
+                bufs.update(start, views.gate, box, self._added(start, before_found), gained, lost)
             added += more
-        self.report = SeedReport(True, "", False, np.count_nonzero(seed) / grid.size, share, added,
+        # test the voxels that gained a pixel, those whose footprint holds a changed pixel, and the slab
+        w = footprint_reach(views, grid, test.r_pixels)
+        near = np.zeros_like(changed)
+        square = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * w + 1,) * 2)
+        for c in range(len(changed)):
+            x, y, bw, bh = box[c]
+            if bw and bh:
+                roi = np.s_[max(y - w, 0):y + bh + w, max(x - w, 0):x + bw + w]
+                near[c][roi] = cv2.dilate(changed[c][roi], square)
+        seeding.mark_owners(bufs.owner, near, box, start, state.phase, REFRESH, seeding.BLOCK, state.ratios,
+                            KEPT_DOUBT / rescale, gained)
+        dirty = gained | lost
+        more = Shadows(state, before.gate, box, hull, dirty, rescale) if updated else None
+        self.carry = Carry(seeding.marked_ids(gained), dirty, state.colours, state.ratios, state.spare, more)
+        self.start, self.bufs = start, bufs
+        carved_again = min(float(np.count_nonzero(blocks & candidates)) * seeding.BLOCK ** 3 / grid.size, 1.0)
+        self.report = SeedReport(True, "", False, carved_again, share, added + int(counts[:, 1].sum()),
                                  int(np.count_nonzero(start)))
+
+    @staticmethod
+    def _added(start: np.ndarray, before: np.ndarray) -> np.ndarray:
+        """(N, 3) indices of the surface voxels of start that are not in before (a ray meets a surface
+        voxel first)."""
+        return seeding.added_indices(start, before)
+
+
+class Shadows:
+    """Called by a photo method once its carving has converged (Carry.more): the hull voxels that the
+    result hides from a view through which the previous result saw them (behind a nearer owner, up to
+    the old one) lost that view, so they may be consistent now although nothing changed where they
+    are: they join the occupancy to be tested (what they hide in turn, next round). Without this,
+    verdicts carried over ratchet: a voxel carved while exposed stays carved once it is hidden again,
+    where carving from scratch keeps it. Each voxel joins once a frame set, for SHADOW_ROUNDS rounds."""
+
+    def __init__(self, state: StreamState, gate_before: np.ndarray, box: np.ndarray, hull: np.ndarray,
+                 dirty: np.ndarray, rescale: float):
+        self.state, self.gate_before, self.box, self.hull, self.dirty = state, gate_before, box, hull, dirty
+        self.rescale = rescale
+        self.rounds = SHADOW_ROUNDS
+        self.done: np.ndarray | None = None
+
+    def __call__(self, occ: np.ndarray, bufs: ItemBuffers) -> np.ndarray:
+        """The voxels to test next (linear indices; none: the carving is done)."""
+        if self.rounds <= 0:
+            return np.zeros(0, np.int64)
+        self.rounds -= 1
+        if self.done is None:
+            self.done = np.zeros(occ.size, np.uint8)
+            self.shadow = np.zeros(occ.size, np.uint8)
+        bufs.shadows(self.state.owner_before, self.state.tent_before, self.gate_before, self.box, self.hull, occ,
+                     self.shadow)
+        ids = seeding.marked_ids(self.shadow)
+        self.shadow[ids] = 0
+        # once each, and only those that one view fewer could make consistent (the rest stay carved)
+        ids = ids[(self.done[ids] == 0) & (self.state.spare[ids] * self.rescale <= 1.0)]
+        if not len(ids):
+            return ids
+        self.done[ids] = 1
+        occ.reshape(-1)[ids] = 1
+        gained, lost = np.zeros(occ.size, np.uint8), np.zeros(occ.size, np.uint8)
+        ijk = np.stack(np.unravel_index(ids, occ.shape), axis=1)
+        bufs.update(occ, bufs.gate, np.zeros_like(self.box), ijk, gained, lost)
+        self.dirty |= lost
+        return seeding.marked_ids(gained)

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..grid import VoxelGrid, surface_indices
 from .consistency import inconsistency, inconsistency_into, sample_view
-from .photo import CarveResult, PhotoTest, PhotoViews
+from .photo import CarveResult, Carry, PhotoTest, PhotoViews, SurfaceColours
 from .projection import pixel_of, ray_frames, unravel, voxel_centre
 from .sweep import is_surface
 from .visibility import ItemBuffers, march
@@ -43,9 +43,11 @@ def _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams,
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, images, gate, owner, origin, s, test, tau2, noise2, fmax,
-                 outliers, r, min_views, ratio):
+                 outliers, r, min_views, ratio, spare):
     """ratio[n]: inconsistency of voxel voxels[n] with the cameras of camsets[row] that see it (row: the
-    voxel's slice along `axis`, or 0 when axis < 0); 0 for voxels that are empty."""
+    voxel's slice along `axis`, or 0 when axis < 0); 0 for voxels that are empty. spare[n] (when spare
+    has N entries): for a voxel that fails, its inconsistency with one more view dropped, a bound on
+    what it is once it loses any one view."""
     nx, ny, nz = occ.shape
     C = P.shape[0]
     S = (2 * r + 1) ** 2
@@ -56,6 +58,7 @@ def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, images, gate, owner, 
         within = np.zeros(C)
         nshift = np.zeros(C, np.int64)
         active = np.zeros(C, np.bool_)
+        seen = np.zeros(C, np.bool_)
         pairs = np.zeros((C, C))
         alive = np.empty(C, np.bool_)
         for n in range(q * N // chunks, (q + 1) * N // chunks):
@@ -63,58 +66,99 @@ def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, images, gate, owner, 
             i, j, k = unravel(v, ny, nz)
             if occ[i, j, k] == 0 or not is_surface(occ, i, j, k):
                 ratio[n] = 0.0
+                if spare.shape[0] == N:
+                    spare[n] = 0.0
                 continue
             cams = camsets[0] if axis < 0 else camsets[(i, j, k)[axis]]
             _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, r, means, within, nshift,
                           active)
+            seen[:] = active
             ratio[n] = inconsistency_into(means, within, nshift, active, test, tau2, noise2, fmax, outliers, min_views,
                                           pairs, alive)
+            if spare.shape[0] == N:
+                spare[n] = ratio[n]
+                if ratio[n] > 1.0:
+                    spare[n] = inconsistency_into(means, within, nshift, seen, test, tau2, noise2, fmax, outliers + 1,
+                                                  min_views, pairs, alive)
+
+
+@nb.njit(cache=True, inline="always")
+def _median(vals, k, ch, tmp):
+    """Median of vals[:k, ch] (k >= 1, a few views): insertion sort into tmp, no allocation."""
+    for a in range(k):
+        x = vals[a, ch]
+        b = a
+        while b > 0 and tmp[b - 1] > x:
+            tmp[b] = tmp[b - 1]
+            b -= 1
+        tmp[b] = x
+    return tmp[k // 2] if k % 2 else 0.5 * (tmp[k // 2 - 1] + tmp[k // 2])
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _colour_kernel(ijk, P, sizes, fx, images, gate, owner, origin, s, ny, nz, test, tau2, noise2, fmax, outliers, out):
     C = P.shape[0]
     cams = np.ones(C, np.uint8)
-    for n in nb.prange(ijk.shape[0]):
-        v = (ijk[n, 0] * ny + ijk[n, 1]) * nz + ijk[n, 2]
+    N = ijk.shape[0]
+    chunks = min(N, 64)
+    for q in nb.prange(chunks):  # scratch arrays once per chunk, not per voxel
         vals = np.empty((C, 3))
+        tmp = np.empty(C)
         means = np.empty((C, 1, 3))
         within = np.zeros(C)
         nshift = np.zeros(C, np.int64)
         active = np.zeros(C, np.bool_)
-        x, y, z = _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, 0, means, within,
-                                nshift, active)
-        inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers)  # drops the outliers
-        # the median over the views that see it of its centre's pixel (a footprint's mean blurs the
-        # texture; the median leaves out a grazing view's mixed pixel); seen by none: over the views
-        # that image it
-        k = 0
-        for c in range(C):
-            if active[c]:
-                cc, rr, _ = pixel_of(P, sizes, c, x, y, z)
-                for ch in range(3):
-                    vals[k, ch] = images[c, rr, cc, ch]
-                k += 1
-        if k == 0:
+        for n in range(q * N // chunks, (q + 1) * N // chunks):
+            v = (ijk[n, 0] * ny + ijk[n, 1]) * nz + ijk[n, 2]
+            x, y, z = _seen_samples(v, P, sizes, fx, images, gate, owner, origin, s, ny, nz, cams, 0, means, within,
+                                    nshift, active)
+            inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers)  # drops the outliers
+            # the median over the views that see it of its centre's pixel (a footprint's mean blurs the
+            # texture; the median leaves out a grazing view's mixed pixel); seen by none: over the views
+            # that image it
+            k = 0
             for c in range(C):
-                cc, rr, inside = pixel_of(P, sizes, c, x, y, z)
-                if inside:
+                if active[c]:
+                    cc, rr, _ = pixel_of(P, sizes, c, x, y, z)
                     for ch in range(3):
                         vals[k, ch] = images[c, rr, cc, ch]
                     k += 1
-        for ch in range(3):
-            out[n, ch] = np.uint8(np.median(vals[:k, ch]) + 0.5) if k > 0 else 128
+            if k == 0:
+                for c in range(C):
+                    cc, rr, inside = pixel_of(P, sizes, c, x, y, z)
+                    if inside:
+                        for ch in range(3):
+                            vals[k, ch] = images[c, rr, cc, ch]
+                        k += 1
+            for ch in range(3):
+                out[n, ch] = np.uint8(_median(vals, k, ch, tmp) + 0.5) if k > 0 else 128
 
 
 def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: np.ndarray,
-                    test: PhotoTest) -> np.ndarray:
+                    test: PhotoTest, keep: SurfaceColours | None = None,
+                    dirty: np.ndarray | None = None) -> np.ndarray:
     """RGB (N, 3) of surface_indices(occ): the median, over the views that see each voxel (outliers
-    dropped), of its centre's pixel."""
+    dropped), of its centre's pixel. keep: colours kept from earlier frame sets, taken again only for
+    the voxels marked in `dirty` (uint8 over the grid) or not valid (updated)."""
     ijk = surface_indices(occ)
+    if keep is not None:
+        np.logical_and(keep.valid, occ.reshape(-1), out=keep.valid.view(np.bool_))  # left the shape: stale
+        lin = (ijk[:, 0] * grid.shape[1] + ijk[:, 1]) * grid.shape[2] + ijk[:, 2]
+        need = (keep.valid[lin] == 0) | (dirty[lin] != 0) if dirty is not None else keep.valid[lin] == 0
+        redo = lin[need]
+        if len(redo):
+            keep.rgb[redo] = _colours_of(views, grid, bufs, test, ijk[need])
+            keep.valid[redo] = 1
+        return keep.rgb[lin]
+    return _colours_of(views, grid, bufs, test, ijk)
+
+
+def _colours_of(views, grid, bufs, test, ijk):
     out = np.zeros((len(ijk), 3), np.uint8)
     if len(ijk):
-        _colour_kernel(ijk, views.P, views.sizes, views.fx, views.images, views.gate, bufs.owner, bufs.origin, bufs.s,
-                       grid.shape[1], grid.shape[2], test.test, test.tau2, test.noise2, test.fmax, test.outliers, out)
+        _colour_kernel(np.ascontiguousarray(ijk, np.int64), views.P, views.sizes, views.fx, views.images, views.gate,
+                       bufs.owner, bufs.origin, bufs.s, grid.shape[1], grid.shape[2], test.test, test.tau2,
+                       test.noise2, test.fmax, test.outliers, out)
     return out
 
 
@@ -126,17 +170,23 @@ def carve(bufs: ItemBuffers, occ: np.ndarray, carved: np.ndarray, flags: np.ndar
 
 
 def test_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, voxels: np.ndarray, test: PhotoTest,
-                camsets: np.ndarray | None = None, axis: int = -1, min_views: int = 2) -> np.ndarray:
+                camsets: np.ndarray | None = None, axis: int = -1, min_views: int = 2,
+                spare: np.ndarray | None = None) -> np.ndarray:
     """Inconsistency (statistic / limit; > 1 carves) of each voxel (linear indices) with the views that
     see it under the buffers; 0 for empty voxels. camsets (slices along `axis`, C): which cameras test
-    a voxel of each slice (None: all)."""
+    a voxel of each slice (None: all); spare (len(voxels), written): for the voxels that fail, the
+    inconsistency with one view fewer (_test_kernel)."""
     ratio = np.zeros(len(voxels))
+    spare = NO_SPARE if spare is None else spare
     if len(voxels):
         if camsets is None:
             camsets, axis = np.ones((1, len(views.P)), np.uint8), -1
         _test_kernel(voxels, camsets, axis, occ, views.P, views.sizes, views.fx, views.images, views.gate, bufs.owner,
-                     bufs.origin, bufs.s, *test.args(), min_views, ratio)
+                     bufs.origin, bufs.s, *test.args(), min_views, ratio, spare)
     return ratio
+
+
+NO_SPARE = np.zeros(0)
 
 
 # Calibration: raise the limit until 95 % of the rim voxels pass, each with its most discordant view
@@ -185,6 +235,37 @@ def _rim_kernel(ijk, hull, P, sizes, fx, images, gate, edge, centres, Minv, orig
         ratio[n] = inconsistency(means, within, nshift, active, test, tau2, noise2, fmax, outliers)
 
 
+def rim_ratios(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
+               ijk: np.ndarray | None = None) -> np.ndarray:
+    """The inconsistencies that calibrate the test: of the hull's rim voxels among `ijk` (default: the
+    hull's surface voxels) with the views that see them in the hull (see calibrated)."""
+    import cv2
+
+    edge = np.zeros_like(views.gate)
+    for c, (x, y, w, h) in enumerate(views.box):  # the gate's box, one pixel beyond it on each side
+        x0, y0, x1, y1 = max(x - 1, 0), max(y - 1, 0), min(x + w + 1, edge.shape[2]), min(y + h + 1, edge.shape[1])
+        g = views.gate[c, y0:y1, x0:x1]
+        edge[c, y0:y1, x0:x1] = g & ~cv2.erode(g, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE) & 1
+    hull = np.ascontiguousarray(hull, np.uint8)
+    ijk = surface_indices(hull) if ijk is None else ijk
+    ratio = np.zeros(len(ijk))
+    if len(ijk):
+        centres, Minv = ray_frames(views.P)
+        _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, views.P, views.sizes, views.fx, views.images,
+                    views.gate, edge, centres, Minv, np.asarray(grid.origin, np.float64), grid.voxel_size,
+                    test.test, test.tau2, test.noise2, test.fmax, test.outliers + RIM_DROP, test.r_pixels, ratio)
+    return ratio[ratio >= 0]
+
+
+def scaled_by(test: PhotoTest, ratios: np.ndarray, quantile: float = CALIBRATION_QUANTILE) -> PhotoTest:
+    """The test raised so that `quantile` of the rim `ratios` pass (never lowered; fewer than 20 rim
+    voxels: unchanged)."""
+    if len(ratios) < 20:
+        return test
+    scale = float(np.quantile(ratios, quantile))
+    return test.scaled(scale) if scale > 1.0 else test
+
+
 def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
                quantile: float = CALIBRATION_QUANTILE) -> PhotoTest:
     """The test with its threshold raised (never lowered) so that `quantile` of the visual hull's rim
@@ -196,24 +277,7 @@ def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: Photo
     silhouettes or when test.calibrate is off."""
     if not test.calibrate or not views.has_silhouettes:
         return test
-    import cv2
-
-    edge = np.zeros_like(views.gate)
-    for c in range(len(edge)):
-        edge[c] = views.gate[c] & ~cv2.erode(views.gate[c], np.ones((3, 3), np.uint8)) & 1
-    hull = np.ascontiguousarray(hull, np.uint8)
-    ijk = surface_indices(hull)
-    ratio = np.zeros(len(ijk))
-    if len(ijk):
-        centres, Minv = ray_frames(views.P)
-        _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, views.P, views.sizes, views.fx, views.images,
-                    views.gate, edge, centres, Minv, np.asarray(grid.origin, np.float64), grid.voxel_size,
-                    test.test, test.tau2, test.noise2, test.fmax, test.outliers + RIM_DROP, test.r_pixels, ratio)
-    ratio = ratio[ratio >= 0]
-    if len(ratio) < 20:
-        return test
-    scale = float(np.quantile(ratio, quantile))
-    return test.scaled(scale) if scale > 1.0 else test
+    return scaled_by(test, rim_ratios(views, grid, hull, test), quantile)
 
 
 def prepare(name: str, views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
@@ -231,34 +295,55 @@ def prepare(name: str, views: PhotoViews, grid: VoxelGrid, start: np.ndarray, te
 
 
 def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, keep_history: bool = False,
-        max_iterations: int = 100_000, hull: np.ndarray | None = None, bufs: ItemBuffers | None = None) -> CarveResult:
+        max_iterations: int = 100_000, hull: np.ndarray | None = None, bufs: ItemBuffers | None = None,
+        carry: Carry | None = None) -> CarveResult:
     """Carve `start` (uint8 occupancy, not modified) to the photo hull with exact visibility.
 
     hull: the visual hull that calibrates the test (default: start); bufs: item buffers already cast
-    on start (modified)."""
+    on start (modified, returned in the result); carry: a stream's (temporal.py): test carry.todo first
+    instead of every voxel a view sees, and keep the colours of the voxels whose views did not change."""
     t0 = time.perf_counter()
     occ, test, bufs = prepare("gvc", views, grid, start, test, hull, bufs)
     timings = {"cast": time.perf_counter() - t0, "test": 0.0, "recast": 0.0}
     flags = np.zeros(grid.size, np.uint8)  # scratch for the kernels that list voxels once
     result = CarveResult(occ)
-    todo = bufs.owners()  # a voxel no pixel sees is kept
-    while len(todo) and result.rounds < max_iterations:
+    todo = bufs.owners() if carry is None or carry.todo is None else carry.todo  # a voxel no pixel sees is kept
+    tested = [todo]
+    while result.rounds < max_iterations:
+        if not len(todo):  # converged: a stream may have more to test (temporal.Shadows)
+            todo = carry.more(occ, bufs) if carry is not None and carry.more is not None else todo
+            if not len(todo):
+                break
+            tested.append(todo)
         t1 = time.perf_counter()
-        carved = todo[test_voxels(views, bufs, occ, todo, test) > 1.0]
+        spare = None if carry is None else np.empty(len(todo))
+        ratio = test_voxels(views, bufs, occ, todo, test, spare=spare)
+        if carry is not None:
+            carry.ratios[todo] = ratio
+            carry.spare[todo] = spare
+        carved = todo[ratio > 1.0]
         result.tested += len(todo)
         t2 = time.perf_counter()
         timings["test"] += t2 - t1
+        todo = carved
         if not len(carved):
-            break
+            continue
         result.carved += len(carved)
         result.rounds += 1
         if keep_history:
             result.history.append(carved)
         todo = carve(bufs, occ, carved, flags)
+        tested.append(todo)
         timings["recast"] += time.perf_counter() - t2
     t3 = time.perf_counter()
-    result.surface_rgb = surface_colours(views, grid, bufs, occ, test)
+    if carry is not None:  # what the carving re-cast has new views too
+        for voxels in tested:
+            carry.dirty[voxels] = 1
+    result.surface_rgb = surface_colours(views, grid, bufs, occ, test, carry and carry.colours,
+                                         carry and carry.dirty)
     timings["colour"] = time.perf_counter() - t3
     result.timings = timings
     result.test = test
+    result.bufs = bufs
+    result.touched = tested
     return result

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
 from .consistency import test_code
@@ -51,15 +52,29 @@ class PhotoViews:
     gate: np.ndarray    # (C, Hmax, Wmax) uint8 0/1
     has_silhouettes: bool = False  # the gate is silhouettes (not just the image area)
     fx: np.ndarray = field(init=False)
+    box: np.ndarray = field(init=False)  # (C, 4) int64 x, y, w, h: the bounding box of each gate
 
     def __post_init__(self):
         self.fx = focal_lengths(self.P)
+        self.box = np.array([cv2.boundingRect(g) for g in self.gate], np.int64).reshape(len(self.gate), 4)
+
+    def box_with(self, other: "PhotoViews") -> np.ndarray:
+        """(C, 4) x, y, w, h holding this gate's box and `other`'s, camera by camera."""
+        out = np.zeros_like(self.box)
+        for c, (a, b) in enumerate(zip(self.box, other.box)):
+            boxes = [x for x in (a, b) if x[2] and x[3]]
+            if boxes:
+                x0, y0 = min(x[0] for x in boxes), min(x[1] for x in boxes)
+                x1, y1 = max(x[0] + x[2] for x in boxes), max(x[1] + x[3] for x in boxes)
+                out[c] = (x0, y0, x1 - x0, y1 - y0)
+        return out
 
     @classmethod
     def build(cls, P: np.ndarray, images: list[np.ndarray], gates: list[np.ndarray] | None = None,
-              unseen: list | None = None) -> "PhotoViews":
+              unseen: list | None = None, reuse: "PhotoViews | None" = None) -> "PhotoViews":
         """images: list of (H, W, 3) uint8 RGB; gates: list of (H, W), nonzero = may count (None: all);
-        unseen: per camera None or bool (H, W) of pixels undistortion filled (never count)."""
+        unseen: per camera None or bool (H, W) of pixels undistortion filled (never count); reuse: views
+        nobody reads any more, whose arrays are written over when they have the shapes needed."""
         P = np.ascontiguousarray(P, dtype=np.float64)
         if P.ndim != 3 or P.shape[1:] != (3, 4) or len(images) != len(P):
             raise ValueError(f"photo views: {len(images)} images for projections of shape {P.shape}")
@@ -70,8 +85,14 @@ class PhotoViews:
                 raise ValueError(f"gates[{c}]: shape {gates[c].shape} differs from its image {im.shape[:2]}")
         hmax = max(im.shape[0] for im in images)
         wmax = max(im.shape[1] for im in images)
-        stack = np.zeros((len(images), hmax, wmax, 3), np.uint8)
-        gate = np.zeros((len(images), hmax, wmax), np.uint8)
+        if reuse is not None and reuse.images.shape == (len(images), hmax, wmax, 3):
+            stack, gate = reuse.images, reuse.gate  # written whole below; the padding of smaller images zeroed here
+            if any(im.shape[:2] != (hmax, wmax) for im in images):
+                stack[:] = 0
+                gate[:] = 0
+        else:
+            stack = np.zeros((len(images), hmax, wmax, 3), np.uint8)
+            gate = np.zeros((len(images), hmax, wmax), np.uint8)
         sizes = np.zeros((len(images), 2), np.int64)
         for c, im in enumerate(images):
             h, w = im.shape[:2]
@@ -98,3 +119,29 @@ class CarveResult:
     timings: dict = field(default_factory=dict)
     history: list = field(default_factory=list)  # GVC: linear indices carved per iteration
     test: PhotoTest | None = None  # the test as applied (after calibration)
+    bufs: object = None            # GVC, space carving: the item buffers, exact for occupancy
+    touched: list = field(default_factory=list)  # GVC: the voxel lists tested (linear indices)
+
+
+class SurfaceColours:
+    """A stream's surface colours, kept per voxel across frame sets: a voxel's colour is taken again
+    when its views changed (dirty), when it was not occupied throughout since it was taken, or never."""
+
+    def __init__(self, size: int):
+        self.rgb = np.zeros((size, 3), np.uint8)
+        self.valid = np.zeros(size, np.uint8)
+
+
+@dataclass
+class Carry:
+    """What a stream carries into a photo method from its previous frame set (temporal.py): the voxels
+    to test first (the rest keep their verdicts), those whose views changed (their colours are taken
+    again), the kept colours, each voxel's last inconsistency and the same with one view fewer (written
+    by the method), and what to test once the carving converged."""
+
+    todo: np.ndarray                  # linear indices
+    dirty: np.ndarray                 # uint8 over the grid
+    colours: SurfaceColours
+    ratios: np.ndarray                # float32 over the grid
+    spare: np.ndarray                 # float32 over the grid: the last inconsistency with one view fewer
+    more: object = None               # (occ, bufs) -> voxels to test once the carving converged (modifies both)

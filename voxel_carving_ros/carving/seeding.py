@@ -18,8 +18,11 @@ import numpy as np
 
 from ..grid import VoxelGrid
 from .projection import cover, voxel_centre
+from .sweep import is_surface
 
 BLOCK = 4  # voxels per block edge of the detection regions
+NO_BLOCKS = np.zeros((1, 1, 1), np.uint8)  # no block mask (detection_blocks: all; add_detections: none)
+NO_VOXELS = NO_BLOCKS
 
 
 def dilate(occ: np.ndarray, radius: int) -> np.ndarray:
@@ -50,16 +53,23 @@ def dilate(occ: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
-def unexplained(foreground: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, int]:
+def unexplained(foreground: np.ndarray, owner: np.ndarray, box: np.ndarray | None = None) -> tuple[np.ndarray, int]:
     """Foreground pixels (C, H, W nonzero) whose ray meets no voxel of the start (item buffer owner < 0),
-    opened (uint8 0/1), and the number of foreground pixels."""
+    opened (uint8 0/1), and the number of foreground pixels. box: (C, 4) x, y, w, h holding each
+    camera's foreground (default: the whole image)."""
     square = np.ones((3, 3), np.uint8)
-    bad = np.empty(foreground.shape, np.uint8)
+    bad = np.zeros(foreground.shape, np.uint8)
     total = 0
     for c in range(len(bad)):
-        fg = np.not_equal(foreground[c], 0).view(np.uint8)
+        x, y, w, h = box[c] if box is not None else (0, 0, bad.shape[2], bad.shape[1])
+        if not (w and h):
+            continue
+        roi = np.s_[y:y + h, x:x + w]
+        fg = np.not_equal(foreground[c][roi], 0).view(np.uint8)
         total += cv2.countNonZero(fg)
-        bad[c] = cv2.morphologyEx(fg & (owner[c] < 0), cv2.MORPH_OPEN, square)
+        # opened inside the box: what lies outside it is background, as the border rule assumes
+        bad[c][roi] = cv2.morphologyEx(fg & (owner[c][roi] < 0), cv2.MORPH_OPEN, square,
+                                       borderType=cv2.BORDER_CONSTANT, borderValue=0)
     return bad, total
 
 
@@ -90,24 +100,158 @@ def within_reach(bad: np.ndarray, surface_ijk: np.ndarray, P: np.ndarray, sizes:
     return bad
 
 
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _changed_kernel(images, gate, before, gate_before, t, box, out):
+    C, H, W = gate.shape
+    for q in nb.prange(C * H):
+        c, row = q // H, q % H
+        if row < box[c, 1] or row >= box[c, 1] + box[c, 3]:
+            continue
+        for col in range(box[c, 0], box[c, 0] + box[c, 2]):
+            g = gate[c, row, col]
+            moved = g != gate_before[c, row, col]
+            if g and not moved:
+                for ch in range(3):
+                    d = np.int32(images[c, row, col, ch]) - np.int32(before[c, row, col, ch])  # not int(): uint64
+                    if d > t or d < -t:
+                        moved = True
+                        break
+            out[c, row, col] = moved
+
+
 def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gate_before: np.ndarray,
-                   threshold: float) -> np.ndarray:
+                   threshold: float, box: np.ndarray | None = None) -> np.ndarray:
     """(C, H, W) uint8: 1 where the gate changed, or inside the gate the colour changed by more than
-    `threshold` in some channel (images (C, H, W, 3) as PhotoViews packs them)."""
-    out = np.empty(gate.shape, np.uint8)
-    t = int(threshold)
-    for c in range(len(out)):
-        same = cv2.inRange(cv2.absdiff(images[c], before[c]), (0, 0, 0), (t, t, t))  # 255: no channel moved
-        out[c] = (gate[c] != gate_before[c]) | ((gate[c] != 0) & (same == 0))
+    `threshold` in some channel (images (C, H, W, 3) as PhotoViews packs them). box: (C, 4) x, y, w, h
+    holding both gates of each camera (default: the whole image)."""
+    C, H, W = gate.shape
+    if box is None:
+        box = np.tile(np.array([0, 0, W, H], np.int64), (C, 1))
+    out = np.zeros(gate.shape, np.uint8)
+    _changed_kernel(images, gate, before, gate_before, int(threshold), np.asarray(box, np.int64), out)
     return out
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _detect_kernel(P, sizes, cams, origin, s, B, usat, out):
+def seed_blocks(hull, hull_before, previous, grown, B, candidates, counts):
+    """One pass over the grid, with grown = dilate(hull_before + previous) (2: the seed): candidates[block]
+    = 1 where the block holds a hull voxel of the seed outside previous (the only blocks where
+    start_kernel's choice matters); counts[i] = (hull voxels outside grown: beyond the motion bound,
+    hull voxels not in hull_before: new in the silhouettes) in plane i."""
+    nx, ny, nz = hull.shape
+    nbx = candidates.shape[0]
+    for a in nb.prange(nbx):
+        for i in range(a * B, min(a * B + B, nx)):
+            far = new = 0
+            for j in range(ny):
+                for k in range(nz):
+                    if hull[i, j, k]:
+                        g = grown[i, j, k]
+                        far += g == 0
+                        new += hull_before[i, j, k] == 0
+                        if g >= 2 and not previous[i, j, k]:
+                            candidates[a, j // B, k // B] = 1
+            counts[i, 0], counts[i, 1] = far, new
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start):
+    """start = hull & (previous | (seed & the marked blocks) | doubtful), seed = grown >= 2: the previous
+    result where nothing changed in any view, the seed where something did, and the voxels carved
+    with a last inconsistency (ratios, over the grid) in (1, doubt]: noise may keep them now."""
+    nx, ny, nz = hull.shape
+    for i in nb.prange(nx):
+        a = i // B
+        for j in range(ny):
+            b = j // B
+            for k in range(nz):
+                if not hull[i, j, k]:
+                    start[i, j, k] = 0
+                elif previous[i, j, k] or (grown[i, j, k] >= 2 and blocks[a, b, k // B]):
+                    start[i, j, k] = 1
+                else:
+                    r = ratios[(i * ny + j) * nz + k]
+                    start[i, j, k] = r > 1.0 and r <= doubt
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def added_indices(now, before):
+    """(N, 3) indices of the surface voxels of `now` (sweep.is_surface) that are not in `before`."""
+    nx, ny, nz = now.shape
+    counts = np.zeros(nx + 1, np.int64)
+    for i in nb.prange(nx):
+        n = 0
+        for j in range(ny):
+            for k in range(nz):
+                if now[i, j, k] and not before[i, j, k] and is_surface(now, i, j, k):
+                    n += 1
+        counts[i + 1] = n
+    for i in range(nx):
+        counts[i + 1] += counts[i]
+    out = np.empty((counts[nx], 3), np.int64)
+    for i in nb.prange(nx):
+        n = counts[i]
+        for j in range(ny):
+            for k in range(nz):
+                if now[i, j, k] and not before[i, j, k] and is_surface(now, i, j, k):
+                    out[n, 0], out[n, 1], out[n, 2] = i, j, k
+                    n += 1
+    return out
+
+
+@nb.njit(cache=True, nogil=True)
+def marked_ids(flags):
+    """Linear indices of the nonzero entries of uint8 `flags` (1-D), in order; whole zero 8-byte words
+    are skipped (np.flatnonzero reads every byte: 5 ms on 128^3)."""
+    n8 = flags.shape[0] // 8
+    words = flags[:n8 * 8].view(np.uint64)
+    n = 0
+    for q in range(n8):
+        if words[q]:
+            for b in range(8 * q, 8 * q + 8):
+                n += flags[b] != 0
+    for b in range(8 * n8, flags.shape[0]):
+        n += flags[b] != 0
+    out = np.empty(n, np.int64)
+    n = 0
+    for q in range(n8):
+        if words[q]:
+            for b in range(8 * q, 8 * q + 8):
+                if flags[b]:
+                    out[n] = b
+                    n += 1
+    for b in range(8 * n8, flags.shape[0]):
+        if flags[b]:
+            out[n] = b
+            n += 1
+    return out
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def mark_owners(owner, pixels, box, occ, phase, period, B, ratios, doubt, out):
+    """out[v] = 1 for the owners v of the marked `pixels` (C, H, W), those whose block of x-index a has
+    a % period == phase (the rolling refresh), and those whose last inconsistency (ratios) is above
+    `doubt`: noise may carve them now; box (C, 4) x, y, w, h: where pixels are owned."""
+    C, H, W = owner.shape
+    ny, nz = occ.shape[1], occ.shape[2]
+    for q in nb.prange(C * H):
+        c, row = q // H, q % H
+        if row < box[c, 1] or row >= box[c, 1] + box[c, 3]:
+            continue
+        for col in range(box[c, 0], box[c, 0] + box[c, 2]):
+            v = owner[c, row, col]
+            if v >= 0 and (pixels[c, row, col] or (v // (ny * nz) // B) % period == phase or ratios[v] > doubt):
+                out[v] = 1
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _detect_kernel(P, sizes, cams, origin, s, B, usat, only, out):
     nbx, nby, nbz = out.shape
     half = 0.5 * B * s
     for t in nb.prange(nbx * nby * nbz):
         a, b, d = t // (nby * nbz), (t // nbz) % nby, t % nbz
+        if only.shape == out.shape and not only[a, b, d]:
+            continue
         # the block as one cube of edge B s: its cover holds every voxel's
         x = origin[0] + (a + 0.5) * B * s
         y = origin[1] + (b + 0.5) * B * s
@@ -122,24 +266,60 @@ def _detect_kernel(P, sizes, cams, origin, s, B, usat, out):
                 break
 
 
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _changed_blocks_kernel(P, sizes, origin, s, B, changed, owner, tent, only, out):
+    nbx, nby, nbz = out.shape
+    half = 0.5 * B * s
+    for t in nb.prange(nbx * nby * nbz):
+        a, b, d = t // (nby * nbz), (t // nbz) % nby, t % nbz
+        if not only[a, b, d]:
+            continue
+        x = origin[0] + (a + 0.5) * B * s
+        y = origin[1] + (b + 0.5) * B * s
+        z = origin[2] + (d + 0.5) * B * s
+        for c in range(P.shape[0]):
+            c0, c1, r0, r1, znear = cover(P, sizes, c, x, y, z, half)
+            hit = False
+            for row in range(r0, r1 + 1):
+                for col in range(c0, c1 + 1):
+                    if changed[c, row, col] and (owner[c, row, col] < 0 or tent[c, row, col] >= znear):
+                        hit = True
+                        break
+                if hit:
+                    break
+            if hit:
+                out[a, b, d] = 1
+                break
+
+
+def changed_blocks(changed: np.ndarray, bufs, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid,
+                   only: np.ndarray) -> np.ndarray:
+    """Block mask of the blocks marked in `only` that a change can have reached: some view has a changed
+    pixel in the block's cover whose ray met, in the previous frame set (bufs: its item buffers),
+    nothing or its first voxel at the block's depth or beyond. A change in front of a block (a pixel
+    whose previous owner is nearer) cannot make a voxel of it consistent: the view it adds is one the
+    voxel did not have, and one it takes away the voxel did not have either."""
+    out = np.zeros(block_shape(grid.shape), np.uint8)
+    _changed_blocks_kernel(P, sizes, np.asarray(grid.origin, np.float64), grid.voxel_size, BLOCK, changed, bufs.owner,
+                           bufs.tent, only, out)
+    return out
+
+
 def block_shape(shape) -> tuple[int, int, int]:
     return tuple(-(-n // BLOCK) for n in shape)
 
 
-def detection_blocks(bad: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> np.ndarray:
+def detection_blocks(bad: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid,
+                     only: np.ndarray = NO_BLOCKS) -> np.ndarray:
     """Block mask (uint8, block_shape) of the blocks whose cover meets a marked pixel of `bad` (C, H, W)
-    in some camera."""
+    in some camera; of the blocks marked in `only` (block_shape) when given."""
     out = np.zeros(block_shape(grid.shape), np.uint8)
     cams = np.array([c for c in range(len(bad)) if cv2.countNonZero(bad[c])], np.int64)
     if not len(cams):
         return out
     usat = np.stack([cv2.integral(bad[c], sdepth=cv2.CV_32S) for c in cams])
-    _detect_kernel(P, sizes, cams, np.asarray(grid.origin, np.float64), grid.voxel_size, BLOCK, usat, out)
+    _detect_kernel(P, sizes, cams, np.asarray(grid.origin, np.float64), grid.voxel_size, BLOCK, usat, only, out)
     return out
-
-
-NO_BLOCKS = np.zeros((1, 1, 1), np.uint8)  # add_detections without blocks or voxels
-NO_VOXELS = NO_BLOCKS
 
 
 @nb.njit(cache=True, nogil=True)
@@ -188,12 +368,27 @@ def add_detections(start, hull, blocks, B, grow, voxels=NO_VOXELS):
 def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     """Run each kernel once on tiny inputs (compile or cache load), so a stream's first seeded frame
     set does not stall on it."""
+    from .visibility import ItemBuffers
+
     occ = np.zeros(grid.shape, np.uint8)
     occ[0, 0, 0] = 1
     bad = np.zeros((len(P), int(sizes[:, 1].max()), int(sizes[:, 0].max())), np.uint8)
     bad[:, 0, 0] = 1
+    images = np.zeros(bad.shape + (3,), np.uint8)
+    box = np.tile(np.array([0, 0, bad.shape[2], bad.shape[1]], np.int64), (len(P), 1))
+    changed = changed_pixels(images, bad, images, bad, 10.0, box)
     found = detection_blocks(bad, P, sizes, grid)
     add_detections(occ.copy(), occ, found, BLOCK, True)
     add_detections(occ.copy(), occ, NO_BLOCKS, BLOCK, True, occ)
-    unexplained(bad, np.full(bad.shape, -1, np.int32))
+    unexplained(bad, np.full(bad.shape, -1, np.int32), box)
     within_reach(bad, np.zeros((1, 3), np.int64), P, sizes, grid)
+    counts = np.zeros((grid.shape[0], 2), np.int64)
+    seed_blocks(occ, occ, occ, occ, BLOCK, found, counts)
+    start_kernel(occ, occ, occ, found, BLOCK, np.zeros(grid.size, np.float32), 1.25, occ.copy())
+    bufs = ItemBuffers(P, sizes, bad, grid.origin, grid.voxel_size)
+    bufs.cast(occ, added_indices(occ, np.zeros_like(occ)))
+    changed_blocks(changed, bufs, P, sizes, grid, found)
+    flags = np.zeros(grid.size, np.uint8)
+    bufs.update(occ, bad, box, added_indices(occ, np.zeros_like(occ)), flags, flags.copy())
+    mark_owners(bufs.owner, bad, box, occ, 0, 16, BLOCK, np.zeros(grid.size, np.float32), 0.8, flags)
+    marked_ids(flags)

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..grid import VoxelGrid
 from .gvc import carve, gvc, prepare, test_voxels
-from .photo import CarveResult, PhotoTest, PhotoViews
+from .photo import CarveResult, Carry, PhotoTest, PhotoViews
 from .projection import ray_frames
 from .visibility import ItemBuffers, unique_ids
 
@@ -43,10 +43,11 @@ def _occupied(voxels: np.ndarray, occ: np.ndarray) -> np.ndarray:
 
 def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
                   max_rounds: int = 100, hull: np.ndarray | None = None,
-                  bufs: ItemBuffers | None = None) -> CarveResult:
+                  bufs: ItemBuffers | None = None, carry: Carry | None = None) -> CarveResult:
     """Carve `start` (uint8 occupancy, not modified) to its photo hull by plane sweeps + a GVC check.
     hull: the visual hull that calibrates the test (default: start); bufs: item buffers already cast
-    on start (modified)."""
+    on start (modified); carry: a stream's (gvc): the sweeps start from carry.todo, and the check
+    tests only what the sweeps touched."""
     t0 = time.perf_counter()
     # exact visibility, kept exact by re-casting after each sweep
     occ, test, bufs = prepare("space_carving", views, grid, start, test, hull, bufs)
@@ -54,7 +55,9 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
     sweeps = [(axis, direction, _camsets(centres, axis, direction, grid)) for axis in range(3) for direction in (1, -1)]
     flags = np.zeros(grid.size, np.uint8)
     # round 1 sweeps every voxel a view sees; later rounds, the voxels that gained views
-    candidates = bufs.owners()
+    todo = None if carry is None else carry.todo
+    candidates = bufs.owners() if todo is None else todo
+    touched = [candidates]
     rounds = tested = carved = 0
     while rounds < max_rounds and len(candidates):
         changed = []
@@ -62,20 +65,28 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
             # Visibility comes from the buffers, exact for the shape at the sweep's start, so the voxels
             # of one sweep do not depend on each other's outcome and are tested at once.
             tested += int(np.count_nonzero(occ.reshape(-1)[candidates]))
-            ratio = test_voxels(views, bufs, occ, candidates, test, camsets, axis, SWEEP_MIN_VIEWS)
+            spare = None if carry is None else np.empty(len(candidates))
+            ratio = test_voxels(views, bufs, occ, candidates, test, camsets, axis, SWEEP_MIN_VIEWS, spare)
+            if carry is not None:  # with some of the views: the check below writes it with all
+                carry.ratios[candidates] = ratio
+                carry.spare[candidates] = spare
             now = candidates[ratio > 1.0]
             if not len(now):
                 continue
             carved += len(now)
             exposed = carve(bufs, occ, now, flags)  # re-cast: the next sweep sees what this one opened
             changed.append(exposed)
+            touched.append(exposed)
             candidates = _occupied(unique_ids(np.concatenate([candidates, exposed]), flags), occ)
         rounds += 1
         if not changed:
             break
         candidates = _occupied(unique_ids(np.concatenate(changed), flags), occ)
     t1 = time.perf_counter()
-    final = gvc(views, grid, occ, dataclasses.replace(test, calibrate=False), bufs=bufs)
+    check = None if todo is None else _occupied(unique_ids(np.concatenate(touched), flags), occ)
+    final = gvc(views, grid, occ, dataclasses.replace(test, calibrate=False), bufs=bufs,
+                carry=None if carry is None else dataclasses.replace(carry, todo=check))
+    final.touched = touched + final.touched
     final.timings = {"sweeps": t1 - t0, **{f"check_{k}": v for k, v in final.timings.items()}}
     final.rounds, final.tested, final.carved = rounds, tested + final.tested, carved + final.carved
     return final

@@ -82,6 +82,63 @@ def march(ox, oy, oz, dx, dy, dz, t0, origin, s, occ):
                 return NONE, 0.0
 
 
+@nb.njit(cache=True, inline="always")
+def shade(ox, oy, oz, dx, dy, dz, t0, t1, origin, s, hull, occ, out):
+    """out[v] = 1 for the voxels v of the hull that are empty in occ along o + t d for t0 <= t < t1 (the
+    segment a nearer owner now hides: those voxels lost this view)."""
+    nx, ny, nz = occ.shape
+    tmin, tmax = t0, t1
+    o3 = (ox, oy, oz)
+    d3 = (dx, dy, dz)
+    n3 = (nx, ny, nz)
+    for a in range(3):
+        lo = origin[a]
+        hi = origin[a] + n3[a] * s
+        if abs(d3[a]) < 1e-300:
+            if o3[a] < lo or o3[a] > hi:
+                return
+            continue
+        ta, tb = (lo - o3[a]) / d3[a], (hi - o3[a]) / d3[a]
+        if ta > tb:
+            ta, tb = tb, ta
+        tmin, tmax = max(tmin, ta), min(tmax, tb)
+    if tmin >= tmax:
+        return
+    t = tmin
+    i = min(max(int(np.floor((ox + t * dx - origin[0]) / s)), 0), nx - 1)
+    j = min(max(int(np.floor((oy + t * dy - origin[1]) / s)), 0), ny - 1)
+    k = min(max(int(np.floor((oz + t * dz - origin[2]) / s)), 0), nz - 1)
+    si, sj, sk = (1 if dx > 0 else -1), (1 if dy > 0 else -1), (1 if dz > 0 else -1)
+    inf = 1e300
+    tx = (origin[0] + (i + (si > 0)) * s - ox) / dx if dx != 0 else inf
+    ty = (origin[1] + (j + (sj > 0)) * s - oy) / dy if dy != 0 else inf
+    tz = (origin[2] + (k + (sk > 0)) * s - oz) / dz if dz != 0 else inf
+    ddx = s / abs(dx) if dx != 0 else inf
+    ddy = s / abs(dy) if dy != 0 else inf
+    ddz = s / abs(dz) if dz != 0 else inf
+    while t < tmax:
+        if hull[i, j, k] and not occ[i, j, k]:
+            out[(i * ny + j) * nz + k] = 1
+        if tx <= ty and tx <= tz:
+            i += si
+            t = tx
+            tx += ddx
+            if i < 0 or i >= nx:
+                return
+        elif ty <= tz:
+            j += sj
+            t = ty
+            ty += ddy
+            if j < 0 or j >= ny:
+                return
+        else:
+            k += sk
+            t = tz
+            tz += ddz
+            if k < 0 or k >= nz:
+                return
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _near_kernel(surf, P, sizes, origin, s, zstart):
     half = 0.5 * s
@@ -89,6 +146,24 @@ def _near_kernel(surf, P, sizes, origin, s, zstart):
         for n in range(surf.shape[0]):
             x, y, z = voxel_centre(origin, s, surf[n, 0], surf[n, 1], surf[n, 2])
             c0, c1, r0, r1, zmin = cover(P, sizes, c, x, y, z, half)
+            for row in range(r0, r1 + 1):
+                for col in range(c0, c1 + 1):
+                    if zmin < zstart[c, row, col]:
+                        zstart[c, row, col] = zmin
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _near_box_kernel(ijk, P, sizes, origin, s, zstart, roi):
+    """_near_kernel, and roi[c] (r0, r1, c0, c1; end exclusive) grown to hold every cover written."""
+    half = 0.5 * s
+    for c in nb.prange(P.shape[0]):
+        for n in range(ijk.shape[0]):
+            x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
+            c0, c1, r0, r1, zmin = cover(P, sizes, c, x, y, z, half)
+            if c0 > c1 or r0 > r1:
+                continue
+            roi[c, 0], roi[c, 1] = min(roi[c, 0], r0), max(roi[c, 1], r1 + 1)
+            roi[c, 2], roi[c, 3] = min(roi[c, 2], c0), max(roi[c, 3], c1 + 1)
             for row in range(r0, r1 + 1):
                 for col in range(c0, c1 + 1):
                     if zmin < zstart[c, row, col]:
@@ -146,6 +221,79 @@ def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent,
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
+def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, owner, tent, gained, lost):
+    # The cast occupancy became occ by removing voxels (now empty in occ) and adding voxels (zadd: the
+    # nearest corner depth of the added voxels covering each pixel, inf where none does). A ray's first
+    # occupied voxel is then its old owner, if still there and no added voxel starts before it; a voxel
+    # behind a removed owner (from its entry on); or an added voxel (from zadd on): the same owner as a
+    # cast of occ. Outside roi (per camera) no pixel is gated, was, or is covered by an added voxel.
+    # gained/lost[v] = 1 for the voxels that gained or lost a pixel; zadd is left all inf.
+    C = owner.shape[0]
+    rows = roi[:, 1] - roi[:, 0]
+    starts = np.zeros(C + 1, np.int64)
+    for c in range(C):
+        starts[c + 1] = starts[c] + max(rows[c], 0)
+    ny, nz = occ.shape[1], occ.shape[2]
+    for q in nb.prange(starts[C]):
+        c = 0
+        while starts[c + 1] <= q:
+            c += 1
+        row = roi[c, 0] + q - starts[c]
+        for col in range(roi[c, 2], roi[c, 3]):
+            old = owner[c, row, col]
+            za = zadd[c, row, col]
+            zadd[c, row, col] = np.inf
+            if gate[c, row, col] == 0:
+                w, t = NONE, 0.0
+            else:
+                told = tent[c, row, col]
+                t0 = -1.0
+                if gate_old[c, row, col] == 0:
+                    t0 = 0.0  # newly gated: a whole cast
+                elif old >= 0:
+                    i, j, k = unravel(old, ny, nz)
+                    if occ[i, j, k] == 0:
+                        t0 = min(told, za * (1 - 1e-7))
+                    elif za < told:
+                        t0 = za * (1 - 1e-7)
+                elif za != np.inf:
+                    t0 = za * (1 - 1e-7)
+                if t0 < 0.0:
+                    continue  # the owner stands
+                dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
+                dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
+                dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
+                w, t = march(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, max(t0, 0.0), origin, s, occ)
+            if w != old:
+                owner[c, row, col] = w
+                tent[c, row, col] = t
+                if w >= 0:
+                    gained[w] = 1
+                if old >= 0:
+                    lost[old] = 1
+            elif w >= 0:
+                tent[c, row, col] = t
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _shadow_kernel(centres, Minv, box, gate_old, owner_old, tent_old, owner, tent, origin, s, hull, occ, shadow):
+    C, H = owner.shape[0], owner.shape[1]
+    for q in nb.prange(C * H):
+        c, row = q // H, q % H
+        if row < box[c, 1] or row >= box[c, 1] + box[c, 3]:
+            continue
+        for col in range(box[c, 0], box[c, 0] + box[c, 2]):
+            w, old = owner[c, row, col], owner_old[c, row, col]
+            if w < 0 or not gate_old[c, row, col] or (old >= 0 and tent[c, row, col] >= tent_old[c, row, col]):
+                continue
+            dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
+            dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
+            dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
+            shade(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, tent[c, row, col],
+                  tent_old[c, row, col] if old >= 0 else 1e300, origin, s, hull, occ, shadow)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
 def _cover_areas(carved, P, sizes, origin, s, shape, areas):
     nx, ny, nz = shape
     for n in nb.prange(carved.shape[0]):
@@ -191,6 +339,7 @@ class ItemBuffers:
         self.shape = None  # the grid's, set by cast
         self.owner = np.full((C, H, W), NONE, np.int32)
         self.tent = np.zeros((C, H, W), np.float32)
+        self._zadd = None  # update's scratch depth buffer, kept all inf between calls
 
     def cast(self, occ: np.ndarray, surface_ijk: np.ndarray) -> None:
         """Cast every gated pixel against the occupancy `occ` (uint8 [nx, ny, nz])."""
@@ -200,6 +349,35 @@ class ItemBuffers:
             _near_kernel(np.ascontiguousarray(surface_ijk, np.int64), self.P, self.sizes, self.origin, self.s, zstart)
         _cast_kernel(self.centres, self.Minv, self.sizes, self.gate, zstart, self.origin, self.s, occ,
                      self.owner, self.tent)
+
+    def update(self, occ: np.ndarray, gate: np.ndarray, box: np.ndarray, added_ijk: np.ndarray, gained: np.ndarray,
+               lost: np.ndarray) -> None:
+        """Make the buffers those of a cast of `occ` under `gate`, from buffers cast (and kept) for an
+        occupancy that differs from occ by the voxels `added_ijk` (N, 3; its surface voxels suffice: a
+        ray meets a surface voxel first) and by voxels removed, and from another gate: only the pixels
+        that can change are re-cast. box: (C, 4) x, y, w, h around the old and the new gate of each
+        camera. gained/lost (uint8 over the grid, modified): 1 for the voxels that gained or lost a
+        pixel."""
+        if self._zadd is None:
+            self._zadd = np.full(self.owner.shape, np.inf, np.float32)
+        roi = np.stack([box[:, 1], box[:, 1] + box[:, 3], box[:, 0], box[:, 0] + box[:, 2]], axis=1).astype(np.int64)
+        roi[box[:, 3] == 0] = (self.owner.shape[1], 0, self.owner.shape[2], 0)  # empty: grown by the covers
+        if len(added_ijk):
+            _near_box_kernel(np.ascontiguousarray(added_ijk, np.int64), self.P, self.sizes, self.origin, self.s,
+                             self._zadd, roi)
+        roi[:, 1] = np.maximum(roi[:, 1], roi[:, 0])
+        _update_kernel(self.centres, self.Minv, roi, self.gate, gate, self._zadd, self.origin, self.s, occ,
+                       self.owner, self.tent, gained, lost)
+        self.gate = gate
+
+    def shadows(self, owner_old: np.ndarray, tent_old: np.ndarray, gate_old: np.ndarray, box: np.ndarray,
+                hull: np.ndarray, occ: np.ndarray, out: np.ndarray) -> None:
+        """out[v] = 1 (uint8 over the grid) for the hull voxels empty in occ that these buffers hide from a
+        view the old buffers (owner_old, tent_old under gate_old) did not: behind a nearer owner, up to
+        the old one. Such a voxel lost a view, so it may be consistent now. box: (C, 4) x, y, w, h
+        holding the gates."""
+        _shadow_kernel(self.centres, self.Minv, np.asarray(box, np.int64), gate_old, owner_old, tent_old, self.owner,
+                       self.tent, self.origin, self.s, hull, occ, out)
 
     def recast(self, occ: np.ndarray, carved: np.ndarray, flags: np.ndarray) -> np.ndarray:
         """After `carved` (linear indices) were emptied in `occ`: re-cast the pixels they owned (all in
