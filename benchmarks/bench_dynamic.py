@@ -11,8 +11,8 @@ as a share of scratch). Scenes: `moving` (large motion; a capsule appears at fra
 that jumps across the volume every frame, a box that slides in through the side), `rolling` (a ball
 rolling inside a bowl, cameras above at 45 degrees; the photo hull is much smaller than the hull).
 
-Quality forces seeding on every frame; speed runs the product as it is (a stream carves from scratch
-while its seed holds nearly all of the hull, where seeding saves nothing).
+`wave` (a person standing still, waving a forearm: a scene whose most part does not move) is in both
+parts.
 
 Speed: median ms per frame set (Reconstructor.reconstruct: silhouettes, hull, photo carving, colours)
 over the frames after the first, both modes interleaved frame by frame so that machine noise hits
@@ -43,8 +43,10 @@ from voxel_carving_ros.synth import synthesize  # noqa: E402
 
 QUALITY = [("moving", dict(n_cameras=8, frames=8), ("visual_hull", "gvc", "space_carving")),
            ("fast", dict(n_cameras=8, frames=6), ("visual_hull", "gvc", "space_carving")),
-           ("rolling", dict(n_cameras=8, frames=8, layout="oblique"), ("gvc", "space_carving", "voxel_coloring"))]
-SPEED = [("moving", dict(n_cameras=8, frames=40)), ("rolling", dict(n_cameras=8, frames=8, layout="oblique"))]
+           ("rolling", dict(n_cameras=8, frames=8, layout="oblique"), ("gvc", "space_carving", "voxel_coloring")),
+           ("wave", dict(n_cameras=8, frames=8), ("gvc", "space_carving"))]
+SPEED = [("moving", dict(n_cameras=8, frames=40)), ("wave", dict(n_cameras=8, frames=16)),
+         ("rolling", dict(n_cameras=8, frames=8, layout="oblique"))]
 
 
 def table(header, rows):
@@ -67,13 +69,7 @@ def pair(cap, method, res, **params):
 
 
 def part_quality(args, tmp: Path):
-    from voxel_carving_ros import temporal
-
-    # every frame seeded, also where a stream would carve from scratch because the seed holds nearly all
-    # of the hull (no gain): this part measures the seeded answer
-    worth, temporal.SEED_WORTH = temporal.SEED_WORTH, 1.01
-    print(f"## Quality ({args.quality_res} voxels, 8 cameras 320x240, seed_radius {args.seed_radius} m, seeding "
-          f"forced on every frame)\n")
+    print(f"## Quality ({args.quality_res} voxels, 8 cameras 320x240, seed_radius {args.seed_radius} m)\n")
     summary = []
     for scene, kw, methods in QUALITY:
         cap = Capture(synthesize(scene, tmp / f"q_{scene}", size=(320, 240), resolution=128, **kw))
@@ -95,12 +91,11 @@ def part_quality(args, tmp: Path):
                              "seeded" if s.seeded else f"scratch: {s.reason}", f"{s.seed_share:.3f}",
                              f"{s.unexplained_share:.3f}", s.detections, tested])
             print(f"### {scene}, {method}\n")
-            table(["frame", "IoU scratch", "IoU seeded", "diff", "seeded vs scratch IoU", "mode", "seed share",
+            table(["frame", "IoU scratch", "IoU seeded", "diff", "seeded vs scratch IoU", "mode", "carved again",
                    "unexplained", "voxels added", "tests seeded/scratch"], rows)
             summary.append([scene, method, f"{worst:.4f}", "yes" if worst <= 0.01 else "NO"])
     print("### Largest per-frame IoU difference (seeded vs scratch, against truth)\n")
     table(["scene", "method", "max diff", "within 0.01"], summary)
-    temporal.SEED_WORTH = worth
 
 
 def part_speed(args, tmp: Path):
@@ -116,7 +111,7 @@ def part_speed(args, tmp: Path):
                 continue
             seeded, scratch = pair(cap, method, res, seed_radius=args.seed_radius)
             seeded.warmup()
-            ts, tf, tests_s, tests_f, diffs = [], [], [], [], []
+            ts, tf, tests_s, tests_f, diffs, truth_diffs = [], [], [], [], [], []
             for n, (images, masks) in enumerate(frames):
                 t0 = time.perf_counter()
                 a = seeded.reconstruct(images, masks)
@@ -128,15 +123,18 @@ def part_speed(args, tmp: Path):
                 ts.append(t1 - t0)
                 tf.append(t2 - t1)
                 diffs.append(1.0 - compare(a.occupancy, b.occupancy)["iou"])
+                truth, tgrid, _ = cap.truth(cap.frames[n])
+                t = resample(truth, tgrid, a.grid)
+                truth_diffs.append(abs(compare(a.occupancy, t)["iou"] - compare(b.occupancy, t)["iou"]))
                 if a.photo is not None:
                     tests_s.append(a.photo.tested)
                     tests_f.append(b.photo.tested)
             ms, mf = 1e3 * statistics.median(ts), 1e3 * statistics.median(tf)
             tested = f"{sum(tests_s) / max(sum(tests_f), 1):.2f}" if tests_s else "-"
             rows.append([scene, method, len(ts), f"{mf:.1f}", f"{ms:.1f}", f"{ms / mf:.2f}", tested,
-                         f"{max(diffs):.4f}"])
+                         f"{max(diffs):.4f}", f"{max(truth_diffs):.4f}"])
     table(["scene", "method", "frames", "scratch ms", "seeded ms", "seeded / scratch", "tests seeded/scratch",
-           "max 1 - IoU(seeded, scratch)"], rows)
+           "max 1 - IoU(seeded, scratch)", "max IoU diff vs truth"], rows)
 
 
 def main():

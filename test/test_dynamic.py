@@ -19,6 +19,15 @@ from voxel_carving_ros.pipeline import Reconstructor
 TOLERANCE = 0.01
 
 
+@pytest.fixture(autouse=True)
+def always_seed(monkeypatch):
+    """Seed every frame set, even where seeding costs more than carving from scratch (where a stream
+    pauses it): these tests are about the seeded answer."""
+    from voxel_carving_ros import temporal
+
+    monkeypatch.setattr(temporal, "COST_MARGIN", float("inf"))
+
+
 def run_stream(cap_dir, frames=None, stamps=None, **params):
     """Per frame: (occupancy, IoU vs truth, seed report) for one Reconstructor fed the frames in order."""
     cap = Capture(cap_dir)
@@ -113,6 +122,33 @@ def test_static_parts_are_not_tested_again(synth_capture):
     assert [rep.seeded for _, _, rep in seeded] == [False] + [True] * 5
     for (occ_s, iou_s, _), (occ_f, iou_f, _) in zip(seeded, scratch):
         assert abs(iou_s - iou_f) <= TOLERANCE and compare(occ_s, occ_f)["iou"] >= 1 - TOLERANCE
+
+
+def test_seeding_pauses_where_it_costs_more(monkeypatch):
+    """The cost rule, on its own: one frame set from scratch to weigh against, then a pause of PAUSE frame
+    sets whenever the seeded time's average passes COST_MARGIN times the scratch one's; not a reset."""
+    from voxel_carving_ros import temporal
+
+    monkeypatch.setattr(temporal, "COST_MARGIN", 1.1)
+    monkeypatch.setattr(temporal, "PAUSE", 3)
+    st = temporal.StreamState()
+    st.previous = np.zeros((2, 2, 2), np.uint8)  # a stream under way
+
+    def frame(seconds):
+        why, reset = st.begin(True, None, 1.0)
+        st.timed(not why, seconds[not why])
+        return "seeded" if not why else ("probe" if "once" in why else "paused"), reset
+
+    slow = {True: 0.05, False: 0.04}  # seeding costs 1.25x
+    kinds = [frame(slow) for _ in range(7)]
+    assert kinds == [("seeded", False), ("probe", False), ("seeded", False), ("paused", False), ("paused", False),
+                     ("paused", False), ("seeded", False)], kinds
+    fast = {True: 0.02, False: 0.04}
+    st.cost = {True: None, False: None}
+    st.pause = 0
+    assert [frame(fast)[0] for _ in range(6)] == ["seeded", "probe"] + ["seeded"] * 4
+    st.reset("~/reset")
+    assert st.pause == 0
 
 
 def test_update_gives_the_buffers_a_cast_gives():

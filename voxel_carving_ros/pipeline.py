@@ -20,7 +20,7 @@ from .errors import InputError
 from .grid import VoxelGrid, surface_indices, surface_voxels
 from .params import CarverParams, ParamError
 from .rig import Rig
-from .carving import photo_method, seeding
+from .carving import photo_method, seeding, visibility
 from .carving.consistency import estimate_noise
 from .carving.gvc import calibrated
 from .carving.photo import PhotoTest, PhotoViews
@@ -136,7 +136,9 @@ class Reconstructor:
         if self.params.method != "visual_hull":
             images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
             test = PhotoTest.from_params(self.params, 1.0)
-            photo_method(self.params.method)(PhotoViews.build(stack.P, images, masks), tiny, occ, test)
+            views = PhotoViews.build(stack.P, images, masks)
+            photo_method(self.params.method)(views, tiny, occ, test)
+            visibility.warmup(views.P, views.sizes, views.gate, tiny.origin, tiny.voxel_size)
             if self.params.dynamic:
                 seeding.warmup(stack.P, stack.sizes, tiny)
         return time.perf_counter() - t
@@ -257,10 +259,13 @@ class Reconstructor:
                 carved = method(views, self.grid, hull if seeded is None else seeded.start, test, hull=hull)
             elif seed.seeded:
                 carved = method(views, self.grid, seeded.start, test, hull=hull, bufs=seeded.bufs, carry=seeded.carry)
-            else:
-                carved = method(views, self.grid, hull, test, hull=hull, carry=self.stream.fresh_carry(self.grid))
+            else:  # carried state is only kept for a frame set the next may seed from
+                carry = None if self.stream.pause else self.stream.fresh_carry(self.grid)
+                carved = method(views, self.grid, hull, test, hull=hull, carry=carry)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2
+            if p.dynamic and p.method != "voxel_coloring" and not reset:
+                self.stream.timed(seed.seeded, timings["photo"])
             if not p.colour:
                 result.surface_rgb = None
         else:

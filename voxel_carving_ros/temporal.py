@@ -22,7 +22,8 @@ less than any bookkeeping of what changed (README, moving scenes).
 
 Carved from scratch instead of seeded: the first frame set, after reset() (the node's ~/reset, a
 parameter change), after a gap longer than seed_max_gap, when stamps go back, and when the unexplained
-share passes seed_reset_share.
+share passes seed_reset_share (resets); and, not a reset, for a while when seeding costs more than
+carving from scratch (StreamState.timed: most of the surface moves every frame set).
 """
 from __future__ import annotations
 
@@ -65,6 +66,8 @@ class StreamState:
         self.spare: np.ndarray | None = None       # and with one view fewer (Shadows)
         self.everywhere: np.ndarray | None = None  # a seed of the whole grid (seed_radius 0), kept
         self.owner_before = self.tent_before = None  # the buffers as the previous frame set left them
+        self.cost: dict = {True: None, False: None}  # photo carving seconds a frame set, seeded or not (EMA)
+        self.pause = 0  # frame sets left carved from scratch because seeding cost more
         self.scale = 1.0  # how far calibration raised the test's limit in the previous frame set
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
@@ -74,6 +77,7 @@ class StreamState:
     def reset(self, reason: str) -> None:
         """Carve the next frame set from scratch (and say why)."""
         self.previous = self.hull = self.views = self.bufs = self.stamp = self.colours = self.ratios = self.spare = None
+        self.pause = 0
         self._reason = reason
 
     def begin(self, dynamic: bool, stamp: float | None, max_gap: float) -> tuple[str, bool]:
@@ -88,7 +92,27 @@ class StreamState:
                 return f"stamp went back {self.stamp - stamp:.3f} s", True
             if stamp - self.stamp > max_gap:
                 return f"gap {stamp - self.stamp:.3f} s > seed_max_gap {max_gap:g} s", True
+        if self.pause:
+            self.pause -= 1
+            if self.cost[False] is None:
+                return "from scratch once, to weigh seeding's cost against", False
+            return (f"seeding paused ({self.pause} more frame sets): it took {1e3 * self.cost[True]:.1f} ms a frame "
+                    f"set, from scratch {1e3 * self.cost[False]:.1f}"), False
         return "", False
+
+    def timed(self, seeded: bool, seconds: float) -> None:
+        """The photo carving's time for this frame set (not a reset's: first use costs more). Where
+        seeding costs more than carving from scratch (most of the surface moves every frame set), the
+        stream carves from scratch for PAUSE frame sets, then seeds again and weighs again; the answer
+        is the same either way."""
+        if not math.isfinite(COST_MARGIN):  # never pause (the tests of the seeded answer)
+            return
+        old = self.cost[seeded]
+        self.cost[seeded] = seconds if old is None else old + COST_WEIGHT * (seconds - old)
+        if seeded and self.cost[False] is None:
+            self.pause = 1
+        elif seeded and self.cost[True] > COST_MARGIN * self.cost[False]:
+            self.pause = PAUSE
 
     def fresh_carry(self, grid: VoxelGrid) -> Carry:
         """What a frame set carved from scratch carries: nothing yet (every colour taken, every voxel
@@ -132,6 +156,13 @@ def seed_voxels(grid: VoxelGrid, radius: float) -> int:
 # changed (start from the seed there, test every voxel a view sees there, recolour it): nothing
 # carried over is older than REFRESH frame sets (half a second at 30 Hz).
 REFRESH = 16
+
+# Seeding pauses for PAUSE frame sets when it costs more than COST_MARGIN times carving from scratch
+# (costs: moving averages of the photo carving's time, COST_WEIGHT the newest one's weight; the margin
+# keeps timing noise from pausing a stream that seeding speeds up a little).
+PAUSE = 16
+COST_WEIGHT = 0.3
+COST_MARGIN = 1.1
 
 # A verdict is carried over only when it is clear: a voxel kept with an inconsistency above KEPT_DOUBT
 # (1 carves), or carved with one of at most CARVED_DOUBT, is tested again every frame set, because

@@ -19,6 +19,7 @@ import numpy as np
 from ..grid import VoxelGrid
 from .projection import cover, voxel_centre
 from .sweep import is_surface
+from .visibility import flagged_ids
 
 BLOCK = 4  # voxels per block edge of the detection regions
 NO_BLOCKS = np.zeros((1, 1, 1), np.uint8)  # no block mask (detection_blocks: all; add_detections: none)
@@ -199,32 +200,10 @@ def added_indices(now, before):
     return out
 
 
-@nb.njit(cache=True, nogil=True)
-def marked_ids(flags):
-    """Linear indices of the nonzero entries of uint8 `flags` (1-D), in order; whole zero 8-byte words
-    are skipped (np.flatnonzero reads every byte: 5 ms on 128^3)."""
-    n8 = flags.shape[0] // 8
-    words = flags[:n8 * 8].view(np.uint64)
-    n = 0
-    for q in range(n8):
-        if words[q]:
-            for b in range(8 * q, 8 * q + 8):
-                n += flags[b] != 0
-    for b in range(8 * n8, flags.shape[0]):
-        n += flags[b] != 0
-    out = np.empty(n, np.int64)
-    n = 0
-    for q in range(n8):
-        if words[q]:
-            for b in range(8 * q, 8 * q + 8):
-                if flags[b]:
-                    out[n] = b
-                    n += 1
-    for b in range(8 * n8, flags.shape[0]):
-        if flags[b]:
-            out[n] = b
-            n += 1
-    return out
+def marked_ids(flags: np.ndarray) -> np.ndarray:
+    """Linear indices of the nonzero entries of uint8 `flags` (1-D), ascending (np.flatnonzero reads
+    every byte: 5 ms on 128^3; this skips zero 8-byte words)."""
+    return flagged_ids(flags)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -392,3 +371,4 @@ def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     bufs.update(occ, bad, box, added_indices(occ, np.zeros_like(occ)), flags, flags.copy())
     mark_owners(bufs.owner, bad, box, occ, 0, 16, BLOCK, np.zeros(grid.size, np.float32), 0.8, flags)
     marked_ids(flags)
+    bufs.shadows(bufs.owner.copy(), bufs.tent.copy(), bad, box, occ, occ, flags)

@@ -325,6 +325,44 @@ def unique_ids(found, flags):
     return out[:n]
 
 
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _flag_owners(owner, flags):
+    C, H, W = owner.shape
+    for q in nb.prange(C * H):  # racing writes of the same 1 are harmless
+        c, row = q // H, q % H
+        for col in range(W):
+            v = owner[c, row, col]
+            if v >= 0:
+                flags[v] = 1
+
+
+@nb.njit(cache=True, nogil=True)
+def flagged_ids(flags):
+    """Indices of the nonzero flags, ascending; zero 8-byte words skipped."""
+    n8 = flags.shape[0] // 8
+    words = flags[:n8 * 8].view(np.uint64)
+    n = 0
+    for q in range(n8):
+        if words[q]:
+            for b in range(8 * q, 8 * q + 8):
+                n += flags[b] != 0
+    for b in range(8 * n8, flags.shape[0]):
+        n += flags[b] != 0
+    out = np.empty(n, np.int64)
+    n = 0
+    for q in range(n8):
+        if words[q]:
+            for b in range(8 * q, 8 * q + 8):
+                if flags[b]:
+                    out[n] = b
+                    n += 1
+    for b in range(8 * n8, flags.shape[0]):
+        if flags[b]:
+            out[n] = b
+            n += 1
+    return out
+
+
 class ItemBuffers:
     """owner/tent buffers (C, Hmax, Wmax) of one frame set, kept exact while voxels are carved."""
 
@@ -395,5 +433,16 @@ class ItemBuffers:
 
     def owners(self) -> np.ndarray:
         """Linear indices of the voxels that own at least one pixel (sorted)."""
-        o = self.owner[self.owner >= 0]
-        return np.unique(o).astype(np.int64)
+        flags = np.zeros(int(np.prod(self.shape)), np.uint8)
+        _flag_owners(self.owner, flags)
+        return flagged_ids(flags)
+
+
+def warmup(P: np.ndarray, sizes: np.ndarray, gate: np.ndarray, origin: np.ndarray, voxel_size: float) -> None:
+    """Cast and re-cast once on a 2^3 grid (compile or cache load): a warm-up whose carving carves
+    nothing would leave the re-cast kernels to the first real frame set."""
+    occ = np.ones((2, 2, 2), np.uint8)
+    bufs = ItemBuffers(P, sizes, gate, origin, voxel_size)
+    bufs.cast(occ, np.argwhere(occ))
+    occ[0, 0, 0] = 0
+    bufs.recast(occ, np.zeros(1, np.int64), np.zeros(occ.size, np.uint8))
