@@ -15,8 +15,10 @@ rolling inside a bowl, cameras above at 45 degrees; the photo hull is much small
 parts.
 
 Speed: median ms per frame set (Reconstructor.reconstruct: silhouettes, hull, photo carving, colours)
-over the frames after the first, both modes interleaved frame by frame so that machine noise hits
-both alike; the ratio seeded / scratch. Scenes at 128^3: `moving` with 40 frames (bodies move about
+over the frames after the first, both modes interleaved frame by frame, in alternating order, so
+that machine noise and cache warmth hit both alike; the ratio dynamic / scratch. As the product runs,
+a stream pauses seeding where it costs more than carving from scratch (`seeded` counts the frames
+that were); --always-seed seeds every frame set. Scenes at 128^3: `moving` with 40 frames (bodies move about
 4 voxels a frame) and `rolling` (about 3.5 voxels a frame); seed_radius as given (--seed-radius).
 """
 from __future__ import annotations
@@ -99,6 +101,10 @@ def part_quality(args, tmp: Path):
 
 
 def part_speed(args, tmp: Path):
+    from voxel_carving_ros import temporal
+
+    if args.always_seed:
+        temporal.COST_MARGIN = float("inf")
     res = args.speed_res
     print(f"## Speed ({res} voxels, 8 cameras 640x480, seed_radius {args.seed_radius} m; median of the frames "
           f"after the first, both modes interleaved)\n")
@@ -112,12 +118,21 @@ def part_speed(args, tmp: Path):
             seeded, scratch = pair(cap, method, res, seed_radius=args.seed_radius)
             seeded.warmup()
             ts, tf, tests_s, tests_f, diffs, truth_diffs = [], [], [], [], [], []
+            seeded_frames = 0
             for n, (images, masks) in enumerate(frames):
-                t0 = time.perf_counter()
-                a = seeded.reconstruct(images, masks)
-                t1 = time.perf_counter()
-                b = scratch.reconstruct(images, masks)
-                t2 = time.perf_counter()
+                if n % 2:
+                    t0 = time.perf_counter()
+                    a = seeded.reconstruct(images, masks)
+                    t1 = time.perf_counter()
+                    b = scratch.reconstruct(images, masks)
+                    t2 = time.perf_counter()
+                else:  # the other order: the second call finds the first one's images in cache
+                    u0 = time.perf_counter()
+                    b = scratch.reconstruct(images, masks)
+                    u1 = time.perf_counter()
+                    a = seeded.reconstruct(images, masks)
+                    u2 = time.perf_counter()
+                    t0, t1, t2 = 0.0, u2 - u1, (u2 - u1) + (u1 - u0)
                 if n == 0:
                     continue
                 ts.append(t1 - t0)
@@ -129,12 +144,13 @@ def part_speed(args, tmp: Path):
                 if a.photo is not None:
                     tests_s.append(a.photo.tested)
                     tests_f.append(b.photo.tested)
+                seeded_frames += a.seed.seeded
             ms, mf = 1e3 * statistics.median(ts), 1e3 * statistics.median(tf)
             tested = f"{sum(tests_s) / max(sum(tests_f), 1):.2f}" if tests_s else "-"
-            rows.append([scene, method, len(ts), f"{mf:.1f}", f"{ms:.1f}", f"{ms / mf:.2f}", tested,
+            rows.append([scene, method, len(ts), seeded_frames, f"{mf:.1f}", f"{ms:.1f}", f"{ms / mf:.2f}", tested,
                          f"{max(diffs):.4f}", f"{max(truth_diffs):.4f}"])
-    table(["scene", "method", "frames", "scratch ms", "seeded ms", "seeded / scratch", "tests seeded/scratch",
-           "max 1 - IoU(seeded, scratch)", "max IoU diff vs truth"], rows)
+    table(["scene", "method", "frames", "seeded", "scratch ms", "dynamic ms", "dynamic / scratch",
+           "tests dynamic/scratch", "max 1 - IoU(dynamic, scratch)", "max IoU diff vs truth"], rows)
 
 
 def main():
@@ -144,6 +160,8 @@ def main():
     ap.add_argument("--speed-res", type=int, default=128)
     ap.add_argument("--seed-radius", type=float, default=CarverParams().seed_radius)
     ap.add_argument("--methods", nargs="+", default=["visual_hull", "gvc", "space_carving"])
+    ap.add_argument("--always-seed", action="store_true",
+                    help="speed: seed every frame set, also where the stream would pause seeding (it costs more)")
     args = ap.parse_args()
     print(f"# bench_dynamic ({args.part})\n")
     print(f"machine: {os.cpu_count()} CPUs ({platform.machine()}), numba {numba.__version__} threads "

@@ -1,10 +1,12 @@
-"""Seeding a frame with the previous frame's result: the fattened seed, and what the seed misses.
+"""Seeding a frame with the previous frame's result: what changed, where the carving starts, and what
+the start misses.
 
-A photo method carves a frame only inside its seed: the previous result dilated by the motion bound.
-Anything outside the seed is invisible to that carving, so the start is checked (temporal.py): hull
-voxels beyond the previous hull's reach, and silhouette pixels (or, without silhouettes, changed
-pixels) whose ray meets no voxel of the start, say where something is new or moved farther than the
-bound. The hull there, and the hull connected to it, joins the start.
+Changed pixels (the gate, or the colour beyond the noise) mark the 4^3 blocks a change can reach
+(changed_blocks); the start is the previous result within the hull, and the hull (or the seed: the
+previous result dilated by the motion bound) in those blocks (start_kernel). The start is checked
+(temporal.py): hull voxels beyond the previous hull's reach, and silhouette pixels (or, without
+silhouettes, changed pixels) whose ray meets no voxel of the start, say where something is new or
+moved farther than a bound. The hull there, and the hull connected to it, joins the start.
 
 Unexplained pixels come from the start's item buffers (owner < 0 on a gated pixel: the ray misses
 it). They are opened with a 3x3 square first: one- and two-pixel slivers along the edges of the
