@@ -181,6 +181,7 @@ def test_update_gives_the_buffers_a_cast_gives():
     cast.cast(now, surface_indices(now))
     assert np.array_equal(bufs.owner, cast.owner)
     seen = cast.owner >= 0
+    assert np.array_equal(cast.owners(), np.unique(cast.owner[seen]))
     assert np.allclose(bufs.tent[seen], cast.tent[seen], rtol=1e-5)
     moved = owner_before != cast.owner
     assert moved.sum() > 100
@@ -214,7 +215,7 @@ def test_grid_scans_against_numpy():
     ratios = rng.choice(np.array([0.0, 0.5, 1.1, 1.2, 3.0], np.float32), hull.size)
     seeding.start_kernel(hull, before, grown, blocks, seeding.BLOCK, ratios, 1.25, start)
     bx = blocks.repeat(4, 0).repeat(4, 1).repeat(4, 2)[:13, :9, :11]
-    doubt = ((ratios > 1) & (ratios <= 1.25)).reshape(hull.shape)
+    doubt = ((ratios > 0) & (ratios <= 1.25)).reshape(hull.shape)
     assert np.array_equal(start, hull & (before | ((grown >= 2) & bx) | doubt))
 
 

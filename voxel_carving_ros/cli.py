@@ -272,7 +272,7 @@ def cmd_reconstruct(args) -> int:
     print(f"wrote {len(records)} frame(s) to {out}: occupied voxels median "
           f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms"
           + (f"; seeded {st.seeded_frames}/{st.frames} frame(s), {st.resets} reset(s), {st.detections} voxel(s) "
-             f"added for unexplained pixels" if params.dynamic else ""))
+             f"new in the silhouettes or unexplained" if params.dynamic else ""))
     return 0
 
 
@@ -658,7 +658,8 @@ def _compare_with_scratch(bag: Path, out_bag: Path, params, st: dict) -> None:
     scratch_ms = statistics.median(sc["carve_ms"][1:] or sc["carve_ms"] or [float("nan")])
     sd = st["seeding"]
     print(f"dynamic: {sd['seeded_frames']} of {st['clouds']} frame sets seeded from the previous one ({sd['resets']} "
-          f"reset(s), {sd['detections']} voxel(s) added for what the seed missed), carve median {seeded_ms:.1f} ms "
+          f"reset(s), {sd['detections']} voxel(s) new in the silhouettes or unexplained), carve median "
+          f"{seeded_ms:.1f} ms "
           f"per set; from scratch: {scratch_ms:.1f} ms; the two agree to IoU {worst:.4f} or better on every frame set")
 
 

@@ -285,6 +285,5 @@ class Reconstructor:
         result.findings = findings
         # the views of the frame set before this one are read by nobody now: the next frame set's go there
         self._spare_views = self.stream.views if self.stream.views is not views else None
-        self.stream.commit(result.occupancy, hull, views, result.photo.bufs if photo else None, stamp, seed,
-                           result.photo.test.scale if photo and result.photo.test is not None else 1.0)
+        self.stream.commit(result.occupancy, hull, views, result.photo.bufs if photo else None, stamp, seed)
         return result

@@ -15,7 +15,7 @@ pixel of any view changed, a voxel is tested on the same pixels as before (to th
 its verdict. The start holds the photo hull when what moved moved at most seed_radius or is found as
 new; something new hidden behind others in every camera is found by nothing: that is the residual
 (README, moving scenes). Verdicts carried over drift with the noise, so each frame set refreshes one
-slab in REFRESH of the volume as if it had all changed: nothing is older than REFRESH frame sets.
+slab in REFRESH of the volume as if it had all changed.
 
 The visual hull is carved from scratch every frame set: the octree costs about a millisecond at 128^3,
 less than any bookkeeping of what changed (README, moving scenes).
@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from .carving import seeding
@@ -59,7 +58,8 @@ class StreamState:
     def __init__(self):
         self.previous: np.ndarray | None = None  # the method's result
         self.hull: np.ndarray | None = None      # and the visual hull it was carved from
-        self.views: PhotoViews | None = None     # what the previous frame set saw (built anew each frame set)
+        self.views: PhotoViews | None = None     # what the previous frame set saw (its arrays are recycled
+        #                                          two frame sets later: pipeline's _spare_views)
         self.bufs: ItemBuffers | None = None     # item buffers of previous under views.gate (gvc, space carving)
         self.colours: SurfaceColours | None = None
         self.ratios: np.ndarray | None = None      # float32 over the grid: each voxel's last inconsistency
@@ -68,7 +68,6 @@ class StreamState:
         self.owner_before = self.tent_before = None  # the buffers as the previous frame set left them
         self.cost: dict = {True: None, False: None}  # photo carving seconds a frame set, seeded or not (EMA)
         self.pause = 0  # frame sets left carved from scratch because seeding cost more
-        self.scale = 1.0  # how far calibration raised the test's limit in the previous frame set
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
         self.phase = 0  # the slab this frame set refreshes
@@ -136,10 +135,9 @@ class StreamState:
             self.tent_before[roi] = bufs.tent[roi]
 
     def commit(self, occupancy: np.ndarray, hull: np.ndarray, views: PhotoViews | None, bufs: ItemBuffers | None,
-               stamp: float | None, report: SeedReport, scale: float = 1.0) -> None:
+               stamp: float | None, report: SeedReport) -> None:
         """Keep what the next frame set starts from."""
         self.previous, self.hull, self.views, self.bufs, self.stamp = occupancy, hull, views, bufs, stamp
-        self.scale = scale
         self.resets += report.reset and self.frames > 0
         self.frames += 1
         self.seeded_frames += report.seeded
@@ -153,8 +151,9 @@ def seed_voxels(grid: VoxelGrid, radius: float) -> int:
 
 
 # Each frame set refreshes the voxels in one x-slab of blocks in REFRESH as if all its pixels had
-# changed (start from the seed there, test every voxel a view sees there, recolour it): nothing
-# carried over is older than REFRESH frame sets (half a second at 30 Hz).
+# changed (start from the seed there, test every voxel a view sees there, recolour it): with
+# seed_radius 0, no verdict of a voxel a view sees is older than REFRESH frame sets (half a second
+# at 30 Hz); a bound keeps carved hull voxels beyond it out of the refresh too.
 REFRESH = 16
 
 # Seeding pauses for PAUSE frame sets when it costs more than COST_MARGIN times carving from scratch
@@ -180,16 +179,16 @@ CHANGE_MARGIN = 8.0
 def footprint_reach(views: PhotoViews, grid: VoxelGrid, r_pixels: int) -> int:
     """Pixels around a changed pixel whose voxels read it: the largest half-extent of a voxel's cover
     rectangle in any view (at the working volume's nearest point to the camera), plus the test's
-    r_pixels; at most 16."""
+    r_pixels; the image size when a camera is inside the volume."""
     corners = box_corners(grid.origin, np.asarray(grid.origin) + np.asarray(grid.shape) * grid.voxel_size)
     reach = 1.0
     for c in range(len(views.P)):
         z = corners @ views.P[c, :, :3].T + views.P[c, :, 3]
         zmin = float(z[:, 2].min())
         if zmin <= grid.voxel_size:
-            return 16
+            return int(views.gate.shape[1] + views.gate.shape[2])
         reach = max(reach, 0.87 * grid.voxel_size * float(views.fx[c]) / zmin)
-    return min(int(math.ceil(reach)) + 1 + int(r_pixels), 16)
+    return int(math.ceil(reach)) + 1 + int(r_pixels)
 
 
 class SeededStart:
@@ -219,8 +218,8 @@ class SeededStart:
             return
         if state.ratios is None or len(state.ratios) != grid.size:  # a method that writes none (voxel coloring)
             state.ratios, state.spare = np.zeros(grid.size, np.float32), np.zeros(grid.size, np.float32)
-        # the last inconsistencies were taken against the previous frame set's limit: in this one's, times
-        rescale = state.scale / test.scale
+        # the carried inconsistencies are in the uncalibrated limit's units: this frame set's limit is scale
+        scale = test.scale
         threshold = CHANGE_SIGMAS * math.sqrt(2.0) * math.sqrt(test.noise2) + CHANGE_MARGIN
         box = views.box_with(before)
         changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box)
@@ -236,13 +235,14 @@ class SeededStart:
         candidates = np.zeros(seeding.block_shape(grid.shape), np.uint8)
         counts = np.zeros((grid.shape[0], 2), np.int64)
         seeding.seed_blocks(hull, state.hull, state.previous, grown, seeding.BLOCK, candidates, counts)
+        near = seeding.dilate_pixels(changed, box, footprint_reach(views, grid, test.r_pixels))
         if state.bufs is not None:
-            blocks = seeding.changed_blocks(changed, state.bufs, views.P, views.sizes, grid, candidates)
+            blocks = seeding.changed_blocks(near, state.bufs, views.P, views.sizes, grid, candidates)
         else:  # no buffers of the previous result (voxel coloring): wherever a change projects
             blocks = seeding.detection_blocks(changed, views.P, views.sizes, grid, candidates)
         blocks[state.phase::REFRESH] = 1  # the slab refreshed this frame set
         start = np.empty_like(hull)
-        seeding.start_kernel(hull, state.previous, grown, blocks, seeding.BLOCK, state.ratios, CARVED_DOUBT / rescale,
+        seeding.start_kernel(hull, state.previous, grown, blocks, seeding.BLOCK, state.ratios, CARVED_DOUBT * scale,
                              start)
         added = 0
         if views.has_silhouettes and counts[:, 0].any():
@@ -275,18 +275,10 @@ class SeededStart:
                 bufs.update(start, views.gate, box, self._added(start, before_found), gained, lost)
             added += more
         # test the voxels that gained a pixel, those whose footprint holds a changed pixel, and the slab
-        w = footprint_reach(views, grid, test.r_pixels)
-        near = np.zeros_like(changed)
-        square = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * w + 1,) * 2)
-        for c in range(len(changed)):
-            x, y, bw, bh = box[c]
-            if bw and bh:
-                roi = np.s_[max(y - w, 0):y + bh + w, max(x - w, 0):x + bw + w]
-                near[c][roi] = cv2.dilate(changed[c][roi], square)
         seeding.mark_owners(bufs.owner, near, box, start, state.phase, REFRESH, seeding.BLOCK, state.ratios,
-                            KEPT_DOUBT / rescale, gained)
+                            KEPT_DOUBT * scale, gained)
         dirty = gained | lost
-        more = Shadows(state, before.gate, box, hull, dirty, rescale) if updated else None
+        more = Shadows(state, before.gate, box, hull, dirty, scale) if updated else None
         self.carry = Carry(seeding.marked_ids(gained), dirty, state.colours, state.ratios, state.spare, more)
         self.start, self.bufs = start, bufs
         carved_again = min(float(np.count_nonzero(blocks & candidates)) * seeding.BLOCK ** 3 / grid.size, 1.0)
@@ -304,14 +296,16 @@ class Shadows:
     """Called by a photo method once its carving has converged (Carry.more): the hull voxels that the
     result hides from a view through which the previous result saw them (behind a nearer owner, up to
     the old one) lost that view, so they may be consistent now although nothing changed where they
-    are: they join the occupancy to be tested (what they hide in turn, next round). Without this,
+    are: they join the occupancy to be tested (what they hide in turn, next round), those whose
+    inconsistency with one view fewer (Carry.spare) passes. That bounds losing one view; a voxel
+    hidden again in two views at once whose spare fails is left to the refresh. Without this,
     verdicts carried over ratchet: a voxel carved while exposed stays carved once it is hidden again,
     where carving from scratch keeps it. Each voxel joins once a frame set, for SHADOW_ROUNDS rounds."""
 
     def __init__(self, state: StreamState, gate_before: np.ndarray, box: np.ndarray, hull: np.ndarray,
-                 dirty: np.ndarray, rescale: float):
+                 dirty: np.ndarray, scale: float):
         self.state, self.gate_before, self.box, self.hull, self.dirty = state, gate_before, box, hull, dirty
-        self.rescale = rescale
+        self.scale = scale
         self.rounds = SHADOW_ROUNDS
         self.done: np.ndarray | None = None
 
@@ -328,7 +322,7 @@ class Shadows:
         ids = seeding.marked_ids(self.shadow)
         self.shadow[ids] = 0
         # once each, and only those that one view fewer could make consistent (the rest stay carved)
-        ids = ids[(self.done[ids] == 0) & (self.state.spare[ids] * self.rescale <= 1.0)]
+        ids = ids[(self.done[ids] == 0) & (self.state.spare[ids] <= self.scale)]
         if not len(ids):
             return ids
         self.done[ids] = 1

@@ -96,7 +96,8 @@ def _median(vals, k, ch, tmp):
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _colour_kernel(ijk, P, sizes, fx, images, gate, owner, origin, s, ny, nz, test, tau2, noise2, fmax, outliers, out):
+def _colour_kernel(ijk, P, sizes, fx, images, gate, owner, origin, s, ny, nz, test, tau2, noise2, fmax, outliers, out,
+                   seen):
     C = P.shape[0]
     cams = np.ones(C, np.uint8)
     N = ijk.shape[0]
@@ -123,6 +124,7 @@ def _colour_kernel(ijk, P, sizes, fx, images, gate, owner, origin, s, ny, nz, te
                     for ch in range(3):
                         vals[k, ch] = images[c, rr, cc, ch]
                     k += 1
+            seen[n] = k > 0
             if k == 0:
                 for c in range(C):
                     cc, rr, inside = pixel_of(P, sizes, c, x, y, z)
@@ -147,19 +149,21 @@ def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: 
         need = (keep.valid[lin] == 0) | (dirty[lin] != 0) if dirty is not None else keep.valid[lin] == 0
         redo = lin[need]
         if len(redo):
-            keep.rgb[redo] = _colours_of(views, grid, bufs, test, ijk[need])
-            keep.valid[redo] = 1
+            # a voxel no view sees takes the pixels that image it, whoever owns them: taken every time
+            keep.rgb[redo], keep.valid[redo] = _colours_of(views, grid, bufs, test, ijk[need])
         return keep.rgb[lin]
-    return _colours_of(views, grid, bufs, test, ijk)
+    return _colours_of(views, grid, bufs, test, ijk)[0]
 
 
 def _colours_of(views, grid, bufs, test, ijk):
+    """(RGB (N, 3), seen (N,) uint8: some view sees the voxel) of the voxels ijk."""
     out = np.zeros((len(ijk), 3), np.uint8)
+    seen = np.zeros(len(ijk), np.uint8)
     if len(ijk):
         _colour_kernel(np.ascontiguousarray(ijk, np.int64), views.P, views.sizes, views.fx, views.images, views.gate,
                        bufs.owner, bufs.origin, bufs.s, grid.shape[1], grid.shape[2], test.test, test.tau2,
-                       test.noise2, test.fmax, test.outliers, out)
-    return out
+                       test.noise2, test.fmax, test.outliers, out, seen)
+    return out, seen
 
 
 def carve(bufs: ItemBuffers, occ: np.ndarray, carved: np.ndarray, flags: np.ndarray) -> np.ndarray:
@@ -319,8 +323,8 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
         spare = None if carry is None else np.empty(len(todo))
         ratio = test_voxels(views, bufs, occ, todo, test, spare=spare)
         if carry is not None:
-            carry.ratios[todo] = ratio
-            carry.spare[todo] = spare
+            carry.ratios[todo] = ratio * test.scale  # in the uncalibrated limit's units: comparable across frames
+            carry.spare[todo] = spare * test.scale
         carved = todo[ratio > 1.0]
         result.tested += len(todo)
         t2 = time.perf_counter()

@@ -119,7 +119,8 @@ class CarveResult:
     timings: dict = field(default_factory=dict)
     history: list = field(default_factory=list)  # GVC: linear indices carved per iteration
     test: PhotoTest | None = None  # the test as applied (after calibration)
-    bufs: object = None            # GVC, space carving: the item buffers, exact for occupancy
+    bufs: object = None            # GVC, space carving: the item buffers, exact for occupancy (a stream
+    #                                updates them in place for its next frame set)
     touched: list = field(default_factory=list)  # GVC: the voxel lists tested (linear indices)
 
 
@@ -142,6 +143,6 @@ class Carry:
     todo: np.ndarray                  # linear indices
     dirty: np.ndarray                 # uint8 over the grid
     colours: SurfaceColours
-    ratios: np.ndarray                # float32 over the grid
-    spare: np.ndarray                 # float32 over the grid: the last inconsistency with one view fewer
+    ratios: np.ndarray                # float32 over the grid, times the calibration's scale (see PhotoTest)
+    spare: np.ndarray                 # the same with one view fewer (one more outlier dropped)
     more: object = None               # (occ, bufs) -> voxels to test once the carving converged (modifies both)

@@ -24,8 +24,9 @@ from .sweep import is_surface
 from .visibility import flagged_ids
 
 BLOCK = 4  # voxels per block edge of the detection regions
-NO_BLOCKS = np.zeros((1, 1, 1), np.uint8)  # no block mask (detection_blocks: all; add_detections: none)
+NO_BLOCKS = np.zeros((1, 1, 1), np.uint8)  # add_detections without blocks or voxels
 NO_VOXELS = NO_BLOCKS
+ALL_BLOCKS = np.zeros((0, 0, 0), np.uint8)  # detection_blocks over every block (never a grid's block shape)
 
 
 def dilate(occ: np.ndarray, radius: int) -> np.ndarray:
@@ -135,6 +136,18 @@ def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gat
     return out
 
 
+def dilate_pixels(changed: np.ndarray, box: np.ndarray, reach: int) -> np.ndarray:
+    """changed (C, H, W uint8, zero outside each camera's box: x, y, w, h) dilated by a square of
+    half-width `reach`: the pixels whose voxels' footprints hold a changed pixel."""
+    near = np.zeros_like(changed)
+    square = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1,) * 2)
+    for c, (x, y, w, h) in enumerate(box):
+        if w and h:
+            roi = np.s_[max(y - reach, 0):y + h + reach, max(x - reach, 0):x + w + reach]
+            near[c][roi] = cv2.dilate(changed[c][roi], square)
+    return near
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def seed_blocks(hull, hull_before, previous, grown, B, candidates, counts):
     """One pass over the grid, with grown = dilate(hull_before + previous) (2: the seed): candidates[block]
@@ -160,8 +173,8 @@ def seed_blocks(hull, hull_before, previous, grown, B, candidates, counts):
 @nb.njit(cache=True, nogil=True, parallel=True)
 def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start):
     """start = hull & (previous | (seed & the marked blocks) | doubtful), seed = grown >= 2: the previous
-    result where nothing changed in any view, the seed where something did, and the voxels carved
-    with a last inconsistency (ratios, over the grid) in (1, doubt]: noise may keep them now."""
+    result where nothing changed in any view, the seed where something did, and the voxels outside
+    previous with a last inconsistency (ratios, over the grid) in (0, doubt]: noise may keep them now."""
     nx, ny, nz = hull.shape
     for i in nb.prange(nx):
         a = i // B
@@ -174,7 +187,7 @@ def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start):
                     start[i, j, k] = 1
                 else:
                     r = ratios[(i * ny + j) * nz + k]
-                    start[i, j, k] = r > 1.0 and r <= doubt
+                    start[i, j, k] = r > 0.0 and r <= doubt  # 0: never tested
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -260,26 +273,28 @@ def _changed_blocks_kernel(P, sizes, origin, s, B, changed, owner, tent, only, o
         z = origin[2] + (d + 0.5) * B * s
         for c in range(P.shape[0]):
             c0, c1, r0, r1, znear = cover(P, sizes, c, x, y, z, half)
-            hit = False
+            near = seen = False
             for row in range(r0, r1 + 1):
                 for col in range(c0, c1 + 1):
-                    if changed[c, row, col] and (owner[c, row, col] < 0 or tent[c, row, col] >= znear):
-                        hit = True
+                    near = near or changed[c, row, col] != 0
+                    seen = seen or owner[c, row, col] < 0 or tent[c, row, col] >= znear
+                    if near and seen:
                         break
-                if hit:
+                if near and seen:
                     break
-            if hit:
+            if near and seen:
                 out[a, b, d] = 1
                 break
 
 
 def changed_blocks(changed: np.ndarray, bufs, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid,
                    only: np.ndarray) -> np.ndarray:
-    """Block mask of the blocks marked in `only` that a change can have reached: some view has a changed
-    pixel in the block's cover whose ray met, in the previous frame set (bufs: its item buffers),
-    nothing or its first voxel at the block's depth or beyond. A change in front of a block (a pixel
-    whose previous owner is nearer) cannot make a voxel of it consistent: the view it adds is one the
-    voxel did not have, and one it takes away the voxel did not have either."""
+    """Block mask of the blocks marked in `only` that a change can have reached: in some view the block's
+    cover holds a pixel of `changed` (the changed pixels dilated by the footprint's reach: a voxel's
+    test reads its footprint, whoever owns it) and a pixel whose ray met, in the previous frame set
+    (bufs: its item buffers), nothing or its first voxel at the block's depth or beyond. A view in
+    which the whole block lies behind nearer voxels does not see it: a change there adds no view
+    to its voxels and takes none away."""
     out = np.zeros(block_shape(grid.shape), np.uint8)
     _changed_blocks_kernel(P, sizes, np.asarray(grid.origin, np.float64), grid.voxel_size, BLOCK, changed, bufs.owner,
                            bufs.tent, only, out)
@@ -291,7 +306,7 @@ def block_shape(shape) -> tuple[int, int, int]:
 
 
 def detection_blocks(bad: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid,
-                     only: np.ndarray = NO_BLOCKS) -> np.ndarray:
+                     only: np.ndarray = ALL_BLOCKS) -> np.ndarray:
     """Block mask (uint8, block_shape) of the blocks whose cover meets a marked pixel of `bad` (C, H, W)
     in some camera; of the blocks marked in `only` (block_shape) when given."""
     out = np.zeros(block_shape(grid.shape), np.uint8)

@@ -68,8 +68,8 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
             spare = None if carry is None else np.empty(len(candidates))
             ratio = test_voxels(views, bufs, occ, candidates, test, camsets, axis, SWEEP_MIN_VIEWS, spare)
             if carry is not None:  # with some of the views: the check below writes it with all
-                carry.ratios[candidates] = ratio
-                carry.spare[candidates] = spare
+                carry.ratios[candidates] = ratio * test.scale
+                carry.spare[candidates] = spare * test.scale
             now = candidates[ratio > 1.0]
             if not len(now):
                 continue
