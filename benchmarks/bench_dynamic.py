@@ -71,7 +71,13 @@ def pair(cap, method, res, **params):
 
 
 def part_quality(args, tmp: Path):
-    print(f"## Quality ({args.quality_res} voxels, 8 cameras 320x240, seed_radius {args.seed_radius} m)\n")
+    from voxel_carving_ros import temporal
+
+    # every frame set seeded, also where a stream would pause seeding because it costs more: this part
+    # measures the seeded answer
+    margin, temporal.COST_MARGIN = temporal.COST_MARGIN, float("inf")
+    print(f"## Quality ({args.quality_res} voxels, 8 cameras 320x240, seed_radius {args.seed_radius} m, seeding "
+          f"forced on every frame)\n")
     summary = []
     for scene, kw, methods in QUALITY:
         cap = Capture(synthesize(scene, tmp / f"q_{scene}", size=(320, 240), resolution=128, **kw))
@@ -98,6 +104,7 @@ def part_quality(args, tmp: Path):
             summary.append([scene, method, f"{worst:.4f}", "yes" if worst <= 0.01 else "NO"])
     print("### Largest per-frame IoU difference (seeded vs scratch, against truth)\n")
     table(["scene", "method", "max diff", "within 0.01"], summary)
+    temporal.COST_MARGIN = margin
 
 
 def part_speed(args, tmp: Path):
