@@ -124,6 +124,44 @@ def test_static_parts_are_not_tested_again(synth_capture):
         assert abs(iou_s - iou_f) <= TOLERANCE and compare(occ_s, occ_f)["iou"] >= 1 - TOLERANCE
 
 
+def test_shadows_keep_the_stream_with_scratch(synth_capture, monkeypatch):
+    """The ball rolling in the bowl hides, frame after frame, bowl voxels it exposed before: without
+    re-adding what the result hides again (Shadows), carried carves ratchet away from scratch (the
+    control); with it the gap closes to well within the tolerance."""
+    from voxel_carving_ros import temporal
+
+    cap = synth_capture("rolling", n_cameras=8, frames=8, layout="oblique", size=(320, 240))
+    scratch, _ = run_stream(cap, method="gvc", resolution=64, dynamic=False)
+    worst = {}
+    for rounds in (0, temporal.SHADOW_ROUNDS):
+        monkeypatch.setattr(temporal, "SHADOW_ROUNDS", rounds)
+        seeded, _ = run_stream(cap, method="gvc", resolution=64)
+        worst[rounds] = max(abs(a[1] - b[1]) for a, b in zip(seeded, scratch))
+    assert worst[0] > 0.004, worst                      # the ratchet is there to close
+    assert worst[temporal.SHADOW_ROUNDS] <= 0.5 * worst[0] and worst[temporal.SHADOW_ROUNDS] <= TOLERANCE, worst
+
+
+@pytest.mark.parametrize("scene", ["moving", "wave"])
+def test_kept_colours_are_the_colours_scratch_takes(synth_capture, scene):
+    """Colours carried over where no view changed, taken again where one did: voxel for voxel on the
+    surface both results share, what scratch takes, to the image noise."""
+    from voxel_carving_ros.grid import surface_indices
+
+    cap_dir = synth_capture(scene, n_cameras=8, frames=8)
+    cap = Capture(cap_dir)
+    rec_s = Reconstructor(cap.rig, CarverParams(silhouettes="masks", resolution=40, method="gvc"))
+    rec_f = Reconstructor(cap.rig, CarverParams(silhouettes="masks", resolution=40, method="gvc", dynamic=False))
+    for frame in cap.frames:
+        images = {c: cap.image(c, frame) for c in cap.rig.names}
+        masks = {c: cap.mask(c, frame) for c in cap.rig.names}
+        a, b = rec_s.reconstruct(images, masks), rec_f.reconstruct(images, masks)
+        where = {tuple(x): n for n, x in enumerate(surface_indices(a.occupancy))}
+        pairs = [(where[tuple(x)], n) for n, x in enumerate(surface_indices(b.occupancy)) if tuple(x) in where]
+        assert len(pairs) > 100
+        diff = np.array([np.abs(a.surface_rgb[i].astype(int) - b.surface_rgb[j].astype(int)).max() for i, j in pairs])
+        assert np.median(diff) <= 1 and np.percentile(diff, 95) <= 8, (scene, frame, np.percentile(diff, [50, 95]))
+
+
 def test_seeding_pauses_where_it_costs_more(monkeypatch):
     """The cost rule, on its own: one frame set from scratch to weigh against, then a pause of PAUSE frame
     sets whenever the seeded time's average passes COST_MARGIN times the scratch one's; not a reset."""
