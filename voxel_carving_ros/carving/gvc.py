@@ -349,5 +349,4 @@ def gvc(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest, 
     result.timings = timings
     result.test = test
     result.bufs = bufs
-    result.touched = tested
     return result

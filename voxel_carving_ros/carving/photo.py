@@ -121,7 +121,6 @@ class CarveResult:
     test: PhotoTest | None = None  # the test as applied (after calibration)
     bufs: object = None            # GVC, space carving: the item buffers, exact for occupancy (a stream
     #                                updates them in place for its next frame set)
-    touched: list = field(default_factory=list)  # GVC: the voxel lists tested (linear indices)
 
 
 class SurfaceColours:

@@ -86,7 +86,6 @@ def space_carving(views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: P
     check = None if todo is None else _occupied(unique_ids(np.concatenate(touched), flags), occ)
     final = gvc(views, grid, occ, dataclasses.replace(test, calibrate=False), bufs=bufs,
                 carry=None if carry is None else dataclasses.replace(carry, todo=check))
-    final.touched = touched + final.touched
     final.timings = {"sweeps": t1 - t0, **{f"check_{k}": v for k, v in final.timings.items()}}
     final.rounds, final.tested, final.carved = rounds, tested + final.tested, carved + final.carved
     return final
