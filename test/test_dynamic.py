@@ -221,6 +221,25 @@ def test_update_gives_the_buffers_a_cast_gives():
     seen = cast.owner >= 0
     assert np.array_equal(cast.owners(), np.unique(cast.owner[seen]))
     assert np.allclose(bufs.tent[seen], cast.tent[seen], rtol=1e-5)
+    # and against a plain check that shares no code with the kernels: camera 0's rays sampled every
+    # voxel/40 in numpy, the first occupied voxel met (a ray grazing an edge may differ: a few pixels)
+    K, R, t = rig.cameras[0].K, rig.cameras[0].R, rig.cameras[0].t
+    centre = -R.T @ t
+    rows, cols = np.nonzero(gate[0, :60, :80])
+    rays = (R.T @ np.linalg.inv(K) @ np.stack([cols, rows, np.ones_like(cols)]).astype(float)).T
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    steps = np.arange(0.0, 4.0, grid.voxel_size / 40)
+    plain = np.full(len(rows), -1)
+    for n, d in enumerate(rays):
+        ijk = np.floor((centre + steps[:, None] * d - grid.origin) / grid.voxel_size).astype(int)
+        inside = np.all((ijk >= 0) & (ijk < np.array(grid.shape)), axis=1)
+        ijk = ijk[inside]
+        hit = np.nonzero(now[ijk[:, 0], ijk[:, 1], ijk[:, 2]])[0]
+        if len(hit):
+            plain[n] = np.ravel_multi_index(tuple(ijk[hit[0]]), grid.shape)
+    assert (plain >= 0).sum() > 150
+    assert np.sum(bufs.owner[0, rows, cols] != plain) <= 3            # the updated buffers: this frame's rays
+    assert np.sum(owner_before[0, rows, cols] != plain) > 15          # the control: the old ones are not
     moved = owner_before != cast.owner
     assert moved.sum() > 100
     assert np.array_equal(np.flatnonzero(gained), np.unique(cast.owner[moved & seen]))
