@@ -253,7 +253,7 @@ class Reconstructor:
             method = photo_method(p.method)
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
                 test = dataclasses.replace(calibrated(views, self.grid, hull, test), calibrate=False)
-            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test)
+            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull)
             seed = SeedReport(False, why, reset, start_voxels=n_hull) if seeded is None else seeded.report
             if not p.dynamic or p.method == "voxel_coloring":  # layered: no buffers or voxel lists to carry
                 carved = method(views, self.grid, hull if seeded is None else seeded.start, test, hull=hull)

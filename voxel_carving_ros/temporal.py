@@ -207,11 +207,11 @@ class SeededStart:
     """
 
     def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
-                 test: PhotoTest):
+                 test: PhotoTest, n_hull: int | None = None):
         self.bufs: ItemBuffers | None = None
         self.carry: Carry | None = None  # what the method is handed: voxels to test, colours, verdicts
         self.start = hull
-        n_hull = np.count_nonzero(hull)
+        n_hull = int(np.count_nonzero(hull)) if n_hull is None else n_hull  # the octree counted it
         before = state.views
         if before is None or before.images.shape != views.images.shape:
             self.report = SeedReport(False, "no previous views", True, start_voxels=n_hull)
