@@ -254,8 +254,9 @@ def test_grid_scans_against_numpy():
 
     want = np.argwhere(now.astype(bool) & ~before.astype(bool) & surface_voxels(now))
     assert np.array_equal(seeding.added_indices(now, before), want)
-    flags = (rng.random(1003) < 0.05).astype(np.uint8)
-    assert np.array_equal(seeding.marked_ids(flags), np.flatnonzero(flags))
+    for n, share in ((1003, 0.05), (64 * 256 * 3 + 77, 0.001), (64 * 256 * 2, 0.5), (63, 0.2), (0, 0)):
+        flags = (rng.random(n) < share).astype(np.uint8) * rng.integers(1, 256, n).astype(np.uint8)
+        assert np.array_equal(seeding.marked_ids(flags), np.flatnonzero(flags)), n  # chunks, a tail, lines only
     hull, grown = now, rng.integers(0, 3, now.shape).astype(np.uint8)
     cand = np.zeros(seeding.block_shape(now.shape), np.uint8)
     counts = np.zeros((now.shape[0], 2), np.int64)

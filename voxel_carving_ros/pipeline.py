@@ -8,7 +8,6 @@ maps (built once per camera) and the background model, and validates every input
 """
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -22,7 +21,6 @@ from .params import CarverParams, ParamError
 from .rig import Rig
 from .carving import photo_method, seeding, visibility
 from .carving.consistency import estimate_noise
-from .carving.gvc import calibrated
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.voxel_coloring import check_ordinal_visibility
 from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
@@ -201,6 +199,15 @@ class Reconstructor:
         """One frame set; `images` and `masks` map camera name -> array (RGB / mono). Consecutive calls are
         one stream: with `dynamic`, each is carved from the previous result (temporal.py); `stamp`
         (seconds) lets a gap in the stream restart from scratch."""
+        try:
+            return self._reconstruct(images, masks, stamp)
+        except BaseException:
+            # a frame set that failed half way may have updated the stream's buffers for a start it never
+            # carved: the next one carves from scratch
+            self.stream.reset("the previous frame set failed")
+            raise
+
+    def _reconstruct(self, images: dict, masks: dict | None, stamp: float | None) -> Reconstruction:
         p = self.params
         for name, img in images.items():
             self.rig.camera(name).check_image(img, f"image of camera '{name}'")
@@ -251,9 +258,15 @@ class Reconstructor:
                                      reuse=self._spare_views)
             test = self.photo_test(undistorted, sils)
             method = photo_method(p.method)
+            t3 = time.perf_counter()
+            timings["views"] = t3 - t2
+            changes = self.stream.changes(views, self.grid, test) if p.dynamic and not reset else None
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
-                test = dataclasses.replace(calibrated(views, self.grid, hull, test), calibrate=False)
-            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull)
+                test = self.stream.calibrated(views, self.grid, hull, test, changes)
+            t4 = time.perf_counter()
+            timings["calibrate"] = t4 - t3
+            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull, changes)
+            timings["seed"] = time.perf_counter() - t4
             seed = SeedReport(False, why, reset, start_voxels=n_hull) if seeded is None else seeded.report
             if not p.dynamic or p.method == "voxel_coloring":  # layered: no buffers or voxel lists to carry
                 carved = method(views, self.grid, hull if seeded is None else seeded.start, test, hull=hull)

@@ -27,15 +27,16 @@ carving from scratch (StreamState.timed: most of the surface moves every frame s
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .carving import seeding
+from .carving import gvc, seeding
 from .carving.photo import Carry, PhotoTest, PhotoViews, SurfaceColours
 from .carving.visibility import ItemBuffers
-from .grid import VoxelGrid, box_corners, surface_indices
+from .grid import VoxelGrid, box_corners, occupied_rows, surface_indices
 
 
 @dataclass
@@ -66,6 +67,8 @@ class StreamState:
         self.spare: np.ndarray | None = None       # and with one view fewer (Shadows)
         self.everywhere: np.ndarray | None = None  # a seed of the whole grid (seed_radius 0), kept
         self.owner_before = self.tent_before = None  # the buffers as the previous frame set left them
+        self.rims: RimRatios | None = None         # the calibration's rim inconsistencies, kept
+        self._flags: dict = {}                     # scratch flag arrays over the grid (flags())
         self.cost: dict = {True: None, False: None}  # photo carving seconds a frame set, seeded or not (EMA)
         self.pause = 0  # frame sets left carved from scratch because seeding cost more
         self.stamp: float | None = None
@@ -77,6 +80,7 @@ class StreamState:
         """Carve the next frame set from scratch (and say why)."""
         self.previous = self.hull = self.views = self.bufs = self.stamp = self.colours = self.ratios = self.spare = None
         self.pause = 0
+        self._flags = {}  # a frame set that failed may have left flags set
         self._reason = reason
 
     def begin(self, dynamic: bool, stamp: float | None, max_gap: float) -> tuple[str, bool]:
@@ -113,6 +117,47 @@ class StreamState:
         elif seeded and self.cost[True] > COST_MARGIN * self.cost[False]:
             self.pause = PAUSE
 
+    def changes(self, views: PhotoViews, grid: VoxelGrid, test: PhotoTest) -> "Changes | None":
+        """What changed in the views since the previous frame set (None: nothing to compare with)."""
+        before = self.views
+        if self.previous is None or before is None or before.images.shape != views.images.shape:
+            return None
+        threshold = CHANGE_SIGMAS * math.sqrt(2.0) * math.sqrt(test.noise2) + CHANGE_MARGIN
+        box = views.box_with(before)
+        changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box)
+        near = seeding.dilate_pixels(changed, box, footprint_reach(views, grid, test.r_pixels))
+        return Changes(box, changed, near)
+
+    def calibrated(self, views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
+                   changes: "Changes | None") -> PhotoTest:
+        """gvc.calibrated, from rim inconsistencies kept where no change reaches them (RimRatios)."""
+        if not test.calibrate or not views.has_silhouettes:
+            return dataclasses.replace(test, calibrate=False)
+        if self.rims is None or len(self.rims.ratio) != grid.size:
+            self.rims = RimRatios(grid.size)
+        ratios = self.rims.update(views, grid, hull, self.hull if changes is not None else None, test,
+                                  changes if self.rims.views is self.views else None, self.phase)
+        self.rims.views = views
+        return dataclasses.replace(gvc.scaled_by(test, ratios[ratios >= 0]), calibrate=False)
+
+    def flags(self, name: str, size: int) -> np.ndarray:
+        """A zeroed uint8 scratch array of `size`, the stream's own, reused frame set after frame set (one
+        at a time): zeroed where its last user said it left flags (flagged), else whole. A frame set
+        would otherwise allocate and fault in a dozen arrays over the grid."""
+        out, used = self._flags.get(name, (None, None))
+        if out is None or len(out) != size:
+            out = np.zeros(size, np.uint8)
+        elif used is None:
+            out.fill(0)
+        else:
+            out[used] = 0
+        self._flags[name] = (out, None)
+        return out
+
+    def flagged(self, name: str, ids: np.ndarray) -> None:
+        """Only the entries `ids` (linear indices) of flags(name) are nonzero now."""
+        self._flags[name] = (self._flags[name][0], ids)
+
     def fresh_carry(self, grid: VoxelGrid) -> Carry:
         """What a frame set carved from scratch carries: nothing yet (every colour taken, every voxel
         tested), and the arrays the next frame set reads."""
@@ -122,7 +167,7 @@ class StreamState:
         self.colours.valid[:] = 0
         self.ratios[:] = 0
         self.spare[:] = 0
-        return Carry(None, np.zeros(grid.size, np.uint8), self.colours, self.ratios, self.spare)
+        return Carry(None, self.flags("dirty", grid.size), self.colours, self.ratios, self.spare)
 
     def keep_before(self, bufs: ItemBuffers, box: np.ndarray) -> None:
         """A copy of the buffers, inside each camera's box (C, 4: x, y, w, h), before they are updated:
@@ -143,6 +188,56 @@ class StreamState:
         self.seeded_frames += report.seeded
         self.detections += report.detections
         self.phase = (self.phase + 1) % REFRESH
+
+
+@dataclass
+class Changes:
+    """What changed in the views since the previous frame set."""
+
+    box: np.ndarray      # (C, 4) x, y, w, h holding both frame sets' gates, camera by camera
+    changed: np.ndarray  # (C, H, W) uint8: the gate changed, or the colour beyond the noise
+    near: np.ndarray     # changed dilated by footprint_reach: the pixels whose voxels read a changed one
+
+
+class RimRatios:
+    """The calibration's rim inconsistencies (gvc.rim_ratios_of) of a stream's hull surface voxels,
+    kept across frame sets. A voxel's is taken again only where what it reads may have changed: it
+    was no hull surface voxel in the previous frame set, a view's pixel of its centre is near a
+    changed pixel (its footprint, its silhouette edges, its gate) or on the cover of a voxel that came
+    into the hull or left it (its ray may meet another first hull voxel), or it is in the refresh slab.
+    The rest read the same pixels with the same views, to the noise: the quantile over them is the one
+    a calibration from scratch takes, to the noise."""
+
+    def __init__(self, size: int):
+        self.ratio = np.zeros(size, np.float32)
+        self.frame = np.full(size, -2, np.int64)  # the call each voxel's ratio is from
+        self.calls = 0
+        self.key = None  # the test the ratios are for
+        self.views = None  # and the views (a frame set that failed after calibrating is not the stream's)
+
+    def update(self, views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, hull_before: np.ndarray | None,
+               test: PhotoTest, changes: Changes | None, phase: int) -> np.ndarray:
+        """Each hull surface voxel's rim inconsistency (-1: not a rim voxel), taken again where stale."""
+        ijk = surface_indices(hull)
+        lin = (ijk[:, 0] * grid.shape[1] + ijk[:, 1]) * grid.shape[2] + ijk[:, 2]
+        key = test.args()
+        if changes is None or hull_before is None or key != self.key:
+            stale = np.ones(len(ijk), np.uint8)
+        else:
+            moved = seeding.hull_moved(hull, hull_before, views.P, views.sizes, grid, views.gate.shape)
+            stale = np.empty(len(ijk), np.uint8)
+            seeding.stale_voxels(ijk, grid.shape, views.P, views.sizes, np.asarray(grid.origin, np.float64),
+                                 grid.voxel_size, changes.near, moved, self.frame, self.calls, phase, REFRESH,
+                                 seeding.BLOCK, stale)
+        stale = stale.view(np.bool_)
+        ratios = self.ratio[lin]
+        ratios[stale] = gvc.rim_ratios_of(views, grid, hull, test, ijk[stale])
+        self.ratio[lin] = ratios
+        self.frame[lin] = self.calls
+        self.calls += 1
+        self.key = key
+        self.stale = int(np.count_nonzero(stale))
+        return ratios
 
 
 def seed_voxels(grid: VoxelGrid, radius: float) -> int:
@@ -207,7 +302,7 @@ class SeededStart:
     """
 
     def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
-                 test: PhotoTest, n_hull: int | None = None):
+                 test: PhotoTest, n_hull: int | None = None, changes: Changes | None = None):
         self.bufs: ItemBuffers | None = None
         self.carry: Carry | None = None  # what the method is handed: voxels to test, colours, verdicts
         self.start = hull
@@ -220,9 +315,8 @@ class SeededStart:
             state.ratios, state.spare = np.zeros(grid.size, np.float32), np.zeros(grid.size, np.float32)
         # the carried inconsistencies are in the uncalibrated limit's units: this frame set's limit is scale
         scale = test.scale
-        threshold = CHANGE_SIGMAS * math.sqrt(2.0) * math.sqrt(test.noise2) + CHANGE_MARGIN
-        box = views.box_with(before)
-        changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box)
+        changes = state.changes(views, grid, test) if changes is None else changes
+        box, changed, near = changes.box, changes.changed, changes.near
         foreground = views.gate if views.has_silhouettes else changed
         r = seed_voxels(grid, params.seed_radius)
         # one dilation for two: 2 = the previous result, 1 = the rest of its hull (the result lies in it)
@@ -234,8 +328,8 @@ class SeededStart:
             grown = state.everywhere
         candidates = np.zeros(seeding.block_shape(grid.shape), np.uint8)
         counts = np.zeros((grid.shape[0], 2), np.int64)
-        seeding.seed_blocks(hull, state.hull, state.previous, grown, seeding.BLOCK, candidates, counts)
-        near = seeding.dilate_pixels(changed, box, footprint_reach(views, grid, test.r_pixels))
+        rows = occupied_rows(hull)
+        seeding.seed_blocks(hull, state.hull, state.previous, grown, seeding.BLOCK, candidates, counts, rows)
         if state.bufs is not None:
             blocks = seeding.changed_blocks(near, state.bufs, views.P, views.sizes, grid, candidates)
         else:  # no buffers of the previous result (voxel coloring): wherever a change projects
@@ -243,13 +337,13 @@ class SeededStart:
         blocks[state.phase::REFRESH] = 1  # the slab refreshed this frame set
         start = np.empty_like(hull)
         seeding.start_kernel(hull, state.previous, grown, blocks, seeding.BLOCK, state.ratios, CARVED_DOUBT * scale,
-                             start)
+                             start, rows)
         added = 0
         if views.has_silhouettes and counts[:, 0].any():
             new = hull & (grown == 0)
             added += int(seeding.add_detections(start, hull, seeding.NO_BLOCKS, seeding.BLOCK, True, new))
-        gained = np.zeros(grid.size, np.uint8)
-        lost = np.zeros(grid.size, np.uint8)
+        # gained: voxels to test first; dirty: those whose views changed (lost a pixel, or to test)
+        gained, dirty = state.flags("gained", grid.size), state.flags("dirty", grid.size)
         bufs = state.bufs
         updated = bufs is not None
         if bufs is None:  # a method without item buffers of its own (voxel coloring): cast them
@@ -257,9 +351,9 @@ class SeededStart:
             bufs.cast(start, surface_indices(start))
         else:
             state.keep_before(bufs, box)
-            bufs.update(start, views.gate, box, self._added(start, state.previous), gained, lost)
+            bufs.update(start, views.gate, box, self._added(start, state.previous), gained, dirty)
         bad, total = seeding.unexplained(foreground, bufs.owner, box)
-        if bad.any():
+        if np.count_nonzero(bad):
             bad = seeding.within_reach(bad, surface_indices(hull), views.P, views.sizes, grid)
         share = float(np.count_nonzero(bad)) / total if total else 0.0
         if share > params.seed_reset_share:
@@ -272,14 +366,16 @@ class SeededStart:
             before_found = start.copy()
             more = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes))
             if more:
-                bufs.update(start, views.gate, box, self._added(start, before_found), gained, lost)
+                bufs.update(start, views.gate, box, self._added(start, before_found), gained, dirty)
             added += more
         # test the voxels that gained a pixel, those whose footprint holds a changed pixel, and the slab
         seeding.mark_owners(bufs.owner, near, box, start, state.phase, REFRESH, seeding.BLOCK, state.ratios,
                             KEPT_DOUBT * scale, gained)
-        dirty = gained | lost
+        todo = seeding.marked_ids(gained)
+        state.flagged("gained", todo)
+        dirty[todo] = 1
         more = Shadows(state, before.gate, box, hull, dirty, scale) if updated else None
-        self.carry = Carry(seeding.marked_ids(gained), dirty, state.colours, state.ratios, state.spare, more)
+        self.carry = Carry(todo, dirty, state.colours, state.ratios, state.spare, more)
         self.start, self.bufs = start, bufs
         carved_again = min(float(np.count_nonzero(blocks & candidates)) * seeding.BLOCK ** 3 / grid.size, 1.0)
         self.report = SeedReport(True, "", False, carved_again, share, added + int(counts[:, 1].sum()),
@@ -315,20 +411,25 @@ class Shadows:
             return np.zeros(0, np.int64)
         self.rounds -= 1
         if self.done is None:
-            self.done = np.zeros(occ.size, np.uint8)
-            self.shadow = np.zeros(occ.size, np.uint8)
+            self.done, self.shadow = self.state.flags("done", occ.size), self.state.flags("shadow", occ.size)
+            self.gained = self.state.flags("shadow_gained", occ.size)
+            self.joined = []
         bufs.shadows(self.state.owner_before, self.state.tent_before, self.gate_before, self.box, self.hull, occ,
                      self.shadow)
         ids = seeding.marked_ids(self.shadow)
         self.shadow[ids] = 0
+        self.state.flagged("shadow", ids[:0])
         # once each, and only those that one view fewer could make consistent (the rest stay carved)
         ids = ids[(self.done[ids] == 0) & (self.state.spare[ids] <= self.scale)]
         if not len(ids):
             return ids
         self.done[ids] = 1
+        self.joined.append(ids)
+        self.state.flagged("done", np.concatenate(self.joined))
         occ.reshape(-1)[ids] = 1
-        gained, lost = np.zeros(occ.size, np.uint8), np.zeros(occ.size, np.uint8)
         ijk = np.stack(np.unravel_index(ids, occ.shape), axis=1)
-        bufs.update(occ, bufs.gate, np.zeros_like(self.box), ijk, gained, lost)
-        self.dirty |= lost
-        return seeding.marked_ids(gained)
+        bufs.update(occ, bufs.gate, np.zeros_like(self.box), ijk, self.gained, self.dirty)  # what lost a pixel: dirty
+        ids = seeding.marked_ids(self.gained)
+        self.gained[ids] = 0
+        self.state.flagged("shadow_gained", ids[:0])
+        return ids

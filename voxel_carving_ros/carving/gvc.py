@@ -202,8 +202,22 @@ RIM_VIEWS = 3
 RIM_DROP = 1
 
 
+@nb.njit(cache=True, inline="always")
+def _on_edge(gate, c, row, col):
+    """Gated pixel with an ungated 8-neighbour (the silhouette's edge: gate & ~erode(gate, 3x3), the
+    array's border replicated)."""
+    if not gate[c, row, col]:
+        return False
+    H, W = gate.shape[1], gate.shape[2]
+    for rr in range(max(row - 1, 0), min(row + 2, H)):
+        for cc in range(max(col - 1, 0), min(col + 2, W)):
+            if not gate[c, rr, cc]:
+                return True
+    return False
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _rim_kernel(ijk, hull, P, sizes, fx, images, gate, edge, centres, Minv, origin, s, test, tau2, noise2, fmax,
+def _rim_kernel(ijk, hull, P, sizes, fx, images, gate, centres, Minv, origin, s, test, tau2, noise2, fmax,
                 outliers, r, ratio):
     """ratio[n]: inconsistency of hull voxel ijk[n] with the views that see it in the hull, when its
     centre falls on the silhouette edge of RIM_VIEWS views or more; -1 otherwise."""
@@ -216,7 +230,7 @@ def _rim_kernel(ijk, hull, P, sizes, fx, images, gate, edge, centres, Minv, orig
         k = 0
         for c in range(C):
             col, row, inside = pixel_of(P, sizes, c, x, y, z)
-            if inside and edge[c, row, col]:
+            if inside and _on_edge(gate, c, row, col):
                 k += 1
         ratio[n] = -1.0
         if k < RIM_VIEWS:
@@ -243,22 +257,21 @@ def rim_ratios(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: Photo
                ijk: np.ndarray | None = None) -> np.ndarray:
     """The inconsistencies that calibrate the test: of the hull's rim voxels among `ijk` (default: the
     hull's surface voxels) with the views that see them in the hull (see calibrated)."""
-    import cv2
+    ratio = rim_ratios_of(views, grid, hull, test, surface_indices(hull) if ijk is None else ijk)
+    return ratio[ratio >= 0]
 
-    edge = np.zeros_like(views.gate)
-    for c, (x, y, w, h) in enumerate(views.box):  # the gate's box, one pixel beyond it on each side
-        x0, y0, x1, y1 = max(x - 1, 0), max(y - 1, 0), min(x + w + 1, edge.shape[2]), min(y + h + 1, edge.shape[1])
-        g = views.gate[c, y0:y1, x0:x1]
-        edge[c, y0:y1, x0:x1] = g & ~cv2.erode(g, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE) & 1
-    hull = np.ascontiguousarray(hull, np.uint8)
-    ijk = surface_indices(hull) if ijk is None else ijk
+
+def rim_ratios_of(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
+                  ijk: np.ndarray) -> np.ndarray:
+    """Per voxel of `ijk` (hull surface voxels): its rim inconsistency, -1 where it is not a rim voxel."""
     ratio = np.zeros(len(ijk))
     if len(ijk):
+        hull = np.ascontiguousarray(hull, np.uint8)
         centres, Minv = ray_frames(views.P)
         _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, views.P, views.sizes, views.fx, views.images,
-                    views.gate, edge, centres, Minv, np.asarray(grid.origin, np.float64), grid.voxel_size,
+                    views.gate, centres, Minv, np.asarray(grid.origin, np.float64), grid.voxel_size,
                     test.test, test.tau2, test.noise2, test.fmax, test.outliers + RIM_DROP, test.r_pixels, ratio)
-    return ratio[ratio >= 0]
+    return ratio
 
 
 def scaled_by(test: PhotoTest, ratios: np.ndarray, quantile: float = CALIBRATION_QUANTILE) -> PhotoTest:

@@ -18,8 +18,8 @@ import cv2
 import numba as nb
 import numpy as np
 
-from ..grid import VoxelGrid
-from .projection import cover, voxel_centre
+from ..grid import VoxelGrid, occupied_rows
+from .projection import cover, pixel_of, voxel_centre
 from .sweep import is_surface
 from .visibility import flagged_ids
 
@@ -148,18 +148,25 @@ def dilate_pixels(changed: np.ndarray, box: np.ndarray, reach: int) -> np.ndarra
     return near
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
-def seed_blocks(hull, hull_before, previous, grown, B, candidates, counts):
-    """One pass over the grid, with grown = dilate(hull_before + previous) (2: the seed): candidates[block]
+def seed_blocks(hull, hull_before, previous, grown, B, candidates, counts, rows=None):
+    """One pass over the hull, with grown = dilate(hull_before + previous) (2: the seed): candidates[block]
     = 1 where the block holds a hull voxel of the seed outside previous (the only blocks where
     start_kernel's choice matters); counts[i] = (hull voxels outside grown: beyond the motion bound,
-    hull voxels not in hull_before: new in the silhouettes) in plane i."""
+    hull voxels not in hull_before: new in the silhouettes) in plane i. rows: occupied_rows(hull)."""
+    _seed_blocks_kernel(hull, hull_before, previous, grown, B, candidates, counts,
+                        occupied_rows(hull) if rows is None else rows)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _seed_blocks_kernel(hull, hull_before, previous, grown, B, candidates, counts, rows):
     nx, ny, nz = hull.shape
     nbx = candidates.shape[0]
     for a in nb.prange(nbx):
         for i in range(a * B, min(a * B + B, nx)):
             far = new = 0
             for j in range(ny):
+                if not rows[i, j]:
+                    continue
                 for k in range(nz):
                     if hull[i, j, k]:
                         g = grown[i, j, k]
@@ -170,16 +177,24 @@ def seed_blocks(hull, hull_before, previous, grown, B, candidates, counts):
             counts[i, 0], counts[i, 1] = far, new
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
-def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start):
+def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows=None):
     """start = hull & (previous | (seed & the marked blocks) | doubtful), seed = grown >= 2: the previous
     result where nothing changed in any view, the seed where something did, and the voxels outside
-    previous with a last inconsistency (ratios, over the grid) in (0, doubt]: noise may keep them now."""
+    previous with a last inconsistency (ratios, over the grid) in (0, doubt]: noise may keep them now.
+    rows: occupied_rows(hull)."""
+    _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, occupied_rows(hull) if rows is None else rows)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows):
     nx, ny, nz = hull.shape
     for i in nb.prange(nx):
         a = i // B
         for j in range(ny):
             b = j // B
+            if not rows[i, j]:
+                start[i, j, :] = 0
+                continue
             for k in range(nz):
                 if not hull[i, j, k]:
                     start[i, j, k] = 0
@@ -190,14 +205,20 @@ def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start):
                     start[i, j, k] = r > 0.0 and r <= doubt  # 0: never tested
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
 def added_indices(now, before):
     """(N, 3) indices of the surface voxels of `now` (sweep.is_surface) that are not in `before`."""
+    return _added_kernel(now, before, occupied_rows(now))
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _added_kernel(now, before, rows):
     nx, ny, nz = now.shape
     counts = np.zeros(nx + 1, np.int64)
     for i in nb.prange(nx):
         n = 0
         for j in range(ny):
+            if not rows[i, j]:
+                continue
             for k in range(nz):
                 if now[i, j, k] and not before[i, j, k] and is_surface(now, i, j, k):
                     n += 1
@@ -208,6 +229,8 @@ def added_indices(now, before):
     for i in nb.prange(nx):
         n = counts[i]
         for j in range(ny):
+            if not rows[i, j]:
+                continue
             for k in range(nz):
                 if now[i, j, k] and not before[i, j, k] and is_surface(now, i, j, k):
                     out[n, 0], out[n, 1], out[n, 2] = i, j, k
@@ -301,6 +324,53 @@ def changed_blocks(changed: np.ndarray, bufs, P: np.ndarray, sizes: np.ndarray, 
     return out
 
 
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _hull_moved_kernel(hull, before, rows, P, sizes, origin, s, out):
+    nx, ny, nz = hull.shape
+    for i in nb.prange(nx):  # racing writes of the same 1 are harmless
+        for j in range(ny):
+            if not rows[i, j]:
+                continue
+            for k in range(nz):
+                if hull[i, j, k] != before[i, j, k]:
+                    x, y, z = voxel_centre(origin, s, i, j, k)
+                    for c in range(P.shape[0]):
+                        c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, 0.5 * s)
+                        if c0 <= c1 and r0 <= r1:
+                            out[c, r0:r1 + 1, c0:c1 + 1] = 1
+
+
+def hull_moved(hull: np.ndarray, before: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid,
+               shape: tuple) -> np.ndarray:
+    """(C, H, W) uint8 = shape: 1 on the cover rectangles of the voxels in one of the two hulls only, the
+    pixels whose ray can meet a different first hull voxel now."""
+    out = np.zeros(shape, np.uint8)
+    _hull_moved_kernel(hull, before, occupied_rows(hull, before), P, sizes, np.asarray(grid.origin, np.float64),
+                       grid.voxel_size, out)
+    return out
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def stale_voxels(ijk, shape, P, sizes, origin, s, near, moved, frame, now, phase, period, B, out):
+    """out[n] = 1 where what hull surface voxel ijk[n] sees may have changed since frame set now - 1: it
+    was not a hull surface voxel then (frame[v] != now - 1), it is in the refresh slab (x-block a with
+    a % period == phase), or in some view the pixel of its centre is `near` a changed pixel (its
+    footprint, its silhouette edge) or `moved` (a hull voxel on its ray came or went)."""
+    ny, nz = shape[1], shape[2]
+    for n in nb.prange(ijk.shape[0]):
+        i, j, k = ijk[n, 0], ijk[n, 1], ijk[n, 2]
+        out[n] = 1
+        if frame[(i * ny + j) * nz + k] != now - 1 or (i // B) % period == phase:
+            continue
+        x, y, z = voxel_centre(origin, s, i, j, k)
+        out[n] = 0
+        for c in range(P.shape[0]):
+            col, row, inside = pixel_of(P, sizes, c, x, y, z)
+            if inside and (near[c, row, col] or moved[c, row, col]):
+                out[n] = 1
+                break
+
+
 def block_shape(shape) -> tuple[int, int, int]:
     return tuple(-(-n // BLOCK) for n in shape)
 
@@ -389,3 +459,6 @@ def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     mark_owners(bufs.owner, bad, box, occ, 0, 16, BLOCK, np.zeros(grid.size, np.float32), 0.8, flags)
     marked_ids(flags)
     bufs.shadows(bufs.owner.copy(), bufs.tent.copy(), bad, box, occ, occ, flags)
+    moved = hull_moved(occ, np.zeros_like(occ), P, sizes, grid, bad.shape)
+    stale_voxels(np.zeros((1, 3), np.int64), grid.shape, P, sizes, np.asarray(grid.origin, np.float64),
+                 grid.voxel_size, bad, moved, np.zeros(grid.size, np.int64), 1, 0, 16, BLOCK, np.zeros(1, np.uint8))

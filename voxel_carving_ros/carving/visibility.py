@@ -336,30 +336,49 @@ def _flag_owners(owner, flags):
                 flags[v] = 1
 
 
-@nb.njit(cache=True, nogil=True)
+@nb.njit(cache=True, inline="always")
+def _line_set(words, L):
+    """Whether cache line L (8 words, 64 flags) holds a nonzero flag."""
+    w = 8 * L
+    return (words[w] | words[w + 1] | words[w + 2] | words[w + 3] | words[w + 4] | words[w + 5] | words[w + 6]
+            | words[w + 7]) != 0
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
 def flagged_ids(flags):
-    """Indices of the nonzero flags, ascending; zero 8-byte words skipped."""
-    n8 = flags.shape[0] // 8
-    words = flags[:n8 * 8].view(np.uint64)
-    n = 0
-    for q in range(n8):
-        if words[q]:
-            for b in range(8 * q, 8 * q + 8):
-                n += flags[b] != 0
-    for b in range(8 * n8, flags.shape[0]):
-        n += flags[b] != 0
-    out = np.empty(n, np.int64)
-    n = 0
-    for q in range(n8):
-        if words[q]:
-            for b in range(8 * q, 8 * q + 8):
-                if flags[b]:
-                    out[n] = b
-                    n += 1
-    for b in range(8 * n8, flags.shape[0]):
+    """Indices of the nonzero flags, ascending: chunks of cache lines counted in parallel, then filled at
+    their offsets; a line of zero flags is skipped in one test."""
+    n = flags.shape[0]
+    lines = n // 64
+    words = flags[:lines * 64].view(np.uint64)
+    chunk = 256  # lines a chunk (16 KiB)
+    chunks = (lines + chunk - 1) // chunk
+    counts = np.zeros(chunks + 2, np.int64)  # the last one: the flags after the last whole line
+    for q in nb.prange(chunks):
+        m = 0
+        for L in range(q * chunk, min(q * chunk + chunk, lines)):
+            if _line_set(words, L):
+                for b in range(64 * L, 64 * L + 64):
+                    m += flags[b] != 0
+        counts[q + 1] = m
+    for b in range(64 * lines, n):
+        counts[chunks + 1] += flags[b] != 0
+    for q in range(chunks + 1):
+        counts[q + 1] += counts[q]
+    out = np.empty(counts[chunks + 1], np.int64)
+    for q in nb.prange(chunks):
+        m = counts[q]
+        for L in range(q * chunk, min(q * chunk + chunk, lines)):
+            if _line_set(words, L):
+                for b in range(64 * L, 64 * L + 64):
+                    if flags[b]:
+                        out[m] = b
+                        m += 1
+    m = counts[chunks]
+    for b in range(64 * lines, n):
         if flags[b]:
-            out[n] = b
-            n += 1
+            out[m] = b
+            m += 1
     return out
 
 
