@@ -434,3 +434,76 @@ def test_node_reports_seeding_and_resets(env, synth_capture):
     h.frame(4)
     assert h.wait(5)
     assert int(values()["seed.seeded_frames"]) == 3
+
+
+def test_kept_rim_ratios_are_a_fresh_calibrations(synth_capture):
+    """The calibration's rim inconsistencies are taken again only where a change reaches them
+    (temporal.RimRatios): where every pixel below the change threshold is the previous frame's
+    exactly, the kept ones are those a calibration from scratch takes, voxel by voxel."""
+    from voxel_carving_ros import temporal
+    from voxel_carving_ros.carving import gvc
+    from voxel_carving_ros.grid import surface_indices
+
+    cap = Capture(synth_capture("wave", n_cameras=8, frames=3))
+    rec = Reconstructor(cap.rig, CarverParams(silhouettes="masks", resolution=48, method="gvc", dynamic=True))
+    masks = [{c: cap.mask(c, f) for c in cap.rig.names} for f in cap.frames]
+    first = {c: cap.image(c, cap.frames[0]) for c in cap.rig.names}
+    rec.reconstruct(first, masks[0])
+    test = rec.photo_test([], None)  # the noise is the first frame set's
+    t = int(temporal.CHANGE_SIGMAS * np.sqrt(2.0) * np.sqrt(test.noise2) + temporal.CHANGE_MARGIN)
+    before = rec.stream.rims.ratio.copy()
+    # the last frame set: the silhouettes and the hull stay, a patch on the body changes colour in one view
+    patched = {c: cap.image(c, cap.frames[-1]) for c in cap.rig.names}
+    rows, cols = np.nonzero(masks[-1][cap.rig.names[0]])
+    r0, c0 = int(np.median(rows)), int(np.median(cols))
+    patched[cap.rig.names[0]][r0 - 6:r0 + 6, c0 - 6:c0 + 6] //= 3
+    for frame, mask, paint in zip(cap.frames[1:] + cap.frames[-1:], masks[1:] + masks[-1:], [0] * 2 + [1]):
+        images = {}
+        for c in cap.rig.names:  # what moved less than the threshold is exactly what it was
+            now = patched[c] if paint else cap.image(c, frame)
+            small = (np.abs(now.astype(int) - first[c].astype(int)) <= t).all(axis=2)
+            images[c] = np.where(small[..., None], first[c], now)
+        first = images
+        rec.reconstruct(images, mask)
+        rims, views, hull = rec.stream.rims, rec.stream.views, rec.stream.hull
+        ijk = surface_indices(hull)
+        lin = np.ravel_multi_index(ijk.T, hull.shape)
+        fresh = gvc.rim_ratios_of(views, rec.grid, hull, test, ijk)
+        assert np.array_equal(rims.ratio[lin], fresh.astype(np.float32))
+        assert 0 < rims.stale < 0.8 * len(ijk), (rims.stale, len(ijk))  # most were kept, some taken again
+        changed = np.count_nonzero(before[lin] != rims.ratio[lin])
+        assert changed, frame  # the change changed some: a stale cache would have shown
+        before = rims.ratio.copy()
+
+
+def test_rim_voxels_against_an_erosion(synth_capture):
+    """A rim voxel's centre falls on the silhouette edge (gate & ~erode) of 3 views or more: the rim
+    kernel's edge test against OpenCV's erosion and a numpy projection."""
+    import cv2
+
+    from voxel_carving_ros.carving import gvc
+    from voxel_carving_ros.carving.photo import PhotoTest, PhotoViews
+    from voxel_carving_ros.carving.visual_hull import SilhouetteStack, visual_hull_octree
+    from voxel_carving_ros.grid import surface_indices
+    from voxel_carving_ros.pipeline import grid_for
+
+    cap = Capture(synth_capture("wave", n_cameras=8, frames=1))
+    grid = grid_for(cap.rig, CarverParams(resolution=40))
+    P = cap.rig.projections()
+    frame = cap.frames[0]
+    sils = [cap.mask(c, frame) > 0 for c in cap.rig.names]
+    views = PhotoViews.build(P, [cap.image(c, frame) for c in cap.rig.names], sils)
+    hull, _ = visual_hull_octree(SilhouetteStack.build(P, sils), grid, "carve")
+    ijk = surface_indices(hull)
+    rim = gvc.rim_ratios_of(views, grid, hull, PhotoTest(0, 64.0, 4.0, 3.0, 0, 0), ijk) >= 0
+    xyz = np.hstack([grid.centres(ijk), np.ones((len(ijk), 1))])
+    count = np.zeros(len(ijk), int)
+    for c, g in enumerate(views.gate):
+        edge = g & ~cv2.erode(g, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        q = xyz @ P[c].T
+        col, row = np.floor(q[:, 0] / q[:, 2] + 0.5).astype(int), np.floor(q[:, 1] / q[:, 2] + 0.5).astype(int)
+        h, w = g.shape
+        inside = (q[:, 2] > 0) & (col >= 0) & (col < w) & (row >= 0) & (row < h)
+        count[inside] += edge[row[inside], col[inside]] & 1
+    assert rim.sum() > 50
+    assert np.array_equal(rim, count >= gvc.RIM_VIEWS)
