@@ -304,7 +304,14 @@ def test_changed_pixels_against_plain_numpy():
     inside[0] = want[0]
     inside[1, 6:8, 12:17] = want[1, 6:8, 12:17]
     inside[2, 0, 0] = want[2, 0, 0]
-    assert np.array_equal(seeding.changed_pixels(now, gate, before, gate_before, 20.0, box).astype(bool), inside)
+    bounds = np.ones((3, 4), np.int64)
+    assert np.array_equal(seeding.changed_pixels(now, gate, before, gate_before, 20.0, box, bounds).astype(bool),
+                          inside)
+    for c in range(3):  # the bounding box of each camera's changed pixels
+        rows, cols = np.nonzero(inside[c])
+        want_box = (cols.min(), rows.min(), cols.max() + 1 - cols.min(), rows.max() + 1 - rows.min()) if len(rows) \
+            else (0, 0, 0, 0)
+        assert tuple(bounds[c]) == want_box, (c, bounds[c], want_box)
 
 
 # --- the pieces, against plain code ---------------------------------------------------------------------
@@ -507,3 +514,28 @@ def test_rim_voxels_against_an_erosion(synth_capture):
         count[inside] += edge[row[inside], col[inside]] & 1
     assert rim.sum() > 50
     assert np.array_equal(rim, count >= gvc.RIM_VIEWS)
+
+
+def test_unexplained_pixels_against_an_opening():
+    """Foreground pixels no voxel of the start explains, opened with a 3x3 square inside each camera's
+    box: seeding.unexplained (opened only around what it finds) against OpenCV on the whole box."""
+    import cv2
+
+    rng = np.random.default_rng(11)
+    C, H, W = 3, 40, 50
+    fg = (rng.random((C, H, W)) < 0.7).astype(np.uint8)
+    owner = np.where(rng.random((C, H, W)) < 0.5, -1, 7).astype(np.int32)
+    owner[:, 5:15, 10:30] = -1  # a blob that survives the opening
+    fg[:, 6:14, 12:28] = 1
+    box = np.array([[2, 3, 40, 30], [0, 0, W, H], [10, 10, 0, 0]], np.int64)
+    bad, total = seeding.unexplained(fg, owner, box)
+    want = np.zeros_like(bad)
+    count = 0
+    for c, (x, y, w, h) in enumerate(box):
+        if w and h:
+            roi = np.s_[y:y + h, x:x + w]
+            count += int(fg[c][roi].sum())
+            want[c][roi] = cv2.morphologyEx(fg[c][roi] & (owner[c][roi] < 0), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8),
+                                            borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    assert total == count
+    assert want.sum() > 150 and np.array_equal(bad, want)

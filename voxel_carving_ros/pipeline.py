@@ -260,7 +260,8 @@ class Reconstructor:
             method = photo_method(p.method)
             t3 = time.perf_counter()
             timings["views"] = t3 - t2
-            changes = self.stream.changes(views, self.grid, test) if p.dynamic and not reset else None
+            # what changed is read where this frame set is seeded (a paused stream calibrates from scratch)
+            changes = self.stream.changes(views, self.grid, test) if p.dynamic and not why else None
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
                 test = self.stream.calibrated(views, self.grid, hull, test, changes)
             t4 = time.perf_counter()

@@ -124,8 +124,9 @@ class StreamState:
             return None
         threshold = CHANGE_SIGMAS * math.sqrt(2.0) * math.sqrt(test.noise2) + CHANGE_MARGIN
         box = views.box_with(before)
-        changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box)
-        near = seeding.dilate_pixels(changed, box, footprint_reach(views, grid, test.r_pixels))
+        bounds = np.zeros_like(box)
+        changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box, bounds)
+        near = seeding.dilate_pixels(changed, bounds, footprint_reach(views, grid, test.r_pixels))
         return Changes(box, changed, near)
 
     def calibrated(self, views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,

@@ -61,20 +61,45 @@ def unexplained(foreground: np.ndarray, owner: np.ndarray, box: np.ndarray | Non
     """Foreground pixels (C, H, W nonzero) whose ray meets no voxel of the start (item buffer owner < 0),
     opened (uint8 0/1), and the number of foreground pixels. box: (C, 4) x, y, w, h holding each
     camera's foreground (default: the whole image)."""
-    square = np.ones((3, 3), np.uint8)
+    C, H, W = foreground.shape
+    box = np.tile(np.array([0, 0, W, H], np.int64), (C, 1)) if box is None else np.asarray(box, np.int64)
     bad = np.zeros(foreground.shape, np.uint8)
-    total = 0
-    for c in range(len(bad)):
-        x, y, w, h = box[c] if box is not None else (0, 0, bad.shape[2], bad.shape[1])
-        if not (w and h):
+    counts = np.zeros((C, H, 2), np.int64)  # per row: foreground pixels, and the first column unexplained
+    span = np.zeros((C, H, 2), np.int64)    # the first and one past the last unexplained column, per row
+    _unexplained_kernel(foreground, owner, box, bad, counts, span)
+    square = np.ones((3, 3), np.uint8)
+    for c in range(C):
+        rows = np.flatnonzero(counts[c, :, 1])
+        if not len(rows):
             continue
-        roi = np.s_[y:y + h, x:x + w]
-        fg = np.not_equal(foreground[c][roi], 0).view(np.uint8)
-        total += cv2.countNonZero(fg)
-        # opened inside the box: what lies outside it is background, as the border rule assumes
-        bad[c][roi] = cv2.morphologyEx(fg & (owner[c][roi] < 0), cv2.MORPH_OPEN, square,
-                                       borderType=cv2.BORDER_CONSTANT, borderValue=0)
-    return bad, total
+        # opened within the bounding box of what is unexplained: an opening lies inside its set, and
+        # outside the box everything is 0, as the constant border says
+        y0, y1 = int(rows[0]), int(rows[-1]) + 1
+        x0, x1 = int(span[c, rows, 0].min()), int(span[c, rows, 1].max())
+        roi = np.s_[y0:y1, x0:x1]
+        bad[c][roi] = cv2.morphologyEx(bad[c][roi], cv2.MORPH_OPEN, square, borderType=cv2.BORDER_CONSTANT,
+                                       borderValue=0)
+    return bad, int(counts[:, :, 0].sum())
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _unexplained_kernel(foreground, owner, box, bad, counts, span):
+    C, H, W = foreground.shape
+    for q in nb.prange(C * H):
+        c, row = q // H, q % H
+        if row < box[c, 1] or row >= box[c, 1] + box[c, 3]:
+            continue
+        fg = n = 0
+        lo, hi = W, 0
+        for col in range(box[c, 0], box[c, 0] + box[c, 2]):
+            if foreground[c, row, col] != 0:
+                fg += 1
+                if owner[c, row, col] < 0:
+                    bad[c, row, col] = 1
+                    n += 1
+                    lo, hi = min(lo, col), col + 1
+        counts[c, row, 0], counts[c, row, 1] = fg, n
+        span[c, row, 0], span[c, row, 1] = lo, hi
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -105,12 +130,13 @@ def within_reach(bad: np.ndarray, surface_ijk: np.ndarray, P: np.ndarray, sizes:
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _changed_kernel(images, gate, before, gate_before, t, box, out):
+def _changed_kernel(images, gate, before, gate_before, t, box, out, span):
     C, H, W = gate.shape
     for q in nb.prange(C * H):
         c, row = q // H, q % H
         if row < box[c, 1] or row >= box[c, 1] + box[c, 3]:
             continue
+        lo, hi = W, 0
         for col in range(box[c, 0], box[c, 0] + box[c, 2]):
             g = gate[c, row, col]
             moved = g != gate_before[c, row, col]
@@ -120,19 +146,31 @@ def _changed_kernel(images, gate, before, gate_before, t, box, out):
                     if d > t or d < -t:
                         moved = True
                         break
-            out[c, row, col] = moved
+            if moved:  # only the changed pixels are written: the rest of out stays untouched zero pages
+                out[c, row, col] = 1
+                lo, hi = min(lo, col), col + 1
+        span[c, row, 0], span[c, row, 1] = lo, hi
 
 
 def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gate_before: np.ndarray,
-                   threshold: float, box: np.ndarray | None = None) -> np.ndarray:
+                   threshold: float, box: np.ndarray | None = None, bounds: np.ndarray | None = None) -> np.ndarray:
     """(C, H, W) uint8: 1 where the gate changed, or inside the gate the colour changed by more than
     `threshold` in some channel (images (C, H, W, 3) as PhotoViews packs them). box: (C, 4) x, y, w, h
-    holding both gates of each camera (default: the whole image)."""
+    holding both gates of each camera (default: the whole image); bounds ((C, 4), written): the
+    bounding box x, y, w, h of each camera's changed pixels (0 0 0 0: none)."""
     C, H, W = gate.shape
     if box is None:
         box = np.tile(np.array([0, 0, W, H], np.int64), (C, 1))
     out = np.zeros(gate.shape, np.uint8)
-    _changed_kernel(images, gate, before, gate_before, int(threshold), np.asarray(box, np.int64), out)
+    span = np.zeros((C, H, 2), np.int64)
+    _changed_kernel(images, gate, before, gate_before, int(threshold), np.asarray(box, np.int64), out, span)
+    if bounds is not None:
+        bounds[:] = 0
+        for c in range(C):
+            rows = np.flatnonzero(span[c, :, 1])
+            if len(rows):
+                x0, x1 = int(span[c, rows, 0].min()), int(span[c, rows, 1].max())
+                bounds[c] = (x0, rows[0], x1 - x0, rows[-1] + 1 - rows[0])
     return out
 
 
