@@ -254,6 +254,13 @@ def test_grid_scans_against_numpy():
 
     want = np.argwhere(now.astype(bool) & ~before.astype(bool) & surface_voxels(now))
     assert np.array_equal(seeding.added_indices(now, before), want)
+    from voxel_carving_ros.carving.gvc import _drop_left
+
+    for n in (1003, 64, 5):  # the kept colours of voxels that left the shape are dropped
+        valid, occ = (rng.random(n) < 0.3).astype(np.uint8), (rng.random(n) < 0.5).astype(np.uint8)
+        want = valid & occ
+        _drop_left(valid, occ)
+        assert np.array_equal(valid, want)
     for n, share in ((1003, 0.05), (64 * 256 * 3 + 77, 0.001), (64 * 256 * 2, 0.5), (63, 0.2), (0, 0)):
         flags = (rng.random(n) < share).astype(np.uint8) * rng.integers(1, 256, n).astype(np.uint8)
         assert np.array_equal(seeding.marked_ids(flags), np.flatnonzero(flags)), n  # chunks, a tail, lines only

@@ -405,6 +405,7 @@ class Shadows:
         self.scale = scale
         self.rounds = SHADOW_ROUNDS
         self.done: np.ndarray | None = None
+        self.taken: np.ndarray | None = None  # (C, 4) the box of the pixels the last round's voxels took
 
     def __call__(self, occ: np.ndarray, bufs: ItemBuffers) -> np.ndarray:
         """The voxels to test next (linear indices; none: the carving is done)."""
@@ -415,8 +416,10 @@ class Shadows:
             self.done, self.shadow = self.state.flags("done", occ.size), self.state.flags("shadow", occ.size)
             self.gained = self.state.flags("shadow_gained", occ.size)
             self.joined = []
-        bufs.shadows(self.state.owner_before, self.state.tent_before, self.gate_before, self.box, self.hull, occ,
-                     self.shadow)
+        # after the first round, only the pixels the last round's voxels took can hide anything new: the
+        # carving in between only moves owners back, which hides less
+        bufs.shadows(self.state.owner_before, self.state.tent_before, self.gate_before,
+                     self.box if self.taken is None else self.taken, self.hull, occ, self.shadow)
         ids = seeding.marked_ids(self.shadow)
         self.shadow[ids] = 0
         self.state.flagged("shadow", ids[:0])
@@ -429,7 +432,7 @@ class Shadows:
         self.state.flagged("done", np.concatenate(self.joined))
         occ.reshape(-1)[ids] = 1
         ijk = np.stack(np.unravel_index(ids, occ.shape), axis=1)
-        bufs.update(occ, bufs.gate, np.zeros_like(self.box), ijk, self.gained, self.dirty)  # what lost a pixel: dirty
+        self.taken = bufs.update(occ, bufs.gate, np.zeros_like(self.box), ijk, self.gained, self.dirty)  # lost: dirty
         ids = seeding.marked_ids(self.gained)
         self.gained[ids] = 0
         self.state.flagged("shadow_gained", ids[:0])

@@ -144,7 +144,7 @@ def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: 
     the voxels marked in `dirty` (uint8 over the grid) or not valid (updated)."""
     ijk = surface_indices(occ)
     if keep is not None:
-        np.logical_and(keep.valid, occ.reshape(-1), out=keep.valid.view(np.bool_))  # left the shape: stale
+        _drop_left(keep.valid, occ.reshape(-1))  # left the shape: stale
         lin = (ijk[:, 0] * grid.shape[1] + ijk[:, 1]) * grid.shape[2] + ijk[:, 2]
         need = (keep.valid[lin] == 0) | (dirty[lin] != 0) if dirty is not None else keep.valid[lin] == 0
         redo = lin[need]
@@ -153,6 +153,21 @@ def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: 
             keep.rgb[redo], keep.valid[redo] = _colours_of(views, grid, bufs, test, ijk[need])
         return keep.rgb[lin]
     return _colours_of(views, grid, bufs, test, ijk)[0]
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _drop_left(valid, occ):
+    """valid &= occ (uint8, 1-D), reading valid 8 entries at a time: few voxels hold a colour."""
+    n8 = valid.shape[0] // 8
+    words = valid[:n8 * 8].view(np.uint64)
+    for q in nb.prange(n8):
+        if words[q]:
+            for v in range(8 * q, 8 * q + 8):
+                if valid[v] and not occ[v]:
+                    valid[v] = 0
+    for v in range(8 * n8, valid.shape[0]):
+        if valid[v] and not occ[v]:
+            valid[v] = 0
 
 
 def _colours_of(views, grid, bufs, test, ijk):

@@ -408,13 +408,14 @@ class ItemBuffers:
                      self.owner, self.tent)
 
     def update(self, occ: np.ndarray, gate: np.ndarray, box: np.ndarray, added_ijk: np.ndarray, gained: np.ndarray,
-               lost: np.ndarray) -> None:
+               lost: np.ndarray) -> np.ndarray:
         """Make the buffers those of a cast of `occ` under `gate`, from buffers cast (and kept) for an
         occupancy that differs from occ by the voxels `added_ijk` (N, 3; its surface voxels suffice: a
         ray meets a surface voxel first) and by voxels removed, and from another gate: only the pixels
         that can change are re-cast. box: (C, 4) x, y, w, h around the old and the new gate of each
         camera. gained/lost (uint8 over the grid, modified): 1 for the voxels that gained or lost a
-        pixel."""
+        pixel. Returns the box (C, 4) x, y, w, h of the pixels re-cast: `box` grown by the added voxels'
+        covers."""
         if self._zadd is None:
             self._zadd = np.full(self.owner.shape, np.inf, np.float32)
         roi = np.stack([box[:, 1], box[:, 1] + box[:, 3], box[:, 0], box[:, 0] + box[:, 2]], axis=1).astype(np.int64)
@@ -426,6 +427,7 @@ class ItemBuffers:
         _update_kernel(self.centres, self.Minv, roi, self.gate, gate, self._zadd, self.origin, self.s, occ,
                        self.owner, self.tent, gained, lost)
         self.gate = gate
+        return np.stack([roi[:, 2], roi[:, 0], np.maximum(roi[:, 3] - roi[:, 2], 0), roi[:, 1] - roi[:, 0]], axis=1)
 
     def shadows(self, owner_old: np.ndarray, tent_old: np.ndarray, gate_old: np.ndarray, box: np.ndarray,
                 hull: np.ndarray, occ: np.ndarray, out: np.ndarray) -> None:
