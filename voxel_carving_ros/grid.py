@@ -220,6 +220,33 @@ def occupied_rows(occ: np.ndarray, other: np.ndarray = NO_OTHER) -> np.ndarray:
     return rows
 
 
+@nb.njit(cache=True, nogil=True)
+def _box_kernel(occ, rows):
+    nx, ny, nz = occ.shape
+    lo = np.array([nx, ny, nz], np.int64)
+    hi = np.zeros(3, np.int64)
+    for i in range(nx):
+        for j in range(ny):
+            if rows[i, j]:
+                lo[0], hi[0] = min(lo[0], i), i + 1
+                lo[1], hi[1] = min(lo[1], j), max(hi[1], j + 1)
+                for k in range(nz):
+                    if occ[i, j, k]:
+                        lo[2] = min(lo[2], k)
+                        break
+                for k in range(nz - 1, -1, -1):
+                    if occ[i, j, k]:
+                        hi[2] = max(hi[2], k + 1)
+                        break
+    return lo, hi
+
+
+def occupied_box(occ: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(lo, hi) voxel index bounds (hi exclusive) of the occupied voxels of occ (C-contiguous uint8);
+    lo > hi when none. rows: occupied_rows(occ)."""
+    return _box_kernel(occ, occupied_rows(occ) if rows is None else rows)
+
+
 def surface_indices(occ: np.ndarray) -> np.ndarray:
     """Indices (N, 3) of the surface voxels, in C order (as np.argwhere(surface_voxels(occ)) gives,
     faster: rows without an occupied voxel are skipped)."""

@@ -16,12 +16,12 @@ import time
 import numba as nb
 import numpy as np
 
-from ..grid import VoxelGrid, surface_indices
+from ..grid import VoxelGrid, occupied_box, surface_indices
 from .consistency import inconsistency, inconsistency_into, sample_view
 from .photo import CarveResult, Carry, PhotoTest, PhotoViews, SurfaceColours
 from .projection import pixel_of, ray_frames, unravel, voxel_centre
 from .sweep import is_surface
-from .visibility import ItemBuffers, march
+from .visibility import ItemBuffers, box_entry, march
 
 
 @nb.njit(cache=True, inline="always")
@@ -232,7 +232,7 @@ def _on_edge(gate, c, row, col):
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _rim_kernel(ijk, hull, P, sizes, fx, images, gate, centres, Minv, origin, s, test, tau2, noise2, fmax,
+def _rim_kernel(ijk, hull, lo, hi, P, sizes, fx, images, gate, centres, Minv, origin, s, test, tau2, noise2, fmax,
                 outliers, r, ratio):
     """ratio[n]: inconsistency of hull voxel ijk[n] with the views that see it in the hull, when its
     centre falls on the silhouette edge of RIM_VIEWS views or more; -1 otherwise."""
@@ -261,7 +261,9 @@ def _rim_kernel(ijk, hull, P, sizes, fx, images, gate, centres, Minv, origin, s,
             dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
             dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
             dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
-            w, _ = march(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, 0.0, origin, s, hull)
+            # from where the ray enters the hull's bounding box (lo..hi): nothing of the hull lies before
+            t0 = box_entry(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, lo, hi)
+            w, _ = march(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, t0 * (1 - 1e-7), origin, s, hull)
             if w == v:
                 sample_view(P, sizes, fx, images, gate, c, x, y, z, 0.5 * s, r, means, within, nshift)
                 active[c] = nshift[c] > 0
@@ -283,7 +285,10 @@ def rim_ratios_of(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: Ph
     if len(ijk):
         hull = np.ascontiguousarray(hull, np.uint8)
         centres, Minv = ray_frames(views.P)
-        _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, views.P, views.sizes, views.fx, views.images,
+        i0, i1 = occupied_box(hull)
+        origin = np.asarray(grid.origin, np.float64)
+        lo, hi = origin + i0 * grid.voxel_size, origin + np.maximum(i1, i0) * grid.voxel_size
+        _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, lo, hi, views.P, views.sizes, views.fx, views.images,
                     views.gate, centres, Minv, np.asarray(grid.origin, np.float64), grid.voxel_size,
                     test.test, test.tau2, test.noise2, test.fmax, test.outliers + RIM_DROP, test.r_pixels, ratio)
     return ratio

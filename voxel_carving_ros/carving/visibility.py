@@ -83,6 +83,20 @@ def march(ox, oy, oz, dx, dy, dz, t0, origin, s, occ):
 
 
 @nb.njit(cache=True, inline="always")
+def box_entry(ox, oy, oz, dx, dy, dz, lo, hi):
+    """Where o + t d enters the box lo..hi (world, 3 each; 0 from inside), slab by slab; a ray that
+    misses it gets its farthest entry (a march from there finds nothing before the box)."""
+    t = 0.0
+    o3 = (ox, oy, oz)
+    d3 = (dx, dy, dz)
+    for a in range(3):
+        if abs(d3[a]) > 1e-300:
+            ta, tb = (lo[a] - o3[a]) / d3[a], (hi[a] - o3[a]) / d3[a]
+            t = max(t, min(ta, tb))
+    return t
+
+
+@nb.njit(cache=True, inline="always")
 def shade(ox, oy, oz, dx, dy, dz, t0, t1, origin, s, hull, occ, out):
     """out[v] = 1 for the voxels v of the hull that are empty in occ along o + t d for t0 <= t < t1 (the
     segment a nearer owner now hides: those voxels lost this view)."""
