@@ -112,6 +112,33 @@ def test_reset_rules(synth_capture):
     assert [rep.reason for _, _, rep in out] == ["dynamic off"] * 2 and rec.stream.resets == 0
 
 
+def test_a_frame_set_that_fails_half_way_resets_the_stream(synth_capture, monkeypatch):
+    """A frame set that raises after seeding updated the carried buffers (here: the colours fail once)
+    leaves nothing half done behind: the next one carves from scratch, says why, and gives what a
+    reconstructor that never failed gives; the one after is seeded again."""
+    from voxel_carving_ros.carving import gvc
+
+    cap = Capture(synth_capture("fast", **SCENES["fast"]))
+    load = [({c: cap.image(c, f) for c in cap.rig.names}, {c: cap.mask(c, f) for c in cap.rig.names})
+            for f in cap.frames[:4]]
+    params = CarverParams(silhouettes="masks", resolution=40, method="gvc", dynamic=True, seed_reset_share=1.0)
+    rec, clean = Reconstructor(cap.rig, params), Reconstructor(cap.rig, dataclasses.replace(params, dynamic=False))
+    rec.reconstruct(*load[0])
+    colours = gvc.surface_colours
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a bug in the colours")
+
+    monkeypatch.setattr(gvc, "surface_colours", broken)
+    with pytest.raises(RuntimeError, match="a bug in the colours"):
+        rec.reconstruct(*load[1])
+    monkeypatch.setattr(gvc, "surface_colours", colours)
+    after = rec.reconstruct(*load[2])
+    assert not after.seed.seeded and after.seed.reset and after.seed.reason == "the previous frame set failed"
+    assert np.array_equal(after.occupancy, clean.reconstruct(*load[2]).occupancy)
+    assert rec.reconstruct(*load[3]).seed.seeded
+
+
 def test_static_parts_are_not_tested_again(synth_capture):
     """What did not move keeps its verdict: with the capsule standing still after it appears, the seeded
     frames test a fraction of the voxels scratch tests, and still agree with scratch."""
@@ -448,46 +475,6 @@ def test_node_reports_seeding_and_resets(env, synth_capture):
     h.frame(4)
     assert h.wait(5)
     assert int(values()["seed.seeded_frames"]) == 3
-
-
-def test_kept_rim_ratios_are_a_fresh_calibrations(synth_capture):
-    """The calibration's rim inconsistencies are taken again only where a change reaches them
-    (temporal.RimRatios): where every pixel below the change threshold is the previous frame's
-    exactly, the kept ones are those a calibration from scratch takes, voxel by voxel."""
-    from voxel_carving_ros import temporal
-    from voxel_carving_ros.carving import gvc
-    from voxel_carving_ros.grid import surface_indices
-
-    cap = Capture(synth_capture("wave", n_cameras=8, frames=3))
-    rec = Reconstructor(cap.rig, CarverParams(silhouettes="masks", resolution=48, method="gvc", dynamic=True))
-    masks = [{c: cap.mask(c, f) for c in cap.rig.names} for f in cap.frames]
-    first = {c: cap.image(c, cap.frames[0]) for c in cap.rig.names}
-    rec.reconstruct(first, masks[0])
-    test = rec.photo_test([], None)  # the noise is the first frame set's
-    t = int(temporal.CHANGE_SIGMAS * np.sqrt(2.0) * np.sqrt(test.noise2) + temporal.CHANGE_MARGIN)
-    before = rec.stream.rims.ratio.copy()
-    # the last frame set: the silhouettes and the hull stay, a patch on the body changes colour in one view
-    patched = {c: cap.image(c, cap.frames[-1]) for c in cap.rig.names}
-    rows, cols = np.nonzero(masks[-1][cap.rig.names[0]])
-    r0, c0 = int(np.median(rows)), int(np.median(cols))
-    patched[cap.rig.names[0]][r0 - 6:r0 + 6, c0 - 6:c0 + 6] //= 3
-    for frame, mask, paint in zip(cap.frames[1:] + cap.frames[-1:], masks[1:] + masks[-1:], [0] * 2 + [1]):
-        images = {}
-        for c in cap.rig.names:  # what moved less than the threshold is exactly what it was
-            now = patched[c] if paint else cap.image(c, frame)
-            small = (np.abs(now.astype(int) - first[c].astype(int)) <= t).all(axis=2)
-            images[c] = np.where(small[..., None], first[c], now)
-        first = images
-        rec.reconstruct(images, mask)
-        rims, views, hull = rec.stream.rims, rec.stream.views, rec.stream.hull
-        ijk = surface_indices(hull)
-        lin = np.ravel_multi_index(ijk.T, hull.shape)
-        fresh = gvc.rim_ratios_of(views, rec.grid, hull, test, ijk)
-        assert np.array_equal(rims.ratio[lin], fresh.astype(np.float32))
-        assert 0 < rims.stale < 0.8 * len(ijk), (rims.stale, len(ijk))  # most were kept, some taken again
-        changed = np.count_nonzero(before[lin] != rims.ratio[lin])
-        assert changed, frame  # the change changed some: a stale cache would have shown
-        before = rims.ratio.copy()
 
 
 def test_rim_voxels_against_an_erosion(synth_capture):

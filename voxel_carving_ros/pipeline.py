@@ -260,13 +260,11 @@ class Reconstructor:
             method = photo_method(p.method)
             t3 = time.perf_counter()
             timings["views"] = t3 - t2
-            # what changed is read where this frame set is seeded (a paused stream calibrates from scratch)
-            changes = self.stream.changes(views, self.grid, test) if p.dynamic and not why else None
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
-                test = self.stream.calibrated(views, self.grid, hull, test, changes)
+                test = self.stream.calibrated(views, self.grid, hull, test)
             t4 = time.perf_counter()
             timings["calibrate"] = t4 - t3
-            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull, changes)
+            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull)
             timings["seed"] = time.perf_counter() - t4
             seed = SeedReport(False, why, reset, start_voxels=n_hull) if seeded is None else seeded.report
             if not p.dynamic or p.method == "voxel_coloring":  # layered: no buffers or voxel lists to carry

@@ -67,7 +67,6 @@ class StreamState:
         self.spare: np.ndarray | None = None       # and with one view fewer (Shadows)
         self.everywhere: np.ndarray | None = None  # a seed of the whole grid (seed_radius 0), kept
         self.owner_before = self.tent_before = None  # the buffers as the previous frame set left them
-        self.rims: RimRatios | None = None         # the calibration's rim inconsistencies, kept
         self._flags: dict = {}                     # scratch flag arrays over the grid (flags())
         self.cost: dict = {True: None, False: None}  # photo carving seconds a frame set, seeded or not (EMA)
         self.pause = 0  # frame sets left carved from scratch because seeding cost more
@@ -129,17 +128,10 @@ class StreamState:
         near = seeding.dilate_pixels(changed, bounds, footprint_reach(views, grid, test.r_pixels))
         return Changes(box, changed, near)
 
-    def calibrated(self, views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
-                   changes: "Changes | None") -> PhotoTest:
-        """gvc.calibrated, from rim inconsistencies kept where no change reaches them (RimRatios)."""
-        if not test.calibrate or not views.has_silhouettes:
-            return dataclasses.replace(test, calibrate=False)
-        if self.rims is None or len(self.rims.ratio) != grid.size:
-            self.rims = RimRatios(grid.size)
-        ratios = self.rims.update(views, grid, hull, self.hull if changes is not None else None, test,
-                                  changes if self.rims.views is self.views else None, self.phase)
-        self.rims.views = views
-        return dataclasses.replace(gvc.scaled_by(test, ratios[ratios >= 0]), calibrate=False)
+    def calibrated(self, views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest) -> PhotoTest:
+        """gvc.calibrated, taken fresh: rim inconsistencies kept from earlier frame sets differ from fresh
+        ones by the image noise, and so does the quantile over them (README, moving scenes)."""
+        return dataclasses.replace(gvc.calibrated(views, grid, hull, test), calibrate=False)
 
     def flags(self, name: str, size: int) -> np.ndarray:
         """A zeroed uint8 scratch array of `size`, the stream's own, reused frame set after frame set (one
@@ -198,47 +190,6 @@ class Changes:
     box: np.ndarray      # (C, 4) x, y, w, h holding both frame sets' gates, camera by camera
     changed: np.ndarray  # (C, H, W) uint8: the gate changed, or the colour beyond the noise
     near: np.ndarray     # changed dilated by footprint_reach: the pixels whose voxels read a changed one
-
-
-class RimRatios:
-    """The calibration's rim inconsistencies (gvc.rim_ratios_of) of a stream's hull surface voxels,
-    kept across frame sets. A voxel's is taken again only where what it reads may have changed: it
-    was no hull surface voxel in the previous frame set, a view's pixel of its centre is near a
-    changed pixel (its footprint, its silhouette edges, its gate) or on the cover of a voxel that came
-    into the hull or left it (its ray may meet another first hull voxel), or it is in the refresh slab.
-    The rest read the same pixels with the same views, to the noise: the quantile over them is the one
-    a calibration from scratch takes, to the noise."""
-
-    def __init__(self, size: int):
-        self.ratio = np.zeros(size, np.float32)
-        self.frame = np.full(size, -2, np.int64)  # the call each voxel's ratio is from
-        self.calls = 0
-        self.key = None  # the test the ratios are for
-        self.views = None  # and the views (a frame set that failed after calibrating is not the stream's)
-
-    def update(self, views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, hull_before: np.ndarray | None,
-               test: PhotoTest, changes: Changes | None, phase: int) -> np.ndarray:
-        """Each hull surface voxel's rim inconsistency (-1: not a rim voxel), taken again where stale."""
-        ijk = surface_indices(hull)
-        lin = (ijk[:, 0] * grid.shape[1] + ijk[:, 1]) * grid.shape[2] + ijk[:, 2]
-        key = test.args()
-        if changes is None or hull_before is None or key != self.key:
-            stale = np.ones(len(ijk), np.uint8)
-        else:
-            moved = seeding.hull_moved(hull, hull_before, views.P, views.sizes, grid, views.gate.shape)
-            stale = np.empty(len(ijk), np.uint8)
-            seeding.stale_voxels(ijk, grid.shape, views.P, views.sizes, np.asarray(grid.origin, np.float64),
-                                 grid.voxel_size, changes.near, moved, self.frame, self.calls, phase, REFRESH,
-                                 seeding.BLOCK, stale)
-        stale = stale.view(np.bool_)
-        ratios = self.ratio[lin]
-        ratios[stale] = gvc.rim_ratios_of(views, grid, hull, test, ijk[stale])
-        self.ratio[lin] = ratios
-        self.frame[lin] = self.calls
-        self.calls += 1
-        self.key = key
-        self.stale = int(np.count_nonzero(stale))
-        return ratios
 
 
 def seed_voxels(grid: VoxelGrid, radius: float) -> int:
@@ -303,7 +254,7 @@ class SeededStart:
     """
 
     def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
-                 test: PhotoTest, n_hull: int | None = None, changes: Changes | None = None):
+                 test: PhotoTest, n_hull: int | None = None):
         self.bufs: ItemBuffers | None = None
         self.carry: Carry | None = None  # what the method is handed: voxels to test, colours, verdicts
         self.start = hull
@@ -316,7 +267,7 @@ class SeededStart:
             state.ratios, state.spare = np.zeros(grid.size, np.float32), np.zeros(grid.size, np.float32)
         # the carried inconsistencies are in the uncalibrated limit's units: this frame set's limit is scale
         scale = test.scale
-        changes = state.changes(views, grid, test) if changes is None else changes
+        changes = state.changes(views, grid, test)
         box, changed, near = changes.box, changes.changed, changes.near
         foreground = views.gate if views.has_silhouettes else changed
         r = seed_voxels(grid, params.seed_radius)

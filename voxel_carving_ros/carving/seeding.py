@@ -19,7 +19,7 @@ import numba as nb
 import numpy as np
 
 from ..grid import VoxelGrid, occupied_rows
-from .projection import cover, pixel_of, voxel_centre
+from .projection import cover, voxel_centre
 from .sweep import is_surface
 from .visibility import flagged_ids
 
@@ -362,53 +362,6 @@ def changed_blocks(changed: np.ndarray, bufs, P: np.ndarray, sizes: np.ndarray, 
     return out
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
-def _hull_moved_kernel(hull, before, rows, P, sizes, origin, s, out):
-    nx, ny, nz = hull.shape
-    for i in nb.prange(nx):  # racing writes of the same 1 are harmless
-        for j in range(ny):
-            if not rows[i, j]:
-                continue
-            for k in range(nz):
-                if hull[i, j, k] != before[i, j, k]:
-                    x, y, z = voxel_centre(origin, s, i, j, k)
-                    for c in range(P.shape[0]):
-                        c0, c1, r0, r1, _ = cover(P, sizes, c, x, y, z, 0.5 * s)
-                        if c0 <= c1 and r0 <= r1:
-                            out[c, r0:r1 + 1, c0:c1 + 1] = 1
-
-
-def hull_moved(hull: np.ndarray, before: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid,
-               shape: tuple) -> np.ndarray:
-    """(C, H, W) uint8 = shape: 1 on the cover rectangles of the voxels in one of the two hulls only, the
-    pixels whose ray can meet a different first hull voxel now."""
-    out = np.zeros(shape, np.uint8)
-    _hull_moved_kernel(hull, before, occupied_rows(hull, before), P, sizes, np.asarray(grid.origin, np.float64),
-                       grid.voxel_size, out)
-    return out
-
-
-@nb.njit(cache=True, nogil=True, parallel=True)
-def stale_voxels(ijk, shape, P, sizes, origin, s, near, moved, frame, now, phase, period, B, out):
-    """out[n] = 1 where what hull surface voxel ijk[n] sees may have changed since frame set now - 1: it
-    was not a hull surface voxel then (frame[v] != now - 1), it is in the refresh slab (x-block a with
-    a % period == phase), or in some view the pixel of its centre is `near` a changed pixel (its
-    footprint, its silhouette edge) or `moved` (a hull voxel on its ray came or went)."""
-    ny, nz = shape[1], shape[2]
-    for n in nb.prange(ijk.shape[0]):
-        i, j, k = ijk[n, 0], ijk[n, 1], ijk[n, 2]
-        out[n] = 1
-        if frame[(i * ny + j) * nz + k] != now - 1 or (i // B) % period == phase:
-            continue
-        x, y, z = voxel_centre(origin, s, i, j, k)
-        out[n] = 0
-        for c in range(P.shape[0]):
-            col, row, inside = pixel_of(P, sizes, c, x, y, z)
-            if inside and (near[c, row, col] or moved[c, row, col]):
-                out[n] = 1
-                break
-
-
 def block_shape(shape) -> tuple[int, int, int]:
     return tuple(-(-n // BLOCK) for n in shape)
 
@@ -497,6 +450,3 @@ def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     mark_owners(bufs.owner, bad, box, occ, 0, 16, BLOCK, np.zeros(grid.size, np.float32), 0.8, flags)
     marked_ids(flags)
     bufs.shadows(bufs.owner.copy(), bufs.tent.copy(), bad, box, occ, occ, flags)
-    moved = hull_moved(occ, np.zeros_like(occ), P, sizes, grid, bad.shape)
-    stale_voxels(np.zeros((1, 3), np.int64), grid.shape, P, sizes, np.asarray(grid.origin, np.float64),
-                 grid.voxel_size, bad, moved, np.zeros(grid.size, np.int64), 1, 0, 16, BLOCK, np.zeros(1, np.uint8))
