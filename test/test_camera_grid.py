@@ -90,3 +90,35 @@ def test_surface_voxels():
     assert s.sum() == 26 and not s[2, 2, 2]
     full = np.ones((3, 3, 3), np.uint8)
     assert surface_voxels(full).sum() == 26  # the grid boundary counts as outside
+
+
+def _plain_surface(occ):
+    """Occupied voxels with an empty (or out-of-grid) 6-neighbour, written out with numpy padding."""
+    o = np.pad(occ != 0, 1)
+    inner = o[1:-1, 1:-1, 1:-1]
+    interior = inner.copy()
+    for axis in range(3):
+        for shift in (-1, 1):
+            interior &= np.roll(o, shift, axis)[1:-1, 1:-1, 1:-1]
+    return inner & ~interior
+
+
+def test_surface_indices_against_plain_numpy():
+    """surface_indices (rows skipped; 8 voxels a word where rows are whole words) against a numpy
+    rule, for occupancies of any nonzero value, rows of whole words or not, and the grid boundary."""
+    from voxel_carving_ros.grid import occupied_box, occupied_rows, surface_indices
+
+    rng = np.random.default_rng(3)
+    for shape in [(13, 9, 16), (16, 8, 24), (5, 5, 8), (1, 1, 8), (3, 4, 11), (20, 17, 64)]:
+        for share in (0.0, 0.05, 0.5, 0.95, 1.0):
+            occ = (rng.random(shape) < share).astype(np.uint8) * rng.integers(1, 256, shape).astype(np.uint8)
+            want = _plain_surface(occ)
+            assert np.array_equal(surface_indices(occ), np.argwhere(want)), (shape, share)
+            assert np.array_equal(surface_voxels(occ).astype(bool), want)
+            assert np.array_equal(occupied_rows(occ).astype(bool), occ.any(axis=2))
+            lo, hi = occupied_box(occ)
+            if occ.any():
+                idx = np.argwhere(occ)
+                assert np.array_equal(lo, idx.min(0)) and np.array_equal(hi, idx.max(0) + 1)
+            else:
+                assert (lo > hi).any() or (hi == 0).all()

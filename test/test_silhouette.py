@@ -76,7 +76,7 @@ def test_clean_on_the_foreground_box_equals_whole_image_morphology():
     whole image, pixel for pixel, also where the foreground touches the image border."""
     import cv2
 
-    from voxel_carving_ros.silhouette import _disk, clean
+    from voxel_carving_ros.silhouette import _disk, clean, clean_in_box
 
     def whole(m, o, c):
         if o > 0:
@@ -94,7 +94,12 @@ def test_clean_on_the_foreground_box_equals_whole_image_morphology():
         m[rng.random((h, w)) < rng.uniform(0, 0.05)] = 1
         m[rng.random((h, w)) < 0.02] = 0
         o, c = int(rng.integers(0, 4)), int(rng.integers(0, 4))
-        np.testing.assert_array_equal(clean(m.copy(), o, c), whole(m.copy(), o, c))
+        want = whole(m.copy(), o, c)
+        np.testing.assert_array_equal(clean(m.copy(), o, c), want)
+        # with the mask's box given (written over in place), and the result's box
+        got, box = clean_in_box(m.copy(), o, c, cv2.boundingRect(m))
+        np.testing.assert_array_equal(got, want)
+        assert box == (cv2.boundingRect(want) if want.any() else (0, 0, 0, 0))
 
 
 def test_background_kernel_matches_a_plain_numpy_rule():
@@ -124,3 +129,12 @@ def test_background_kernel_matches_a_plain_numpy_rule():
     want = (fg & ~shadow).astype(np.uint8)
     assert want[10:40, 20:60].mean() > 0.8 and want[50:80, 70:120].sum() == 0  # the scene is what it says
     assert (got != want).sum() <= 2, np.argwhere(got != want)  # float32 rounding at the threshold only
+    import cv2
+
+    from voxel_carving_ros.silhouette import foreground
+
+    for width in (131, 128):  # the kernel's own bounding box, rows of whole 8-byte words or not
+        mask, box = foreground(img[:, :width].copy(), bg[:, :width].copy(), p)
+        assert box == cv2.boundingRect(mask) and box[2] > 30
+        mask, box = foreground(bg[:, :width].copy(), bg[:, :width].copy(), p)  # nothing in front
+        assert box == (0, 0, 0, 0) and not mask.any()

@@ -21,44 +21,55 @@ def _depth_kernel(centres, P, fx, sizes, half_s, zbuf):
     for c in nb.prange(P.shape[0]):  # one camera per thread: no write races on its buffer
         for n in range(centres.shape[0]):
             c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, centres[n, 0], centres[n, 1], centres[n, 2], half_s)
+            z32 = np.float32(zc)
             for row in range(r0, r1 + 1):
-                for col in range(c0, c1 + 1):
-                    if zc < zbuf[c, row, col]:
-                        zbuf[c, row, col] = zc
+                for col in range(c0, c1 + 1):  # branch-free: LLVM vectorises the row
+                    zbuf[c, row, col] = min(zbuf[c, row, col], z32)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _colour_kernel(centres, P, sizes, zbuf, tol, images, out):
     C = P.shape[0]
-    for n in nb.prange(centres.shape[0]):
-        x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
-        # how far behind the nearest surface each view has the voxel (inf: not imaged)
-        excess = np.full(C, np.inf)
-        best = np.inf
-        for c in range(C):
-            col, row, inside = pixel_of(P, sizes, c, x, y, z)
-            if inside:
-                excess[c] = depth(P, c, x, y, z) - zbuf[c, row, col]
-                best = min(best, excess[c])
-        if best == np.inf:
-            for ch in range(3):
-                out[n, ch] = 128
-            continue
-        # the views that see it (within tol of the nearest depth); seen by none (a grazing voxel its
-        # neighbours' footprints cover in every view): the views where it is least hidden, never one
-        # that another object hides it from
-        limit = tol if best <= tol else best + tol
-        acc = np.zeros(3)
-        k = 0
-        for c in range(C):
-            if excess[c] <= limit:
-                col, row, _ = pixel_of(P, sizes, c, x, y, z)
-                im = images[c]
-                for ch in range(3):
-                    acc[ch] += im[row, col, ch]
-                k += 1
+    N = centres.shape[0]
+    chunks = min(N, 64)
+    for q in nb.prange(chunks):  # scratch arrays once per chunk, not per voxel
+        excess = np.empty(C)
+        acc = np.empty(3)
+        for n in range(q * N // chunks, (q + 1) * N // chunks):
+            _colour_one(n, centres, P, sizes, zbuf, tol, images, out, excess, acc)
+
+
+@nb.njit(cache=True, inline="always")
+def _colour_one(n, centres, P, sizes, zbuf, tol, images, out, excess, acc):
+    C = P.shape[0]
+    x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
+    # how far behind the nearest surface each view has the voxel (inf: not imaged)
+    best = np.inf
+    for c in range(C):
+        excess[c] = np.inf
+        col, row, inside = pixel_of(P, sizes, c, x, y, z)
+        if inside:
+            excess[c] = depth(P, c, x, y, z) - zbuf[c, row, col]
+            best = min(best, excess[c])
+    if best == np.inf:
         for ch in range(3):
-            out[n, ch] = np.uint8(acc[ch] / k + 0.5)
+            out[n, ch] = 128
+        return
+    # the views that see it (within tol of the nearest depth); seen by none (a grazing voxel its
+    # neighbours' footprints cover in every view): the views where it is least hidden, never one
+    # that another object hides it from
+    limit = tol if best <= tol else best + tol
+    acc[:] = 0.0
+    k = 0
+    for c in range(C):
+        if excess[c] <= limit:
+            col, row, _ = pixel_of(P, sizes, c, x, y, z)
+            im = images[c]
+            for ch in range(3):
+                acc[ch] += im[row, col, ch]
+            k += 1
+    for ch in range(3):
+        out[n, ch] = np.uint8(acc[ch] / k + 0.5)
 
 
 TUPLE_STEP = 8  # image tuples are padded to a multiple of this many entries

@@ -247,11 +247,79 @@ def occupied_box(occ: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.nd
     return _box_kernel(occ, occupied_rows(occ) if rows is None else rows)
 
 
+@nb.njit(cache=True, inline="always")
+def _ones(w):
+    """Each byte of w -> 1 if nonzero, else 0 (the OR of its bits folded into its lowest bit)."""
+    w = w | (w >> np.uint64(4))
+    w = w | (w >> np.uint64(2))
+    w = w | (w >> np.uint64(1))
+    return w & np.uint64(0x0101010101010101)
+
+
+@nb.njit(cache=True, inline="always")
+def _surface_word(words, i, j, q, nx, ny, nq):
+    """The surface flags (0/1 bytes) of the 8 voxels of word q of row (i, j) (occ as uint64 words, a row
+    nq words): occupied and not interior, interior = its 6 neighbours occupied, byte-wise ANDs of the
+    neighbour rows' words and of the row shifted by one voxel each way (little-endian: byte k is
+    bits 8k..8k+7); outside the grid counts as empty."""
+    base = (i * ny + j) * nq
+    x = _ones(words[base + q])
+    if x == 0:
+        return x
+    if i == 0 or j == 0 or i == nx - 1 or j == ny - 1:
+        return x
+    n = (_ones(words[base - ny * nq + q]) & _ones(words[base + ny * nq + q]) & _ones(words[base - nq + q])
+         & _ones(words[base + nq + q]))
+    prev = _ones(words[base + q - 1]) if q > 0 else np.uint64(0)
+    nxt = _ones(words[base + q + 1]) if q < nq - 1 else np.uint64(0)
+    left = (x << np.uint64(8)) | (prev >> np.uint64(56))   # byte k: voxel k - 1
+    right = (x >> np.uint64(8)) | (nxt << np.uint64(56))   # byte k: voxel k + 1
+    return x ^ (x & n & left & right)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _surface_words_kernel(occ, rows):
+    # 8 voxels at a time (rows of whole words, 0/1 bytes): counted then filled per slab i, in C order
+    nx, ny, nz = occ.shape
+    nq = nz // 8
+    words = occ.reshape(-1).view(np.uint64)
+    counts = np.zeros(nx + 1, np.int64)
+    for i in nb.prange(nx):
+        n = 0
+        for j in range(ny):
+            if rows[i, j]:
+                for q in range(nq):
+                    w = _surface_word(words, i, j, q, nx, ny, nq)
+                    while w:
+                        n += 1
+                        w &= w - np.uint64(1)  # bytes are 0/1: one bit each
+        counts[i + 1] = n
+    for i in range(nx):
+        counts[i + 1] += counts[i]
+    out = np.empty((counts[nx], 3), np.int64)
+    for i in nb.prange(nx):
+        n = counts[i]
+        for j in range(ny):
+            if rows[i, j]:
+                for q in range(nq):
+                    w = _surface_word(words, i, j, q, nx, ny, nq)
+                    if w:
+                        for b in range(8):
+                            if (w >> np.uint64(8 * b)) & np.uint64(1):
+                                out[n, 0], out[n, 1], out[n, 2] = i, j, 8 * q + b
+                                n += 1
+    return out
+
+
 def surface_indices(occ: np.ndarray) -> np.ndarray:
     """Indices (N, 3) of the surface voxels, in C order (as np.argwhere(surface_voxels(occ)) gives,
-    faster: rows without an occupied voxel are skipped)."""
+    faster: rows without an occupied voxel are skipped, and 8 voxels are tested at once where rows
+    are whole 8-byte words)."""
     occ = _as_occupancy(occ, "surface_indices")
-    return _surface_index_kernel(occ, occupied_rows(occ))
+    rows = occupied_rows(occ)
+    if occ.shape[2] % 8 == 0:
+        return _surface_words_kernel(occ, rows)
+    return _surface_index_kernel(occ, rows)
 
 
 def _as_occupancy(occ: np.ndarray, what: str) -> np.ndarray:

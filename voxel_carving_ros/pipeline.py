@@ -150,9 +150,11 @@ class Reconstructor:
     def silhouettes(self, images: dict, masks: dict | None = None) -> list[np.ndarray] | None:
         """0/1 undistorted silhouettes, one per rig camera, from the configured source (None: none)."""
         p = self.params
+        self._boxes = None  # each silhouette's bounding box, where the subtraction found it
         if p.silhouettes == "none":
             return None
         out = []
+        boxes = [None] * len(self.rig.cameras)
         for cam in self.rig.cameras:
             if p.silhouettes in ("masks", "mask_topic"):
                 m = (masks or {}).get(cam.name)
@@ -176,10 +178,11 @@ class Reconstructor:
                     if bg is None:
                         raise FrameSetError(f"camera '{cam.name}': no background image "
                                             f"(silhouettes: background needs one per camera)")
-                    sil = silhouette.from_background(img, bg, p, self._bg_noise[cam.name])
+                    sil, boxes[len(out)] = silhouette.foreground(img, bg, p, self._bg_noise[cam.name])
                 else:
                     sil = silhouette.from_threshold(img, p)
             out.append(sil)
+        self._boxes = boxes if all(b is not None for b in boxes) else None
         return out
 
     def photo_test(self, undistorted: list[np.ndarray], sils: list[np.ndarray] | None) -> PhotoTest:
@@ -233,7 +236,7 @@ class Reconstructor:
             # under outside: keep, the pixels undistortion filled do not vote (the camera does not see there)
             unseen = [c.unseen_pixels() for c in self.rig.cameras] if p.outside == "keep" else None
             stack = self._stack = SilhouetteStack.build(self._P, sils, with_sat=p.octree, reuse=self._stack,
-                                                        unseen=unseen)
+                                                        unseen=unseen, boxes=self._boxes)
             hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside,
                                                                                   votes=p.carve_votes)
             cells = stats.cells_tested

@@ -26,22 +26,31 @@ def clean(mask: np.ndarray, open_radius: int, close_radius: int) -> np.ndarray:
     it both results are 0 (an opening stays inside the foreground's box grown by open_radius, a
     closing inside the opened box grown by close_radius), and every pixel that can be 1 has its whole
     neighbourhood inside the padded box, so the result equals the whole-image one pixel for pixel."""
-    if open_radius <= 0 and close_radius <= 0:
-        return mask
-    x, y, w, h = cv2.boundingRect(mask)
-    if w == 0:
-        return mask  # no foreground: nothing to open or close
+    return clean_in_box(mask, open_radius, close_radius)[0]
+
+
+def clean_in_box(mask: np.ndarray, open_radius: int, close_radius: int,
+                 box: tuple | None = None) -> tuple[np.ndarray, tuple]:
+    """clean(), and the bounding box (x, y, w, h) of the result; `box`: the mask's own bounding box when
+    the caller knows it (a whole-image scan saved), which the mask is written over in."""
+    x, y, w, h = cv2.boundingRect(mask) if box is None else box
+    if w == 0 or (open_radius <= 0 and close_radius <= 0):
+        return mask, (x, y, w, h)  # no foreground, or nothing to open or close
     pad = max(open_radius, 0) + 2 * max(close_radius, 0) + 1
     r0, r1 = max(y - pad, 0), min(y + h + pad, mask.shape[0])
     c0, c1 = max(x - pad, 0), min(x + w + pad, mask.shape[1])
-    box = mask[r0:r1, c0:c1]
+    region = mask[r0:r1, c0:c1]
     if open_radius > 0:
-        box = cv2.morphologyEx(box, cv2.MORPH_OPEN, _disk(open_radius))
+        region = cv2.morphologyEx(region, cv2.MORPH_OPEN, _disk(open_radius))
     if close_radius > 0:
-        box = cv2.morphologyEx(box, cv2.MORPH_CLOSE, _disk(close_radius))
-    out = np.zeros_like(mask)
-    out[r0:r1, c0:c1] = box
-    return out
+        region = cv2.morphologyEx(region, cv2.MORPH_CLOSE, _disk(close_radius))
+    if box is None:
+        out = np.zeros_like(mask)
+    else:  # the mask is 0 outside its box: only the padded region changes
+        out = mask
+    out[r0:r1, c0:c1] = region
+    bx, by, bw, bh = cv2.boundingRect(region)
+    return out, ((c0 + bx, r0 + by, bw, bh) if bw else (0, 0, 0, 0))
 
 
 def from_mask(mask: np.ndarray, threshold: int = 127, zero_one: bool | None = None) -> np.ndarray:
@@ -92,12 +101,15 @@ ROW_CHUNKS = 16  # rows are split into this many parallel chunks (a few per thre
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out):  # noqa: E741 (I: image, B: background)
+def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out, bounds):  # noqa: E741 (I: image, B: background)
     """out = squared RGB distance > thr^2, on integers in a loop LLVM vectorises; then the shadow test
-    on the few foreground pixels. d^2 is an integer, so d^2 > thr^2 <=> d^2 > floor(thr^2)."""
+    on the few foreground pixels. d^2 is an integer, so d^2 > thr^2 <=> d^2 > floor(thr^2).
+    bounds[q] (ROW_CHUNKS, 4: first row, last row + 1, first column, last column + 1): where chunk q's
+    foreground lies (rows h, 0 when it has none)."""
     h, w = I.shape[0], I.shape[1]
     t2 = np.int32(min(np.floor(thr * thr), 3 * 255 * 255))
     for q in nb.prange(ROW_CHUNKS):
+        bounds[q, 0], bounds[q, 1], bounds[q, 2], bounds[q, 3] = h, 0, w, 0
         for r in range(q * h // ROW_CHUNKS, (q + 1) * h // ROW_CHUNKS):
             Ir, Br, o = I[r].ravel(), B[r].ravel(), out[r]
             for c in range(w):
@@ -119,6 +131,31 @@ def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out):  # noqa: E741 (I
                         e0, e1, e2 = i0 - a * b0, i1 - a * b1, i2 - a * b2
                         if e0 * e0 + e1 * e1 + e2 * e2 < chroma_thr * chroma_thr:
                             o[c] = 0
+        _chunk_bounds(out, q * h // ROW_CHUNKS, (q + 1) * h // ROW_CHUNKS, bounds[q])
+
+
+@nb.njit(cache=True, inline="always")
+def _chunk_bounds(out, r0, r1, b):
+    """b = (first row, last row + 1, first column, last column + 1) of the 1s of out[r0:r1], reading 8
+    pixels at a time where rows are whole 8-byte words (rows r1, 0 when there are none)."""
+    w = out.shape[1]
+    for r in range(r0, r1):
+        o = out[r]
+        lo, hi = w, -1
+        if w % 8 == 0:
+            words = o.view(np.uint64)
+            for k in range(w // 8):
+                if words[k]:
+                    for c in range(8 * k, 8 * k + 8):
+                        if o[c]:
+                            lo, hi = min(lo, c), c
+        else:
+            for c in range(w):
+                if o[c]:
+                    lo, hi = min(lo, c), c
+        if hi >= 0:
+            b[0], b[1] = min(b[0], r), r + 1
+            b[2], b[3] = min(b[2], lo), max(b[3], hi + 1)
 
 
 NOISE_EVERY = 8  # frames between estimates of a camera's noise threshold (sensor noise drifts slowly)
@@ -151,6 +188,13 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams,
     object for a shadow. `noise`: the camera's threshold kept across frames (without it, estimated
     from this image).
     """
+    return foreground(image, background, p, noise)[0]
+
+
+def foreground(image: np.ndarray, background: np.ndarray, p: CarverParams,
+               noise: NoiseThreshold | None = None) -> tuple[np.ndarray, tuple]:
+    """from_background(), and the bounding box (x, y, w, h) of its foreground, found by the subtraction
+    itself (no whole-image scan after it)."""
     if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
         raise InputError(f"background: image shape {image.shape} differs from background {background.shape} "
                          f"(both must be RGB)")
@@ -158,8 +202,12 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams,
     shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
     image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
     thr = (noise or NoiseThreshold()).get(image, background, p)
-    _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out)
-    return clean(out, p.morph_open, p.morph_close)
+    bounds = np.empty((ROW_CHUNKS, 4), np.int64)
+    _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out,
+               bounds)
+    r0, r1, c0, c1 = bounds[:, 0].min(), bounds[:, 1].max(), bounds[:, 2].min(), bounds[:, 3].max()
+    box = (int(c0), int(r0), int(c1 - c0), int(r1 - r0)) if r1 > r0 else (0, 0, 0, 0)
+    return clean_in_box(out, p.morph_open, p.morph_close, box)
 
 
 def _is_grey(img: np.ndarray) -> bool:

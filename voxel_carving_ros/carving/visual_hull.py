@@ -46,11 +46,14 @@ class SilhouetteStack:
 
     @classmethod
     def build(cls, P: np.ndarray, masks: list[np.ndarray], with_sat: bool = True,
-              reuse: "SilhouetteStack | None" = None, unseen: list | None = None) -> "SilhouetteStack":
+              reuse: "SilhouetteStack | None" = None, unseen: list | None = None,
+              boxes: list | None = None) -> "SilhouetteStack":
         """Pack masks (nonzero = foreground). `reuse`: a previous stack of the same shape whose
         buffers are overwritten instead of allocating (and page-faulting) 12 MB per frame set.
         `unseen`: per camera None or a bool (H, W) of pixels it does not see (undistortion's fill),
-        packed as foreground: under outside 'keep' a camera does not vote where it does not see."""
+        packed as foreground: under outside 'keep' a camera does not vote where it does not see.
+        `boxes`: per camera the bounding box (x, y, w, h) of its mask's foreground, where the caller
+        found it already (silhouette.foreground): a scan of the whole mask saved."""
         P = np.ascontiguousarray(P, dtype=np.float64)
         if P.ndim != 3 or P.shape[1:] != (3, 4):
             raise ValueError(f"projections: expected (C, 3, 4), got {P.shape}")
@@ -84,7 +87,7 @@ class SilhouetteStack:
             sizes[c] = (w, h)
             # the table covers the foreground's bounding box only (outside it every count is 0): its cost
             # follows the object's size, not the image's
-            x, y, bw, bh = cv2.boundingRect(stack[c, :h, :w])
+            x, y, bw, bh = cv2.boundingRect(stack[c, :h, :w]) if boxes is None or fill else boxes[c]
             box[c] = (x, y, bw, bh)
             if with_sat and bw:
                 sat[c, : bh + 1, : bw + 1] = cv2.integral(stack[c, y:y + bh, x:x + bw], sdepth=cv2.CV_32S)
