@@ -112,50 +112,64 @@ def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out, bounds):  # noqa:
         bounds[q, 0], bounds[q, 1], bounds[q, 2], bounds[q, 3] = h, 0, w, 0
         for r in range(q * h // ROW_CHUNKS, (q + 1) * h // ROW_CHUNKS):
             Ir, Br, o = I[r].ravel(), B[r].ravel(), out[r]
-            for c in range(w):
+            lo, hi = w, -1
+            for c in range(w):  # the span as min/max reductions LLVM vectorises with the rest
                 d0 = np.int32(Ir[3 * c]) - np.int32(Br[3 * c])
                 d1 = np.int32(Ir[3 * c + 1]) - np.int32(Br[3 * c + 1])
                 d2 = np.int32(Ir[3 * c + 2]) - np.int32(Br[3 * c + 2])
-                o[c] = d0 * d0 + d1 * d1 + d2 * d2 > t2
-            if not shadow:
-                continue
-            for c in range(w):
-                if not o[c]:
-                    continue
-                i0, i1, i2 = np.float32(Ir[3 * c]), np.float32(Ir[3 * c + 1]), np.float32(Ir[3 * c + 2])
-                b0, b1, b2 = np.float32(Br[3 * c]), np.float32(Br[3 * c + 1]), np.float32(Br[3 * c + 2])
-                bb = b0 * b0 + b1 * b1 + b2 * b2
-                if bb > 300.0:
-                    a = (i0 * b0 + i1 * b1 + i2 * b2) / bb
-                    if shadow_min <= a < 1.0:
-                        e0, e1, e2 = i0 - a * b0, i1 - a * b1, i2 - a * b2
-                        if e0 * e0 + e1 * e1 + e2 * e2 < chroma_thr * chroma_thr:
-                            o[c] = 0
-        _chunk_bounds(out, q * h // ROW_CHUNKS, (q + 1) * h // ROW_CHUNKS, bounds[q])
+                fg = d0 * d0 + d1 * d1 + d2 * d2 > t2
+                o[c] = fg
+                lo = min(lo, c if fg else w)
+                hi = max(hi, c if fg else -1)
+            if shadow and lo <= hi:  # only between the row's first and last foreground pixel
+                for c in range(lo, hi + 1):
+                    if o[c] and _is_shadow(Ir, Br, c, shadow_min, chroma_thr):
+                        o[c] = 0
+                lo, hi = _row_span(o, lo, hi)
+            if lo <= hi:
+                bounds[q, 0], bounds[q, 1] = min(bounds[q, 0], r), r + 1
+                bounds[q, 2], bounds[q, 3] = min(bounds[q, 2], lo), max(bounds[q, 3], hi + 1)
 
 
 @nb.njit(cache=True, inline="always")
-def _chunk_bounds(out, r0, r1, b):
-    """b = (first row, last row + 1, first column, last column + 1) of the 1s of out[r0:r1], reading 8
-    pixels at a time where rows are whole 8-byte words (rows r1, 0 when there are none)."""
-    w = out.shape[1]
-    for r in range(r0, r1):
-        o = out[r]
-        lo, hi = w, -1
-        if w % 8 == 0:
-            words = o.view(np.uint64)
-            for k in range(w // 8):
-                if words[k]:
-                    for c in range(8 * k, 8 * k + 8):
-                        if o[c]:
-                            lo, hi = min(lo, c), c
-        else:
-            for c in range(w):
-                if o[c]:
-                    lo, hi = min(lo, c), c
-        if hi >= 0:
-            b[0], b[1] = min(b[0], r), r + 1
-            b[2], b[3] = min(b[2], lo), max(b[3], hi + 1)
+def _is_shadow(Ir, Br, c, shadow_min, chroma_thr):
+    """Pixel c of the row is a cast shadow: darker than the background by a ratio a in [shadow_min, 1)
+    with the background's chromaticity (what is left after scaling it by a is below chroma_thr)."""
+    i0, i1, i2 = np.float32(Ir[3 * c]), np.float32(Ir[3 * c + 1]), np.float32(Ir[3 * c + 2])
+    b0, b1, b2 = np.float32(Br[3 * c]), np.float32(Br[3 * c + 1]), np.float32(Br[3 * c + 2])
+    bb = b0 * b0 + b1 * b1 + b2 * b2
+    dot = i0 * b0 + i1 * b1 + i2 * b2
+    # the ratio a = dot / bb only where it can be in [shadow_min, 1): a division costs as much as the
+    # rest, and most foreground is no shadow (the margins hold float32's rounding of a)
+    if not (bb > 300.0 and dot < bb * np.float32(1.00001) and dot >= shadow_min * bb * np.float32(0.99999)):
+        return False
+    a = dot / bb
+    if not (shadow_min <= a < 1.0):
+        return False
+    e0, e1, e2 = i0 - a * b0, i1 - a * b1, i2 - a * b2
+    return e0 * e0 + e1 * e1 + e2 * e2 < chroma_thr * chroma_thr
+
+
+@nb.njit(cache=True, inline="always")
+def _row_span(o, lo, hi):
+    """(first, last) nonzero pixel of row o within [lo, hi] (first > last: none), 8 pixels at a time
+    over whole 8-byte words of the row."""
+    w = o.shape[0]
+    if w % 8 == 0:
+        words = o.view(np.uint64)
+        while lo <= hi and lo % 8 and o[lo] == 0:
+            lo += 1
+        while lo + 8 <= hi + 1 and words[lo // 8] == 0:
+            lo += 8
+        while hi >= lo and (hi + 1) % 8 and o[hi] == 0:
+            hi -= 1
+        while hi - 8 >= lo - 1 and words[hi // 8] == 0:
+            hi -= 8
+    while lo <= hi and o[lo] == 0:
+        lo += 1
+    while hi >= lo and o[hi] == 0:
+        hi -= 1
+    return lo, hi
 
 
 NOISE_EVERY = 8  # frames between estimates of a camera's noise threshold (sensor noise drifts slowly)
