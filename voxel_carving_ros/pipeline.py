@@ -8,6 +8,7 @@ maps (built once per camera) and the background model, and validates every input
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -21,6 +22,7 @@ from .params import CarverParams, ParamError
 from .rig import Rig
 from .carving import photo_method, seeding, visibility
 from .carving.consistency import estimate_noise
+from .carving.gvc import calibrated
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.voxel_coloring import check_ordinal_visibility
 from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
@@ -264,7 +266,7 @@ class Reconstructor:
             t3 = time.perf_counter()
             timings["views"] = t3 - t2
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
-                test = self.stream.calibrated(views, self.grid, hull, test)
+                test = dataclasses.replace(calibrated(views, self.grid, hull, test), calibrate=False)
             t4 = time.perf_counter()
             timings["calibrate"] = t4 - t3
             seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull)

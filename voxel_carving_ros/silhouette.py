@@ -104,8 +104,8 @@ ROW_CHUNKS = 16  # rows are split into this many parallel chunks (a few per thre
 def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out, bounds):  # noqa: E741 (I: image, B: background)
     """out = squared RGB distance > thr^2, on integers in a loop LLVM vectorises; then the shadow test
     on the few foreground pixels. d^2 is an integer, so d^2 > thr^2 <=> d^2 > floor(thr^2).
-    bounds[q] (ROW_CHUNKS, 4: first row, last row + 1, first column, last column + 1): where chunk q's
-    foreground lies (rows h, 0 when it has none)."""
+    bounds[q] (ROW_CHUNKS + 1, 4: first row, last row + 1, first column, last column + 1): where chunk
+    q's foreground lies (rows h, 0 when it has none); bounds[ROW_CHUNKS]: the image's, as x, y, w, h."""
     h, w = I.shape[0], I.shape[1]
     t2 = np.int32(min(np.floor(thr * thr), 3 * 255 * 255))
     for q in nb.prange(ROW_CHUNKS):
@@ -129,6 +129,15 @@ def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out, bounds):  # noqa:
             if lo <= hi:
                 bounds[q, 0], bounds[q, 1] = min(bounds[q, 0], r), r + 1
                 bounds[q, 2], bounds[q, 3] = min(bounds[q, 2], lo), max(bounds[q, 3], hi + 1)
+    # the last row: all chunks together, as x, y, w, h (0 0 0 0: no foreground)
+    r0, r1, c0, c1 = h, 0, w, 0
+    for q in range(ROW_CHUNKS):
+        r0, r1, c0, c1 = min(r0, bounds[q, 0]), max(r1, bounds[q, 1]), min(c0, bounds[q, 2]), max(c1, bounds[q, 3])
+    t = ROW_CHUNKS
+    if r1 > r0:
+        bounds[t, 0], bounds[t, 1], bounds[t, 2], bounds[t, 3] = c0, r0, c1 - c0, r1 - r0
+    else:
+        bounds[t, 0], bounds[t, 1], bounds[t, 2], bounds[t, 3] = 0, 0, 0, 0
 
 
 @nb.njit(cache=True, inline="always")
@@ -216,12 +225,10 @@ def foreground(image: np.ndarray, background: np.ndarray, p: CarverParams,
     shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
     image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
     thr = (noise or NoiseThreshold()).get(image, background, p)
-    bounds = np.empty((ROW_CHUNKS, 4), np.int64)
+    bounds = np.empty((ROW_CHUNKS + 1, 4), np.int64)
     _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out,
                bounds)
-    r0, r1, c0, c1 = bounds[:, 0].min(), bounds[:, 1].max(), bounds[:, 2].min(), bounds[:, 3].max()
-    box = (int(c0), int(r0), int(c1 - c0), int(r1 - r0)) if r1 > r0 else (0, 0, 0, 0)
-    return clean_in_box(out, p.morph_open, p.morph_close, box)
+    return clean_in_box(out, p.morph_open, p.morph_close, tuple(bounds[ROW_CHUNKS].tolist()))
 
 
 def _is_grey(img: np.ndarray) -> bool:

@@ -27,13 +27,12 @@ carving from scratch (StreamState.timed: most of the surface moves every frame s
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from .carving import gvc, seeding
+from .carving import seeding
 from .carving.photo import Carry, PhotoTest, PhotoViews, SurfaceColours
 from .carving.visibility import ItemBuffers
 from .grid import VoxelGrid, box_corners, occupied_rows, surface_indices
@@ -127,11 +126,6 @@ class StreamState:
         changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box, bounds)
         near = seeding.dilate_pixels(changed, bounds, footprint_reach(views, grid, test.r_pixels))
         return Changes(box, changed, near)
-
-    def calibrated(self, views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest) -> PhotoTest:
-        """gvc.calibrated, taken fresh: rim inconsistencies kept from earlier frame sets differ from fresh
-        ones by the image noise, and so does the quantile over them (README, moving scenes)."""
-        return dataclasses.replace(gvc.calibrated(views, grid, hull, test), calibrate=False)
 
     def flags(self, name: str, size: int) -> np.ndarray:
         """A zeroed uint8 scratch array of `size`, the stream's own, reused frame set after frame set (one
