@@ -115,7 +115,7 @@ def test_reset_rules(synth_capture):
 def test_a_frame_set_that_fails_half_way_resets_the_stream(synth_capture, monkeypatch):
     """A frame set that raises after seeding updated the carried buffers (here: the colours fail once)
     leaves nothing half done behind: the next one carves from scratch, says why, and gives what a
-    reconstructor that never failed gives; the one after is seeded again."""
+    reconstructor that never failed gives; one refused at its inputs keeps the stream seeded."""
     from voxel_carving_ros.carving import gvc
 
     cap = Capture(synth_capture("fast", **SCENES["fast"]))
@@ -136,6 +136,12 @@ def test_a_frame_set_that_fails_half_way_resets_the_stream(synth_capture, monkey
     after = rec.reconstruct(*load[2])
     assert not after.seed.seeded and after.seed.reset and after.seed.reason == "the previous frame set failed"
     assert np.array_equal(after.occupancy, clean.reconstruct(*load[2]).occupancy)
+    # one refused before anything was carved (an image of the wrong size) changes nothing in the stream
+    bad_images = dict(load[3][0])
+    name = cap.rig.names[0]
+    bad_images[name] = bad_images[name][:-1]
+    with pytest.raises(ValueError, match=name):
+        rec.reconstruct(bad_images, load[3][1])
     assert rec.reconstruct(*load[3]).seed.seeded
 
 

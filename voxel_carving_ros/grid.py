@@ -314,7 +314,8 @@ def _surface_words_kernel(occ, rows):
 def surface_indices(occ: np.ndarray) -> np.ndarray:
     """Indices (N, 3) of the surface voxels, in C order (as np.argwhere(surface_voxels(occ)) gives,
     faster: rows without an occupied voxel are skipped, and 8 voxels are tested at once where rows
-    are whole 8-byte words)."""
+    are whole 8-byte words; the byte shifts assume a little-endian machine, as x86-64 and aarch64
+    are)."""
     occ = _as_occupancy(occ, "surface_indices")
     rows = occupied_rows(occ)
     if occ.shape[2] % 8 == 0:

@@ -204,12 +204,14 @@ class Reconstructor:
         """One frame set; `images` and `masks` map camera name -> array (RGB / mono). Consecutive calls are
         one stream: with `dynamic`, each is carved from the previous result (temporal.py); `stamp`
         (seconds) lets a gap in the stream restart from scratch."""
+        self._streaming = False
         try:
             return self._reconstruct(images, masks, stamp)
         except BaseException:
             # a frame set that failed half way may have updated the stream's buffers for a start it never
-            # carved: the next one carves from scratch
-            self.stream.reset("the previous frame set failed")
+            # carved: the next one carves from scratch (one refused before that, a bad image, changes nothing)
+            if self._streaming:
+                self.stream.reset("the previous frame set failed")
             raise
 
     def _reconstruct(self, images: dict, masks: dict | None, stamp: float | None) -> Reconstruction:
@@ -245,6 +247,7 @@ class Reconstructor:
             n_hull = stats.occupied if stats.occupied >= 0 else int(np.count_nonzero(hull))
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
+        self._streaming = True  # from here on the stream's state may change
         why, reset = self.stream.begin(p.dynamic, stamp, p.seed_max_gap)
         result = Reconstruction(hull, self.grid, None, timings, cells)
         findings = list(self._geometry)

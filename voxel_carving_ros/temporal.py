@@ -361,8 +361,10 @@ class Shadows:
             self.done, self.shadow = self.state.flags("done", occ.size), self.state.flags("shadow", occ.size)
             self.gained = self.state.flags("shadow_gained", occ.size)
             self.joined = []
-        # after the first round, only the pixels the last round's voxels took can hide anything new: the
-        # carving in between only moves owners back, which hides less
+        # after the first round, only the pixels the last round's voxels took can hide anything new:
+        # between rounds the carving only removes voxels, so an owner moves back (hiding less), and a
+        # voxel it empties was refuted with this frame set's views, which only grow while nothing is
+        # added: joined again, it would be carved again (the test is monotone)
         bufs.shadows(self.state.owner_before, self.state.tent_before, self.gate_before,
                      self.box if self.taken is None else self.taken, self.hull, occ, self.shadow)
         ids = seeding.marked_ids(self.shadow)
