@@ -156,15 +156,12 @@ class StreamState:
         self.spare[:] = 0
         return Carry(None, self.flags("dirty", grid.size), self.colours, self.ratios, self.spare)
 
-    def keep_before(self, bufs: ItemBuffers, box: np.ndarray) -> None:
-        """A copy of the buffers, inside each camera's box (C, 4: x, y, w, h), before they are updated:
-        what the views saw in the previous result (Shadows compares the new result's with it there)."""
+    def keep_before(self, bufs: ItemBuffers) -> tuple[np.ndarray, np.ndarray]:
+        """Where the buffers, before they are updated, are copied (ItemBuffers.update's keep): what the
+        views saw in the previous result (Shadows compares the new result's with it)."""
         if self.owner_before is None or self.owner_before.shape != bufs.owner.shape:
             self.owner_before, self.tent_before = np.empty_like(bufs.owner), np.empty_like(bufs.tent)
-        for c, (x, y, w, h) in enumerate(box):
-            roi = np.s_[c, y:y + h, x:x + w]
-            self.owner_before[roi] = bufs.owner[roi]
-            self.tent_before[roi] = bufs.tent[roi]
+        return self.owner_before, self.tent_before
 
     def commit(self, occupancy: np.ndarray, hull: np.ndarray, views: PhotoViews | None, bufs: ItemBuffers | None,
                stamp: float | None, report: SeedReport) -> None:
@@ -296,8 +293,8 @@ class SeededStart:
             bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
             bufs.cast(start, surface_indices(start))
         else:
-            state.keep_before(bufs, box)
-            bufs.update(start, views.gate, box, self._added(start, state.previous), gained, dirty)
+            bufs.update(start, views.gate, box, self._added(start, state.previous), gained, dirty,
+                        keep=state.keep_before(bufs))
         bad, total = seeding.unexplained(foreground, bufs.owner, box)
         if np.count_nonzero(bad):
             bad = seeding.within_reach(bad, surface_indices(hull), views.P, views.sizes, grid)

@@ -235,14 +235,17 @@ def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent,
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, owner, tent, gained, lost):
+def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, owner, tent, gained, lost, keep_owner,
+                   keep_tent):
     # The cast occupancy became occ by removing voxels (now empty in occ) and adding voxels (zadd: the
     # nearest corner depth of the added voxels covering each pixel, inf where none does). A ray's first
     # occupied voxel is then its old owner, if still there and no added voxel starts before it; a voxel
     # behind a removed owner (from its entry on); or an added voxel (from zadd on): the same owner as a
     # cast of occ. Outside roi (per camera) no pixel is gated, was, or is covered by an added voxel.
-    # gained/lost[v] = 1 for the voxels that gained or lost a pixel; zadd is left all inf.
+    # gained/lost[v] = 1 for the voxels that gained or lost a pixel; zadd is left all inf. keep_owner and
+    # keep_tent (unless empty) get the buffers as they were, inside roi.
     C = owner.shape[0]
+    keep = keep_owner.shape == owner.shape
     rows = roi[:, 1] - roi[:, 0]
     starts = np.zeros(C + 1, np.int64)
     for c in range(C):
@@ -255,8 +258,11 @@ def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, own
         row = roi[c, 0] + q - starts[c]
         for col in range(roi[c, 2], roi[c, 3]):
             old = owner[c, row, col]
+            if keep:
+                keep_owner[c, row, col], keep_tent[c, row, col] = old, tent[c, row, col]
             za = zadd[c, row, col]
-            zadd[c, row, col] = np.inf
+            if za != np.inf:  # written only where an added voxel's cover was: the rest stays clean in cache
+                zadd[c, row, col] = np.inf
             if gate[c, row, col] == 0:
                 w, t = NONE, 0.0
             else:
@@ -396,6 +402,10 @@ def flagged_ids(flags):
     return out
 
 
+NO_OWNER = np.zeros((0, 0, 0), np.int32)  # update without keeping the old buffers
+NO_TENT = np.zeros((0, 0, 0), np.float32)
+
+
 class ItemBuffers:
     """owner/tent buffers (C, Hmax, Wmax) of one frame set, kept exact while voxels are carved."""
 
@@ -422,14 +432,15 @@ class ItemBuffers:
                      self.owner, self.tent)
 
     def update(self, occ: np.ndarray, gate: np.ndarray, box: np.ndarray, added_ijk: np.ndarray, gained: np.ndarray,
-               lost: np.ndarray) -> np.ndarray:
+               lost: np.ndarray, keep: tuple | None = None) -> np.ndarray:
         """Make the buffers those of a cast of `occ` under `gate`, from buffers cast (and kept) for an
         occupancy that differs from occ by the voxels `added_ijk` (N, 3; its surface voxels suffice: a
         ray meets a surface voxel first) and by voxels removed, and from another gate: only the pixels
         that can change are re-cast. box: (C, 4) x, y, w, h around the old and the new gate of each
         camera. gained/lost (uint8 over the grid, modified): 1 for the voxels that gained or lost a
         pixel. Returns the box (C, 4) x, y, w, h of the pixels re-cast: `box` grown by the added voxels'
-        covers."""
+        covers. keep: (owner, tent) arrays of the buffers' shape that get the buffers as they were before,
+        inside that box (what the views saw, for temporal.Shadows), in the same pass."""
         if self._zadd is None:
             self._zadd = np.full(self.owner.shape, np.inf, np.float32)
         roi = np.stack([box[:, 1], box[:, 1] + box[:, 3], box[:, 0], box[:, 0] + box[:, 2]], axis=1).astype(np.int64)
@@ -438,8 +449,9 @@ class ItemBuffers:
             _near_box_kernel(np.ascontiguousarray(added_ijk, np.int64), self.P, self.sizes, self.origin, self.s,
                              self._zadd, roi)
         roi[:, 1] = np.maximum(roi[:, 1], roi[:, 0])
+        keep_owner, keep_tent = (NO_OWNER, NO_TENT) if keep is None else keep
         _update_kernel(self.centres, self.Minv, roi, self.gate, gate, self._zadd, self.origin, self.s, occ,
-                       self.owner, self.tent, gained, lost)
+                       self.owner, self.tent, gained, lost, keep_owner, keep_tent)
         self.gate = gate
         return np.stack([roi[:, 2], roi[:, 0], np.maximum(roi[:, 3] - roi[:, 2], 0), roi[:, 1] - roi[:, 0]], axis=1)
 
