@@ -185,38 +185,33 @@ def _surface_index_kernel(occ, rows):
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _rows_kernel(occ, other, rows):
+def _rows_kernel(occ, rows):
     # 8 voxels at a time where a row is a whole number of 8-byte words (numpy's any() reads byte by byte)
     nx, ny, nz = occ.shape
-    flat, flat2 = occ.reshape(-1), other.reshape(-1)
-    both = other.shape == occ.shape
+    flat = occ.reshape(-1)
     words = flat[:flat.shape[0] // 8 * 8].view(np.uint64)
-    words2 = flat2[:flat2.shape[0] // 8 * 8].view(np.uint64)
     for i in nb.prange(nx):
         for j in range(ny):
             off = (i * ny + j) * nz
             hit = False
             if nz % 8 == 0:
                 for w in range(off // 8, (off + nz) // 8):
-                    if words[w] != 0 or (both and words2[w] != 0):
+                    if words[w] != 0:
                         hit = True
                         break
             else:
                 for k in range(off, off + nz):
-                    if flat[k] != 0 or (both and flat2[k] != 0):
+                    if flat[k] != 0:
                         hit = True
                         break
             rows[i, j] = hit
 
 
-NO_OTHER = np.zeros((1, 1, 1), np.uint8)
-
-
-def occupied_rows(occ: np.ndarray, other: np.ndarray = NO_OTHER) -> np.ndarray:
-    """(nx, ny) uint8: the row (i, j, :) of occ (C-contiguous uint8), or of `other` of its shape, holds a
-    nonzero voxel: the grid scans skip the rest."""
+def occupied_rows(occ: np.ndarray) -> np.ndarray:
+    """(nx, ny) uint8: the row (i, j, :) of occ (C-contiguous uint8) holds a nonzero voxel: the grid
+    scans skip the rest."""
     rows = np.empty(occ.shape[:2], np.uint8)
-    _rows_kernel(occ, other, rows)
+    _rows_kernel(occ, rows)
     return rows
 
 
