@@ -145,6 +145,27 @@ def test_a_frame_set_that_fails_half_way_resets_the_stream(synth_capture, monkey
     assert rec.reconstruct(*load[3]).seed.seeded
 
 
+def test_a_stream_that_pauses_seeding_and_resumes_matches_scratch(synth_capture, monkeypatch):
+    """Seeding paused after every seeded frame set (the cost rule made to fire each time): the frame
+    sets the stream carves from scratch are scratch's voxels exactly, and the seeded ones that follow
+    them, with what the scratch ones carried, agree with scratch to the tolerance."""
+    from voxel_carving_ros import temporal
+
+    monkeypatch.setattr(temporal, "COST_MARGIN", 0.0)
+    monkeypatch.setattr(temporal, "PAUSE", 1)
+    cap = synth_capture("moving", **SCENES["moving"])
+    for method in ("gvc", "space_carving"):
+        seeded, _ = run_stream(cap, method=method, dynamic=True, seed_reset_share=1.0)
+        scratch, _ = run_stream(cap, method=method, dynamic=False)
+        modes = [rep.seeded for _, _, rep in seeded]
+        assert modes == [False, True, False, True, False, True, False, True], (method, modes)
+        for n, ((occ_s, iou_s, rep), (occ_f, iou_f, _)) in enumerate(zip(seeded, scratch)):
+            if not rep.seeded:
+                assert np.array_equal(occ_s, occ_f), (method, n, rep.reason)
+            else:
+                assert abs(iou_s - iou_f) <= TOLERANCE and compare(occ_s, occ_f)["iou"] >= 1 - TOLERANCE, (method, n)
+
+
 def test_static_parts_are_not_tested_again(synth_capture):
     """What did not move keeps its verdict: with the capsule standing still after it appears, the seeded
     frames test a fraction of the voxels scratch tests, and still agree with scratch."""
