@@ -239,8 +239,25 @@ def test_seeding_pauses_where_it_costs_more(monkeypatch):
     st.cost = {True: None, False: None}
     st.pause = 0
     assert [frame(fast)[0] for _ in range(6)] == ["seeded", "probe"] + ["seeded"] * 4
+    # where seeding pays, scratch's cost is weighed again every REPROBE seeded frame sets: one slow probe
+    # does not keep a stream seeding for good
+    monkeypatch.setattr(temporal, "REPROBE", 4)
+    st.cost = {True: None, False: None}
+    st.pause = st.seeded_run = 0
+    assert [frame(fast)[0] for _ in range(12)] == ["seeded", "probe"] + (["seeded"] * 4 + ["probe"]) * 2
+    st.cost = {True: None, False: None}
+    st.pause = st.seeded_run = 0
+    # the probe came out slow (0.03 against 0.02 seeded: seeding pays); the next probe measures scratch at
+    # 0.015, and the stream pauses seeding
+    costs = iter([0.02, 0.03] + [0.02] * 4 + [0.015] + [0.02] * 2)
+    kinds = []
+    for _ in range(9):
+        why, _ = st.begin(True, None, 1.0)
+        st.timed(not why, next(costs))
+        kinds.append("seeded" if not why else ("probe" if "once" in why else "paused"))
+    assert kinds == ["seeded", "probe"] + ["seeded"] * 4 + ["probe", "seeded", "paused"], kinds
     st.reset("~/reset")
-    assert st.pause == 0
+    assert st.pause == 0 and st.seeded_run == 0 and not st.probe
 
 
 def test_update_gives_the_buffers_a_cast_gives():

@@ -69,6 +69,9 @@ class StreamState:
         self._flags: dict = {}                     # scratch flag arrays over the grid (flags())
         self.cost: dict = {True: None, False: None}  # photo carving seconds a frame set, seeded or not (EMA)
         self.pause = 0  # frame sets left carved from scratch because seeding cost more
+        self.probe = False  # the next of them only weighs scratch's cost again
+        self.probing = False  # this frame set is such a probe
+        self.seeded_run = 0  # seeded frame sets since the last one carved from scratch
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
         self.phase = 0  # the slab this frame set refreshes
@@ -77,7 +80,8 @@ class StreamState:
     def reset(self, reason: str) -> None:
         """Carve the next frame set from scratch (and say why)."""
         self.previous = self.hull = self.views = self.bufs = self.stamp = self.colours = self.ratios = self.spare = None
-        self.pause = 0
+        self.pause = self.seeded_run = 0
+        self.probe = self.probing = False
         self._flags = {}  # a frame set that failed may have left flags set
         self._reason = reason
 
@@ -95,7 +99,8 @@ class StreamState:
                 return f"gap {stamp - self.stamp:.3f} s > seed_max_gap {max_gap:g} s", True
         if self.pause:
             self.pause -= 1
-            if self.cost[False] is None:
+            if self.cost[False] is None or self.probe:
+                self.probe, self.probing = False, True
                 return "from scratch once, to weigh seeding's cost against", False
             return (f"seeding paused ({self.pause} more frame sets): it took {1e3 * self.cost[True]:.1f} ms a frame "
                     f"set, from scratch {1e3 * self.cost[False]:.1f}"), False
@@ -104,16 +109,23 @@ class StreamState:
     def timed(self, seeded: bool, seconds: float) -> None:
         """The photo carving's time for this frame set (not a reset's: first use costs more). Where
         seeding costs more than carving from scratch (most of the surface moves every frame set), the
-        stream carves from scratch for PAUSE frame sets, then seeds again and weighs again; the answer
-        is the same either way."""
+        stream carves from scratch for PAUSE frame sets, then seeds again and weighs again; after
+        REPROBE seeded frame sets in a row it carves one from scratch to weigh that cost again. The
+        answer is the same either way."""
         if not math.isfinite(COST_MARGIN):  # never pause (the tests of the seeded answer)
             return
         old = self.cost[seeded]
-        self.cost[seeded] = seconds if old is None else old + COST_WEIGHT * (seconds - old)
+        # a probe, rare, is the new measure of scratch's cost; the rest are averaged
+        weight = 1.0 if self.probing and not seeded else COST_WEIGHT
+        self.probing = False
+        self.cost[seeded] = seconds if old is None else old + weight * (seconds - old)
+        self.seeded_run = self.seeded_run + 1 if seeded else 0
         if seeded and self.cost[False] is None:
             self.pause = 1
         elif seeded and self.cost[True] > COST_MARGIN * self.cost[False]:
             self.pause = PAUSE
+        elif seeded and self.seeded_run >= REPROBE:  # weigh again: one slow probe must not decide for good
+            self.pause, self.probe = 1, True
 
     def changes(self, views: PhotoViews, grid: VoxelGrid, test: PhotoTest) -> "Changes | None":
         """What changed in the views since the previous frame set (None: nothing to compare with)."""
@@ -200,6 +212,7 @@ REFRESH = 16
 PAUSE = 16
 COST_WEIGHT = 0.3
 COST_MARGIN = 1.1
+REPROBE = 32  # seeded frame sets in a row after which one is carved from scratch to weigh again
 
 # A verdict is carried over only when it is clear: a voxel kept with an inconsistency above KEPT_DOUBT
 # (1 carves), or carved with one of at most CARVED_DOUBT, is tested again every frame set, because
