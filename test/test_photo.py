@@ -440,3 +440,24 @@ def test_node_photo_method_carves_without_a_camera_whose_image_is_missing(env, s
         env.spin_for(0.03)
     assert env.spin_until(lambda: len(h.clouds) >= 10, timeout=10), len(h.clouds)
     assert h.node.drops["invalid"] == 0, dict(h.node.drops)
+
+
+def test_views_take_the_boxes_and_focal_lengths_the_pipeline_has(synth_capture):
+    """The pipeline hands PhotoViews the silhouettes' boxes (the stack's) and the rig's focal lengths
+    instead of finding them again: they are what OpenCV and the projections give, for background
+    silhouettes and for masks."""
+    import cv2
+
+    from voxel_carving_ros.carving.projection import focal_lengths
+
+    cap = Capture(synth_capture("moving", n_cameras=4, frames=2))
+    frame = cap.frames[1]
+    images = {c: cap.image(c, frame) for c in cap.rig.names}
+    for params, masks in ((dict(silhouettes="masks"), {c: cap.mask(c, frame) for c in cap.rig.names}),
+                          (dict(silhouettes="background"), None)):
+        backgrounds = {c: cap.background(c) for c in cap.rig.names}
+        rec = Reconstructor(cap.rig, CarverParams(resolution=24, method="gvc", **params), backgrounds)
+        rec.reconstruct(images, masks)
+        views = rec.stream.views
+        assert np.array_equal(views.box, [cv2.boundingRect(g) for g in views.gate]) and views.box[:, 2].all()
+        assert np.allclose(views.fx, focal_lengths(cap.rig.projections()))

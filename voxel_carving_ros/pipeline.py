@@ -24,6 +24,7 @@ from .carving import photo_method, seeding, visibility
 from .carving.consistency import estimate_noise
 from .carving.gvc import calibrated
 from .carving.photo import PhotoTest, PhotoViews
+from .carving.projection import focal_lengths
 from .carving.voxel_coloring import check_ordinal_visibility
 from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
 from .temporal import SeedReport, SeededStart, StreamState
@@ -104,6 +105,7 @@ class Reconstructor:
         if self.params.method == "voxel_coloring":  # refuse a rig without a depth order now, not per frame
             check_ordinal_visibility(np.array([c.centre for c in rig.cameras]), self.grid)
         self._P = None      # projections, taken at the first frame set (intrinsics may come late)
+        self._fx = None     # and their focal lengths
         self._geometry: list = []  # findings of the rig and volume (health.py), with the projections
         self._stack = None
         self._colour_buffers = ColourBuffers()
@@ -228,7 +230,7 @@ class Reconstructor:
         t0 = time.perf_counter()
         sils = self.silhouettes(images, masks)
         if self._P is None:
-            self._P = self.rig.projections()
+            self._P, self._fx = self.rig.projections(), None
             sizes = np.array([(c.width, c.height) for c in self.rig.cameras])
             self._geometry = health.geometry_findings(self.rig.names, self._P, sizes, self.grid, p.outside)
         t1 = time.perf_counter()
@@ -262,8 +264,13 @@ class Reconstructor:
         views = None
         if photo:
             undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
-            views = PhotoViews.build(self._P, undistorted, sils, [c.unseen_pixels() for c in self.rig.cameras],
-                                     reuse=self._spare_views)
+            unseen_px = [c.unseen_pixels() for c in self.rig.cameras]
+            if self._fx is None:
+                self._fx = focal_lengths(self._P)
+            # the silhouettes' boxes are the stack's where no pixel is unseen (the gate is the silhouette)
+            box = stack.box.copy() if sils is not None and all(u is None for u in unseen_px) else None
+            views = PhotoViews.build(self._P, undistorted, sils, unseen_px, reuse=self._spare_views, fx=self._fx,
+                                     box=box)
             test = self.photo_test(undistorted, sils)
             method = photo_method(p.method)
             t3 = time.perf_counter()

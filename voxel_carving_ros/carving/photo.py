@@ -51,12 +51,14 @@ class PhotoViews:
     images: np.ndarray  # (C, Hmax, Wmax, 3) uint8
     gate: np.ndarray    # (C, Hmax, Wmax) uint8 0/1
     has_silhouettes: bool = False  # the gate is silhouettes (not just the image area)
-    fx: np.ndarray = field(init=False)
-    box: np.ndarray = field(init=False)  # (C, 4) int64 x, y, w, h: the bounding box of each gate
+    fx: np.ndarray | None = None   # (C,) focal lengths in pixels (None: from P)
+    box: np.ndarray | None = None  # (C, 4) int64 x, y, w, h: the bounding box of each gate (None: found here)
 
     def __post_init__(self):
-        self.fx = focal_lengths(self.P)
-        self.box = np.array([cv2.boundingRect(g) for g in self.gate], np.int64).reshape(len(self.gate), 4)
+        if self.fx is None:
+            self.fx = focal_lengths(self.P)
+        if self.box is None:
+            self.box = np.array([cv2.boundingRect(g) for g in self.gate], np.int64).reshape(len(self.gate), 4)
 
     def box_with(self, other: "PhotoViews") -> np.ndarray:
         """(C, 4) x, y, w, h holding this gate's box and `other`'s, camera by camera."""
@@ -71,10 +73,12 @@ class PhotoViews:
 
     @classmethod
     def build(cls, P: np.ndarray, images: list[np.ndarray], gates: list[np.ndarray] | None = None,
-              unseen: list | None = None, reuse: "PhotoViews | None" = None) -> "PhotoViews":
+              unseen: list | None = None, reuse: "PhotoViews | None" = None, fx: np.ndarray | None = None,
+              box: np.ndarray | None = None) -> "PhotoViews":
         """images: list of (H, W, 3) uint8 RGB; gates: list of (H, W), nonzero = may count (None: all);
         unseen: per camera None or bool (H, W) of pixels undistortion filled (never count); reuse: views
-        nobody reads any more, whose arrays are written over when they have the shapes needed."""
+        nobody reads any more, whose arrays are written over when they have the shapes needed; fx: the
+        focal lengths of P, and box: the gates' bounding boxes, where the caller has them already."""
         P = np.ascontiguousarray(P, dtype=np.float64)
         if P.ndim != 3 or P.shape[1:] != (3, 4) or len(images) != len(P):
             raise ValueError(f"photo views: {len(images)} images for projections of shape {P.shape}")
@@ -104,7 +108,7 @@ class PhotoViews:
             if unseen is not None and unseen[c] is not None:
                 gate[c, :h, :w][unseen[c]] = 0
             sizes[c] = (w, h)
-        return cls(P, sizes, stack, gate, gates is not None)
+        return cls(P, sizes, stack, gate, gates is not None, fx, box)
 
 
 @dataclass
