@@ -62,9 +62,12 @@ def pixel_of(P, sizes, c, x, y, z):
     w, h = sizes[c, 0], sizes[c, 1]
     if zc <= Z_MIN:
         return -1, -1, False
-    col = pixel_index(u, w)
-    row = pixel_index(v, h)
-    return col, row, (0 <= col < w) and (0 <= row < h)
+    # inside the image exactly when 0 <= u + 0.5 < w (the clamp of pixel_index only moves points that
+    # are outside either way): the common case then needs no clamp or floor, and gives the same pixel
+    uh, vh = u + 0.5, v + 0.5
+    if 0.0 <= uh < w and 0.0 <= vh < h:
+        return int(uh), int(vh), True
+    return pixel_index(u, w), pixel_index(v, h), False
 
 
 @nb.njit(cache=True, inline="always")

@@ -25,7 +25,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..grid import VoxelGrid
-from .projection import Z_MIN, pixel_of, project
+from .projection import Z_MIN, pixel_of
 
 CARVE, KEEP = 0, 1
 OUTSIDE_POLICIES = {"carve": CARVE, "keep": KEEP}
@@ -144,26 +144,30 @@ def _rect_fg(sat, box, c, r0, r1, c0, c1):
 @nb.njit(cache=True)
 def _cell_test(P, sat, box, sizes, c, x0, y0, z0, ex, ey, ez, policy):
     """Camera c on the box of centres [x0, x0+ex] x ...: 0 = rejects all, 1 = accepts all, 2 = mixed."""
-    zmin, zmax = 1e300, -1e300
-    umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
-    for a in range(2):
-        for b in range(2):
-            for d in range(2):
-                x = x0 + a * ex
-                y = y0 + b * ey
-                z = z0 + d * ez
-                u, v, zc = project(P, c, x, y, z)
-                zmin = min(zmin, zc)
-                zmax = max(zmax, zc)
-                if zc > Z_MIN:
-                    umin = min(umin, u)
-                    umax = max(umax, u)
-                    vmin = min(vmin, v)
-                    vmax = max(vmax, v)
+    # P X is affine in X: the corners are the first corner's homogeneous projection plus edge vectors,
+    # and the depth range is read off the signs of the edges' depth steps without projecting
+    pu = P[c, 0, 0] * x0 + P[c, 0, 1] * y0 + P[c, 0, 2] * z0 + P[c, 0, 3]
+    pv = P[c, 1, 0] * x0 + P[c, 1, 1] * y0 + P[c, 1, 2] * z0 + P[c, 1, 3]
+    pz = P[c, 2, 0] * x0 + P[c, 2, 1] * y0 + P[c, 2, 2] * z0 + P[c, 2, 3]
+    xu, xv, xz = P[c, 0, 0] * ex, P[c, 1, 0] * ex, P[c, 2, 0] * ex
+    yu, yv, yz = P[c, 0, 1] * ey, P[c, 1, 1] * ey, P[c, 2, 1] * ey
+    zu, zv, zz = P[c, 0, 2] * ez, P[c, 1, 2] * ez, P[c, 2, 2] * ez
+    zmin = pz + min(xz, 0.0) + min(yz, 0.0) + min(zz, 0.0)
+    zmax = pz + max(xz, 0.0) + max(yz, 0.0) + max(zz, 0.0)
     if zmax <= Z_MIN:  # the whole box is behind the camera (z is linear, the box convex)
         return 1 if policy == KEEP else 0
     if zmin <= Z_MIN:
         return 2
+    umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
+    for a in range(2):
+        for b in range(2):
+            qu, qv, qz = pu + a * xu + b * yu, pv + a * xv + b * yv, pz + a * xz + b * yz
+            for d in range(2):
+                iz = 1.0 / (qz + d * zz)
+                u = (qu + d * zu) * iz
+                v = (qv + d * zv) * iz
+                umin, umax = min(umin, u), max(umax, u)
+                vmin, vmax = min(vmin, v), max(vmax, v)
     w, h = sizes[c, 0], sizes[c, 1]
     # The rectangle is clamped to [-1, w] x [-1, h]: whether it reaches outside the image matters,
     # not how far.
