@@ -9,10 +9,18 @@ runs them (Reconstructor.reconstruct, then points and the message). The yardstic
 grey conversion + threshold over the same image and background pairs, a memory-bound floor for
 reading every pixel twice. Medians over --repeats frame sets, alternating the scene's frames; the
 ratio is frame set / yardstick.
+
+Then (unless --no-targets) the other targets of the studio-scale issue, measured in the same run, a
+row each with its configuration, the figure, the target and whether it is met: the octree visual
+hull at 512^3 on this frame set's silhouettes; packing the masks and summed-area tables; the photo
+methods from scratch at 128^3 on the same frames (<= 300 ms); seeded `gvc` and `space_carving` on the
+`wave` scene at 128^3, both modes interleaved, as the product runs (<= 1/3 of scratch and <= 50 ms);
+and a frame set of 16 x 1280x720 cameras (one process keeps up with 30 Hz only below 33.3 ms).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import statistics
@@ -23,6 +31,7 @@ from pathlib import Path
 
 import cv2
 import numba
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -46,6 +55,7 @@ def main() -> int:
     ap.add_argument("--resolution", type=int, default=128)
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a parameter")
+    ap.add_argument("--no-targets", action="store_true", help="only the frame set table")
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     from voxel_carving_ros.ros.convert import pointcloud2_msg
@@ -64,7 +74,7 @@ def main() -> int:
         rec.warmup()
         frames = [{c: cap.image(c, f) for c in cap.rig.names} for f in cap.frames]
         bgs = [rec.backgrounds[c] for c in cap.rig.names]
-        stages = {k: [] for k in ("silhouettes", "carve", "colour", "message", "total", "yardstick")}
+        stages = {k: [] for k in ("silhouettes", "carve", "colour", "message", "total", "yardstick", "pack")}
         for n in range(args.repeats + 2):
             images = frames[n % len(frames)]
             t0 = time.perf_counter()
@@ -79,18 +89,93 @@ def main() -> int:
                 continue
             for k in ("silhouettes", "carve", "colour"):
                 stages[k].append(r.timings.get(k, 0.0))
+            stages["pack"].append(r.timings["carve"] - r.timings["hull"])
             stages["message"].append(t2 - t1)
             stages["total"].append(t2 - t0)
             stages["yardstick"].append(t3 - t2)
-    med = {k: 1e3 * statistics.median(v) for k, v in stages.items()}
-    print(f"{args.cameras} cameras {w}x{h}, {args.resolution}^3, silhouettes from background, octree, colour; "
-          f"median of {args.repeats} frame sets\n")
-    print("| silhouettes ms | carve ms (pack + octree) | colour ms | message ms | frame set ms | yardstick ms "
-          "| ratio |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
-    print(f"| {med['silhouettes']:.2f} | {med['carve']:.2f} | {med['colour']:.2f} | {med['message']:.2f} | "
-          f"{med['total']:.2f} | {med['yardstick']:.2f} | {med['total'] / med['yardstick']:.1f}x |")
+        med = {k: 1e3 * statistics.median(v) for k, v in stages.items()}
+        print(f"{args.cameras} cameras {w}x{h}, {args.resolution}^3, silhouettes from background, octree, colour; "
+              f"median of {args.repeats} frame sets\n")
+        print("| silhouettes ms | carve ms (pack + octree) | colour ms | message ms | frame set ms | yardstick ms "
+              "| ratio |")
+        print("|---:|---:|---:|---:|---:|---:|---:|")
+        print(f"| {med['silhouettes']:.2f} | {med['carve']:.2f} | {med['colour']:.2f} | {med['message']:.2f} | "
+              f"{med['total']:.2f} | {med['yardstick']:.2f} | {med['total'] / med['yardstick']:.1f}x |")
+        if not args.no_targets:
+            print()
+            targets(args, med, rec, frames, cap)
     return 0
+
+
+def _median_ms(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * statistics.median(times)
+
+
+def targets(args, med: dict, rec, frames, cap) -> None:
+    """The issue's other targets, one row each, measured now (see the module docstring)."""
+    from bench_dynamic import load, pair
+
+    from voxel_carving_ros.carving.visual_hull import visual_hull_octree
+    from voxel_carving_ros.grid import VoxelGrid
+
+    rows = [("frame set / yardstick", f"{args.cameras} x {args.size}, {args.resolution}^3, background",
+             f"{med['total'] / med['yardstick']:.1f}x", "<= 4x", med["total"] <= 4 * med["yardstick"])]
+    stack, g = rec._stack, rec.grid
+    big = VoxelGrid(g.origin, g.voxel_size * g.shape[0] / 512, (512,) * 3)
+    out = np.zeros(big.shape, np.uint8)
+    hull512 = statistics.median(1e3 * visual_hull_octree(stack, big, out=out)[1].seconds for _ in range(9))
+    rows.append(("visual hull 512^3 (octree)", f"{args.cameras} cameras, this frame set's silhouettes",
+                 f"{hull512:.2f} ms", "<= 8 ms", hull512 <= 8.0))
+    rows.append(("packing masks + summed-area tables", "per frame set", f"{med['pack']:.2f} ms "
+                 f"({100 * med['pack'] / med['total']:.0f} % of the set)", "<= 1.75 ms (half of 2-3.5)",
+                 med["pack"] <= 1.75))
+    params = rec.params
+    for method in ("gvc", "space_carving"):
+        r = Reconstructor(cap.rig, dataclasses.replace(params, method=method, dynamic=False),
+                          {c: cap.background(c) for c in cap.rig.names})
+        r.warmup()
+        ms = _median_ms(lambda: [r.reconstruct(f, stamp=None) for f in frames], 3) / len(frames)
+        rows.append((f"{method} from scratch", f"{args.resolution}^3, the same frames", f"{ms:.1f} ms", "<= 300 ms",
+                     ms <= 300.0))
+    with tempfile.TemporaryDirectory() as tmp:
+        wave = Capture(synthesize("wave", Path(tmp) / "w", n_cameras=8, frames=12, size=(640, 480), resolution=128))
+        sets = [load(wave, f) for f in wave.frames]
+        for method in ("gvc", "space_carving"):
+            seeded, scratch = pair(wave, method, 128)
+            seeded.warmup()
+            ts, tf, n_seeded = [], [], 0
+            for n, (images, masks) in enumerate(sets):
+                first, second = (seeded, scratch) if n % 2 else (scratch, seeded)  # alternating order
+                t0 = time.perf_counter()
+                a = first.reconstruct(images, masks)
+                t1 = time.perf_counter()
+                b = second.reconstruct(images, masks)
+                t2 = time.perf_counter()
+                if n == 0:
+                    continue
+                (ts if first is seeded else tf).append(t1 - t0)
+                (tf if first is seeded else ts).append(t2 - t1)
+                n_seeded += (a if first is seeded else b).seed.seeded
+            ms, mf = 1e3 * statistics.median(ts), 1e3 * statistics.median(tf)
+            rows.append((f"{method} seeded (moving scenes)", f"wave, 128^3, 8 x 640x480, {n_seeded}/{len(ts)} seeded",
+                         f"{ms:.1f} ms, {ms / mf:.2f} of scratch ({mf:.1f} ms)", "<= 1/3 of scratch, <= 50 ms",
+                         ms <= mf / 3 and ms <= 50.0))
+        hd = Capture(synthesize("moving", Path(tmp) / "hd", n_cameras=16, frames=2, size=(1280, 720),
+                                resolution=64))
+        r = Reconstructor(hd.rig, params, {c: hd.background(c) for c in hd.rig.names})
+        r.warmup()
+        hd_frames = [{c: hd.image(c, f) for c in hd.rig.names} for f in hd.frames]
+        ms = _median_ms(lambda: [r.reconstruct(f, stamp=None) for f in hd_frames], 5) / len(hd_frames)
+        rows.append(("16 x 1280x720, one process", f"{args.resolution}^3, background, colour, in process",
+                     f"{ms:.1f} ms", "< 33.3 ms (30 Hz)", ms < 1e3 / 30))
+    print("| target | configuration | measured | target | met |\n|---|---|---:|---|---|")
+    for name, conf, got, want, met in rows:
+        print(f"| {name} | {conf} | {got} | {want} | {'yes' if met else 'no'} |")
 
 
 if __name__ == "__main__":

@@ -319,6 +319,10 @@ def test_node_photo_method_live(env, synth_capture):
     values = {kv.key: kv.value for kv in carver_diagnostics(h.node).status[1].values}
     assert values["method"] == "gvc" and int(values["photo.tested"]) >= int(values["photo.carved"]) > 0
     assert float(values["photo_ms.median"]) > 0
+    # one frame set: its parts' medians are its parts; they lie within their stages (pipeline.PARTS)
+    parts = sum(float(values[f"{k}_ms.median"]) for k in ("views", "calibrate", "seed"))
+    assert 0 < parts <= float(values["photo_ms.median"])
+    assert 0 < float(values["hull_ms.median"]) <= float(values["carve_ms.median"])
     r = h.node.set_parameters([Parameter("method", value="carving")])[0]
     assert not r.successful and "method" in r.reason
     r = h.node.set_parameters([Parameter("method", value="visual_hull")])[0]
@@ -461,3 +465,18 @@ def test_views_take_the_boxes_and_focal_lengths_the_pipeline_has(synth_capture):
         views = rec.stream.views
         assert np.array_equal(views.box, [cv2.boundingRect(g) for g in views.gate]) and views.box[:, 2].all()
         assert np.allclose(views.fx, focal_lengths(cap.rig.projections()))
+
+
+def test_frame_set_time_counts_each_part_once(synth_capture):
+    """A frame set's time is its stages; the parts (hull in carve; views, calibration and seeding in
+    photo) are reported beside them, not added again (process's summary summed them twice)."""
+    cap = Capture(synth_capture("moving", n_cameras=4, frames=2))
+    rec = Reconstructor(cap.rig, CarverParams(resolution=24, method="gvc", silhouettes="masks"))
+    for frame in cap.frames:
+        r = rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names},
+                            {c: cap.mask(c, frame) for c in cap.rig.names})
+    t = r.timings
+    assert {"hull", "views", "calibrate", "seed"} <= set(t)
+    assert r.seconds == t["silhouettes"] + t["carve"] + t["photo"]
+    assert t["hull"] <= t["carve"] and t["views"] + t["calibrate"] + t["seed"] <= t["photo"]
+    assert r.seconds < sum(t.values())

@@ -48,16 +48,28 @@ def grid_for(rig: Rig, p: CarverParams) -> VoxelGrid:
     return VoxelGrid.auto(lo, hi, p.resolution, what)
 
 
+# The stages of Reconstruction.timings that follow each other and add up to the frame set: photo (a
+# photo method, its colours included) or colour (the visual hull's); the other keys are parts of one of
+# them: hull (the octree, in carve, without packing the masks), views, calibrate and seed (in photo)
+STAGES = ("silhouettes", "carve", "photo", "colour")
+PARTS = {"hull": "carve", "views": "photo", "calibrate": "photo", "seed": "photo"}
+
+
 @dataclass
 class Reconstruction:
     occupancy: np.ndarray                 # uint8 [nx, ny, nz]
     grid: VoxelGrid
     surface_rgb: np.ndarray | None = None  # uint8 (N, 3), the colours of surface() voxels
-    timings: dict = field(default_factory=dict)  # seconds per stage
+    timings: dict = field(default_factory=dict)  # seconds per stage (STAGES) and per part of one (PARTS)
     cells_tested: int = 0
     photo: object = None  # CarveResult of a photo method (rounds, voxels tested, carved, timings)
     seed: SeedReport | None = None  # what seeding from the previous frame set did
     findings: list = field(default_factory=list)  # degenerate inputs or result (health.py)
+
+    @property
+    def seconds(self) -> float:
+        """The frame set's time: its stages, each part counted once (in its stage)."""
+        return sum(self.timings.get(k, 0.0) for k in STAGES)
     occupied: int = -1  # occupied voxels (counted once, by the octree where it carved)
 
     _surface: np.ndarray | None = field(default=None, repr=False)
@@ -246,6 +258,7 @@ class Reconstructor:
             hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside,
                                                                                   votes=p.carve_votes)
             cells = stats.cells_tested
+            timings["hull"] = stats.seconds
             n_hull = stats.occupied if stats.occupied >= 0 else int(np.count_nonzero(hull))
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1

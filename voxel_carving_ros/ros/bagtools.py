@@ -290,7 +290,7 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
             stats["clouds"] += 1
             r = o["reconstruction"]
             stats["carve_ms"].append(1e3 * (r.timings.get("carve", 0.0) + r.timings.get("photo", 0.0)))
-            stats["total_ms"].append(1e3 * sum(r.timings.values()))
+            stats["total_ms"].append(1e3 * r.seconds)  # the stages, not their parts again
             writer.write(f"{base}/occupancy", "sensor_msgs/msg/PointCloud2", serialize_message(o["cloud"]),
                          fs.stamp_ns, qos=cloud_qos)
             if o["markers"] is not None:

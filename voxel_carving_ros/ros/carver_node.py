@@ -30,7 +30,7 @@ from ..background import BackgroundLearner
 from ..capture import CaptureError, read_rgb
 from ..errors import InputError
 from ..params import PHOTO_METHODS, CarverParams, ParamError
-from ..pipeline import FrameSetError, Reconstructor, grid_for
+from ..pipeline import PARTS, FrameSetError, Reconstructor, grid_for
 from ..rig import Rig
 from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
@@ -98,8 +98,9 @@ class CarverNode(Node):
         self.out_rate = RateMeter()
         self.error_rate = RateMeter(ERROR_WINDOW)  # /diagnostics is ERROR while sets fail, not forever after one
         self.findings: list = []  # degenerate inputs or result of the last frame set (health.py)
+        # the frame set's stages, then the parts of carve and photo (pipeline.PARTS) where a method has them
         self.timing = {k: Samples() for k in ("convert", "silhouettes", "carve", "photo", "colour", "messages",
-                                              "total", "latency")}
+                                              "total", "latency", *PARTS)}
         self.occupied = 0
         self.photo_last: dict = {}  # the last photo-method carve: rounds, voxels tested and carved, threshold scale
         # moving scenes: what seeding from the previous frame set did (the streams' state lives in the
@@ -477,6 +478,9 @@ class CarverNode(Node):
         tm["silhouettes"].add(r.timings.get("silhouettes", 0.0))
         tm["carve"].add(r.timings.get("carve", 0.0))
         tm["colour"].add(r.timings.get("colour", 0.0))
+        for part in PARTS:  # the octree alone; a photo method's views, calibration and seeded start
+            if part in r.timings:
+                tm[part].add(r.timings[part])
         if r.photo is not None:  # the photo method's carving from the visual hull (its colours included)
             tm["photo"].add(r.timings["photo"])
             self.photo_last = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved,
