@@ -138,3 +138,31 @@ def test_background_kernel_matches_a_plain_numpy_rule():
         assert box == cv2.boundingRect(mask) and box[2] > 30
         mask, box = foreground(bg[:, :width].copy(), bg[:, :width].copy(), p)  # nothing in front
         assert box == (0, 0, 0, 0) and not mask.any()
+
+
+def test_pipeline_subtracts_into_the_mask_stack(synth_capture):
+    """Background silhouettes are written straight into the mask stack the next build reuses (no copy
+    into it): frame after frame the stack holds exactly what from_background gives each image, its
+    summed-area tables count them, and the hull is the reference's on those masks. (The subtraction
+    itself is tested against plain numpy above; this is about the buffers.)"""
+    from voxel_carving_ros.capture import Capture
+    from voxel_carving_ros.carving.visual_hull import visual_hull_reference
+    from voxel_carving_ros.pipeline import Reconstructor
+
+    cap = Capture(synth_capture("moving", n_cameras=4, frames=3))
+    p = CarverParams(silhouettes="background", resolution=24)
+    backgrounds = {c: cap.background(c) for c in cap.rig.names}
+    rec = Reconstructor(cap.rig, p, backgrounds)
+    for n, frame in enumerate(cap.frames):
+        images = {c: cap.image(c, frame) for c in cap.rig.names}
+        r = rec.reconstruct(images)
+        stack = rec._stack
+        # plain subtraction, a fresh threshold per camera (the scenes' noise is below bg_threshold)
+        truth = [silhouette.from_background(images[c], backgrounds[c], p) for c in cap.rig.names]
+        assert truth[0].any() and all(np.array_equal(t, s) for t, s in zip(truth, stack.masks))
+        sat_total = [int(stack.sat[c, stack.box[c, 3], stack.box[c, 2]]) for c in range(len(truth))]
+        assert sat_total == [int(t.sum()) for t in truth] == list(stack.count)
+        np.testing.assert_array_equal(r.occupancy, visual_hull_reference(stack.P, truth, r.grid))
+        if n:  # from the second frame set on, the masks were made in the stack itself
+            sils = rec.silhouettes(images)
+            assert all(np.shares_memory(s, stack.masks[c]) for c, s in enumerate(sils))

@@ -26,7 +26,7 @@ from .carving.gvc import calibrated
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.projection import focal_lengths
 from .carving.voxel_coloring import check_ordinal_visibility
-from .carving.visual_hull import SilhouetteStack, visual_hull_dense, visual_hull_octree
+from .carving.visual_hull import SilhouetteStack, in_stack, visual_hull_dense, visual_hull_octree
 from .temporal import SeedReport, SeededStart, StreamState
 
 
@@ -194,7 +194,10 @@ class Reconstructor:
                     if bg is None:
                         raise FrameSetError(f"camera '{cam.name}': no background image "
                                             f"(silhouettes: background needs one per camera)")
-                    sil, boxes[len(out)] = silhouette.foreground(img, bg, p, self._bg_noise[cam.name])
+                    # written straight into the mask stack the frame set's build reuses (not under outside:
+                    # keep, where the build marks unseen pixels in that buffer)
+                    buf = in_stack(self._stack, len(out), img.shape[:2]) if p.outside != "keep" else None
+                    sil, boxes[len(out)] = silhouette.foreground(img, bg, p, self._bg_noise[cam.name], out=buf)
                 else:
                     sil = silhouette.from_threshold(img, p)
             out.append(sil)

@@ -215,13 +215,17 @@ def from_background(image: np.ndarray, background: np.ndarray, p: CarverParams,
 
 
 def foreground(image: np.ndarray, background: np.ndarray, p: CarverParams,
-               noise: NoiseThreshold | None = None) -> tuple[np.ndarray, tuple]:
+               noise: NoiseThreshold | None = None, out: np.ndarray | None = None) -> tuple[np.ndarray, tuple]:
     """from_background(), and the bounding box (x, y, w, h) of its foreground, found by the subtraction
-    itself (no whole-image scan after it)."""
+    itself (no whole-image scan after it). `out`: a C-contiguous uint8 (H, W) array to write the mask
+    in (the pipeline's mask stack: no copy into it afterwards)."""
     if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
         raise InputError(f"background: image shape {image.shape} differs from background {background.shape} "
                          f"(both must be RGB)")
-    out = np.empty(image.shape[:2], np.uint8)
+    if out is None:
+        out = np.empty(image.shape[:2], np.uint8)
+    elif out.shape != image.shape[:2] or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise ValueError(f"out: expected a C-contiguous uint8 {image.shape[:2]}, got {out.dtype} {out.shape}")
     shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
     image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
     thr = (noise or NoiseThreshold()).get(image, background, p)

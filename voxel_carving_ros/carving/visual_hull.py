@@ -79,7 +79,10 @@ class SilhouetteStack:
             h, w = m.shape
             if (h, w) != (hmax, wmax):
                 stack[c] = 0
-            np.not_equal(m, 0, out=stack[c, :h, :w].view(np.bool_))  # any nonzero -> 1, in one pass (10x np.minimum)
+            if not (m.shape == stack.shape[1:] and m.dtype == np.uint8
+                    and m.__array_interface__["data"][0] == stack[c].__array_interface__["data"][0]):
+                # (a mask written in this buffer already, 0/1, by its maker (in_stack) is not copied)
+                np.not_equal(m, 0, out=stack[c, :h, :w].view(np.bool_))  # nonzero -> 1 in one pass (10x np.minimum)
             fill = unseen is not None and unseen[c] is not None
             if fill:  # the silhouette's own count first: the unseen pixels packed as 1 are not foreground
                 count[c] = int(np.count_nonzero(stack[c, :h, :w]))
@@ -94,6 +97,14 @@ class SilhouetteStack:
             if not fill:
                 count[c] = (sat[c, bh, bw] if with_sat else np.count_nonzero(stack[c, :h, :w])) if bw else 0
         return cls(P, stack, sat, sizes, box, count)
+
+
+def in_stack(stack: "SilhouetteStack | None", c: int, shape: tuple) -> np.ndarray | None:
+    """Camera c's mask buffer in a stack that the next build will reuse, where a mask maker can write
+    its 0/1 mask straight in (and build skips the copy): None unless every mask has this `shape`."""
+    if stack is None or stack.masks.shape[1:] != tuple(shape) or c >= stack.masks.shape[0]:
+        return None
+    return stack.masks[c]
 
 
 @nb.njit(cache=True, inline="always")
