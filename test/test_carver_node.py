@@ -50,6 +50,54 @@ def test_end_to_end_against_truth(env, synth_capture):
         assert m["iou"] > 0.95, (frame, m)
 
 
+def test_live_node_takes_camera_messages_on_its_own_thread(env, synth_capture):
+    """Live (threaded), the camera subscriptions are served by the node's taker thread, not the executor:
+    their group is never run by the executor, their message_lost handlers are; a subscription remade
+    for a publisher's reliability is served again; destroying the node stops the thread."""
+    import threading
+
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from voxel_carving_ros.ros.convert import rgb_to_image_msg
+
+    cap_dir = synth_capture("moving", n_cameras=3, frames=2)
+    cap = Capture(cap_dir)
+    node = make_node(env, cap_dir, resolution=24)
+    taker, links = node._taker, list(node.links.values())
+    assert links and all(link.sub.callback_group is taker.group for link in links)
+    assert all(not taker.group.can_execute(link.sub) for link in links)
+    handlers = [h for link in links for h in link.sub.event_handlers]
+    assert handlers and all(h.callback_group is node.default_callback_group for h in handlers)
+    threads = set()
+    cb = links[0].callback  # what the remade subscription will call: the threads it is called on noted
+    links[0].callback = lambda msg: (threads.add(threading.current_thread().name), cb(msg))
+    tester = env.add(Node("tester", context=env.context))
+    got = []
+    tester.create_subscription(PointCloud2, "/voxel_carver/occupancy", got.append, 10)
+    qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)  # auto remakes the subscriptions reliable
+    pubs = {c: tester.create_publisher(Image, f"/{c}/image_raw", qos) for c in cap.rig.names}
+    assert env.spin_until(lambda: all(link.reliability == "reliable" for link in links)
+                          and all(p.get_subscription_count() for p in pubs.values()), timeout=10)
+    assert all(link.sub.callback_group is taker.group for link in links)
+    # the remade readers match a moment after they exist: a frame set is published again, under a new
+    # stamp, until its cloud comes (deadline 10 s)
+    n, sets = 0, [[rgb_to_image_msg(cap.image(c, f)) for c in pubs] for f in cap.frames]
+    for i in range(len(sets)):
+        for _ in range(50):
+            n += 1
+            for pub, msg in zip(pubs.values(), sets[i]):
+                msg.header = header(10**9 + n * 33_000_000)
+                pub.publish(msg)
+            if env.spin_until(lambda: len(got) > i, timeout=0.2):
+                break
+        assert len(got) > i, f"no cloud for frame set {i}"
+    assert node.sync.stats[cap.rig.names[1]].received >= len(cap.frames)
+    assert threads == {"vc_taker"}
+    node.destroy_node()
+    assert not taker._thread.is_alive()
+
+
 # --- deterministic (threaded=False) node tests: every set is processed inside the callback -----------
 class Harness:
     """A carver node plus a tester node publishing a capture and collecting the outputs."""

@@ -36,7 +36,8 @@ from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
 from . import cdr, parameters
 from .qos import NO_PUBLISHER, CameraLink, camera_qos
-from .spin import run_node
+from .spin import name_os_thread, run_node
+from .taker import Taker
 from .convert import (ConversionError, box_lines, camera_info_intrinsics, compressed_to_mono, compressed_to_rgb,
                       cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg)
 from .diagnostics import carver_diagnostics
@@ -46,16 +47,6 @@ MASK = "/mask"  # channel suffix of a camera's mask topic in the synchroniser
 
 def stamp_ns(header) -> int:
     return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
-
-def _name_os_thread(name: str) -> None:
-    """Give the calling thread an OS name (Linux; `top -H` and profilers show it). A no-op elsewhere."""
-    try:
-        import ctypes
-
-        ctypes.CDLL(None).prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
-    except (OSError, AttributeError):
-        pass
 
 
 AWAIT_LOG_S = 5.0     # a node with no input says what it awaits after this long, then every 30 s
@@ -118,6 +109,9 @@ class CarverNode(Node):
         self._make_sync()
 
         p = self.params
+        # live, the camera messages are taken on a thread of their own (taker.py: half the executor's cost
+        # per image); inline processing (bags) keeps them on the executor, in order with everything else
+        self._taker = Taker(self) if threaded else None
         self.links: dict = {}  # topic -> CameraLink of the image and mask subscriptions
         self._subs = []
         for cam in self.rig.cameras:
@@ -201,7 +195,8 @@ class CarverNode(Node):
 
     # --- camera links: QoS per topic --------------------------------------------------------------
     def _link(self, channel: str, topic: str, cls) -> None:
-        link = self.links[topic] = CameraLink(channel, topic, cls, self._image_cb(channel, topic, cls), raw=True)
+        link = self.links[topic] = CameraLink(channel, topic, cls, self._image_cb(channel, topic, cls), raw=True,
+                                              taker=self._taker)
         link.event_callbacks = SubscriptionEventCallbacks(message_lost=self._lost_cb(link))  # transport losses
         link.follow(self, self.params)
 
@@ -295,7 +290,7 @@ class CarverNode(Node):
 
     # --- worker -------------------------------------------------------------------------------
     def _work(self) -> None:
-        _name_os_thread("vc_worker")
+        name_os_thread("vc_worker")
         while True:
             with self._cond:
                 while not self._pending and not self._stop:
@@ -587,6 +582,8 @@ class CarverNode(Node):
         self.pub_diag.publish(carver_diagnostics(self))
 
     def destroy_node(self):
+        if self._taker is not None:  # no callback after this
+            self._taker.stop()
         with self._cond:
             self._stop = True
             self._cond.notify_all()

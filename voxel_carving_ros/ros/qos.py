@@ -29,8 +29,9 @@ class CameraLink:
     """One camera topic's subscription and the reliability it was made with, and the messages the
     transport reported lost on it (set by the node's message_lost callback)."""
 
-    def __init__(self, channel: str, topic: str, cls, callback, raw: bool = False):
+    def __init__(self, channel: str, topic: str, cls, callback, raw: bool = False, taker=None):
         self.channel, self.topic, self.cls, self.callback, self.raw = channel, topic, cls, callback, raw
+        self.taker = taker  # a taker.Taker that serves the subscription (None: the executor)
         self.event_callbacks = None
         self.sub = None
         self.reliability, self.why = "", ""
@@ -54,10 +55,15 @@ class CameraLink:
         if rel == self.reliability:
             return
         if self.sub is not None:
+            if self.taker is not None:
+                self.taker.remove(self.sub)
             node.destroy_subscription(self.sub)
         self.reliability = rel
         self.sub = node.create_subscription(self.cls, self.topic, self.callback, camera_qos(p, rel), raw=self.raw,
-                                            event_callbacks=self.event_callbacks)
+                                            event_callbacks=self.event_callbacks,
+                                            callback_group=None if self.taker is None else self.taker.group)
+        if self.taker is not None:
+            self.taker.add(self.sub)
         node.get_logger().info(f"{self.topic}: subscribed {rel} ({self.why})")
 
     def incompatible(self, node) -> int:

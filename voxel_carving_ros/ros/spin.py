@@ -21,6 +21,16 @@ from .transport import use_large_image_profile
 CONFIG_ERRORS = (InputError, OSError, ParameterException, InvalidTopicNameException)
 
 
+def name_os_thread(name: str) -> None:
+    """Give the calling thread an OS name (Linux; `top -H` and profilers show it). A no-op elsewhere."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
 def _params_file_problem(argv: list) -> str:
     """What is wrong with a --params-file given after --ros-args ('' when nothing): missing,
     unreadable, not YAML or not a mapping of node sections."""

@@ -1,0 +1,122 @@
+"""Camera messages taken on a thread of their own, from a wait set over the camera subscriptions alone.
+
+rclpy's executor builds its wait set from every entity of the node at each wake (subscriptions, their
+QoS event handlers, timers, the parameter services, guard conditions) and wraps each message in a
+task: on this 2-core machine 0.57 ms of the executor thread per raw 640x480 image, against 0.30 ms
+for a wait set over the 8 image subscriptions taking what is ready (`benchmarks/bench_node.py`;
+README, Node benchmark). The subscriptions belong to a callback group the executor never runs
+(`Taken`), so exactly one thread takes from them; their QoS event handlers (message_lost) stay with
+the executor. This is rclpy's own wait-set binding, the one its executors use.
+"""
+from __future__ import annotations
+
+import threading
+import traceback
+from contextlib import ExitStack
+
+from rclpy.callback_groups import CallbackGroup
+from rclpy.exceptions import InvalidHandle
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+
+WAIT_NS = 200_000_000  # a wake at least this often: a stop or a changed subscription is also signalled
+
+
+class Taken(CallbackGroup):
+    """A callback group the executor leaves alone: its entities are served by a Taker."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
+class Taker:
+    """Waits on the subscriptions given to it and calls each one's callback with every message ready
+    (raw subscriptions: the serialized bytes), on thread `name`. `add`/`remove` from any thread."""
+
+    def __init__(self, node, name: str = "vc_taker"):
+        self.node = node
+        self.group = Taken()
+        self._subs: list = []
+        self._lock = threading.Lock()
+        self._stop = False
+        self._wake = node.create_guard_condition(lambda: None, callback_group=self.group)
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def add(self, sub) -> None:
+        """Serve `sub` (made with callback_group=self.group); its event handlers go back to the node's
+        default group, where the executor runs them."""
+        default = self.node.default_callback_group
+        for handler in sub.event_handlers:
+            handler.callback_group = default
+            default.add_entity(handler)
+        with self._lock:
+            self._subs.append(sub)
+        self._wake.trigger()
+
+    def remove(self, sub) -> None:
+        with self._lock:
+            if sub in self._subs:
+                self._subs.remove(sub)
+        self._wake.trigger()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        with self._lock:
+            self._stop = True
+        try:
+            self._wake.trigger()
+        except InvalidHandle:  # the context is gone already; the thread ends at its next wake
+            pass
+        self._thread.join(timeout)
+
+    def _run(self) -> None:
+        from .spin import name_os_thread
+
+        name_os_thread(self._thread.name)
+        context = self.node.context
+        while True:
+            with self._lock:
+                if self._stop:
+                    return
+                subs = list(self._subs)
+            if not context.ok():
+                return
+            try:
+                self._wait_and_take(subs, context)
+            except InvalidHandle:  # a subscription (or the context) destroyed under us: look again
+                continue
+
+    def _wait_and_take(self, subs: list, context) -> None:
+        with ExitStack() as held:  # as the executor does: a handle in use is not destroyed under the wait
+            live = []
+            for sub in subs:
+                try:
+                    held.enter_context(sub.handle)
+                    live.append(sub)
+                except InvalidHandle:
+                    pass
+            held.enter_context(self._wake.handle)
+            held.enter_context(context.handle)
+            ws = _rclpy.WaitSet(len(live), 1, 0, 0, 0, 0, context.handle)
+            ws.clear_entities()
+            for sub in live:
+                ws.add_subscription(sub.handle)
+            ws.add_guard_condition(self._wake.handle)
+            ws.wait(WAIT_NS)
+            ready = ws.get_ready_entities("subscription")
+            for sub in live:
+                if sub.handle.pointer not in ready:
+                    continue
+                while True:  # all that is queued: the synchroniser matches bursts
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                    if taken is None:
+                        break
+                    try:
+                        sub.callback(taken[0])
+                    except Exception:  # a bug in a callback: its traceback, and the node keeps taking
+                        self.node.get_logger().error(f"{sub.topic_name}: callback failed:\n{traceback.format_exc()}")
