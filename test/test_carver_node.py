@@ -51,9 +51,9 @@ def test_end_to_end_against_truth(env, synth_capture):
 
 
 def test_live_node_takes_camera_messages_on_its_own_thread(env, synth_capture):
-    """Live (threaded), the camera subscriptions are served by the node's taker thread, not the executor:
-    their group is never run by the executor, their message_lost handlers are; a subscription remade
-    for a publisher's reliability is served again; destroying the node stops the thread."""
+    """Live (threaded), the camera subscriptions and their QoS event handlers are served by the node's
+    taker thread, never by the executor; a subscription remade for a publisher's reliability is served
+    again; destroying the node stops the thread."""
     import threading
 
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -68,7 +68,7 @@ def test_live_node_takes_camera_messages_on_its_own_thread(env, synth_capture):
     assert links and all(link.sub.callback_group is taker.group for link in links)
     assert all(not taker.group.can_execute(link.sub) for link in links)
     handlers = [h for link in links for h in link.sub.event_handlers]
-    assert handlers and all(h.callback_group is node.default_callback_group for h in handlers)
+    assert handlers and all(h.callback_group is taker.group for h in handlers)
     threads = set()
     cb = links[0].callback  # what the remade subscription will call: the threads it is called on noted
     links[0].callback = lambda msg: (threads.add(threading.current_thread().name), cb(msg))
@@ -96,6 +96,27 @@ def test_live_node_takes_camera_messages_on_its_own_thread(env, synth_capture):
     assert threads == {"vc_taker"}
     node.destroy_node()
     assert not taker._thread.is_alive()
+
+
+def test_live_node_serves_qos_events_on_the_taker(env, synth_capture):
+    """A reliable camera subscription's QoS events reach their callbacks on the taker thread: a
+    best-effort publisher (which can never match it) raises the incompatible-QoS event there."""
+    import threading
+
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    cap_dir = synth_capture("moving", n_cameras=3, frames=2)
+    node = make_node(env, cap_dir, resolution=24, image_reliability="reliable")
+    link = next(iter(node.links.values()))
+    seen = []
+    link.event_callbacks.incompatible_qos = lambda info: seen.append(threading.current_thread().name)
+    link.reliability = ""  # remade with the callback above
+    link.follow(node, node.params)
+    tester = env.add(Node("tester", context=env.context))
+    tester.create_publisher(Image, link.topic, QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+    assert env.spin_until(lambda: seen, timeout=10), "no incompatible-QoS event"
+    assert set(seen) == {"vc_taker"}
 
 
 # --- deterministic (threaded=False) node tests: every set is processed inside the callback -----------

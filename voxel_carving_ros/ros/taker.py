@@ -5,8 +5,11 @@ QoS event handlers, timers, the parameter services, guard conditions) and wraps 
 task: on this 2-core machine 0.57 ms of the executor thread per raw 640x480 image, against 0.30 ms
 for a wait set over the 8 image subscriptions taking what is ready (`benchmarks/bench_node.py`;
 README, Node benchmark). The subscriptions belong to a callback group the executor never runs
-(`Taken`), so exactly one thread takes from them; their QoS event handlers (message_lost) stay with
-the executor. This is rclpy's own wait-set binding, the one its executors use.
+(`Taken`), so exactly one thread takes from them. Their QoS event handlers (message_lost, the
+incompatible-QoS log) are served here too: a reader's events and its data share one DDS status
+condition, and an executor waiting on the events alone would wake for every image the taker has yet
+to take (measured: 2,000 empty wakes a second). This is rclpy's own wait-set binding, the one its
+executors use.
 """
 from __future__ import annotations
 
@@ -49,12 +52,7 @@ class Taker:
         self._thread.start()
 
     def add(self, sub) -> None:
-        """Serve `sub` (made with callback_group=self.group); its event handlers go back to the node's
-        default group, where the executor runs them."""
-        default = self.node.default_callback_group
-        for handler in sub.event_handlers:
-            handler.callback_group = default
-            default.add_entity(handler)
+        """Serve `sub` (made with callback_group=self.group) and its event handlers."""
         with self._lock:
             self._subs.append(sub)
         self._wake.trigger()
@@ -100,14 +98,24 @@ class Taker:
                     live.append(sub)
                 except InvalidHandle:
                     pass
+            events = []
+            for sub in live:
+                for handler in sub.event_handlers:
+                    held.enter_context(handler)
+                    events.append(handler)
             held.enter_context(self._wake.handle)
             held.enter_context(context.handle)
-            ws = _rclpy.WaitSet(len(live), 1, 0, 0, 0, 0, context.handle)
+            ws = _rclpy.WaitSet(len(live), 1, 0, 0, 0, len(events), context.handle)
             ws.clear_entities()
             for sub in live:
                 ws.add_subscription(sub.handle)
+            for handler in events:
+                handler.add_to_wait_set(ws)
             ws.add_guard_condition(self._wake.handle)
             ws.wait(WAIT_NS)
+            for handler in events:
+                if handler.is_ready(ws):
+                    _run_event(handler, handler.take_data())
             ready = ws.get_ready_entities("subscription")
             for sub in live:
                 if sub.handle.pointer not in ready:
@@ -120,3 +128,14 @@ class Taker:
                         sub.callback(taken[0])
                     except Exception:  # a bug in a callback: its traceback, and the node keeps taking
                         self.node.get_logger().error(f"{sub.topic_name}: callback failed:\n{traceback.format_exc()}")
+
+
+def _run_event(handler, data) -> None:
+    """An event handler's callback (a coroutine that awaits nothing for a plain callback), run to its end."""
+    coro = handler.execute(data)
+    try:
+        coro.send(None)
+    except StopIteration:
+        return
+    coro.close()
+    raise RuntimeError(f"{handler!r}: an event callback that awaits is not supported here")
