@@ -56,6 +56,9 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a parameter")
     ap.add_argument("--no-targets", action="store_true", help="only the frame set table")
+    ap.add_argument("--distorted", type=float, default=0.0, metavar="K1",
+                    help="give every camera radial distortion k1 = K1 (k2 = K1 / 4) and record the capture "
+                         "through it: the frame set then undistorts what it needs")
     args = ap.parse_args()
     w, h = (int(v) for v in args.size.split("x"))
     from voxel_carving_ros.ros.convert import pointcloud2_msg
@@ -66,6 +69,8 @@ def main() -> int:
     with tempfile.TemporaryDirectory() as tmp:
         cap = Capture(synthesize("moving", Path(tmp) / "m", n_cameras=args.cameras, frames=4, size=(w, h),
                                  resolution=64))
+        if args.distorted:
+            cap = Capture(distort_capture(cap, args.distorted))
         params = CarverParams.from_dict({"silhouettes": "background", "resolution": args.resolution, **{
             k: type(getattr(CarverParams(), k))(v) if not isinstance(getattr(CarverParams(), k), bool)
             else v.lower() in ("1", "true", "yes") for k, v in overrides.items()}})
@@ -105,6 +110,23 @@ def main() -> int:
             print()
             targets(args, med, rec, frames, cap)
     return 0
+
+
+def distort_capture(cap, k1: float) -> Path:
+    """The capture as lenses with radial distortion k1 (k2 = k1 / 4) would have recorded it: images and
+    backgrounds distorted in place, the rig file carrying D."""
+    import cv2
+
+    from voxel_carving_ros.rig import Rig
+
+    folder = cap.root
+    rig = Rig.load(folder / "rig.yaml")
+    for cam in rig.cameras:
+        cam.D = np.array([k1, k1 / 4, 0.0, 0.0, 0.0])
+        for f in list((folder / "images" / cam.name).iterdir()) + [folder / "background" / f"{cam.name}.png"]:
+            cv2.imwrite(str(f), cam.distort(cv2.imread(str(f), cv2.IMREAD_UNCHANGED)))
+    rig.save(folder / "rig.yaml")
+    return folder
 
 
 def _median_ms(fn, repeats: int) -> float:

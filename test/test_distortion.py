@@ -90,3 +90,34 @@ def test_outside_keep_does_not_carve_where_undistortion_has_no_pixels():
     r = Reconstructor(rig, CarverParams(resolution=24, outside="keep", colour=False)).reconstruct(
         {"c": img}, {"c": np.full((120, 160), 255, np.uint8)})
     assert r.occupancy.all()
+
+
+@pytest.mark.parametrize("method", ["visual_hull", "gvc"])
+def test_a_frame_set_undistorts_each_image_once(synth_capture, tmp_path, method, monkeypatch):
+    """The colour and photo stages take the images the background subtraction undistorted (an RGB remap
+    is the costly part of a distorted rig's frame set): one remap per camera and frame set, and the
+    same occupancy and colours as undistorting them again."""
+    from voxel_carving_ros.camera import Camera
+
+    cap = Capture(distorted_copy(synth_capture("moving", n_cameras=3, frames=2, size=(160, 120)),
+                                 tmp_path / "distorted"))
+    params = CarverParams(resolution=24, silhouettes="background", method=method, dynamic=False)
+    backgrounds = {c: cap.background(c) for c in cap.rig.names}
+    images = {c: cap.image(c, cap.frames[1]) for c in cap.rig.names}
+    fresh = Reconstructor(cap.rig, params, backgrounds)
+    fresh._undistorted_images = lambda imgs: [c.undistort(imgs[c.name]) for c in fresh.rig.cameras]
+    expected = fresh.reconstruct(images)
+    calls = []
+    real = Camera.undistort
+
+    def counted(self, im, nearest=False):
+        calls.append(self.name)
+        return real(self, im, nearest)
+
+    monkeypatch.setattr(Camera, "undistort", counted)
+    rec = Reconstructor(cap.rig, params, backgrounds)
+    calls.clear()
+    got = rec.reconstruct(images)
+    assert sorted(calls) == sorted(cap.rig.names)  # one remap per camera
+    np.testing.assert_array_equal(got.occupancy, expected.occupancy)
+    np.testing.assert_array_equal(got.surface_rgb, expected.surface_rgb)

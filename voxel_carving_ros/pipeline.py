@@ -120,11 +120,12 @@ class Reconstructor:
         self._fx = None     # and their focal lengths
         self._geometry: list = []  # findings of the rig and volume (health.py), with the projections
         self._stack = None
+        self._undistorted: dict = {}
         self._colour_buffers = ColourBuffers()
         self._noise = None  # image noise sigma for ftest, estimated once
         self.stream = StreamState()  # one stream's temporal state (moving scenes)
         self._spare_views = None
-        self.backgrounds = {}
+        self.backgrounds = {}  # camera -> undistorted empty-scene image
         self._bg_noise: dict = {}  # camera -> its background-subtraction threshold, kept across frame sets
         self._mask01: dict = {}    # camera -> its uint8 masks are 0/1 (not 0/255), from its first non-empty one
         self._unseen_count = None  # per camera, the pixels undistortion fills (outside: keep)
@@ -167,6 +168,7 @@ class Reconstructor:
         """0/1 undistorted silhouettes, one per rig camera, from the configured source (None: none)."""
         p = self.params
         self._boxes = None  # each silhouette's bounding box, where the subtraction found it
+        self._undistorted = {}  # camera -> this frame set's image undistorted here (remapped once a set)
         if p.silhouettes == "none":
             return None
         out = []
@@ -188,7 +190,7 @@ class Reconstructor:
                 img = images.get(cam.name)
                 if img is None:
                     raise FrameSetError(f"camera '{cam.name}': no image in this frame set")
-                img = cam.undistort(img)
+                img = self._undistorted[cam.name] = cam.undistort(img)
                 if p.silhouettes == "background":
                     bg = self.backgrounds.get(cam.name)
                     if bg is None:
@@ -203,6 +205,12 @@ class Reconstructor:
             out.append(sil)
         self._boxes = boxes if all(b is not None for b in boxes) else None
         return out
+
+    def _undistorted_images(self, images: dict) -> list[np.ndarray]:
+        """This frame set's images undistorted, in rig order: the ones the silhouettes undistorted
+        already (an RGB remap is 1.5 ms a 640x480 image here), the others now."""
+        return [self._undistorted[c.name] if c.name in self._undistorted else c.undistort(images[c.name])
+                for c in self.rig.cameras]
 
     def photo_test(self, undistorted: list[np.ndarray], sils: list[np.ndarray] | None) -> PhotoTest:
         """The consistency test; the image noise for ftest is estimated once: from the background images,
@@ -279,7 +287,7 @@ class Reconstructor:
             findings += health.silhouette_findings(self.rig.names, fg, pixels, p.carve_votes)
         views = None
         if photo:
-            undistorted = [c.undistort(images[c.name]) for c in self.rig.cameras]
+            undistorted = self._undistorted_images(images)
             unseen_px = [c.unseen_pixels() for c in self.rig.cameras]
             if self._fx is None:
                 self._fx = focal_lengths(self._P)
@@ -318,7 +326,7 @@ class Reconstructor:
                               reset, start_voxels=n_hull)
             if p.colour and all(n in images for n in self.rig.names):
                 result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
-                                                   [c.undistort(images[c.name]) for c in self.rig.cameras],
+                                                   self._undistorted_images(images),
                                                    buffers=self._colour_buffers)
                 timings["colour"] = time.perf_counter() - t2
         result.seed = seed
