@@ -7,8 +7,9 @@ The `moving` synthetic scene rendered by `synth` (8 ring cameras, background ima
 background subtraction, the octree visual hull, colours, and the PointCloud2 message, as the node
 runs them (Reconstructor.reconstruct, then points and the message). The yardstick: OpenCV's absdiff +
 grey conversion + threshold over the same image and background pairs, a memory-bound floor for
-reading every pixel twice. Medians over --repeats frame sets, alternating the scene's frames; the
-ratio is frame set / yardstick.
+reading every pixel twice, timed after a frame set and a pause of YARD_PAUSE (numba's worker threads
+spin for a while after each parallel region and slowed OpenCV down right after one). Medians
+over --repeats frame sets, alternating the scene's frames; the ratio is frame set / yardstick.
 
 Then (unless --no-targets) the other targets of the studio-scale issue, measured in the same run, a
 row each with its configuration, the figure, the target and whether it is met: the octree visual
@@ -39,6 +40,9 @@ from voxel_carving_ros.capture import Capture  # noqa: E402
 from voxel_carving_ros.params import CarverParams  # noqa: E402
 from voxel_carving_ros.pipeline import Reconstructor  # noqa: E402
 from voxel_carving_ros.synth import synthesize  # noqa: E402
+
+
+YARD_PAUSE = 0.25  # s: longer than numba's (libgomp's) worker threads spin after a parallel region
 
 
 def yardstick(images, backgrounds) -> None:
@@ -88,16 +92,23 @@ def main() -> int:
             xyz, rgb = r.points("surface")
             pointcloud2_msg(xyz, rgb)
             t2 = time.perf_counter()
-            yardstick(list(images.values()), bgs)
-            t3 = time.perf_counter()
             if n < 2:
                 continue
             for k in ("silhouettes", "carve", "colour"):
                 stages[k].append(r.timings.get(k, 0.0))
-            stages["pack"].append(r.timings["carve"] - r.timings["hull"])
+            stages["pack"].append(r.timings["carve"] - r.timings.get("hull", 0.0))
             stages["message"].append(t2 - t1)
             stages["total"].append(t2 - t0)
-            stages["yardstick"].append(t3 - t2)
+        # the yardstick, each time after a frame set (the same images, as much in cache) and a pause:
+        # numba's worker threads spin for tens of ms after a parallel region, and OpenCV run right
+        # after a frame set shared the cores with them (3.6 against 2.1 ms here, flattering the ratio)
+        for n in range(args.repeats):
+            images = frames[n % len(frames)]
+            rec.reconstruct(images, stamp=(args.repeats + 2 + n) / 30.0)
+            time.sleep(YARD_PAUSE)
+            t0 = time.perf_counter()
+            yardstick(list(images.values()), bgs)
+            stages["yardstick"].append(time.perf_counter() - t0)
         med = {k: 1e3 * statistics.median(v) for k, v in stages.items()}
         print(f"{args.cameras} cameras {w}x{h}, {args.resolution}^3, silhouettes from background, octree, colour; "
               f"median of {args.repeats} frame sets\n")
