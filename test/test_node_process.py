@@ -157,6 +157,7 @@ def test_streamed_sets_all_come_out(synth_capture, tmp_path, reliability):
     assert {v for k, v in diag.items() if k.endswith(".qos")} == {want}, diag
     assert "transport: Fast DDS profile" in log and f"/cam0/mask: subscribed {reliability}" in log, log
     assert np.median(r["latency_ms"]) < 500.0, r["latency_ms"]  # not a queue building up
+    assert "Traceback" not in log and "Exception in thread" not in log, log  # SIGTERM ends every thread quietly
 
 
 def test_replay_feeds_the_node_every_set(tmp_path):

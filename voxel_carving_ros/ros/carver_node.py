@@ -111,7 +111,7 @@ class CarverNode(Node):
         p = self.params
         # live, the camera messages are taken on a thread of their own (taker.py: half the executor's cost
         # per image); inline processing (bags) keeps them on the executor, in order with everything else
-        self._taker = Taker(self) if threaded else None
+        self._taker = Taker(self) if threaded else None  # its thread starts when the node is built
         self.links: dict = {}  # topic -> CameraLink of the image and mask subscriptions
         self._subs = []
         for cam in self.rig.cameras:
@@ -156,6 +156,8 @@ class CarverNode(Node):
         self.get_logger().info(
             f"carving {len(self.rig.cameras)} cameras ({', '.join(self.rig.names)}) from {self.rig.source}, "
             f"silhouettes from {p.silhouettes}, method {p.method}; {self.state}")
+        if self._taker is not None:  # last: a node that fails to build leaves no thread behind
+            self._taker.start()
 
     # --- set-up ------------------------------------------------------------------------------
     @staticmethod
@@ -248,14 +250,14 @@ class CarverNode(Node):
                 self.bad[cam] += 1
                 self._warn_once(("bad", cam), f"{topic}: message of {len(msg)} bytes has no header; dropped")
                 return
-            with self._lock:
+            with self._lock:  # sets are queued under the lock: the taker and the executor's poll form them
                 jumps = self.sync.jumps
                 sets = self.sync.add(channel, stamp, (topic, cls, msg))
                 if self.sync.jumps != jumps:
                     self.get_logger().info(f"{topic}: stamp {stamp / 1e9:.3f} s is more than 1 s before the last frame "
                                            f"set: time went back (a bag looped?), synchroniser restarted")
-            for s in sets:
-                self._submit(s)
+                for s in sets:
+                    self._submit(s)
         return cb
 
     def _info_cb(self, cam: str, topic: str):
@@ -264,17 +266,15 @@ class CarverNode(Node):
         return cb
 
     def _poll(self) -> None:
-        with self._lock:
-            sets = self.sync.poll()
-        for s in sets:
-            self._submit(s)
+        with self._lock:  # in order with the taker's (a set formed on either thread goes out in stamp order)
+            for s in self.sync.poll():
+                self._submit(s)
 
     def flush_sync(self) -> None:
         """End of input (a bag): the synchroniser emits what it holds for a better match."""
         with self._lock:
-            sets = self.sync.flush()
-        for s in sets:
-            self._submit(s)
+            for s in self.sync.flush():
+                self._submit(s)
 
     def _submit(self, fs: FrameSet) -> None:
         self.set_rate.tick()
@@ -539,8 +539,8 @@ class CarverNode(Node):
             self.learner = None
             self._reconstructors.clear()
             self._reset_reason = "~/reset"
-        with self._cond:
-            self._pending.clear()
+            with self._cond:  # under the lock: no set formed before the reset is queued after it
+                self._pending.clear()
         response.success = True
         response.message = "synchroniser queues and temporal state cleared"
         return response

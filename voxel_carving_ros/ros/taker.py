@@ -3,20 +3,21 @@
 rclpy's executor builds its wait set from every entity of the node at each wake (subscriptions, their
 QoS event handlers, timers, the parameter services, guard conditions) and wraps each message in a
 task: on this 2-core machine 0.57 ms of the executor thread per raw 640x480 image, against 0.30 ms
-for a wait set over the 8 image subscriptions taking what is ready (`benchmarks/bench_node.py`;
-README, Node benchmark). The subscriptions belong to a callback group the executor never runs
-(`Taken`), so exactly one thread takes from them. Their QoS event handlers (message_lost, the
-incompatible-QoS log) are served here too: a reader's events and its data share one DDS status
-condition, and an executor waiting on the events alone would wake for every image the taker has yet
-to take (measured: 2,000 empty wakes a second). This is rclpy's own wait-set binding, the one its
-executors use.
+for a wait set over the 8 image subscriptions taking what is ready (README, Node benchmark). The
+subscriptions belong to a callback group the executor never runs (`Taken`), so exactly one thread
+takes from them. Their QoS event handlers (message_lost, the incompatible-QoS log) are served here
+too: a reader's events and its data share one DDS status condition, and an executor waiting on the
+events alone would wake for every image the taker has yet to take (measured: 2,000 empty wakes a
+second). This is rclpy's own wait-set binding, the one its executors use.
 """
 from __future__ import annotations
 
 import threading
+import time
 import traceback
 from contextlib import ExitStack
 
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.callback_groups import CallbackGroup
 from rclpy.exceptions import InvalidHandle
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -38,8 +39,9 @@ class Taken(CallbackGroup):
 
 
 class Taker:
-    """Waits on the subscriptions given to it and calls each one's callback with every message ready
-    (raw subscriptions: the serialized bytes), on thread `name`. `add`/`remove` from any thread."""
+    """Waits on the subscriptions given to it and their QoS events, and calls each one's callback with
+    every message ready (raw subscriptions: the serialized bytes), on thread `name` once started.
+    `add`/`remove` from any thread."""
 
     def __init__(self, node, name: str = "vc_taker"):
         self.node = node
@@ -49,6 +51,8 @@ class Taker:
         self._stop = False
         self._wake = node.create_guard_condition(lambda: None, callback_group=self.group)
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+
+    def start(self) -> None:
         self._thread.start()
 
     def add(self, sub) -> None:
@@ -70,7 +74,8 @@ class Taker:
             self._wake.trigger()
         except InvalidHandle:  # the context is gone already; the thread ends at its next wake
             pass
-        self._thread.join(timeout)
+        if self._thread.is_alive():
+            self._thread.join(timeout)
 
     def _run(self) -> None:
         from .spin import name_os_thread
@@ -86,25 +91,46 @@ class Taker:
                 return
             try:
                 self._wait_and_take(subs, context)
-            except InvalidHandle:  # a subscription (or the context) destroyed under us: look again
-                continue
+            except InvalidHandle:
+                if self._stop or not context.ok():
+                    return
+                time.sleep(0.01)  # a subscription destroyed under us: look again, without spinning
+            except RCLError:
+                if not context.ok():  # shut down (Ctrl-C, SIGTERM) between the check and the wait
+                    return
+                self.node.get_logger().error(f"camera messages: {traceback.format_exc()}")
+                time.sleep(0.01)
+            except Exception:  # a bug: its traceback, and the node keeps taking
+                self.node.get_logger().error(f"camera messages: {traceback.format_exc()}")
+                time.sleep(0.01)
+
+    def _enter(self, held: ExitStack, subs: list) -> list:
+        """The subscriptions whose handles (and their event handlers') are held for this pass, as the
+        executor holds them: a handle in use is not destroyed under the wait. Destroyed ones are dropped."""
+        live = []
+        for sub in subs:
+            try:
+                with ExitStack() as one:
+                    one.enter_context(sub.handle)
+                    for handler in sub.event_handlers:
+                        one.enter_context(handler)
+                    held.enter_context(one.pop_all())
+                live.append(sub)
+            except InvalidHandle:
+                self.remove(sub)
+        return live
 
     def _wait_and_take(self, subs: list, context) -> None:
-        with ExitStack() as held:  # as the executor does: a handle in use is not destroyed under the wait
-            live = []
-            for sub in subs:
-                try:
-                    held.enter_context(sub.handle)
-                    live.append(sub)
-                except InvalidHandle:
-                    pass
-            events = []
-            for sub in live:
-                for handler in sub.event_handlers:
-                    held.enter_context(handler)
-                    events.append(handler)
-            held.enter_context(self._wake.handle)
+        with ExitStack() as held:
+            live = self._enter(held, subs)
+            try:
+                held.enter_context(self._wake.handle)
+            except InvalidHandle:  # the node is being destroyed
+                with self._lock:
+                    self._stop = True
+                return
             held.enter_context(context.handle)
+            events = [handler for sub in live for handler in sub.event_handlers]
             ws = _rclpy.WaitSet(len(live), 1, 0, 0, 0, len(events), context.handle)
             ws.clear_entities()
             for sub in live:
@@ -115,7 +141,7 @@ class Taker:
             ws.wait(WAIT_NS)
             for handler in events:
                 if handler.is_ready(ws):
-                    _run_event(handler, handler.take_data())
+                    self._call(handler, _run_event, handler, handler.take_data())
             ready = ws.get_ready_entities("subscription")
             for sub in live:
                 if sub.handle.pointer not in ready:
@@ -124,10 +150,14 @@ class Taker:
                     taken = sub.handle.take_message(sub.msg_type, sub.raw)
                     if taken is None:
                         break
-                    try:
-                        sub.callback(taken[0])
-                    except Exception:  # a bug in a callback: its traceback, and the node keeps taking
-                        self.node.get_logger().error(f"{sub.topic_name}: callback failed:\n{traceback.format_exc()}")
+                    self._call(sub, sub.callback, taken[0])
+
+    def _call(self, entity, fn, *args) -> None:
+        try:
+            fn(*args)
+        except Exception:  # a bug in a callback: its traceback, and the node keeps taking
+            name = getattr(entity, "topic_name", None) or repr(entity)
+            self.node.get_logger().error(f"{name}: callback failed:\n{traceback.format_exc()}")
 
 
 def _run_event(handler, data) -> None:
