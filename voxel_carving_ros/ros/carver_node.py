@@ -304,6 +304,8 @@ class CarverNode(Node):
         try:
             self.process(fs)
         except Exception as e:  # one bad set must never kill the node
+            if not self.context.ok():  # shutting down (Ctrl-C, SIGTERM): nowhere left to publish it
+                return
             self.drops["error"] += 1
             self.error_rate.tick()
             self._warn_once("error", f"frame set at {fs.stamp_ns} ns failed: {e}\n{traceback.format_exc()}",

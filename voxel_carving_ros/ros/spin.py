@@ -91,6 +91,11 @@ def run_node(make_node, program: str, args=None, usage: str | None = None) -> in
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # a callback that was publishing when SIGTERM/Ctrl-C shut the context down (rcl: "context is
+        # invalid") is the shutdown, not a bug; with the context still up it is one, and keeps its traceback
+        if node is None or node.context.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
