@@ -65,14 +65,14 @@ class Reconstruction:
     photo: object = None  # CarveResult of a photo method (rounds, voxels tested, carved, timings)
     seed: SeedReport | None = None  # what seeding from the previous frame set did
     findings: list = field(default_factory=list)  # degenerate inputs or result (health.py)
+    occupied: int = -1  # occupied voxels (counted once, by the octree where it carved)
+
+    _surface: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def seconds(self) -> float:
         """The frame set's time: its stages, each part counted once (in its stage)."""
         return sum(self.timings.get(k, 0.0) for k in STAGES)
-    occupied: int = -1  # occupied voxels (counted once, by the octree where it carved)
-
-    _surface: np.ndarray | None = field(default=None, repr=False)
 
     def surface(self) -> np.ndarray:
         """Indices (N, 3) of the surface voxels (computed once)."""
