@@ -62,10 +62,11 @@ def test_occluded_view_does_not_colour_the_voxel():
     assert (everyone[sel, 1] - everyone[sel, 2] <= 3).mean() < 0.1
 
 
-def test_depth_buffers_clear_only_where_voxels_reach_and_that_is_enough():
-    """The buffers are cleared only in the rectangle the voxels can reach; stale values elsewhere (here
-    0, which would hide every voxel) must never be read: colours equal those from fresh buffers."""
-    from voxel_carving_ros.colour import ColourBuffers
+def test_depth_buffers_reused_hold_nothing_of_earlier_calls():
+    """Buffers are kept between frame sets and cleared only where the last call wrote: after colouring
+    other voxels (more of them, elsewhere), the buffers equal fresh ones pixel for pixel (+inf off
+    the footprints) and so do the colours; the footprints cover a small part of the images."""
+    from voxel_carving_ros.colour import ColourBuffers, depth_buffers
 
     prims, cams = scene()
     rng = np.random.default_rng(0)
@@ -73,10 +74,14 @@ def test_depth_buffers_clear_only_where_voxels_reach_and_that_is_enough():
     grid = VoxelGrid.auto([-0.4, -0.4, 0.1], [0.55, 0.4, 0.9], 48)
     ijk = surface_indices(occupancy(prims, grid))
     P = np.stack([c.P for c in cams])
-    whole = ColourBuffers()
-    whole.get(len(cams), 150, 200)[...] = np.inf  # every pixel cleared: the reference
-    fresh = colour_voxels(grid, ijk, P, images, buffers=whole)
-    stale = ColourBuffers()
-    stale.get(len(cams), 150, 200)[...] = 0.0
-    np.testing.assert_array_equal(colour_voxels(grid, ijk, P, images, buffers=stale), fresh)
-    assert np.isinf(stale.zbuf).mean() < 0.9  # the clearing did not just cover everything
+    sizes = np.array([(im.shape[1], im.shape[0]) for im in images])
+    fresh = ColourBuffers()
+    want = colour_voxels(grid, ijk, P, images, buffers=fresh)
+    reused = ColourBuffers()
+    everything = np.argwhere(np.ones(grid.shape, bool))[::7]  # a larger, different set first
+    colour_voxels(grid, everything, P, images, buffers=reused)
+    colour_voxels(grid, ijk[: len(ijk) // 3], P, images, buffers=reused)
+    np.testing.assert_array_equal(colour_voxels(grid, ijk, P, images, buffers=reused), want)
+    np.testing.assert_array_equal(reused.zbuf, fresh.zbuf)
+    np.testing.assert_array_equal(depth_buffers(grid, ijk, P, sizes), fresh.zbuf)
+    assert 0.01 < np.isfinite(fresh.zbuf).mean() < 0.5

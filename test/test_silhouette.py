@@ -44,6 +44,26 @@ def test_background_subtraction_noise_and_shadow():
     assert no_shadow_test[shadow > 0].mean() > 0.5  # without the test it would have been foreground
 
 
+def test_grey_cameras_skip_the_shadow_test():
+    """A mono camera (R = G = B) carries no chromaticity: a darker object there is foreground, not a
+    cast shadow; the same darkening in a colour image keeps the background's chromaticity: a shadow.
+    One coloured pixel anywhere (here between the grey check's samples) makes an image colour."""
+    rng = np.random.default_rng(3)
+    bg_grey = np.repeat(rng.integers(120, 200, (120, 160, 1)).astype(np.uint8), 3, axis=2)
+    truth = np.zeros((120, 160), np.uint8)
+    cv2.circle(truth, (80, 60), 25, 1, -1)
+    img = bg_grey.copy()
+    img[truth > 0] = (img[truth > 0] * 0.6).astype(np.uint8)  # darker by a shadow's ratio, grey
+    p = CarverParams(morph_open=0, morph_close=0)
+    assert _iou(silhouette.from_background(img, bg_grey, p), truth) > 0.99
+    bg_colour, img_colour = bg_grey.copy(), img.copy()
+    for im in (bg_colour, img_colour):
+        im[77, 101] = (10, 200, 30)
+    assert not silhouette._is_grey(bg_colour) and silhouette._is_grey(bg_grey)
+    fg = silhouette.from_background(img_colour, bg_colour, p)
+    assert fg[truth > 0].mean() < 0.01  # the shadow test ran: the darkening is a shadow there
+
+
 def test_dark_threshold_with_morphology():
     img = np.zeros((100, 100, 3), np.uint8)
     cv2.rectangle(img, (30, 30), (70, 70), (90, 90, 90), -1)

@@ -11,38 +11,50 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .carving.projection import depth, focal_lengths, footprint, pixel_of, project
+from .carving.projection import depth, focal_lengths, footprint, pixel_of, voxel_centre
 from .grid import VoxelGrid
 from .images import readonly
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _depth_kernel(centres, P, fx, sizes, half_s, zbuf):
+def _depth_kernel(ijk, origin, s, P, fx, sizes, zbuf, spans):
+    """Nearest z_cam of the voxels ijk over their footprints in each camera's buffer. The buffers are
+    +inf outside the row spans the last call wrote (`spans[c, row]`: first, last column); those are
+    cleared first, so a buffer never needs a whole-image clear and each call's writes are its own."""
+    half_s = 0.5 * s
     for c in nb.prange(P.shape[0]):  # one camera per thread: no write races on its buffer
-        for n in range(centres.shape[0]):
-            c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, centres[n, 0], centres[n, 1], centres[n, 2], half_s)
+        for row in range(spans.shape[1]):
+            for col in range(spans[c, row, 0], spans[c, row, 1] + 1):
+                zbuf[c, row, col] = np.inf
+            spans[c, row, 0], spans[c, row, 1] = zbuf.shape[2], -1
+        for n in range(ijk.shape[0]):
+            x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
+            c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, x, y, z, half_s)
             z32 = np.float32(zc)
             for row in range(r0, r1 + 1):
+                if c0 <= c1:
+                    spans[c, row, 0] = min(spans[c, row, 0], c0)
+                    spans[c, row, 1] = max(spans[c, row, 1], c1)
                 for col in range(c0, c1 + 1):  # branch-free: LLVM vectorises the row
                     zbuf[c, row, col] = min(zbuf[c, row, col], z32)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _colour_kernel(centres, P, sizes, zbuf, tol, images, out):
+def _colour_kernel(ijk, origin, s, P, sizes, zbuf, tol, images, out):
     C = P.shape[0]
-    N = centres.shape[0]
+    N = ijk.shape[0]
     chunks = min(N, 64)
     for q in nb.prange(chunks):  # scratch arrays once per chunk, not per voxel
         excess = np.empty(C)
         acc = np.empty(3)
         for n in range(q * N // chunks, (q + 1) * N // chunks):
-            _colour_one(n, centres, P, sizes, zbuf, tol, images, out, excess, acc)
+            _colour_one(n, ijk, origin, s, P, sizes, zbuf, tol, images, out, excess, acc)
 
 
 @nb.njit(cache=True, inline="always")
-def _colour_one(n, centres, P, sizes, zbuf, tol, images, out, excess, acc):
+def _colour_one(n, ijk, origin, s, P, sizes, zbuf, tol, images, out, excess, acc):
     C = P.shape[0]
-    x, y, z = centres[n, 0], centres[n, 1], centres[n, 2]
+    x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
     # how far behind the nearest surface each view has the voxel (inf: not imaged)
     best = np.inf
     for c in range(C):
@@ -87,16 +99,20 @@ def image_tuple(images: list) -> tuple:
 
 class ColourBuffers:
     """Depth buffers kept between frame sets (allocating ~10 MB a frame costs more than the colouring
-    itself under load). One user at a time."""
+    itself under load), +inf but where the last frame set's footprints lie (`spans`: their row spans,
+    cleared by the next call). One user at a time."""
 
     def __init__(self):
-        self.zbuf = None
+        self.zbuf = self.spans = None
         self._fx = (None, None)  # (P bytes, focal lengths): the rig's P rarely changes
 
-    def get(self, n: int, hmax: int, wmax: int) -> np.ndarray:
+    def get(self, n: int, hmax: int, wmax: int) -> tuple[np.ndarray, np.ndarray]:
+        """The (n, hmax, wmax) float32 buffers and their (n, hmax, 2) int32 written row spans."""
         if self.zbuf is None or self.zbuf.shape != (n, hmax, wmax):
-            self.zbuf = np.empty((n, hmax, wmax), np.float32)
-        return self.zbuf
+            self.zbuf = np.full((n, hmax, wmax), np.inf, np.float32)
+            self.spans = np.empty((n, hmax, 2), np.int32)
+            self.spans[..., 0], self.spans[..., 1] = wmax, -1  # nothing written
+        return self.zbuf, self.spans
 
     def focal_lengths(self, P: np.ndarray) -> np.ndarray:
         key = P.tobytes()
@@ -105,46 +121,15 @@ class ColourBuffers:
         return self._fx[1]
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
-def _clear_reach(lo, hi, P, sizes, zbuf):
-    """Set to +inf, in each camera's buffer, a pixel rectangle that holds every footprint and centre
-    pixel of the voxels whose centres lie in the box [lo, hi] grown by s (lo, hi given grown): each
-    voxel's sphere of radius s lies in the grown box and its image holds the voxel's footprint square
-    (half-width s/2 f / z); a convex box projects inside the bounding rectangle of its corners'
-    projections (one pixel of margin for rounding). The whole image where the camera's plane cuts the
-    box. Elsewhere the buffer keeps stale values that are never read."""
-    for c in nb.prange(P.shape[0]):
-        w, h = sizes[c, 0], sizes[c, 1]
-        umin, umax, vmin, vmax = 1e300, -1e300, 1e300, -1e300
-        whole = False
-        for a in range(2):
-            for b in range(2):
-                for d in range(2):
-                    x, y, z = (lo[0], hi[0])[a], (lo[1], hi[1])[b], (lo[2], hi[2])[d]
-                    u, v, zc = project(P, c, x, y, z)
-                    if zc <= 1e-9:
-                        whole = True
-                    umin, umax, vmin, vmax = min(umin, u), max(umax, u), min(vmin, v), max(vmax, v)
-        c0, c1, r0, r1 = 0, w - 1, 0, h - 1
-        if not whole:
-            c0 = max(int(np.floor(max(umin, -2.0))) - 1, 0)
-            c1 = min(int(np.ceil(min(umax, w + 1.0))) + 1, w - 1)
-            r0 = max(int(np.floor(max(vmin, -2.0))) - 1, 0)
-            r1 = min(int(np.ceil(min(vmax, h + 1.0))) + 1, h - 1)
-        for row in range(r0, r1 + 1):
-            for col in range(c0, c1 + 1):
-                zbuf[c, row, col] = np.inf
-
-
-def depth_buffers(centres: np.ndarray, voxel_size: float, P: np.ndarray, sizes: np.ndarray,
-                  out: np.ndarray | None = None, fx: np.ndarray | None = None) -> np.ndarray:
-    """(C, Hmax, Wmax) float32 nearest z_cam of the voxels (cubes of `voxel_size`) in each view. Only
-    the rectangle the voxels can reach is cleared (`_clear_reach`): the colour kernel reads at voxel
-    centres' pixels only."""
-    hmax, wmax = int(sizes[:, 1].max()), int(sizes[:, 0].max())
-    zbuf = np.empty((len(P), hmax, wmax), np.float32) if out is None else out
-    _clear_reach(centres.min(0) - voxel_size, centres.max(0) + voxel_size, P, sizes, zbuf)
-    _depth_kernel(centres, P, focal_lengths(P) if fx is None else fx, sizes, 0.5 * voxel_size, zbuf)
+def depth_buffers(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, sizes: np.ndarray,
+                  buffers: ColourBuffers | None = None) -> np.ndarray:
+    """(C, Hmax, Wmax) float32 nearest z_cam of the voxels ijk (N, 3) of `grid` (cubes) in each view,
+    over their footprints, +inf elsewhere; the colour kernel reads them at voxel centres' pixels."""
+    buffers = buffers or ColourBuffers()
+    zbuf, spans = buffers.get(len(P), int(sizes[:, 1].max()), int(sizes[:, 0].max()))
+    P = np.ascontiguousarray(P, dtype=np.float64)
+    _depth_kernel(np.ascontiguousarray(ijk, dtype=np.int64), grid.min, float(grid.voxel_size), P,
+                  buffers.focal_lengths(P), sizes, zbuf, spans)
     return zbuf
 
 
@@ -156,16 +141,14 @@ def colour_voxels(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, images: list[
     for c, im in enumerate(images):
         if im.ndim != 3 or im.shape[2] != 3:
             raise ValueError(f"colour_voxels: images[{c}] must be RGB (H, W, 3), got {im.shape}")
-    hmax = max(im.shape[0] for im in images)
-    wmax = max(im.shape[1] for im in images)
     buffers = buffers or ColourBuffers()
-    zbuf = buffers.get(len(images), hmax, wmax)
     sizes = np.array([(im.shape[1], im.shape[0]) for im in images], np.int64).reshape(-1, 2)
     out = np.zeros((len(ijk), 3), np.uint8)
     if len(ijk):
         P = np.ascontiguousarray(P, dtype=np.float64)
-        centres = np.ascontiguousarray(grid.centres(ijk), dtype=np.float64)
-        depth_buffers(centres, grid.voxel_size, P, sizes, out=zbuf, fx=buffers.focal_lengths(P))
+        ijk = np.ascontiguousarray(ijk, dtype=np.int64)
+        zbuf = depth_buffers(grid, ijk, P, sizes, buffers)
         views = image_tuple(images)
-        _colour_kernel(centres, P, sizes, zbuf, tol_voxels * grid.voxel_size, views, out)
+        _colour_kernel(ijk, grid.min, float(grid.voxel_size), P, sizes, zbuf, tol_voxels * grid.voxel_size, views,
+                       out)
     return out

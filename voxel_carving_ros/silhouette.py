@@ -226,8 +226,8 @@ def foreground(image: np.ndarray, background: np.ndarray, p: CarverParams,
         out = np.empty(image.shape[:2], np.uint8)
     elif out.shape != image.shape[:2] or out.dtype != np.uint8 or not out.flags.c_contiguous:
         raise ValueError(f"out: expected a C-contiguous uint8 {image.shape[:2]}, got {out.dtype} {out.shape}")
-    shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
     image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
+    shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
     thr = (noise or NoiseThreshold()).get(image, background, p)
     bounds = np.empty((ROW_CHUNKS + 1, 4), np.int64)
     _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out,
@@ -236,15 +236,19 @@ def foreground(image: np.ndarray, background: np.ndarray, p: CarverParams,
 
 
 def _is_grey(img: np.ndarray) -> bool:
-    if img.ndim == 2:
-        return True
-    tiny = img[::53, ::47]  # about a hundred pixels: a colour image almost always fails here at once
-    if not (np.array_equal(tiny[..., 0], tiny[..., 1]) and np.array_equal(tiny[..., 1], tiny[..., 2])):
-        return False
-    sub = img[::9, ::9]  # then a sample; only grey ones pay the full check
-    if not (np.array_equal(sub[..., 0], sub[..., 1]) and np.array_equal(sub[..., 1], sub[..., 2])):
-        return False
-    return np.array_equal(img[..., 0], img[..., 1]) and np.array_equal(img[..., 1], img[..., 2])
+    """Every pixel has R = G = B (a mono camera's image stored as RGB); any 2-D image is grey."""
+    return img.ndim == 2 or _grey_kernel(np.ascontiguousarray(img).reshape(-1, 3))
+
+
+@nb.njit(cache=True, nogil=True)
+def _grey_kernel(px):
+    """All rows of px (N, 3) have equal channels: a strided sample first (a colour image almost always
+    fails there, within a few reads), then every pixel (only grey images pay for the whole scan)."""
+    for step in (4099, 1):
+        for n in range(0, px.shape[0], step):
+            if px[n, 0] != px[n, 1] or px[n, 1] != px[n, 2]:
+                return False
+    return True
 
 
 def from_threshold(image: np.ndarray, p: CarverParams) -> np.ndarray:
