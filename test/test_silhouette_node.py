@@ -109,3 +109,64 @@ def test_silhouette_node_says_when_its_background_does_not_fit(env, synth_captur
     assert env.spin_until(lambda: diags and "no masks published" in diags[-1].status[0].message, timeout=5)
     s = diags[-1].status[0]
     assert s.level == DiagnosticStatus.WARN and s.message.startswith("the background is 80x60 but /cam0/image_raw")
+
+
+def test_silhouette_node_takes_images_on_its_thread_and_learns_a_background(env, synth_capture, monkeypatch):
+    """Images are taken, and masks made, on the node's own thread (vc_silhouette), not the executor's;
+    ~/capture_background (served by the executor meanwhile) learns the empty scene from the next
+    images, after which the masks match the capture's true silhouettes."""
+    import threading
+
+    from std_srvs.srv import Trigger
+
+    from voxel_carving_ros import silhouette
+    from voxel_carving_ros.ros.convert import rgb_to_image_msg
+    from ros_util import header
+
+    threads = set()
+    subtract = silhouette.from_background
+
+    def spy(*a, **kw):
+        threads.add(threading.current_thread().name)
+        return subtract(*a, **kw)
+
+    monkeypatch.setattr(silhouette, "from_background", spy)
+    cap_dir = synth_capture("moving", n_cameras=4, frames=2)
+    cap = Capture(cap_dir)
+    node = env.add(SilhouetteNode("sil_cam0", context=env.context, parameter_overrides=[
+        Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("camera", value="cam0"),
+        Parameter("background_frames", value=3)]))
+    threads.clear()  # the kernel's warm-up while the node was built
+    tester = env.add(Node("tester", context=env.context))
+    masks = []
+    tester.create_subscription(Image, "/cam0/mask", masks.append, qos_profile_sensor_data)
+    pub = tester.create_publisher(Image, "/cam0/image_raw", qos_profile_sensor_data)
+    assert env.spin_until(lambda: pub.get_subscription_count(), timeout=5)
+    cli = tester.create_client(Trigger, "/sil_cam0/capture_background")
+    assert cli.wait_for_service(timeout_sec=5)
+    fut = cli.call_async(Trigger.Request())
+    assert env.spin_until(fut.done, timeout=5) and fut.result().success
+    empty = cap.background("cam0")
+    n = 0
+    while node.background is None and n < 100:  # best effort: published again until 3 have arrived
+        n += 1
+        pub.publish(rgb_to_image_msg(empty, header(10**9 + n * 33_000_000)))
+        env.spin_until(lambda: node.background is not None, timeout=0.05)
+    assert node.background is not None, "no background learned"
+    np.testing.assert_allclose(node.background.astype(int), empty.astype(int), atol=1)
+    frame = cap.frames[1]
+
+    def of_frame():  # the mask stamped as the frame (empty-scene images still queued give others)
+        return [m for m in masks if m.header.stamp.sec == 2]
+
+    for _ in range(50):
+        pub.publish(rgb_to_image_msg(cap.image("cam0", frame), header(2 * 10**9)))
+        if env.spin_until(of_frame, timeout=0.1):
+            break
+    got = of_frame()[0]
+    m = np.frombuffer(bytes(got.data), np.uint8).reshape(got.height, got.width) > 0
+    truth = cap.mask("cam0", frame) > 0
+    assert (m & truth).sum() / (m | truth).sum() > 0.9
+    assert threads == {"vc_silhouette"}
+    node.destroy_node()
+    assert not node._taker._thread.is_alive()

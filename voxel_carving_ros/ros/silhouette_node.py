@@ -7,6 +7,7 @@ Runs next to a camera driver so that only masks cross the network to a carver wi
 from __future__ import annotations
 
 import sys
+import threading
 import time
 
 import cv2
@@ -26,6 +27,7 @@ from ..stats import RateMeter, Samples
 from . import parameters
 from .spin import run_node
 from .qos import CameraLink, camera_qos
+from .taker import Taker
 from .convert import (ConversionError, compressed_to_rgb, image_to_rgb, mono_to_image_msg, rgb_to_compressed_msg,
                       rgb_to_image_msg)
 
@@ -57,15 +59,19 @@ class SilhouetteNode(Node):
             except CaptureError:
                 raise CaptureError(f"background_dir: no readable {f} for camera '{self.cam.name}'") from None
         self.learner = None
+        self._learn_lock = threading.Lock()  # the learner: started/cancelled by services, fed by the taker
         self._mismatch = ""  # why images get no mask (a background of another size), for /diagnostics
         self.rate, self.timing, self.rejected, self.published = RateMeter(), Samples(), 0, 0
         self._last_warn = -1e9
         p = self.params
         topic = self.cam.image_topic or f"/{self.cam.name}/image_raw"
         cls = CompressedImage if p.image_transport == "compressed" else Image
-        # the input follows its publishers' reliability (image_reliability auto), as the carver's do
+        # the input follows its publishers' reliability (image_reliability auto), as the carver's do; its
+        # images are taken, and their masks made, on a thread of their own (taker.py: half the executor's
+        # cost per image), so timers, services and parameter changes never wait behind an image
+        self._taker = Taker(self, name="vc_silhouette")
         self.link = CameraLink(self.cam.name, topic + "/compressed" if cls is CompressedImage else topic, cls,
-                               self._on_image)
+                               self._on_image, taker=self._taker)
         self.link.follow(self, p)
         self.create_timer(0.25, lambda: self.link.follow(self, self.params))
         self.topic = topic
@@ -93,6 +99,11 @@ class SilhouetteNode(Node):
         self.get_logger().info(f"camera '{self.cam.name}': waiting for images on {self.link.topic}")
         self._started = time.monotonic()
         self.create_timer(AWAIT_LOG_S, self._say_what_is_awaited)
+        self._taker.start()  # last: a node that fails to build leaves no thread behind
+
+    def destroy_node(self):
+        self._taker.stop()  # no image callback after this
+        return super().destroy_node()
 
     def _awaited(self) -> str:
         """What the node waits for ('' when images flow)."""
@@ -122,9 +133,12 @@ class SilhouetteNode(Node):
                 self.get_logger().warning(f"{e}; message dropped")
             return
         p = self.params
-        if self.learner is not None and self.learner.add({self.cam.name: rgb}):
-            self.background = self.learner.result()[self.cam.name]
-            self.learner = None
+        with self._learn_lock:
+            learned = self.learner is not None and self.learner.add({self.cam.name: rgb})
+            if learned:
+                self.background = self.learner.result()[self.cam.name]
+                self.learner = None
+        if learned:
             self.get_logger().info("background learned")
         if p.silhouettes == "threshold":
             mask = silhouette.from_threshold(rgb, p)
@@ -156,13 +170,15 @@ class SilhouetteNode(Node):
         self.timing.add(time.perf_counter() - t0)
 
     def _srv_capture(self, request, response):
-        self.learner = BackgroundLearner([self.cam.name], self.params.background_frames)
+        with self._learn_lock:
+            self.learner = BackgroundLearner([self.cam.name], self.params.background_frames)
         response.success, response.message = True, f"learning the empty scene from the next " \
                                                    f"{self.params.background_frames} images"
         return response
 
     def _srv_reset(self, request, response):
-        self.learner = None
+        with self._learn_lock:
+            self.learner = None
         response.success, response.message = True, "background capture cancelled"
         return response
 
