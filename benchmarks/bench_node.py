@@ -12,6 +12,10 @@ per frame set that cross the network in each layout. Run by hand:
 reliable unless --publisher-reliability says otherwise) and `carver_node` (silhouettes: mask_topic)
 in processes of their own, localhost only, in a domain of their own; it prints sets in and out, drops
 by cause, stamp-to-cloud latency (median, p99) and the node's time per set, for each --node-qos given.
+With --silhouette-nodes the scale-out layout runs that way too: one `silhouette_node` process per
+camera (background subtraction, the mask and a --colour-scale colour image out), the carver on those,
+and the CPU share of every process while the cameras stream. --size renders the capture at WxH
+(`--cameras 16 --size 1280x720`: the studio case).
 """
 import argparse
 import json
@@ -151,16 +155,27 @@ def report(name: str, r: dict, n_cams: int) -> None:
 
 
 def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: int, node_qos: str,
-                      publisher_reliability: str, extra: dict) -> dict:
-    """carver_node and the cameras in processes of their own; returns the cameras' JSON report."""
+                      publisher_reliability: str, extra: dict, silhouette_nodes: bool = False,
+                      colour_scale: float = 0.25) -> dict:
+    """carver_node and the cameras in processes of their own; returns the cameras' JSON report. With
+    `silhouette_nodes`, one silhouette_node process per camera subtracts its background and publishes
+    the mask and a `colour_scale` colour image, and the carver reads those (silhouettes: mask_topic)."""
     params = {"rig_file": str(cap_dir / "rig.yaml"), "silhouettes": "mask_topic", "resolution": resolution,
               "camera_timeout": 2.0, **extra}
     if node_qos != "default":
         params["image_reliability"] = node_qos
     with tempfile.TemporaryDirectory(prefix="bench_node_") as tmp:
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(60 + os.getpid() % 40))
+        sils = []
+        if silhouette_nodes:
+            sils = _start_silhouette_nodes(cap_dir, Path(tmp), env, colour_scale)
+            rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
+            for c in rig["cameras"]:  # masks and small colour images from each camera's silhouette_node
+                c["mask_topic"], c["image_topic"] = f"/{c['name']}/mask", f"/sil_{c['name']}/colour"
+            (Path(tmp) / "carver_rig.yaml").write_text(yaml.safe_dump(rig))
+            params["rig_file"], params["silhouettes"] = str(Path(tmp) / "carver_rig.yaml"), "mask_topic"
         pfile = Path(tmp) / "carver.yaml"
         pfile.write_text(json.dumps({"voxel_carver": {"ros__parameters": params}}))
-        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(60 + os.getpid() % 40))
 
         node = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.carver_node", "--ros-args",
                                  "--params-file", str(pfile)], env=env, stdout=subprocess.DEVNULL,
@@ -169,11 +184,16 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
             cam_env = dict(env, **({"FASTRTPS_DEFAULT_PROFILES_FILE": os.environ["CAMERAS_PROFILE"]}
                                    if os.environ.get("CAMERAS_PROFILE") else {}))
             script = Path(__file__).resolve().parents[1] / "test" / "cameras_process.py"
+            masks = params["silhouettes"] == "mask_topic" and not sils  # else unread, or the nodes' own
             cams = subprocess.Popen([sys.executable, str(script),
                                      str(cap_dir), "--rate", str(rate), "--seconds", str(seconds)]
-                                    + (["--masks"] if params["silhouettes"] == "mask_topic" else [])  # else unread
-                                    + ["--reliability", publisher_reliability], env=cam_env, stdout=subprocess.PIPE,
-                                    stderr=subprocess.PIPE, text=True)
+                                    + (["--masks"] if masks else [])
+                                    + ["--reliability", publisher_reliability, "--qos-nodes", str(1 + len(sils))],
+                                    env=cam_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            procs = {"cameras": cams.pid, "carver_node": node.pid, **{name: s.pid for name, s in sils}}
+            cpu0: dict = {}
+            cpu1: dict = {}
+            t_ready = t_done = 0.0
             lines, before, after = [], {}, {}
             rss, sampling = [], [True]
 
@@ -195,18 +215,24 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
                 lines.append(line)
                 if line.startswith("ready"):
                     before = _thread_cpu(node.pid)
+                    cpu0 = {k: _process_cpu(pid) for k, pid in procs.items()}
+                    t_ready = time.monotonic()
                 elif line.startswith("done"):
                     after = _thread_cpu(node.pid)
+                    cpu1 = {k: _process_cpu(pid) for k, pid in procs.items()}
+                    t_done = time.monotonic()
             cams.wait(timeout=60)
             sampling[0] = False
             err = cams.stderr.read()
         finally:
-            node.terminate()
-            try:
-                node.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                node.kill()
-                print("note: carver_node did not stop within 20 s of SIGTERM; killed")
+            for name, proc in [("carver_node", node)] + sils:
+                proc.terminate()
+            for name, proc in [("carver_node", node)] + sils:
+                try:
+                    proc.wait(timeout=20)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    print(f"note: {name} did not stop within 20 s of SIGTERM; killed")
         lines = [ln for ln in lines if ln.startswith("{")]
         if cams.returncode != 0 or not lines:
             raise RuntimeError(f"cameras process failed ({cams.returncode}): {err[-2000:]}\n"
@@ -218,7 +244,33 @@ def run_cross_process(cap_dir: Path, seconds: float, rate: float, resolution: in
         out = json.loads(lines[-1])
         out["threads"] = threads
         out["rss_mb"] = rss
+        # each process's CPU from the first frame sent to the last cloud drained, a share of one core
+        out["cpu_share"] = {k: (cpu1[k] - cpu0[k]) / max(t_done - t_ready, 1e-9) for k in cpu1 if k in cpu0}
         return out
+
+
+def _start_silhouette_nodes(cap_dir: Path, tmp: Path, env: dict, colour_scale: float) -> list:
+    """One silhouette_node process per camera of the capture (masks from its background folder, a
+    colour_scale colour image); returns [(name, Popen)] once each says it waits for images."""
+    procs = []
+    for cam in Capture(cap_dir).rig.names:
+        f = tmp / f"sil_{cam}.yaml"
+        f.write_text(json.dumps({f"sil_{cam}": {"ros__parameters": {
+            "rig_file": str(cap_dir / "rig.yaml"), "camera": cam, "background_dir": str(cap_dir / "background"),
+            "colour_scale": colour_scale}}}))
+        procs.append((f"sil_{cam}", subprocess.Popen(
+            [sys.executable, "-m", "voxel_carving_ros.ros.silhouette_node", "--ros-args", "-r", f"__node:=sil_{cam}",
+             "--params-file", str(f)], env=env, stdout=subprocess.DEVNULL, stderr=open(tmp / f"sil_{cam}.log", "w"))))
+    return procs
+
+
+def _process_cpu(pid: int) -> float:
+    """CPU seconds (user + system) a process has used (Linux /proc); 0 once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _thread_cpu(pid: int) -> dict:
@@ -267,23 +319,34 @@ def main():
                     help="image_reliability values to run the node with (default: the node's default)")
     ap.add_argument("--publisher-reliability", default="reliable", choices=("reliable", "best_effort"))
     ap.add_argument("--set", nargs="*", default=[], metavar="NAME=VALUE", help="more node parameters (YAML values)")
+    ap.add_argument("--silhouette-nodes", action="store_true",
+                    help="with --cross-process: one silhouette_node process per camera feeds the carver masks and "
+                         "--colour-scale colour images (the scale-out layout), and each process's CPU is printed")
+    ap.add_argument("--colour-scale", type=float, default=0.25)
+    ap.add_argument("--size", default="640x480", help="image size of the rendered capture (WxH)")
     args = ap.parse_args()
+    w, h = (int(v) for v in args.size.split("x"))
     cap_dir = Path(args.capture) if args.capture else Path(tempfile.mkdtemp()) / "cap"
     if not args.capture:
         t = time.perf_counter()
-        synthesize("moving", cap_dir, n_cameras=args.cameras, frames=4, size=(640, 480), resolution=64)
-        print(f"rendered {args.cameras} cameras x 4 frames at 640x480 in {time.perf_counter() - t:.1f} s")
+        synthesize("moving", cap_dir, n_cameras=args.cameras, frames=4, size=(w, h), resolution=64)
+        print(f"rendered {args.cameras} cameras x 4 frames at {w}x{h} in {time.perf_counter() - t:.1f} s")
     if args.cross_process:
         extra = {k: yaml.safe_load(v) for k, v in (a.split("=", 1) for a in args.set)}
+        cap = Capture(cap_dir)
+        n_cams, (cw, ch) = len(cap.rig.names), cap.image(cap.rig.names[0], cap.frames[0]).shape[1::-1]
         sil = extra.get("silhouettes", "mask_topic")
-        sent = "rgb8 + mono8 mask" if sil == "mask_topic" else "rgb8"
-        print(f"{args.cameras} cameras 640x480 {sent} at {args.rate:g} Hz for {args.seconds:g} s from another process "
-              f"({args.publisher_reliability} publishers), carver_node {args.resolution}^3 visual hull, silhouettes "
-              f"from {sil} {extra or ''}, {os.cpu_count()} CPUs\n")
+        sent = "rgb8 + mono8 mask" if sil == "mask_topic" and not args.silhouette_nodes else "rgb8"
+        layout = (f"a silhouette_node process per camera (masks and {args.colour_scale:g}-scale colour to the carver), "
+                  if args.silhouette_nodes else "")
+        print(f"{n_cams} cameras {cw}x{ch} {sent} at {args.rate:g} Hz for {args.seconds:g} s from another process "
+              f"({args.publisher_reliability} publishers), {layout}carver_node {args.resolution}^3 visual hull, "
+              f"silhouettes from {'mask_topic' if args.silhouette_nodes else sil} {extra or ''}, "
+              f"{os.cpu_count()} CPUs\n")
         rows = []
         for q in args.node_qos:
             r = run_cross_process(cap_dir, args.seconds, args.rate, args.resolution, q, args.publisher_reliability,
-                                  extra)
+                                  extra, args.silhouette_nodes, args.colour_scale)
             rows.append(report_cross(q, r))
             if r.get("minutes") and len(r["minutes"]) > 1:
                 print(f"per minute ({q}): " + "; ".join(f"min {m['minute']}: {m['clouds']} clouds, latency median "
@@ -294,6 +357,13 @@ def main():
                 print(f"node RSS ({q}), MB at t s: " + ", ".join(f"{t:.0f}: {mb:.0f}" for t, mb in pts))
             print(f"node CPU seconds by thread ({q}): " + ", ".join(
                 f"{k} {v:.1f}" for k, v in sorted(r["threads"].items(), key=lambda kv: -kv[1]) if v >= 0.1))
+            share = r["cpu_share"]
+            sil_share = [v for k, v in share.items() if k.startswith("sil_")]
+            print(f"CPU while streaming, share of one core ({q}): cameras {share.get('cameras', 0):.2f}, carver_node "
+                  f"{share.get('carver_node', 0):.2f}"
+                  + (f", {len(sil_share)} silhouette_nodes {sum(sil_share):.2f} (each {min(sil_share):.2f}-"
+                     f"{max(sil_share):.2f})" if sil_share else "")
+                  + f"; all {sum(share.values()):.2f} of {os.cpu_count()}")
         print("| node image_reliability: QoS got | sets in | clouds out | lost in transport | set drops "
               "| message drops (sync) | latency median ms | latency p99 ms | node ms per set "
               "| convert / silhouettes / carve / colour / messages ms |")
