@@ -104,9 +104,12 @@ def test_a_frame_set_undistorts_each_image_once(synth_capture, tmp_path, method,
     params = CarverParams(resolution=24, silhouettes="background", method=method, dynamic=False)
     backgrounds = {c: cap.background(c) for c in cap.rig.names}
     images = {c: cap.image(c, cap.frames[1]) for c in cap.rig.names}
+    from voxel_carving_ros import pipeline
+
     fresh = Reconstructor(cap.rig, params, backgrounds)
-    fresh._undistorted_images = lambda imgs: [c.undistort(imgs[c.name]) for c in fresh.rig.cameras]
-    expected = fresh.reconstruct(images)
+    with monkeypatch.context() as again:  # the reference: every stage remaps the images it needs
+        again.setattr(pipeline.Undistorted, "__getitem__", lambda self, c: self.rig.camera(c).undistort(self.images[c]))
+        expected = fresh.reconstruct(images)
     calls = []
     real = Camera.undistort
 

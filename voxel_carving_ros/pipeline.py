@@ -66,6 +66,9 @@ class Reconstruction:
     seed: SeedReport | None = None  # what seeding from the previous frame set did
     findings: list = field(default_factory=list)  # degenerate inputs or result (health.py)
     occupied: int = -1  # occupied voxels (counted once, by the octree where it carved)
+    # the 0/1 undistorted silhouettes it carved from, per rig camera (None: none); the reconstructor's
+    # own buffers, valid until its next frame set (copy them to keep them)
+    silhouettes: list | None = field(default=None, repr=False)
 
     _surface: np.ndarray | None = field(default=None, repr=False)
 
@@ -104,6 +107,24 @@ class Reconstruction:
         return xyz, self.dense_colours()[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
 
 
+class Undistorted:
+    """One frame set's images undistorted, each camera's once and on first use: the silhouettes, the
+    colours and the photo views share them (an RGB remap is about 1.5 ms a 640x480 image)."""
+
+    def __init__(self, rig: Rig, images: dict):
+        self.rig, self.images, self._done = rig, images, {}
+
+    def __getitem__(self, camera: str) -> np.ndarray:
+        img = self._done.get(camera)
+        if img is None:
+            img = self._done[camera] = self.rig.camera(camera).undistort(self.images[camera])
+        return img
+
+    def all(self) -> list[np.ndarray]:
+        """Every rig camera's, in rig order."""
+        return [self[c.name] for c in self.rig.cameras]
+
+
 class Reconstructor:
     """Carves frame sets of one rig with one parameter set."""
 
@@ -120,7 +141,6 @@ class Reconstructor:
         self._fx = None     # and their focal lengths
         self._geometry: list = []  # findings of the rig and volume (health.py), with the projections
         self._stack = None
-        self._undistorted: dict = {}
         self._colour_buffers = ColourBuffers()
         self._noise = None  # image noise sigma for ftest, estimated once
         self.stream = StreamState()  # one stream's temporal state (moving scenes)
@@ -164,11 +184,14 @@ class Reconstructor:
         self.backgrounds[camera] = cam.undistort(image)
         self._bg_noise[camera] = silhouette.NoiseThreshold()  # re-estimated for the new background
 
-    def silhouettes(self, images: dict, masks: dict | None = None) -> list[np.ndarray] | None:
-        """0/1 undistorted silhouettes, one per rig camera, from the configured source (None: none)."""
+    def silhouettes(self, images: dict, masks: dict | None = None,
+                    undistorted: Undistorted | None = None) -> list[np.ndarray] | None:
+        """0/1 undistorted silhouettes, one per rig camera, from the configured source (None: none).
+        `undistorted`: the frame set's images undistorted, shared with the stages after this one."""
         p = self.params
         self._boxes = None  # each silhouette's bounding box, where the subtraction found it
-        self._undistorted = {}  # camera -> this frame set's image undistorted here (remapped once a set)
+        if undistorted is None:
+            undistorted = Undistorted(self.rig, images)
         if p.silhouettes == "none":
             return None
         out = []
@@ -187,10 +210,9 @@ class Reconstructor:
                 sil = cam.undistort(silhouette.from_mask(m, p.mask_threshold, self._mask01.get(cam.name, False)),
                                     nearest=True)
             else:
-                img = images.get(cam.name)
-                if img is None:
+                if images.get(cam.name) is None:
                     raise FrameSetError(f"camera '{cam.name}': no image in this frame set")
-                img = self._undistorted[cam.name] = cam.undistort(img)
+                img = undistorted[cam.name]
                 if p.silhouettes == "background":
                     bg = self.backgrounds.get(cam.name)
                     if bg is None:
@@ -205,12 +227,6 @@ class Reconstructor:
             out.append(sil)
         self._boxes = boxes if all(b is not None for b in boxes) else None
         return out
-
-    def _undistorted_images(self, images: dict) -> list[np.ndarray]:
-        """This frame set's images undistorted, in rig order: the ones the silhouettes undistorted
-        already (an RGB remap is 1.5 ms a 640x480 image here), the others now."""
-        return [self._undistorted[c.name] if c.name in self._undistorted else c.undistort(images[c.name])
-                for c in self.rig.cameras]
 
     def photo_test(self, undistorted: list[np.ndarray], sils: list[np.ndarray] | None) -> PhotoTest:
         """The consistency test; the image noise for ftest is estimated once: from the background images,
@@ -251,7 +267,8 @@ class Reconstructor:
                                     f"tests colours in every view)")
         timings = {}
         t0 = time.perf_counter()
-        sils = self.silhouettes(images, masks)
+        undistorted = Undistorted(self.rig, images)
+        sils = self.silhouettes(images, masks, undistorted)
         if self._P is None:
             self._P, self._fx = self.rig.projections(), None
             sizes = np.array([(c.width, c.height) for c in self.rig.cameras])
@@ -275,7 +292,7 @@ class Reconstructor:
         timings["carve"] = t2 - t1
         self._streaming = True  # from here on the stream's state may change
         why, reset = self.stream.begin(p.dynamic, stamp, p.seed_max_gap)
-        result = Reconstruction(hull, self.grid, None, timings, cells)
+        result = Reconstruction(hull, self.grid, None, timings, cells, silhouettes=sils)
         findings = list(self._geometry)
         if sils is not None:
             pixels = stack.sizes[:, 0] * stack.sizes[:, 1]
@@ -287,15 +304,15 @@ class Reconstructor:
             findings += health.silhouette_findings(self.rig.names, fg, pixels, p.carve_votes)
         views = None
         if photo:
-            undistorted = self._undistorted_images(images)
+            rgb = undistorted.all()
             unseen_px = [c.unseen_pixels() for c in self.rig.cameras]
             if self._fx is None:
                 self._fx = focal_lengths(self._P)
             # the silhouettes' boxes are the stack's where no pixel is unseen (the gate is the silhouette)
             box = stack.box.copy() if sils is not None and all(u is None for u in unseen_px) else None
-            views = PhotoViews.build(self._P, undistorted, sils, unseen_px, reuse=self._spare_views, fx=self._fx,
+            views = PhotoViews.build(self._P, rgb, sils, unseen_px, reuse=self._spare_views, fx=self._fx,
                                      box=box)
-            test = self.photo_test(undistorted, sils)
+            test = self.photo_test(rgb, sils)
             method = photo_method(p.method)
             t3 = time.perf_counter()
             timings["views"] = t3 - t2
@@ -326,7 +343,7 @@ class Reconstructor:
                               reset, start_voxels=n_hull)
             if p.colour and all(n in images for n in self.rig.names):
                 result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
-                                                   self._undistorted_images(images),
+                                                   undistorted.all(),
                                                    buffers=self._colour_buffers)
                 timings["colour"] = time.perf_counter() - t2
         result.seed = seed

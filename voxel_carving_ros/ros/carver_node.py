@@ -30,7 +30,7 @@ from ..background import BackgroundLearner
 from ..capture import CaptureError, read_rgb
 from ..errors import InputError
 from ..params import PHOTO_METHODS, CarverParams, ParamError
-from ..pipeline import PARTS, FrameSetError, Reconstructor, grid_for
+from ..pipeline import PARTS, STAGES, FrameSetError, Reconstructor, grid_for
 from ..rig import Rig
 from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
@@ -90,8 +90,7 @@ class CarverNode(Node):
         self.error_rate = RateMeter(ERROR_WINDOW)  # /diagnostics is ERROR while sets fail, not forever after one
         self.findings: list = []  # degenerate inputs or result of the last frame set (health.py)
         # the frame set's stages, then the parts of carve and photo (pipeline.PARTS) where a method has them
-        self.timing = {k: Samples() for k in ("convert", "silhouettes", "carve", "photo", "colour", "messages",
-                                              "total", "latency", *PARTS)}
+        self.timing = {k: Samples() for k in ("convert", *STAGES, "messages", "total", "latency", *PARTS)}
         self.occupied = 0
         self.photo_last: dict = {}  # the last photo-method carve: rounds, voxels tested and carved, threshold scale
         # moving scenes: what seeding from the previous frame set did (the streams' state lives in the
@@ -465,21 +464,19 @@ class CarverNode(Node):
         if markers is not None:
             self.pub_markers.publish(markers)
         if p.publish_silhouettes:
-            self._publish_silhouettes(rec, images, masks, header)
+            self._publish_silhouettes(rec, r.silhouettes, header)
         t4 = time.perf_counter()
         self.out_rate.tick()
         self.processed += 1
         self.occupied = r.occupied
         tm = self.timing
         tm["convert"].add(t1 - t0)
-        tm["silhouettes"].add(r.timings.get("silhouettes", 0.0))
-        tm["carve"].add(r.timings.get("carve", 0.0))
-        tm["colour"].add(r.timings.get("colour", 0.0))
-        for part in PARTS:  # the octree alone; a photo method's views, calibration and seeded start
-            if part in r.timings:
-                tm[part].add(r.timings[part])
-        if r.photo is not None:  # the photo method's carving from the visual hull (its colours included)
-            tm["photo"].add(r.timings["photo"])
+        # the stages this frame set had (a photo method's colours are in photo), and their parts: the
+        # octree alone; a photo method's views, calibration and seeded start
+        for key in (*STAGES, *PARTS):
+            if key in r.timings:
+                tm[key].add(r.timings[key])
+        if r.photo is not None:
             self.photo_last = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved,
                                "threshold_scale": r.photo.test.scale if r.photo.test is not None else 1.0}
         self._count_seeding(r.seed)
@@ -517,9 +514,9 @@ class CarverNode(Node):
                       (0.8, 0.8, 0.2, 1.0)),
         ])
 
-    def _publish_silhouettes(self, rec: Reconstructor, images, masks, header) -> None:
-        sils = rec.silhouettes(images, masks)
-        for cam, sil in zip(rec.rig.cameras, sils):
+    def _publish_silhouettes(self, rec: Reconstructor, sils: list | None, header) -> None:
+        """The silhouettes the frame set was carved from (none when silhouettes: none)."""
+        for cam, sil in zip(rec.rig.cameras, sils or []):
             pub = self._pub_sil.get(cam.name)
             if pub is None:
                 pub = self._pub_sil[cam.name] = self.create_publisher(Image, f"~/silhouette/{cam.name}", 2)
