@@ -276,6 +276,25 @@ def test_process_that_carves_nothing_fails_with_a_reason(cap_dir, tmp_path, caps
     assert not out.exists() and not [p for p in tmp_path.iterdir() if ".partial" in p.name]
 
 
+def test_process_refuses_a_background_of_another_size_in_one_line(cap_dir, tmp_path, capsys):
+    """--set background_dir with one image of another size than its camera's: exit 2 with one line
+    naming the file and both sizes, before any frame set (not an error per frame set), no output."""
+    import shutil
+
+    import cv2
+
+    bag = tmp_path / "x.mcap"
+    assert main(["capture-to-bag", str(cap_dir), "-o", str(bag)]) == 0
+    bg = tmp_path / "bg"
+    shutil.copytree(cap_dir / "background", bg)
+    cv2.imwrite(str(bg / "cam1.png"), np.zeros((80, 100, 3), np.uint8))
+    capsys.readouterr()
+    out = tmp_path / "y.mcap"
+    line = _refused(capsys, ["process", bag, "-o", out, "--set", f"background_dir={bg}", "--set",
+                             "silhouettes=background", "--set", "resolution=24"], "cam1.png", "image is 100x80")
+    assert "expects" in line and not out.exists()
+
+
 def _refused(capsys, argv, *fragments):
     """Exit 2 with one line naming what is wrong (lines before it: replay's transport note)."""
     try:

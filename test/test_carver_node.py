@@ -576,6 +576,61 @@ def test_errors_make_diagnostics_error_only_while_they_happen(env, small_capture
     assert {kv.key: kv.value for kv in status.values}["dropped.error"] == "1"  # the total is still reported
 
 
+def test_a_background_of_another_size_is_refused_when_the_node_is_built(env, synth_capture, tmp_path):
+    """background_dir with one image of another size than its camera's: the node refuses to start, in
+    one error naming the file and the sizes (not a failure on every frame set)."""
+    import shutil
+
+    import cv2
+
+    from voxel_carving_ros.errors import InputError
+
+    cap_dir = synth_capture("moving", n_cameras=3, frames=2)
+    bg = tmp_path / "background"
+    shutil.copytree(cap_dir / "background", bg)
+    cv2.imwrite(str(bg / "cam2.png"), np.zeros((80, 100, 3), np.uint8))
+    with pytest.raises(InputError, match=r"background_dir: .*cam2\.png: image is 100x80, camera 'cam2' "
+                                         r"expects 160x120"):
+        CarverNode(context=env.context, parameter_overrides=[
+            Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("silhouettes", value="background"),
+            Parameter("background_dir", value=str(bg))])
+
+
+def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_capture, monkeypatch, capfd):
+    """The live (threaded) node: a warning, then frame sets that fail on bad input and on a bug, each
+    logged (the input's in one line, the bug with its traceback), and the worker thread carries on and
+    carves the next frame set. (rclpy refuses a second severity from one logging call site: a shared
+    warn/error line once raised there and killed the worker.)"""
+    from voxel_carving_ros.errors import InputError
+
+    h = Harness(env, small_capture, threaded=True)
+    h.node._warn_once("before", "a warning first")
+    rec = h.node._reconstructor(tuple(h.cap.rig.names))
+    real = rec.reconstruct
+    failures = iter([InputError("background of camera 'cam2': image is 100x80, camera 'cam2' expects 160x120"),
+                     ZeroDivisionError("a bug")])
+
+    def failing(*a, **k):
+        raise next(failures)
+
+    monkeypatch.setattr(rec, "reconstruct", failing)
+    h.frame(0)
+    assert env.spin_until(lambda: h.node.drops["error"] == 1, timeout=10)
+    h.node._warned.clear()  # the next failure logged too (not throttled)
+    h.frame(1)
+    assert env.spin_until(lambda: h.node.drops["error"] == 2, timeout=10)
+    monkeypatch.setattr(rec, "reconstruct", real)
+    h.frame(2)
+    assert h.wait(1), "the worker stopped after the failures"
+    assert h.node._worker.is_alive()
+    err = capfd.readouterr().err
+    line = next(ln for ln in err.splitlines() if "expects 160x120" in ln)
+    assert "failed: background of camera 'cam2'" in line
+    bug = err[err.index("a bug"):]
+    assert "Traceback" in bug and "ZeroDivisionError" in bug
+    assert "Traceback" not in err[:err.index("a bug")]
+
+
 def test_reset_while_background_is_learned_is_not_overwritten(env, small_capture):
     """~/reset arriving while the worker is inside the learner: the learner it replaced must not
     install its backgrounds afterwards."""

@@ -79,6 +79,7 @@ class CarverNode(Node):
         self._info_cameras = {c.name for c in self.rig.cameras if not c.has_intrinsics}
         self._info_pending: dict = {}
         self.backgrounds: dict = dict(backgrounds or {})
+        self._background_files: dict = {}  # camera -> the background_dir file its background came from
         self.learner: BackgroundLearner | None = None
         self._reconstructors: dict = {}
         self.state = "starting"
@@ -103,6 +104,7 @@ class CarverNode(Node):
         self._warned: dict = {}
         if self.params.background_dir:
             self._load_backgrounds(Path(self.params.background_dir))
+        self._check_backgrounds()
         # fixed for the node's life: the synchroniser's channels follow the subscriptions, not the params
         self._image_subscriptions = self._wants_images(self.params)
         self._make_sync()
@@ -171,9 +173,20 @@ class CarverNode(Node):
                 f = folder / f"{cam.name}{ext}"
                 if f.is_file():
                     self.backgrounds[cam.name] = read_rgb(f, "background image")
+                    self._background_files[cam.name] = f
                     break
             else:
                 raise CaptureError(f"background_dir: {folder} has no {cam.name}.png for camera '{cam.name}'")
+
+    def _check_backgrounds(self) -> None:
+        """Refuse, while the node is built, a background of another size than its camera's images (where
+        the rig gives the size; a camera sized by CameraInfo later is checked when its frame sets are)."""
+        files = self._background_files
+        for cam in self.rig.cameras:
+            bg = self.backgrounds.get(cam.name)
+            if bg is not None and cam.width > 0 and cam.height > 0:
+                cam.check_image(bg, f"background_dir: {files[cam.name]}" if cam.name in files
+                                else f"background of camera '{cam.name}'")
 
     @staticmethod
     def _wants_images(p: CarverParams) -> bool:
@@ -307,15 +320,21 @@ class CarverNode(Node):
                 return
             self.drops["error"] += 1
             self.error_rate.tick()
-            self._warn_once("error", f"frame set at {fs.stamp_ns} ns failed: {e}\n{traceback.format_exc()}",
-                            error=True)
+            # bad input (a background of another size than a camera's CameraInfo) in one line; a bug
+            # with its traceback
+            why = str(e) if isinstance(e, InputError) else f"{e}\n{traceback.format_exc()}"
+            self._warn_once("error", f"frame set at {fs.stamp_ns} ns failed: {why}", error=True)
 
     def _warn_once(self, key, text: str, error: bool = False, period: float = 5.0) -> None:
         """Log at most once per `period` seconds per key (a bad camera at 30 Hz must not flood)."""
         now = time.monotonic()
         if now - self._warned.get(key, -1e9) >= period:
             self._warned[key] = now
-            (self.get_logger().error if error else self.get_logger().warning)(text)
+            # one call site per severity: rclpy refuses a second severity from the same line (ValueError)
+            if error:
+                self.get_logger().error(text)
+            else:
+                self.get_logger().warning(text)
 
     def _adopt_camera_info(self, cam, image_shape) -> None:
         """Take a pending CameraInfo for a camera without rig intrinsics, if it matches the image."""
