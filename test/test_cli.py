@@ -149,3 +149,32 @@ def test_incomplete_frame_set_skipped_with_warning(synth_capture, tmp_path, caps
     assert main(["reconstruct", str(dst), "--out", str(out)]) == 0
     assert "frame '000001' has no image for camera(s) cam1; skipped" in capsys.readouterr().err
     assert [p.stem for p in out.glob("*.npz")] == ["000000"]
+
+
+def test_a_long_warm_up_says_the_kernels_are_compiling(synth_capture, tmp_path, capsys, monkeypatch):
+    """A warm-up still running after COMPILE_NOTICE_S (numba compiling on a first run) is announced
+    while it runs, once; a quick one (a cache load) is not."""
+    import time
+
+    from voxel_carving_ros import cli, pipeline, progress
+
+    cap = synth_capture("moving", n_cameras=3, frames=1)
+    real = pipeline.Reconstructor.warmup
+    err = []
+
+    def slow(self):  # stands for a compile: returns once the notice is out (deadline 10 s)
+        deadline = time.monotonic() + 10
+        while progress.COMPILE_NOTICE not in "".join(err) and time.monotonic() < deadline:
+            err.append(capsys.readouterr().err)
+            time.sleep(0.01)
+        return real(self)
+
+    monkeypatch.setattr(cli, "COMPILE_NOTICE_S", 0.05)
+    monkeypatch.setattr(pipeline.Reconstructor, "warmup", slow)
+    assert main(["reconstruct", str(cap), "--out", str(tmp_path / "a"), "--resolution", "16"]) == 0
+    err.append(capsys.readouterr().err)
+    assert "".join(err).count(progress.COMPILE_NOTICE) == 1
+    monkeypatch.setattr(pipeline.Reconstructor, "warmup", real)
+    monkeypatch.setattr(cli, "COMPILE_NOTICE_S", 30.0)
+    assert main(["reconstruct", str(cap), "--out", str(tmp_path / "b"), "--resolution", "16"]) == 0
+    assert progress.COMPILE_NOTICE not in capsys.readouterr().err

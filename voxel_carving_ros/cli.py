@@ -25,7 +25,7 @@ from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, out
 from .params import METHODS, CarverParams, ParamError, load_yaml, unknown_parameters
 from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
-from .progress import Progress
+from .progress import COMPILE_NOTICE, COMPILE_NOTICE_S, Progress, notice_if_slow
 
 # bad input (every InputError names it) and files that cannot be read or written; anything else is a
 # bug and keeps its traceback
@@ -230,7 +230,9 @@ def cmd_reconstruct(args) -> int:
               f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
               f"{'octree' if params.octree else 'dense'}, {'dynamic' if params.dynamic else 'each frame from scratch'}",
               file=sys.stderr)
-        print(f"numba start-up {rec.warmup():.2f} s (compile on first run, cache load after)", file=sys.stderr)
+        with notice_if_slow(COMPILE_NOTICE_S, lambda: print(COMPILE_NOTICE, file=sys.stderr, flush=True)):
+            warm = rec.warmup()
+        print(f"numba start-up {warm:.2f} s (compile on first run, cache load after)", file=sys.stderr)
         bar = Progress(len(frames), "reconstruct")
         records = []
         warned: set = set()  # degenerate inputs and results, warned once per cause and camera

@@ -31,6 +31,7 @@ from ..capture import CaptureError, read_rgb
 from ..errors import InputError
 from ..params import PHOTO_METHODS, CarverParams, ParamError
 from ..pipeline import PARTS, STAGES, FrameSetError, Reconstructor, grid_for
+from ..progress import COMPILE_NOTICE, COMPILE_NOTICE_S, notice_if_slow
 from ..rig import Rig
 from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
@@ -151,7 +152,8 @@ class CarverNode(Node):
             self._worker = threading.Thread(target=self._work, name="voxel_carver_worker", daemon=True)
             self._worker.start()
         if self.rig.has_intrinsics:
-            t = Reconstructor(self.rig, self.params).warmup()
+            with notice_if_slow(COMPILE_NOTICE_S, lambda: self.get_logger().info(COMPILE_NOTICE)):
+                t = Reconstructor(self.rig, self.params).warmup()
             self.get_logger().info(f"numba kernels ready in {t:.2f} s")
         self._update_state()
         self.get_logger().info(
