@@ -357,3 +357,56 @@ def test_a_failed_overwrite_leaves_the_earlier_results(tmp_path, capsys):
     (imported / "images" / "c0" / "0000.png").write_bytes(b"x")
     assert main(["import-middlebury", str(tmp_path / "nowhere"), str(imported), "--overwrite"]) == 2
     assert (imported / "rig.yaml").read_text() == "cameras: []\n" and (imported / "images" / "c0" / "0000.png").exists()
+
+
+def test_sigterm_during_reconstruct_leaves_nothing_behind(synth_capture, tmp_path):
+    """`kill` (SIGTERM) while reconstruct runs: exit 143 with one line, and neither the output nor its
+    temporary beside it is left (as after Ctrl-C)."""
+    import os
+    import signal
+    import time
+
+    cap = synth_capture("moving", n_cameras=4, frames=6)
+    out = tmp_path / "rec"
+    proc = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.cli", "reconstruct", str(cap), "--out",
+                             str(out), "--resolution", "320", "--no-dynamic"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob(".rec.partial-*")) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert list(tmp_path.glob(".rec.partial-*")), "reconstruct never started writing"
+        os.kill(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines()[-1] == "voxel-carving reconstruct: terminated" and "Traceback" not in err
+    assert not out.exists() and not list(tmp_path.glob(".rec.partial-*"))
+
+
+def test_what_a_killed_run_left_is_removed_by_the_next(own_capture, tmp_path, capfd):
+    """A run killed outright (SIGKILL) leaves its temporary `.<out>.partial-<pid>`; the next run of a
+    command writing that output removes it once its process is gone, and leaves a live one's alone."""
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    stale = tmp_path / f".rec.partial-{dead.pid}"
+    live = tmp_path / ".rec.partial-1"  # pid 1 runs as long as the machine does
+    for d in (stale, live):
+        d.mkdir()
+        (d / "a.npz").write_bytes(b"half")
+    code, _, err = run(capfd, ["reconstruct", own_capture, "--out", tmp_path / "rec", "--resolution", "16"])
+    assert code == 0, err
+    assert not stale.exists() and live.exists() and (tmp_path / "rec").is_dir()
+
+
+def test_an_output_that_cannot_be_created_names_the_output(own_capture, capfd):
+    """The output's folder refuses new entries (Linux's /proc, even to root): one line naming the
+    output, not the temporary beside it."""
+    if not Path("/proc/self").exists():
+        pytest.skip("needs Linux's /proc")
+    out = Path("/proc/voxel_carving_no_such_output")
+    code, _, err = run(capfd, ["reconstruct", own_capture, "--out", out, "--resolution", "16"])
+    want = f"voxel-carving reconstruct: error: {out}: cannot be written"
+    assert code == 2 and err.strip().splitlines()[-1].startswith(want), err
+    assert "partial" not in err

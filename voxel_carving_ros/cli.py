@@ -969,8 +969,23 @@ def silhouette_node_main() -> int:
     return _node_main("silhouette_node", "silhouette_node")
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (`kill`, a process manager stopping us), raised where Ctrl-C's KeyboardInterrupt would be,
+    so that an interrupted command cleans up the same way: no partial output left behind."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    import signal
+    import threading
+
+    previous = None
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)  # (rclpy installs its own where a command inits it)
     try:
         code = args.func(args)
         sys.stdout.flush()  # a reader gone (`| head`) shows here when the output fit in the buffer
@@ -980,9 +995,15 @@ def main(argv=None) -> int:
     except USER_ERRORS as e:
         print(f"voxel-carving {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"voxel-carving {args.command}: terminated", file=sys.stderr)
+        return 128 + signal.SIGTERM
     except KeyboardInterrupt:
         print(f"voxel-carving {args.command}: interrupted", file=sys.stderr)
         return 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _stdout_gone() -> int:

@@ -157,8 +157,14 @@ def output_path(out, inputs=(), overwrite: bool = False, ours=None):
     # the output's suffix at the end too: image writers pick the format by it
     tmp = place.with_name(f".{place.name}.partial-{os.getpid()}{place.suffix}")
     _remove(tmp)
+    _remove_stale_partials(place)
     try:
         yield tmp
+    except OSError as e:  # the temporary beside the output cannot be written: name the output
+        _remove(tmp)
+        if e.filename is not None and str(e.filename).startswith(str(tmp)):
+            raise OutputError(f"{out}: cannot be written ({e.strerror})") from None
+        raise
     except BaseException:
         _remove(tmp)
         raise
@@ -168,6 +174,31 @@ def output_path(out, inputs=(), overwrite: bool = False, ours=None):
     if place.is_dir():
         shutil.rmtree(place)  # an earlier run's folder, checked above to hold nothing else
     os.replace(tmp, place)
+
+
+def _remove_stale_partials(place: Path) -> None:
+    """Remove what runs killed outright (SIGKILL, power loss) left beside `place`: its temporaries
+    `.<name>.partial-<pid><suffix>` whose process is gone. A live process's are left alone."""
+    prefix, suffix = f".{place.name}.partial-", place.suffix
+    try:
+        entries = list(place.parent.iterdir())
+    except OSError:
+        return
+    for e in entries:
+        pid = e.name[len(prefix):len(e.name) - len(suffix)] if e.name.startswith(prefix) and e.name.endswith(suffix) \
+            else ""
+        if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
+            _remove(e)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process
+        return True
+    return True
 
 
 def _remove(p: Path) -> None:
