@@ -596,6 +596,15 @@ def test_a_background_of_another_size_is_refused_when_the_node_is_built(env, syn
             Parameter("background_dir", value=str(bg))])
 
 
+def test_a_background_dir_the_silhouette_source_does_not_use_is_said(env, synth_capture, capfd):
+    """background_dir with silhouettes from mask topics (the node's default): the backgrounds would be
+    ignored without a word; the node says so when it starts."""
+    cap_dir = synth_capture("moving", n_cameras=3, frames=2)
+    make_node(env, cap_dir, silhouettes="mask_topic")
+    err = capfd.readouterr().err
+    assert "background_dir is set but silhouettes is mask_topic: the backgrounds are not used" in err
+
+
 def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_capture, monkeypatch, capfd):
     """The live (threaded) node: a warning, then frame sets that fail on bad input and on a bug, each
     logged (the input's in one line, the bug with its traceback), and the worker thread carries on and

@@ -410,3 +410,15 @@ def test_an_output_that_cannot_be_created_names_the_output(own_capture, capfd):
     want = f"voxel-carving reconstruct: error: {out}: cannot be written"
     assert code == 2 and err.strip().splitlines()[-1].startswith(want), err
     assert "partial" not in err
+
+
+def test_a_volume_no_camera_sees_is_refused_before_the_run(own_capture, tmp_path, capfd):
+    """--bounds far from every camera's view would carve nothing in every frame: exit 2 in one line
+    naming the volume and the flag, nothing written."""
+    out = tmp_path / "rec"
+    code, _, err = run(capfd, ["reconstruct", own_capture, "--out", out, "--bounds", "10", "10", "10", "11", "11",
+                               "11", "--resolution", "16"])
+    lines = err.strip().splitlines()
+    assert code == 2 and lines[-1].startswith("voxel-carving reconstruct: error: the working volume [10.0, 10.0, "
+                                              "10.0] .. [11.0, 11.0, 11.0] lies outside every camera's view")
+    assert "--bounds" in lines[-1] and not out.exists()

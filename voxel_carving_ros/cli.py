@@ -221,6 +221,7 @@ def cmd_reconstruct(args) -> int:
     if not explicit and params.dynamic and not consecutive(frames):
         params = params.replace(dynamic=False)  # one stream only when the frames follow each other
     rec = Reconstructor(cap.rig, params, backgrounds)
+    _refuse_a_volume_no_camera_sees(cap.rig, rec.grid, params)
     # results are built beside --out and renamed into place at the end: no stale frames for eval, and a
     # failed run leaves an earlier run's results as they were
     with output_path(args.out, [cap.root] + _param_files(args), args.overwrite, ours=RECONSTRUCT_OUTPUTS) as out:
@@ -274,8 +275,19 @@ def cmd_reconstruct(args) -> int:
     print(f"wrote {len(records)} frame(s) to {out}: occupied voxels median "
           f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms"
           + (f"; seeded {st.seeded_frames}/{st.frames} frame(s), {st.resets} reset(s), {st.detections} voxel(s) "
-             f"new in the silhouettes or unexplained" if params.dynamic else ""))
+             f"new in the silhouettes or unexplained" if params.dynamic and len(records) > 1 else ""))
     return 0
+
+
+def _refuse_a_volume_no_camera_sees(rig, grid, params) -> None:
+    """A working volume outside every camera's view carves nothing in any frame: refused before the
+    run, in one line (the node, which cannot refuse a frame set it has not seen, warns instead)."""
+    from .health import geometry_findings
+
+    sizes = np.array([(c.width, c.height) for c in rig.cameras])
+    for f in geometry_findings(rig.names, rig.projections(), sizes, grid, params.outside):
+        if f.cause == "outside_every_view":
+            raise InputError(f"{f.text} (here: --bounds, or the rig file's volume)")
 
 
 def _param_files(args) -> list:
@@ -662,7 +674,7 @@ def _compare_with_scratch(bag: Path, out_bag: Path, params, st: dict) -> None:
     print(f"dynamic: {sd['seeded_frames']} of {st['clouds']} frame sets seeded from the previous one ({sd['resets']} "
           f"reset(s), {sd['detections']} voxel(s) new in the silhouettes or unexplained), carve median "
           f"{seeded_ms:.1f} ms "
-          f"per set; from scratch: {scratch_ms:.1f} ms; the two agree to IoU {worst:.4f} or better on every frame set")
+          f"per set; from scratch: {scratch_ms:.1f} ms; IoU between the two on every frame set >= {worst:.4f}")
 
 
 def _print_import(out: Path) -> None:

@@ -105,6 +105,10 @@ class CarverNode(Node):
         self._warned: dict = {}
         if self.params.background_dir:
             self._load_backgrounds(Path(self.params.background_dir))
+            if self.params.silhouettes != "background":
+                self.get_logger().warning(
+                    f"background_dir is set but silhouettes is {self.params.silhouettes}: the backgrounds are "
+                    f"not used (silhouettes: background subtracts them)")
         self._check_backgrounds()
         # fixed for the node's life: the synchroniser's channels follow the subscriptions, not the params
         self._image_subscriptions = self._wants_images(self.params)
