@@ -3,6 +3,7 @@
     read_kalibr(camchain.yaml)       Kalibr camera chain: cam0..camN, T_cn_cnm1 chain, rostopic
     read_camera_info(file|folder)    ROS camera_info YAML (camera_calibration_parsers), no pose
     read_opencv(file|folder)         OpenCV FileStorage YAML/XML: camera_matrix, distortion_coefficients[, R, T]
+                                     (or CameraMatrix, DistortionCoeffs, Rotation, Translation)
     read_colmap(folder)              COLMAP text model: cameras.txt, images.txt
     estimate_volume(cameras)         the box the cameras see together
 
@@ -323,19 +324,29 @@ def _unique_names(cams: list[Camera], stems: list[str]) -> None:
 # when fisheye_model is 1), written by cv::FileStorage as YAML (%YAML:1.0, !!opencv-matrix) or XML.
 # We also read an optional distortion_model string, and R (3x3, or a 3x1 Rodrigues vector) with T
 # (3x1): the camera's pose, x_cam = R x_world + T as calibrateCamera's rvec/tvec.
-def read_opencv(path) -> Calibration:
+# the node names each key goes by: OpenCV's calibration sample (camera_calibration.cpp) writes the
+# first; hand-written course and lab code often the second (Utrecht INFOMCV's config.xml)
+OPENCV_KEYS = {"camera_matrix": ("camera_matrix", "CameraMatrix"),
+               "distortion_coefficients": ("distortion_coefficients", "DistortionCoeffs"),
+               "R": ("R", "Rotation"), "T": ("T", "Translation")}
+
+
+def read_opencv(path, size: tuple[int, int] | None = None, scale: float = 1.0, name: str | None = None) -> Calibration:
     """OpenCV FileStorage files (one, or every .yml/.yaml/.xml of a folder): one camera each, named
-    by the file stem; posed where the file has R and T."""
+    by the file stem (or `name`, for one file); posed where the file has R and T. `size` (width,
+    height): the images', where the file has no image_width/image_height; `scale`: metres per unit
+    of its T (0.001 for millimetres)."""
     cams, unposed, corrections = [], set(), {}
     for f in _files(path, ("*.yml", "*.yaml", "*.xml"), "OpenCV FileStorage"):
-        cam, posed = _read_opencv_file(f, corrections)
+        cam, posed = _read_opencv_file(f, corrections, size, scale, name)
         cams.append(cam)
         if not posed:
             unposed.add(cam.name)
     return Calibration(str(path), cams, unposed, corrections)
 
 
-def _read_opencv_file(f: Path, corrections: dict) -> tuple[Camera, bool]:
+def _read_opencv_file(f: Path, corrections: dict, size=None, scale: float = 1.0,
+                      name: str | None = None) -> tuple[Camera, bool]:
     where = str(f)
     try:
         fs = cv2.FileStorage(str(f), cv2.FILE_STORAGE_READ)
@@ -348,8 +359,16 @@ def _read_opencv_file(f: Path, corrections: dict) -> tuple[Camera, bool]:
         if not fs.isOpened():
             raise CalibrationError(f"{where}: not a readable OpenCV FileStorage file")
 
+        def node_of(key):
+            """The file's node for `key` under any of its names (an empty node when none is there)."""
+            for k in OPENCV_KEYS.get(key, (key,)):
+                node = fs.getNode(k)
+                if not node.empty():
+                    return k, node
+            return key, node
+
         def mat(key):
-            node = fs.getNode(key)
+            key, node = node_of(key)
             if node.empty() or node.isNone():
                 return None
             try:
@@ -369,11 +388,18 @@ def _read_opencv_file(f: Path, corrections: dict) -> tuple[Camera, bool]:
                 raise CalibrationError(f"{where}: {key} must be a number")
             return node.real()
 
-        missing = [k for k in ("image_width", "image_height", "camera_matrix") if fs.getNode(k).empty()]
+        needed = ("camera_matrix",) + (() if size is not None else ("image_width", "image_height"))
+        missing = [k for k in needed if node_of(k)[1].empty()]
         if missing:
-            raise CalibrationError(f"{where}: missing {', '.join(missing)} (expected camera_matrix, "
-                                   f"distortion_coefficients, image_width, image_height)")
-        w, h = _size(number("image_width"), number("image_height"), where)
+            raise CalibrationError(f"{where}: missing {', '.join(missing)} (expected camera_matrix or CameraMatrix, "
+                                   f"distortion_coefficients or DistortionCoeffs, image_width, image_height)")
+        if fs.getNode("image_width").empty() or fs.getNode("image_height").empty():
+            w, h = size
+        else:
+            w, h = _size(number("image_width"), number("image_height"), where)
+            if size is not None and (w, h) != tuple(size):
+                raise CalibrationError(f"{where}: image_width x image_height {w}x{h}, but the images are "
+                                       f"{size[0]}x{size[1]}")
         K = mat("camera_matrix")
         if K.shape != (3, 3):
             raise CalibrationError(f"{where}: camera_matrix is {K.shape[0]}x{K.shape[1]}, expected 3x3")
@@ -399,7 +425,7 @@ def _read_opencv_file(f: Path, corrections: dict) -> tuple[Camera, bool]:
     if (R is None) != (T is None):
         raise CalibrationError(f"{where}: has {'R' if T is None else 'T'} without {'T' if T is None else 'R'} "
                                f"(the pose needs both)")
-    name = f.stem
+    name = name or f.stem
     if R is None:
         R, t = np.eye(3), np.zeros(3)
     else:
@@ -409,7 +435,7 @@ def _read_opencv_file(f: Path, corrections: dict) -> tuple[Camera, bool]:
             raise CalibrationError(f"{where}: R is {R.shape[0]}x{R.shape[1]}, expected 3x3 or a 3x1 rotation vector")
         if T.size != 3:
             raise CalibrationError(f"{where}: T has {T.size} values, expected 3")
-        R, t = _rotation(R, where, "R", name, corrections), T.ravel()
+        R, t = _rotation(R, where, "R", name, corrections), T.ravel() * scale
     cam = Camera(name=name, width=w, height=h, K=_check_K(K, where), R=R, t=t, D=D, distortion_model=model)
     return cam, T is not None
 

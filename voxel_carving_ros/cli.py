@@ -32,6 +32,7 @@ from .progress import COMPILE_NOTICE, COMPILE_NOTICE_S, Progress, notice_if_slow
 USER_ERRORS = (InputError, OSError)
 MAX_PIXELS = 2**30  # OpenCV's default CV_IO_MAX_IMAGE_PIXELS: a larger image would not read back
 IMPORT_FILES = ("rig.yaml", "images/*/*", "masks/*/*.png")  # what the image importers write (and may replace)
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}  # metres per unit of a calibration's translations
 RECONSTRUCT_OUTPUTS = ("*.npz", "*.ply", "*_preview.png", "metrics.json")  # what --overwrite may replace
 OUTSIDE_WARN = 0.01  # eval warns when more of the truth than this lies outside the reconstructed box
 EXIT_SIGPIPE = 141  # 128 + SIGPIPE: what the shell reports for a C tool whose reader went away
@@ -132,6 +133,24 @@ def remap_item(text: str) -> str:
         if why:
             raise argparse.ArgumentTypeError(f"{text!r}: {name!r} is not a valid topic name ({why})")
     return text
+
+
+def frame_range(text: str) -> range:
+    """argparse type: video frame indices START:STOP[:STEP] (STOP excluded, as a Python slice; STOP may be
+    empty: to the end)."""
+    parts = text.split(":")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        start = int(parts[0] or 0)
+        stop = int(parts[1]) if parts[1] else 10**9
+        step = int(parts[2]) if len(parts) == 3 and parts[2] else 1
+        if start < 0 or stop <= start or step < 1:
+            raise ValueError
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START:STOP[:STEP] with 0 <= START < STOP and STEP >= 1 "
+                                         f"(e.g. 0:400:10), got {text!r}") from None
+    return range(start, stop, step)
 
 
 def fraction(text: str) -> float:
@@ -695,6 +714,25 @@ def cmd_import_viff(args) -> int:
     return 0
 
 
+def cmd_import_video(args) -> int:
+    from .video import import_video
+
+    with output_path(args.out, [args.src], args.overwrite, ours=IMPORT_FILES + ("background/*.png",)) as tmp:
+        r = import_video(args.src, tmp, args.frames, video=args.video, background=args.background or None,
+                         calibration=args.calibration, scale=UNITS[args.units], T_world_source=args.world_transform,
+                         volume=(args.volume[:3], args.volume[3:]) if args.volume else None,
+                         background_frames=args.background_frames)
+    lo, hi = r["volume"]
+    print(f"wrote {args.out}: {len(r['cameras'])} camera(s) ({', '.join(r['cameras'])}), {r['frames']} frame set(s)"
+          + (f", backgrounds of {', '.join(r['backgrounds'])}" if r["backgrounds"] else ", no background videos"))
+    if len(set(r["per_camera"].values())) > 1:
+        print(f"note: the videos hold different frame counts in that range ({r['per_camera']}): kept the frames "
+              f"every camera has")
+    print(f"volume {np.round(lo, 4).tolist()} .. {np.round(hi, 4).tolist()} ({r['volume_how']}"
+          + ("; give --volume to set it)" if r["volume_how"] != "given" else ")"))
+    return 0
+
+
 def cmd_import_middlebury(args) -> int:
     from .importers import import_middlebury
 
@@ -944,6 +982,31 @@ def build_parser() -> argparse.ArgumentParser:
                          "the source frame is the world: Kalibr's cam0, COLMAP's model, OpenCV's R/T frame)")
     ic.add_argument("--overwrite", action="store_true", help="replace OUT if it exists (default: refuse)")
     ic.set_defaults(func=cmd_import_calibration)
+
+    iv = sub.add_parser("import-video", help="capture folder from synchronised videos, one folder a camera "
+                                             "(video, empty-scene video, OpenCV FileStorage calibration)")
+    iv.add_argument("src", help="folder of camera folders SRC/<camera>/ (the camera's name), each with VIDEO, "
+                                "BACKGROUND and CALIBRATION")
+    iv.add_argument("out", help="capture folder to write")
+    iv.add_argument("--frames", type=frame_range, default=range(0, 10**9), metavar="START:STOP[:STEP]",
+                    help="video frames to take (indices; STOP excluded; default: all)")
+    iv.add_argument("--video", default="video.avi", help="the recording in each camera folder")
+    iv.add_argument("--background", default="background.avi",
+                    help="the empty-scene recording in each camera folder ('' for none): its per-pixel median is "
+                         "the camera's background")
+    iv.add_argument("--background-frames", type=positive_int, default=25,
+                    help="frames spread over the empty-scene video the median is taken of")
+    iv.add_argument("--calibration", default="config.xml",
+                    help="OpenCV FileStorage in each camera folder: camera_matrix/CameraMatrix, distortion, R/T or "
+                         "Rotation (3x3 or Rodrigues)/Translation; the image size is the video's")
+    iv.add_argument("--units", choices=sorted(UNITS), default="m", help="unit of the calibration's translations")
+    iv.add_argument("--world-transform", type=float, nargs=16, metavar="T", default=None,
+                    help="4x4 row-major pose of the calibration's frame in the rig's world, x_world = T x_source, "
+                         "in metres (e.g. a z-down frame turned z-up: 1 0 0 0  0 -1 0 0  0 0 -1 0  0 0 0 1)")
+    iv.add_argument("--volume", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+                    help="working volume in the rig's world, metres (default: the box the cameras see together)")
+    iv.add_argument("--overwrite", action="store_true", help="write into OUT although it exists")
+    iv.set_defaults(func=cmd_import_video)
 
     vf = sub.add_parser("import-viff", help="capture folder from images with an OpenCV FileStorage of 3x4 projections "
                                             "(viff.xml: viffNNN_matrix for image_N.jpg)")

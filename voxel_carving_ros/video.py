@@ -1,0 +1,154 @@
+"""Synchronised multi-camera video -> a capture folder (see capture.py).
+
+    import_video(src, out)   SRC/<camera>/{video.avi, background.avi, config.xml}, one folder a camera
+
+Each camera's folder holds its recording, a recording of the empty scene (optional) and its OpenCV
+FileStorage calibration (calibration.read_opencv: camera_matrix or CameraMatrix, distortion, R/T or
+Rotation/Translation; the image size is the video's). The videos are taken as frame-synchronised:
+frame n of every camera is one frame set (the Utrecht INFOMCV recordings are). Writes OUT/rig.yaml
+(cameras named after the folders), OUT/images/<camera>/<n:06d>.png for the frames chosen (named by
+their index, so consecutive frames count up by one and `reconstruct` streams them) and
+OUT/background/<camera>.png, the per-pixel median of frames spread over the empty-scene video (a
+person walking through it does not stay). Decoding is OpenCV's (FFmpeg).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .calibration import Calibration, estimate_volume, read_opencv, transform_world
+from .capture import CaptureError
+from .errors import InputError
+from .rig import Rig
+
+BACKGROUND_FRAMES = 25  # frames of the empty-scene video the median is taken over
+
+
+class VideoError(InputError):
+    """A video that cannot be read, or holds fewer frames than asked for."""
+
+
+def _open(path: Path) -> cv2.VideoCapture:
+    if not path.is_file():
+        raise VideoError(f"{path}: no such video")
+    v = cv2.VideoCapture(str(path))
+    if not v.isOpened():
+        raise VideoError(f"{path}: not a video OpenCV can decode")
+    return v
+
+
+def video_size(path: Path) -> tuple[int, int]:
+    """(width, height) of a video's frames, read off its first frame."""
+    v = _open(path)
+    try:
+        ok, frame = v.read()
+    finally:
+        v.release()
+    if not ok:
+        raise VideoError(f"{path}: no decodable frame")
+    return frame.shape[1], frame.shape[0]
+
+
+def read_frames(path: Path, frames: range):
+    """(index, BGR frame) of the frames of `frames` a video holds, decoded in order (seeking in
+    inter-coded video is not exact in every codec); stops at the video's end."""
+    v = _open(path)
+    try:
+        n = 0
+        while n < frames.stop:
+            ok, frame = v.read()
+            if not ok:
+                return
+            if n >= frames.start and (n - frames.start) % frames.step == 0:
+                yield n, frame
+            n += 1
+    finally:
+        v.release()
+
+
+def median_background(path: Path, count: int = BACKGROUND_FRAMES) -> np.ndarray:
+    """Per-pixel median (BGR uint8) of `count` frames spread evenly over a video of the empty scene."""
+    v = _open(path)
+    try:
+        total = int(v.get(cv2.CAP_PROP_FRAME_COUNT))
+    finally:
+        v.release()
+    step = max(1, total // count) if total > 0 else 1
+    stack = [f for _, f in read_frames(path, range(0, step * count, step))]
+    if not stack:
+        raise VideoError(f"{path}: no decodable frame")
+    return np.median(np.stack(stack), axis=0).round().astype(np.uint8)
+
+
+def camera_folders(src: Path, video: str) -> list[Path]:
+    """The subfolders of SRC that hold a `video` file, by name: one camera each."""
+    if not src.is_dir():
+        raise CaptureError(f"{src}: source folder not found")
+    folders = sorted(d for d in src.iterdir() if d.is_dir() and (d / video).is_file())
+    if not folders:
+        raise CaptureError(f"{src}: no camera folder holds a {video} (expected SRC/<camera>/{video})")
+    return folders
+
+
+def import_video(src, out, frames: range = range(0, 10**9), *, video: str = "video.avi",
+                 background: str | None = "background.avi", calibration: str = "config.xml",
+                 scale: float = 1.0, T_world_source=None, volume=None,
+                 background_frames: int = BACKGROUND_FRAMES) -> dict:
+    """Write the capture folder OUT from SRC (layout in the module docstring). `frames`: the frame
+    indices to take; `scale`: metres per unit of the calibration's translations; `T_world_source`:
+    the calibration frame's pose in the rig's world (4x4); `volume`: (min, max), else estimated as
+    the box the cameras see together. Returns what was written (frames, cameras, volume)."""
+    src, out = Path(src), Path(out)
+    folders = camera_folders(src, video)
+    cams, corrections = [], {}
+    for folder in folders:
+        f = folder / calibration
+        if not f.is_file():
+            raise CaptureError(f"{folder}: no calibration {calibration} beside {video}")
+        one = read_opencv(f, size=video_size(folder / video), scale=scale, name=folder.name)
+        if one.unposed:
+            raise CaptureError(f"{f}: no pose (R and T, or Rotation and Translation): the rig needs each camera's")
+        cams += one.cameras
+        corrections.update(one.rotation_corrections)
+    cal = Calibration(str(src), cams, set(), corrections)
+    if T_world_source is not None:
+        transform_world(cal, T_world_source)
+    if volume is None:
+        est = estimate_volume(cams)
+        lo, hi, how = est.lo, est.hi, f"estimated: {est.describe()}"
+    else:
+        lo, hi = (np.asarray(v, np.float64).reshape(3) for v in volume)
+        if np.any(lo >= hi):
+            raise InputError(f"--volume: min {lo.tolist()} must be below max {hi.tolist()} on every axis")
+        how = "given"
+    rig = Rig(cams, "world", (lo, hi), str(src), dict(corrections))
+    counts = {}
+    for folder in folders:
+        dst = out / "images" / folder.name
+        dst.mkdir(parents=True, exist_ok=True)
+        n = 0
+        for i, frame in read_frames(folder / video, frames):
+            cv2.imwrite(str(dst / f"{i:06d}.png"), frame)
+            n += 1
+        counts[folder.name] = n
+        if background:
+            bg_video = folder / background
+            if bg_video.is_file():
+                (out / "background").mkdir(parents=True, exist_ok=True)
+                cv2.imwrite(str(out / "background" / f"{folder.name}.png"),
+                            median_background(bg_video, background_frames))
+    if min(counts.values()) == 0:
+        raise VideoError(f"{src}: no frame in {frames.start}..{frames.stop - 1} (step {frames.step}) in "
+                         f"{', '.join(c for c, n in counts.items() if n == 0)}'s {video}")
+    if len(set(counts.values())) > 1:  # a frame set needs every camera: keep the frames all of them have
+        keep = set.intersection(*(set(p.stem for p in (out / "images" / c).glob("*.png")) for c in counts))
+        for c in counts:
+            for p in (out / "images" / c).glob("*.png"):
+                if p.stem not in keep:
+                    p.unlink()
+    rig.save(out / "rig.yaml")
+    n_frames = len(list((out / "images" / rig.names[0]).glob("*.png")))
+    return {"cameras": rig.names, "frames": n_frames, "per_camera": counts, "volume": (lo, hi), "volume_how": how,
+            "backgrounds": sorted(p.stem for p in (out / "background").glob("*.png")) if background else []}
