@@ -132,7 +132,7 @@ class CarverParams:
     degraded_mode: str = _p("continue", "with a dead camera: carve with the others, or wait",
                             choices=("continue", "wait"), rebuild=True)
     queue_size: int = _p(10, "per-camera synchroniser queue (messages)", lo=1, hi=1000, rebuild=True)
-    worker_queue: int = _p(8, "frame sets waiting for the carving worker; when full the oldest is dropped "
+    worker_queue: int = _p(3, "frame sets waiting for the carving worker; when full the oldest is dropped "
                               "(busy): absorbs bursts from the transport, bounds the latency", lo=1, hi=100,
                            live=True)
     image_transport: str = _p("raw", "camera images as sensor_msgs/Image (raw) or CompressedImage "
