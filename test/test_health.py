@@ -43,6 +43,25 @@ def test_an_empty_scene_is_not_a_finding(cap):
     assert r.occupancy.sum() == 0 and causes(r) == []
 
 
+def test_a_volume_inside_the_object_is_named(cap):
+    """A working volume set inside the object (a guessed --volume): the hull fills it to its faces,
+    which no object inside a volume does. A point deep inside the true object, found with plain numpy
+    erosion of the truth, is the centre of a small volume around it."""
+    images, masks = frame(cap)
+    occ, grid, _ = cap.truth(cap.frames[0])
+    deep = occ.astype(bool)
+    for _ in range(2):  # 2 voxels in from every face of the object
+        deep = deep & np.roll(deep, 1, 0) & np.roll(deep, -1, 0) & np.roll(deep, 1, 1) & np.roll(deep, -1, 1) \
+            & np.roll(deep, 1, 2) & np.roll(deep, -1, 2)
+    ijk = np.argwhere(deep)
+    centre = grid.centres(ijk[len(ijk) // 2:len(ijk) // 2 + 1])[0]
+    half = 0.75 * grid.voxel_size
+    inside = dict(volume_min=list(centre - half), volume_max=list(centre + half))
+    r = Reconstructor(cap.rig, CarverParams(resolution=8, **inside)).reconstruct(images, masks)
+    assert r.occupancy.all() and causes(r) == [("volume_filled", "")]
+    assert "reach 6 of its 6 faces" in r.findings[0].text and "volume_min" in r.findings[0].text
+
+
 def test_camera_that_does_not_see_the_volume_and_volume_outside_every_view(cap):
     images, masks = frame(cap)
     far = dict(volume_min=[50.0, 50.0, 50.0], volume_max=[51.0, 51.0, 51.0])

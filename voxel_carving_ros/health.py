@@ -1,6 +1,7 @@
 """Degenerate inputs and results that carving would otherwise turn silently into an empty or wrong
 model: a camera that does not see the volume, a volume outside every view, a silhouette empty or all
-foreground (exposure change, bumped camera, wrong background), nothing occupied.
+foreground (exposure change, bumped camera, wrong background), nothing occupied, a volume inside the
+object (the result fills it to its faces).
 
 Each finding has a key (cause, camera) so that callers warn once per cause: the CLI on stderr, the
 node in /diagnostics (WARN, naming the camera) and its log.
@@ -18,7 +19,8 @@ ALL_FOREGROUND = 0.98  # a silhouette covering this share of its image carves no
 
 @dataclass(frozen=True)
 class Finding:
-    cause: str   # "no_view", "outside_every_view", "empty_silhouette", "full_silhouette", "nothing_occupied"
+    cause: str   # "no_view", "outside_every_view", "empty_silhouette", "full_silhouette", "nothing_occupied",
+    #              "volume_filled"
     camera: str  # "" when it is not one camera's
     text: str
 
@@ -82,10 +84,29 @@ def silhouette_findings(names: list, foreground: np.ndarray, pixels: np.ndarray,
     return out
 
 
-def result_findings(occupied: int, any_foreground: bool) -> list:
-    """Nothing occupied although cameras see foreground: the silhouettes do not meet in the volume."""
+FILLED_SHARE = 0.5  # a result filling more of the volume than this, and reaching FILLED_FACES of its
+FILLED_FACES = 4    # faces, is the volume inside the object (or cutting it), not an object inside it
+
+
+def faces_reached(occ: np.ndarray) -> list[str]:
+    """The faces of the grid (x-, x+, y-, y+, z-, z+) that occupied voxels touch."""
+    sides = {"x-": occ[0], "x+": occ[-1], "y-": occ[:, 0], "y+": occ[:, -1], "z-": occ[:, :, 0], "z+": occ[:, :, -1]}
+    return [name for name, face in sides.items() if face.any()]
+
+
+def result_findings(occupied: int, any_foreground: bool, occupancy: np.ndarray | None = None) -> list:
+    """Nothing occupied although cameras see foreground: the silhouettes do not meet in the volume.
+    Most of the volume occupied, up to its faces: the volume lies inside the object or cuts it (the
+    faces are read only then: a strided read of the grid, 2.5 ms at 512^3)."""
     if occupied == 0 and any_foreground:
         return [Finding("nothing_occupied", "", "no voxel occupied although the cameras see foreground: their "
                                                 "silhouettes do not meet inside the working volume (calibration, "
                                                 "volume bounds, or one camera's silhouette)")]
+    if occupancy is not None and occupied > FILLED_SHARE * occupancy.size:
+        faces = faces_reached(occupancy)
+        if len(faces) >= FILLED_FACES:
+            return [Finding("volume_filled", "", f"occupied voxels fill {occupied / occupancy.size:.0%} of the working "
+                                                 f"volume and reach {len(faces)} of its 6 faces ({' '.join(faces)}): "
+                                                 f"the volume lies inside the object or cuts it; enlarge volume_min/"
+                                                 f"volume_max")]
     return []

@@ -349,7 +349,7 @@ class Reconstructor:
         result.seed = seed
         result.occupied = n_hull if result.occupancy is hull else int(np.count_nonzero(result.occupancy))
         if sils is not None:
-            findings += health.result_findings(result.occupied, bool(fg.any()))
+            findings += health.result_findings(result.occupied, bool(fg.any()), result.occupancy)
         result.findings = findings
         # the views of the frame set before this one are read by nobody now: the next frame set's go there
         self._spare_views = self.stream.views if self.stream.views is not views else None
