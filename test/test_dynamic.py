@@ -244,9 +244,11 @@ def test_seeding_pauses_where_it_costs_more(monkeypatch):
     monkeypatch.setattr(temporal, "REPROBE", 4)
     st.cost = {True: None, False: None}
     st.pause = st.seeded_run = 0
+    st.reprobe = 4
     assert [frame(fast)[0] for _ in range(12)] == ["seeded", "probe"] + (["seeded"] * 4 + ["probe"]) * 2
     st.cost = {True: None, False: None}
     st.pause = st.seeded_run = 0
+    st.reprobe = 4
     # the probe came out slow (0.03 against 0.02 seeded: seeding pays); the next probe measures scratch at
     # 0.015, and the stream pauses seeding
     costs = iter([0.02, 0.03] + [0.02] * 4 + [0.015] + [0.02] * 2)
@@ -256,8 +258,17 @@ def test_seeding_pauses_where_it_costs_more(monkeypatch):
         st.timed(not why, next(costs))
         kinds.append("seeded" if not why else ("probe" if "once" in why else "paused"))
     assert kinds == ["seeded", "probe"] + ["seeded"] * 4 + ["probe", "seeded", "paused"], kinds
+    # the runs between probes double from REPROBE_FIRST to REPROBE: a slow first probe is outweighed
+    # soon, and a stream that seeding speeds up is then rarely carved from scratch
+    monkeypatch.setattr(temporal, "REPROBE_FIRST", 2)
+    monkeypatch.setattr(temporal, "REPROBE", 8)
     st.reset("~/reset")
-    assert st.pause == 0 and st.seeded_run == 0 and not st.probe
+    st.previous, st.cost = np.zeros((2, 2, 2), np.uint8), {True: None, False: None}
+    kinds = [frame(fast)[0] for _ in range(30)]
+    runs = [len(r) for r in "".join("s" if k == "seeded" else "|" for k in kinds[2:]).split("|")]
+    assert kinds[:2] == ["seeded", "probe"] and runs[:4] == [2, 4, 8, 8], kinds
+    st.reset("~/reset")
+    assert st.pause == 0 and st.seeded_run == 0 and not st.probe and st.reprobe == 2
 
 
 def test_update_gives_the_buffers_a_cast_gives():

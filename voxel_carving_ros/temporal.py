@@ -72,6 +72,7 @@ class StreamState:
         self.probe = False  # the next of them only weighs scratch's cost again
         self.probing = False  # this frame set is such a probe
         self.seeded_run = 0  # seeded frame sets since the last one carved from scratch
+        self.reprobe = REPROBE_FIRST  # seeded frame sets in a row after which scratch is weighed again
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
         self.phase = 0  # the slab this frame set refreshes
@@ -81,6 +82,7 @@ class StreamState:
         """Carve the next frame set from scratch (and say why)."""
         self.previous = self.hull = self.views = self.bufs = self.stamp = self.colours = self.ratios = self.spare = None
         self.pause = self.seeded_run = 0
+        self.reprobe = REPROBE_FIRST
         self.probe = self.probing = False
         self._flags = {}  # a frame set that failed may have left flags set
         self._reason = reason
@@ -110,8 +112,9 @@ class StreamState:
         """The photo carving's time for this frame set (not a reset's: first use costs more). Where
         seeding costs more than carving from scratch (most of the surface moves every frame set), the
         stream carves from scratch for PAUSE frame sets, then seeds again and weighs again; after
-        REPROBE seeded frame sets in a row it carves one from scratch to weigh that cost again. The
-        answer is the same either way."""
+        REPROBE_FIRST seeded frame sets in a row it carves one from scratch to weigh that cost again,
+        then after twice as many, up to REPROBE: a slow first probe (the first frame sets of a stream
+        run slower) is outweighed within a few frame sets. The answer is the same either way."""
         if not math.isfinite(COST_MARGIN):  # never pause (the tests of the seeded answer)
             return
         old = self.cost[seeded]
@@ -124,8 +127,9 @@ class StreamState:
             self.pause = 1
         elif seeded and self.cost[True] > COST_MARGIN * self.cost[False]:
             self.pause = PAUSE
-        elif seeded and self.seeded_run >= REPROBE:  # weigh again: one slow probe must not decide for good
+        elif seeded and self.seeded_run >= self.reprobe:  # weigh again: one slow probe must not decide for good
             self.pause, self.probe = 1, True
+            self.reprobe = min(2 * self.reprobe, REPROBE)  # soon after the stream starts, then rarely
 
     def changes(self, views: PhotoViews, grid: VoxelGrid, test: PhotoTest) -> "Changes | None":
         """What changed in the views since the previous frame set (None: nothing to compare with)."""
@@ -213,6 +217,7 @@ PAUSE = 16
 COST_WEIGHT = 0.3
 COST_MARGIN = 1.1
 REPROBE = 32  # seeded frame sets in a row after which one is carved from scratch to weigh again
+REPROBE_FIRST = 4  # the first such run of a stream (then doubled, up to REPROBE)
 
 # A verdict is carried over only when it is clear: a voxel kept with an inconsistency above KEPT_DOUBT
 # (1 carves), or carved with one of at most CARVED_DOUBT, is tested again every frame set, because
