@@ -605,6 +605,24 @@ def test_a_background_dir_the_silhouette_source_does_not_use_is_said(env, synth_
     assert "background_dir is set but silhouettes is mask_topic: the backgrounds are not used" in err
 
 
+def test_a_background_the_silhouettes_do_not_use_does_not_stop_the_node(env, synth_capture, tmp_path, capfd):
+    """A wrong-size background under silhouettes from mask topics (a bag's stale attachment): the node
+    is built (the size is checked only where the backgrounds are used) and says they are unused."""
+    import shutil
+
+    import cv2
+
+    cap_dir = synth_capture("moving", n_cameras=3, frames=2)
+    bg = tmp_path / "background"
+    shutil.copytree(cap_dir / "background", bg)
+    cv2.imwrite(str(bg / "cam2.png"), np.zeros((80, 100, 3), np.uint8))
+    node = env.add(CarverNode(context=env.context, parameter_overrides=[
+        Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("silhouettes", value="mask_topic"),
+        Parameter("background_dir", value=str(bg))]))
+    assert node.params.silhouettes == "mask_topic"
+    assert "the backgrounds are not used" in capfd.readouterr().err
+
+
 def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_capture, monkeypatch, capfd):
     """The live (threaded) node: a warning, then frame sets that fail on bad input and on a bug, each
     logged (the input's in one line, the bug with its traceback), and the worker thread carries on and
@@ -624,7 +642,7 @@ def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_captur
 
     monkeypatch.setattr(rec, "reconstruct", failing)
     h.frame(0)
-    assert env.spin_until(lambda: h.node.drops["error"] == 1, timeout=10)
+    assert env.spin_until(lambda: h.node.drops["error"] == 1 and "error" in h.node._warned, timeout=10)
     h.node._warned.clear()  # the next failure logged too (not throttled)
     h.frame(1)
     assert env.spin_until(lambda: h.node.drops["error"] == 2, timeout=10)

@@ -223,3 +223,39 @@ def test_scale_out_silhouette_nodes_in_their_own_processes(synth_capture, tmp_pa
              if ("drop" in k or "lost" in k or k in ("processed", "received")) and v != "0" and "voxel_carver" in name}
     assert r["published"] == 30 and r["clouds"] == 30, (r["clouds"], drops, sorted(r["latency_ms"])[-3:],
                                                         log[-3000:])
+
+
+def test_sigterm_stops_replay_as_a_failure_and_leaves_rclpys_handler_to_embedders(tmp_path):
+    """`kill` on a looping `replay`: exit 143 with 'terminated' (a supervisor stopping it is not a
+    success; Ctrl-C still ends it quietly). A program that runs rclpy and calls the CLI's main() keeps
+    rclpy's own SIGTERM handler (installed in C, invisible to signal.getsignal): SIGTERM then shuts
+    its context down instead of killing it."""
+    import signal
+
+    bag = TEST_DIR.parent / "bags" / "sample.mcap"
+    replay = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.cli", "replay", str(bag), "--loop",
+                               "--delay", "0"], env=_node_env(7), stderr=subprocess.PIPE, text=True)
+    try:
+        first = replay.stderr.readline()  # the transport line: it is running (readline blocks until then)
+        assert first.startswith("transport:"), first
+        replay.send_signal(signal.SIGTERM)
+        err = replay.communicate(timeout=60)[1]
+    finally:
+        replay.kill()
+    assert replay.returncode == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines()[-1] == "voxel-carving replay: terminated" and "Traceback" not in err
+    embedder = textwrap.dedent("""
+        import os, signal, time
+        import rclpy
+        rclpy.init()
+        from voxel_carving_ros.cli import main
+        main(["params"])
+        os.kill(os.getpid(), signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        while rclpy.ok() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        print("alive", rclpy.ok())
+    """)
+    r = subprocess.run([sys.executable, "-c", embedder], env=_node_env(8), capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "alive False", (r.returncode, r.stderr[-2000:])

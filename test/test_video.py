@@ -93,7 +93,8 @@ def test_import_video_errors_name_the_input(videos, tmp_path, capsys):
         for w in words:
             assert w in err[-1], (w, err)
 
-    refused(["import-video", src, tmp_path / "o1", "--frames", "10:20"], "no frame in 10..19", "video.avi")
+    refused(["import-video", src, tmp_path / "o1", "--frames", "10:20"], "no frame in 10..19", "video.avi",
+            "it holds 4 frames")
     refused(["import-video", src, tmp_path / "o2", "--frames", "5"], "START:STOP")
     (src / "cam2" / "config.xml").unlink()
     refused(["import-video", src, tmp_path / "o3"], "cam2", "no calibration config.xml")
@@ -103,6 +104,31 @@ def test_import_video_errors_name_the_input(videos, tmp_path, capsys):
     refused(["import-video", src, tmp_path / "o5"], "cam1/video.avi", "not a video")
     refused(["import-video", tmp_path / "nowhere", tmp_path / "o6"], "nowhere", "not found")
     assert not any((tmp_path / f"o{i}").exists() for i in range(1, 7))
+
+
+def test_import_video_of_uneven_recordings(videos, tmp_path, capsys):
+    """Videos of different lengths: the frame sets every camera has (and a note); a step; a camera
+    without an empty-scene video (a note: it gets no background); an empty-scene video of another
+    size than the camera's recording is refused, naming it."""
+    cap, src = videos
+    bgr = [cv2.cvtColor(cap.image("cam3", f), cv2.COLOR_RGB2BGR) for f in cap.frames[:2]]
+    _write_video(src / "cam3" / "video.avi", bgr)  # cam3 stopped recording after 2 frames
+    (src / "cam1" / "background.avi").unlink()
+    out = tmp_path / "cap"
+    assert main(["import-video", str(src), str(out), "--units", "mm", "--frames", "0:4:1"]) == 0
+    said = capsys.readouterr().out
+    assert "2 frame set(s)" in said and "kept the frames every camera has" in said
+    assert "no background.avi for cam1" in said
+    got = Capture(out)
+    assert got.frames == ["000000", "000001"] and not (out / "background" / "cam1.png").exists()
+    assert main(["import-video", str(src), str(tmp_path / "step"), "--units", "mm", "--frames", "0:2:2"]) == 0
+    assert Capture(tmp_path / "step").frames == ["000000"]
+    small = cv2.resize(cv2.cvtColor(cap.background("cam2"), cv2.COLOR_RGB2BGR), (80, 60))
+    _write_video(src / "cam2" / "background.avi", [small] * 3)
+    assert main(["import-video", str(src), str(tmp_path / "bad")]) == 2
+    err = capsys.readouterr().err
+    assert "cam2/background.avi: frames are 80x60, the camera's video.avi 160x120" in err
+    assert not (tmp_path / "bad").exists()
 
 
 @pytest.mark.skipif(not DATA.is_dir(), reason="needs ../shared/data/utrecht_infomcv_4cam_video")

@@ -537,6 +537,8 @@ def cmd_replay(args) -> int:
     try:
         r = replay(args.bag, rate=args.rate, fast=args.fast, loop=args.loop, topics=args.topics, delay=args.delay,
                    remap=parse_remaps(args.remap), report=lambda line: print(f"warning: {line}", file=sys.stderr))
+    except Terminated:  # a supervisor stopping us: not a success (main says so, exit 143)
+        raise
     except KeyboardInterrupt:
         print("replay: stopped", file=sys.stderr)
         return 0
@@ -723,8 +725,12 @@ def cmd_import_video(args) -> int:
                          volume=(args.volume[:3], args.volume[3:]) if args.volume else None,
                          background_frames=args.background_frames)
     lo, hi = r["volume"]
+    without = [c for c in r["cameras"] if c not in r["backgrounds"]]
     print(f"wrote {args.out}: {len(r['cameras'])} camera(s) ({', '.join(r['cameras'])}), {r['frames']} frame set(s)"
-          + (f", backgrounds of {', '.join(r['backgrounds'])}" if r["backgrounds"] else ", no background videos"))
+          + (f", backgrounds of {', '.join(r['backgrounds'])}" if r["backgrounds"] else ""))
+    if without and args.background:
+        print(f"note: no {args.background} for {', '.join(without)}: no background (silhouettes: background "
+              f"needs one per camera)")
     if len(set(r["per_camera"].values())) > 1:
         print(f"note: the videos hold different frame counts in that range ({r['per_camera']}): kept the frames "
               f"every camera has")
@@ -1059,8 +1065,12 @@ def main(argv=None) -> int:
     import threading
 
     previous = None
-    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)  # (rclpy installs its own where a command inits it)
+    # not where a program embedding us runs rclpy: its SIGTERM handler is installed in C, invisible to
+    # signal.getsignal, and would be lost (commands that init rclpy install theirs over ours)
+    rclpy_running = "rclpy" in sys.modules and sys.modules["rclpy"].ok()
+    if threading.current_thread() is threading.main_thread() and not rclpy_running \
+            and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         code = args.func(args)
         sys.stdout.flush()  # a reader gone (`| head`) shows here when the output fit in the buffer

@@ -99,8 +99,8 @@ def image_tuple(images: list) -> tuple:
 
 class ColourBuffers:
     """Depth buffers kept between frame sets (allocating ~10 MB a frame costs more than the colouring
-    itself under load), +inf but where the last frame set's footprints lie (`spans`: their row spans,
-    cleared by the next call). One user at a time."""
+    itself under load), +inf but where the footprints of the last call with voxels lie (`spans`: their
+    row spans, cleared by the next such call). One user at a time."""
 
     def __init__(self):
         self.zbuf = self.spans = None

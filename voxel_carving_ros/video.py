@@ -68,6 +68,15 @@ def read_frames(path: Path, frames: range):
         v.release()
 
 
+def _frame_count(path: Path) -> str:
+    """'N frames' as the container says (decodable ones may be fewer), for messages."""
+    v = _open(path)
+    try:
+        return f"{int(v.get(cv2.CAP_PROP_FRAME_COUNT))} frames"
+    finally:
+        v.release()
+
+
 def median_background(path: Path, count: int = BACKGROUND_FRAMES) -> np.ndarray:
     """Per-pixel median (BGR uint8) of `count` frames spread evenly over a video of the empty scene."""
     v = _open(path)
@@ -133,15 +142,20 @@ def import_video(src, out, frames: range = range(0, 10**9), *, video: str = "vid
             cv2.imwrite(str(dst / f"{i:06d}.png"), frame)
             n += 1
         counts[folder.name] = n
+        if n == 0:
+            upto = "the end" if frames.stop >= 10**9 else frames.stop - 1
+            raise VideoError(f"{folder / video}: no frame in {frames.start}..{upto} (step {frames.step}): it "
+                             f"holds {_frame_count(folder / video)}")
         if background:
             bg_video = folder / background
             if bg_video.is_file():
+                bg = median_background(bg_video, background_frames)
+                cam = rig.camera(folder.name)
+                if bg.shape[:2] != (cam.height, cam.width):
+                    raise VideoError(f"{bg_video}: frames are {bg.shape[1]}x{bg.shape[0]}, the camera's "
+                                     f"{video} {cam.width}x{cam.height}")
                 (out / "background").mkdir(parents=True, exist_ok=True)
-                cv2.imwrite(str(out / "background" / f"{folder.name}.png"),
-                            median_background(bg_video, background_frames))
-    if min(counts.values()) == 0:
-        raise VideoError(f"{src}: no frame in {frames.start}..{frames.stop - 1} (step {frames.step}) in "
-                         f"{', '.join(c for c, n in counts.items() if n == 0)}'s {video}")
+                cv2.imwrite(str(out / "background" / f"{folder.name}.png"), bg)
     if len(set(counts.values())) > 1:  # a frame set needs every camera: keep the frames all of them have
         keep = set.intersection(*(set(p.stem for p in (out / "images" / c).glob("*.png")) for c in counts))
         for c in counts:

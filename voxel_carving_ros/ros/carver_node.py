@@ -186,7 +186,10 @@ class CarverNode(Node):
 
     def _check_backgrounds(self) -> None:
         """Refuse, while the node is built, a background of another size than its camera's images (where
-        the rig gives the size; a camera sized by CameraInfo later is checked when its frame sets are)."""
+        the rig gives the size; a camera sized by CameraInfo later is checked when its frame sets are).
+        Only where they are used: a bag's stale attachment does not stop carving from its masks."""
+        if self.params.silhouettes != "background":
+            return
         files = self._background_files
         for cam in self.rig.cameras:
             bg = self.backgrounds.get(cam.name)

@@ -134,12 +134,17 @@ class SilhouetteNode(Node):
             return
         p = self.params
         with self._learn_lock:
-            learned = self.learner is not None and self.learner.add({self.cam.name: rgb})
+            learner = self.learner
+        # fed on this thread only; the median (of background_frames images) outside the lock, so that
+        # ~/reset and ~/capture_background never wait behind it
+        if learner is not None and learner.add({self.cam.name: rgb}):
+            background = learner.result()[self.cam.name]
+            with self._learn_lock:
+                learned = self.learner is learner  # not replaced or cancelled meanwhile
+                if learned:
+                    self.background, self.learner = background, None
             if learned:
-                self.background = self.learner.result()[self.cam.name]
-                self.learner = None
-        if learned:
-            self.get_logger().info("background learned")
+                self.get_logger().info("background learned")
         if p.silhouettes == "threshold":
             mask = silhouette.from_threshold(rgb, p)
         elif self.background is not None and self.background.shape == rgb.shape:
