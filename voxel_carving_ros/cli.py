@@ -26,6 +26,7 @@ from .params import METHODS, CarverParams, ParamError, load_yaml, unknown_parame
 from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
 from .progress import COMPILE_NOTICE, COMPILE_NOTICE_S, Progress, notice_if_slow
+from .video import END as VIDEO_END
 
 # bad input (every InputError names it) and files that cannot be read or written; anything else is a
 # bug and keeps its traceback
@@ -143,7 +144,7 @@ def frame_range(text: str) -> range:
         if len(parts) not in (2, 3):
             raise ValueError
         start = int(parts[0] or 0)
-        stop = int(parts[1]) if parts[1] else 10**9
+        stop = int(parts[1]) if parts[1] else VIDEO_END
         step = int(parts[2]) if len(parts) == 3 and parts[2] else 1
         if start < 0 or stop <= start or step < 1:
             raise ValueError
@@ -717,7 +718,7 @@ def cmd_import_viff(args) -> int:
 
 
 def cmd_import_video(args) -> int:
-    from .video import import_video
+    from .video import import_video  # (video.END is imported above: the --frames default)
 
     with output_path(args.out, [args.src], args.overwrite, ours=IMPORT_FILES + ("background/*.png",)) as tmp:
         r = import_video(args.src, tmp, args.frames, video=args.video, background=args.background or None,
@@ -994,7 +995,7 @@ def build_parser() -> argparse.ArgumentParser:
     iv.add_argument("src", help="folder of camera folders SRC/<camera>/ (the camera's name), each with VIDEO, "
                                 "BACKGROUND and CALIBRATION")
     iv.add_argument("out", help="capture folder to write")
-    iv.add_argument("--frames", type=frame_range, default=range(0, 10**9), metavar="START:STOP[:STEP]",
+    iv.add_argument("--frames", type=frame_range, default=range(0, VIDEO_END), metavar="START:STOP[:STEP]",
                     help="video frames to take (indices; STOP excluded; default: all)")
     iv.add_argument("--video", default="video.avi", help="the recording in each camera folder")
     iv.add_argument("--background", default="background.avi",

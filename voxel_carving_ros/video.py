@@ -24,6 +24,7 @@ from .errors import InputError
 from .rig import Rig
 
 BACKGROUND_FRAMES = 25  # frames of the empty-scene video the median is taken over
+END = 10**9  # a frame index past any video's end: range(0, END) is every frame
 
 
 class VideoError(InputError):
@@ -101,7 +102,7 @@ def camera_folders(src: Path, video: str) -> list[Path]:
     return folders
 
 
-def import_video(src, out, frames: range = range(0, 10**9), *, video: str = "video.avi",
+def import_video(src, out, frames: range = range(0, END), *, video: str = "video.avi",
                  background: str | None = "background.avi", calibration: str = "config.xml",
                  scale: float = 1.0, T_world_source=None, volume=None,
                  background_frames: int = BACKGROUND_FRAMES) -> dict:
@@ -133,17 +134,16 @@ def import_video(src, out, frames: range = range(0, 10**9), *, video: str = "vid
             raise InputError(f"--volume: min {lo.tolist()} must be below max {hi.tolist()} on every axis")
         how = "given"
     rig = Rig(cams, "world", (lo, hi), str(src), dict(corrections))
-    counts = {}
+    written = {}  # camera -> the frame indices written
     for folder in folders:
         dst = out / "images" / folder.name
         dst.mkdir(parents=True, exist_ok=True)
-        n = 0
+        written[folder.name] = set()
         for i, frame in read_frames(folder / video, frames):
             cv2.imwrite(str(dst / f"{i:06d}.png"), frame)
-            n += 1
-        counts[folder.name] = n
-        if n == 0:
-            upto = "the end" if frames.stop >= 10**9 else frames.stop - 1
+            written[folder.name].add(i)
+        if not written[folder.name]:
+            upto = "the end" if frames.stop >= END else frames.stop - 1
             raise VideoError(f"{folder / video}: no frame in {frames.start}..{upto} (step {frames.step}): it "
                              f"holds {_frame_count(folder / video)}")
         if background:
@@ -156,13 +156,11 @@ def import_video(src, out, frames: range = range(0, 10**9), *, video: str = "vid
                                      f"{video} {cam.width}x{cam.height}")
                 (out / "background").mkdir(parents=True, exist_ok=True)
                 cv2.imwrite(str(out / "background" / f"{folder.name}.png"), bg)
-    if len(set(counts.values())) > 1:  # a frame set needs every camera: keep the frames all of them have
-        keep = set.intersection(*(set(p.stem for p in (out / "images" / c).glob("*.png")) for c in counts))
-        for c in counts:
-            for p in (out / "images" / c).glob("*.png"):
-                if p.stem not in keep:
-                    p.unlink()
+    keep = set.intersection(*written.values())  # a frame set needs every camera: the frames all have
+    for cam, indices in written.items():
+        for i in indices - keep:
+            (out / "images" / cam / f"{i:06d}.png").unlink()
     rig.save(out / "rig.yaml")
-    n_frames = len(list((out / "images" / rig.names[0]).glob("*.png")))
-    return {"cameras": rig.names, "frames": n_frames, "per_camera": counts, "volume": (lo, hi), "volume_how": how,
+    return {"cameras": rig.names, "frames": len(keep), "per_camera": {c: len(v) for c, v in written.items()},
+            "volume": (lo, hi), "volume_how": how,
             "backgrounds": sorted(p.stem for p in (out / "background").glob("*.png")) if background else []}
