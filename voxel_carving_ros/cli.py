@@ -26,7 +26,7 @@ from .params import METHODS, CarverParams, ParamError, load_yaml, unknown_parame
 from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
 from .progress import COMPILE_NOTICE, COMPILE_NOTICE_S, Progress, notice_if_slow
-from .video import END as VIDEO_END
+from .video import END as VIDEO_END, import_video
 
 # bad input (every InputError names it) and files that cannot be read or written; anything else is a
 # bug and keeps its traceback
@@ -718,8 +718,6 @@ def cmd_import_viff(args) -> int:
 
 
 def cmd_import_video(args) -> int:
-    from .video import import_video  # (video.END is imported above: the --frames default)
-
     with output_path(args.out, [args.src], args.overwrite, ours=IMPORT_FILES + ("background/*.png",)) as tmp:
         r = import_video(args.src, tmp, args.frames, video=args.video, background=args.background or None,
                          calibration=args.calibration, scale=UNITS[args.units], T_world_source=args.world_transform,
