@@ -784,3 +784,20 @@ def test_mask_only_node_rates_come_from_the_masks(env, small_capture):
     assert all(h.node.rates[c].count == 3 for c in h.cap.rig.names)
     s = carver_diagnostics(h.node).status[0]
     assert "paused" not in s.message
+
+
+@pytest.mark.parametrize("name, value, words", [
+    ("resolution", 0, "resolution: 0 is outside [1, 2048]"),
+    ("method", "nope", "method: expected one of visual_hull, voxel_coloring, space_carving, gvc, got 'nope'"),
+    ("resolution", "many", "resolution: expected an integer, got 'many'"),
+])
+def test_start_up_values_are_refused_in_the_clis_words(env, synth_capture, name, value, words):
+    """A start-up value out of range or of the wrong type (`-p resolution:=0`): the error the CLI gives
+    for it, naming the parameter, not rclpy's descriptor wording."""
+    from voxel_carving_ros.params import ParamError
+
+    cap_dir = synth_capture("moving", n_cameras=3, frames=2)
+    with pytest.raises(ParamError) as e:
+        CarverNode(context=env.context, parameter_overrides=[
+            Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter(name, value=value)])
+    assert str(e.value) == words

@@ -51,8 +51,13 @@ def coerce(name: str, value):
 def declare(node) -> CarverParams:
     """Declare every CarverParams field on `node`; return the validated start-up values."""
     values = {}
+    overrides = getattr(node, "_parameter_overrides", {})  # --ros-args -p / --params-file values
     for name, f in FIELDS.items():
         default = _default(f)
+        given = overrides.get(name)
+        if given is not None and given.type_ != Parameter.Type.NOT_SET:
+            # refused in the CLI's words before rclpy's descriptor check words it its own way
+            check_value(f, coerce(name, given.value))
         p = node.declare_parameter(name, None if isinstance(default, list) else default, descriptor(f))
         values[name] = coerce(name, p.value if p.type_ != Parameter.Type.NOT_SET else default)
         check_value(f, values[name])
