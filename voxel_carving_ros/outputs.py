@@ -185,19 +185,21 @@ def _remove_stale_partials(place: Path) -> None:
     except OSError:
         return
     for e in entries:
-        pid = e.name[len(prefix):len(e.name) - len(suffix)] if e.name.startswith(prefix) and e.name.endswith(suffix) \
-            else ""
+        if not (e.name.startswith(prefix) and e.name.endswith(suffix)):
+            continue
+        pid = e.name[len(prefix):len(e.name) - len(suffix)]
         if pid.isdigit() and int(pid) != os.getpid() and not _alive(int(pid)):
             _remove(e)
 
 
 def _alive(pid: int) -> bool:
+    """Whether process `pid` exists (another user's, which signal 0 may not reach, counts)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
-    except PermissionError:  # another user's process
-        return True
+    except PermissionError:
+        pass
     return True
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 COMPILE_NOTICE_S = 3.0  # a warm-up longer than this is numba compiling: say so while it runs
@@ -16,7 +17,7 @@ COMPILE_NOTICE = ("compiling the numba kernels (the first run after an install o
 
 
 @contextmanager
-def notice_if_slow(after_s: float, say) -> None:
+def notice_if_slow(after_s: float, say) -> Iterator[None]:
     """Call say() once, from a timer thread, if the block is still running after `after_s` seconds."""
     timer = threading.Timer(after_s, say)
     timer.daemon = True
