@@ -58,16 +58,34 @@ def pixel_index(u, n):
 @nb.njit(cache=True, inline="always")
 def pixel_of(P, sizes, c, x, y, z):
     """(col, row, inside): the pixel of camera c a world point falls in, and whether it is in the image."""
-    u, v, zc = project(P, c, x, y, z)
-    w, h = sizes[c, 0], sizes[c, 1]
+    return pixel_of_h(sizes, c, P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3],
+                      P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3], depth(P, c, x, y, z))
+
+
+@nb.njit(cache=True, inline="always")
+def pixel_of_h(sizes, c, hu, hv, zc):
+    """pixel_of from the homogeneous projection (hu, hv, zc) = P X, for kernels that step it along the grid."""
     if zc <= Z_MIN:
         return -1, -1, False
+    u, v = hu / zc, hv / zc
+    w, h = sizes[c, 0], sizes[c, 1]
     # inside the image exactly when 0 <= u + 0.5 < w (the clamp of pixel_index only moves points that
     # are outside either way): the common case then needs no clamp or floor, and gives the same pixel
     uh, vh = u + 0.5, v + 0.5
     if 0.0 <= uh < w and 0.0 <= vh < h:
         return int(uh), int(vh), True
     return pixel_index(u, w), pixel_index(v, h), False
+
+
+@nb.njit(cache=True, inline="always")
+def pixel_in(sizes, c, hu, hv, zc):
+    """(col, row) of pixel_of_h when the point is in the image, else (-1, -1): for kernels that need no
+    pixel outside it."""
+    if zc > Z_MIN:
+        uh, vh = hu / zc + 0.5, hv / zc + 0.5
+        if 0.0 <= uh < sizes[c, 0] and 0.0 <= vh < sizes[c, 1]:
+            return int(uh), int(vh)
+    return -1, -1
 
 
 @nb.njit(cache=True, inline="always")

@@ -12,10 +12,12 @@ All -> the camera is satisfied for the cell and its children; none -> the camera
 of the cell (counted in the cell's rejections, which its children inherit); the cell is empty once
 `votes` cameras reject it all, full once even the mixed cameras together cannot reach `votes`, and
 split otherwise.
-Leaves decide by centres with the same code as the dense kernel, so both give identical occupancy.
+Leaves decide by centres with the same code as the dense kernel (2x2x2 blocks of centres, see
+_block_alive), so both give identical occupancy.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -25,7 +27,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..grid import VoxelGrid
-from .projection import Z_MIN, pixel_of
+from .projection import Z_MIN, pixel_in
 
 CARVE, KEEP = 0, 1
 OUTSIDE_POLICIES = {"carve": CARVE, "keep": KEEP}
@@ -108,36 +110,92 @@ def in_stack(stack: "SilhouetteStack | None", c: int, shape: tuple) -> np.ndarra
 
 
 @nb.njit(cache=True, inline="always")
-def _centre_votes(P, masks, sizes, c, x, y, z, policy):
-    """1 if camera c accepts a centre (foreground, or unseen under `keep`), else 0."""
-    col, row, inside = pixel_of(P, sizes, c, x, y, z)
-    if not inside:
-        return policy == KEEP
-    return masks[c, row, col] != 0
+def _block_accepts(P, masks, sizes, c, x0, y0, z0, s, alive, policy):
+    """The centres of `alive` (bit 4a + 2b + d: the centre (x0 + a s, y0 + b s, z0 + d s) of a 2x2x2
+    block) that camera c accepts. Each projects as the block's first centre plus edge steps (P X is
+    affine in X): 3 additions a coordinate instead of a 3x4 product."""
+    pu = P[c, 0, 0] * x0 + P[c, 0, 1] * y0 + P[c, 0, 2] * z0 + P[c, 0, 3]
+    pv = P[c, 1, 0] * x0 + P[c, 1, 1] * y0 + P[c, 1, 2] * z0 + P[c, 1, 3]
+    pz = P[c, 2, 0] * x0 + P[c, 2, 1] * y0 + P[c, 2, 2] * z0 + P[c, 2, 3]
+    xu, xv, xz = P[c, 0, 0] * s, P[c, 1, 0] * s, P[c, 2, 0] * s
+    yu, yv, yz = P[c, 0, 1] * s, P[c, 1, 1] * s, P[c, 2, 1] * s
+    zu, zv, zz = P[c, 0, 2] * s, P[c, 1, 2] * s, P[c, 2, 2] * s
+    for q in range(8):
+        if not (alive >> q) & 1:
+            continue
+        a, b, d = q >> 2, (q >> 1) & 1, q & 1
+        col, row = pixel_in(sizes, c, pu + a * xu + b * yu + d * zu, pv + a * xv + b * yv + d * zv,
+                            pz + a * xz + b * yz + d * zz)
+        if not ((masks[c, row, col] != 0) if col >= 0 else policy == KEEP):
+            alive &= ~(np.int64(1) << q)
+    return alive
 
 
 @nb.njit(cache=True, inline="always")
-def _centre_kept(P, masks, sizes, cams, rejected, votes, x, y, z, policy):
-    """A centre survives when fewer than `votes` cameras reject it: `rejected` already did, and the
-    cameras of the bitmask `cams` are asked (stopping at the vote that carves)."""
+def _block_alive(P, masks, sizes, cams, rejected, votes, origin, s, bi, bj, bk, alive, policy):
+    """The centres of `alive` in the 2x2x2 block at even (bi, bj, bk) that survive (bit 4a + 2b + d:
+    voxel (bi + a, bj + b, bk + d)): they have `rejected` rejections already, and the cameras of the
+    bitmask `cams` are asked in turn, a centre dropped at the vote that carves it. Both kernels decide
+    every centre here, through the same block, so they give identical occupancy."""
+    x0, y0, z0 = origin[0] + (bi + 0.5) * s, origin[1] + (bj + 0.5) * s, origin[2] + (bk + 0.5) * s
+    need = votes - rejected
+    if need == 1:  # the common case (the classic hull, or a cell one vote from carving): no counting
+        for c in range(P.shape[0]):
+            if (cams >> c) & 1:
+                alive = _block_accepts(P, masks, sizes, c, x0, y0, z0, s, alive, policy)
+                if alive == 0:
+                    break
+        return alive
+    counts = np.int64(0)  # each centre's rejections here, 8 bits each (need <= MAX_CAMERAS < 256)
     for c in range(P.shape[0]):
-        if (cams >> c) & 1 and not _centre_votes(P, masks, sizes, c, x, y, z, policy):
-            rejected += 1
-            if rejected >= votes:
-                return False
-    return True
+        if (cams >> c) & 1:
+            out = alive & ~_block_accepts(P, masks, sizes, c, x0, y0, z0, s, alive, policy)
+            for q in range(8):
+                if (out >> q) & 1:
+                    counts += np.int64(1) << (8 * q)
+                    if (counts >> (8 * q)) & 255 >= need:
+                        alive &= ~(np.int64(1) << q)
+            if alive == 0:
+                break
+    return alive
+
+
+@nb.njit(cache=True, inline="always")
+def _in_box(bi, bj, bk, i0, i1, j0, j1, k0, k1):
+    """Bitmask of the voxels of the 2x2x2 block at (bi, bj, bk) inside [i0, i1) x [j0, j1) x [k0, k1)."""
+    if i0 <= bi and bi + 2 <= i1 and j0 <= bj and bj + 2 <= j1 and k0 <= bk and bk + 2 <= k1:
+        return np.int64(255)
+    bits = np.int64(0)
+    for q in range(8):
+        i, j, k = bi + (q >> 2), bj + ((q >> 1) & 1), bk + (q & 1)
+        if i0 <= i < i1 and j0 <= j < j1 and k0 <= k < k1:
+            bits |= np.int64(1) << q
+    return bits
+
+
+@nb.njit(cache=True, inline="always")
+def _blocks_kept(P, masks, sizes, cams, rejected, votes, origin, s, i0, i1, j0, j1, k0, k1, policy, occ):
+    """Decide every centre of the box [i0, i1) x ... by the blocks it overlaps: write 1 where kept (occ is
+    0 there already) and return the number kept."""
+    kept = 0
+    for bi in range(i0 - i0 % 2, i1, 2):
+        for bj in range(j0 - j0 % 2, j1, 2):
+            for bk in range(k0 - k0 % 2, k1, 2):
+                alive = _block_alive(P, masks, sizes, cams, rejected, votes, origin, s, bi, bj, bk,
+                                     _in_box(bi, bj, bk, i0, i1, j0, j1, k0, k1), policy)
+                for q in range(8):
+                    if (alive >> q) & 1:
+                        occ[bi + (q >> 2), bj + ((q >> 1) & 1), bk + (q & 1)] = 1
+                        kept += 1
+    return kept
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)
 def _dense_kernel(P, masks, sizes, origin, s, nx, ny, nz, policy, votes, occ):
     all_cams = (np.int64(1) << P.shape[0]) - 1
-    for i in nb.prange(nx):
-        x = origin[0] + (i + 0.5) * s
-        for j in range(ny):
-            y = origin[1] + (j + 0.5) * s
-            for k in range(nz):
-                z = origin[2] + (k + 0.5) * s
-                occ[i, j, k] = _centre_kept(P, masks, sizes, all_cams, 0, votes, x, y, z, policy)
+    for t in nb.prange((nx + 1) // 2):
+        _blocks_kept(P, masks, sizes, all_cams, 0, votes, origin, s, 2 * t, min(2 * t + 2, nx), 0, ny, 0, nz,
+                     policy, occ)
 
 
 @nb.njit(cache=True, inline="always")
@@ -203,14 +261,18 @@ def _cell_test(P, sat, box, sizes, c, x0, y0, z0, ex, ey, ez, policy):
 
 
 @nb.njit(cache=True, parallel=True, nogil=True)
-def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, votes, occ, tested,
-                   filled):
+def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, votes, stride, occ,
+                   tested, filled):
     C = P.shape[0]
     all_cams = (np.int64(1) << C) - 1
     tx = (nx + top - 1) // top
     ty = (ny + top - 1) // top
     tz = (nz + top - 1) // top
-    for t in nb.prange(tx * ty * tz):
+    n_top = tx * ty * tz
+    for tt in nb.prange(n_top):
+        # top cells in a golden-ratio order (stride coprime to n_top): each thread's contiguous share of
+        # the range then samples the whole volume, not one slab of it (the object's work is uneven)
+        t = (tt * stride) % n_top
         ti = t // (ty * tz)
         tj = (t // tz) % ty
         tk = t % tz
@@ -231,15 +293,8 @@ def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels
             i1, j1, k1 = min(i0 + b, nx), min(j0 + b, ny), min(k0 + b, nz)
             n_tested += 1
             if b <= leaf:
-                for i in range(i0, i1):
-                    x = origin[0] + (i + 0.5) * s
-                    for j in range(j0, j1):
-                        y = origin[1] + (j + 0.5) * s
-                        for k in range(k0, k1):
-                            z = origin[2] + (k + 0.5) * s
-                            kept = _centre_kept(P, masks, sizes, mask, rejected, votes, x, y, z, policy)
-                            occ[i, j, k] = kept
-                            n_filled += kept
+                n_filled += _blocks_kept(P, masks, sizes, mask, rejected, votes, origin, s, i0, i1, j0, j1, k0, k1,
+                                         policy, occ)
                 continue
             x0 = origin[0] + (i0 + 0.5) * s
             y0 = origin[1] + (j0 + 0.5) * s
@@ -320,6 +375,15 @@ def octree_top_size(shape, min_top_cells: int = 8) -> int:
     return top
 
 
+def _golden_stride(n: int) -> int:
+    """The integer nearest n / golden ratio that is coprime to n: t -> t * stride mod n is then a
+    permutation that spreads every run of consecutive t evenly over 0..n-1."""
+    stride = max(1, round(n * 0.6180339887))
+    while math.gcd(stride, n) != 1:
+        stride += 1
+    return stride
+
+
 def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "carve",
                        leaf: int = 2, out: np.ndarray | None = None, votes: int = 1) -> tuple[np.ndarray, CarveStats]:
     """Coarse-to-fine carving; `leaf` is the cell edge (voxels) below which centres are tested."""
@@ -334,7 +398,8 @@ def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "
     filled = np.zeros(n_top, np.int64)
     t = time.perf_counter()
     _octree_kernel(stack.P, stack.masks, stack.sat, stack.box, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
-                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), votes, occ, tested, filled)
+                   *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), votes, _golden_stride(n_top),
+                   occ, tested, filled)
     return occ, CarveStats(time.perf_counter() - t, int(tested.sum()), int(filled.sum()))
 
 
