@@ -210,7 +210,7 @@ def _rect_fg(sat, box, c, r0, r1, c0, c1):
     return sat[c, b1 + 1, a1 + 1] - sat[c, b0, a1 + 1] - sat[c, b1 + 1, a0] + sat[c, b0, a0]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def _cell_test(P, sat, box, sizes, c, x0, y0, z0, ex, ey, ez, policy):
     """Camera c on the box of centres [x0, x0+ex] x ...: 0 = rejects all, 1 = accepts all, 2 = mixed."""
     # P X is affine in X: the corners are the first corner's homogeneous projection plus edge vectors,
