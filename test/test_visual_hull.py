@@ -170,3 +170,15 @@ def test_carve_votes_validation():
         visual_hull_octree(stack, grid, votes=2)
     with pytest.raises(ValueError, match="carve_votes"):
         visual_hull_dense(stack, grid, votes=0)
+
+
+def test_octree_top_cell_order_is_a_permutation():
+    """The octree visits its top cells as t -> t * stride mod n: every cell once, for any count."""
+    from voxel_carving_ros.carving.visual_hull import _golden_stride
+
+    for n in list(range(1, 300)) + [512, 1000, 4096]:
+        stride = _golden_stride(n)
+        assert sorted((t * stride) % n for t in range(n)) == list(range(n)), n
+    # two threads' halves of 8^3 top cells each reach the whole volume, not one slab of it
+    order = [(t * _golden_stride(512)) % 512 for t in range(512)]
+    assert {o // 64 for o in order[:256]} == set(range(8)) == {o // 64 for o in order[256:]}
