@@ -161,7 +161,8 @@ def targets(args, med: dict, rec, frames, cap) -> None:
     stack, g = rec._stack, rec.grid
     big = VoxelGrid(g.origin, g.voxel_size * g.shape[0] / 512, (512,) * 3)
     out = np.zeros(big.shape, np.uint8)
-    hull512 = statistics.median(1e3 * visual_hull_octree(stack, big, out=out)[1].seconds for _ in range(9))
+    visual_hull_octree(stack, big, out=out)  # the first call touches the 134 MB of `out` for the first time
+    hull512 = statistics.median(1e3 * visual_hull_octree(stack, big, out=out)[1].seconds for _ in range(31))
     rows.append(("visual hull 512^3 (octree)", f"{args.cameras} cameras, this frame set's silhouettes",
                  f"{hull512:.2f} ms", "<= 8 ms", hull512 <= 8.0))
     rows.append(("packing masks + summed-area tables", "per frame set", f"{med['pack']:.2f} ms "
