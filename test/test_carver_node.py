@@ -649,7 +649,7 @@ def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_captur
     monkeypatch.setattr(rec, "reconstruct", real)
     h.frame(2)
     assert h.wait(1), "the worker stopped after the failures"
-    assert h.node._worker.is_alive()
+    assert all(t.is_alive() for t in h.node._workers)
     err = capfd.readouterr().err
     line = next(ln for ln in err.splitlines() if "expects 160x120" in ln)
     assert "failed: background of camera 'cam2'" in line
@@ -801,3 +801,69 @@ def test_start_up_values_are_refused_in_the_clis_words(env, synth_capture, name,
         CarverNode(context=env.context, parameter_overrides=[
             Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter(name, value=value)])
     assert str(e.value) == words
+
+
+def test_two_workers_carve_side_by_side_and_publish_in_stamp_order(env, small_capture, monkeypatch):
+    """workers: 2 carves frame sets on two threads. The first set is made to carve slowest, so the second
+    is done first; the clouds still come out in stamp order, every set is published once, and a frame
+    carved by either worker gives the same voxels (each worker owns its buffers)."""
+    import threading
+    import time
+
+    from voxel_carving_ros.pipeline import Reconstructor
+
+    real, threads = Reconstructor.reconstruct, []
+
+    def slow_first(self, images, masks=None, stamp=None):
+        threads.append(threading.current_thread().name)
+        if len(threads) == 1:
+            time.sleep(0.5)  # simulated slow carving of the first set (not a wait in the test)
+        return real(self, images, masks, stamp)
+
+    monkeypatch.setattr(Reconstructor, "reconstruct", slow_first)
+    h = Harness(env, small_capture, threaded=True, workers=2, worker_queue=20, queue_size=20)
+    n = 8
+    for i in range(n):  # each set taken by a worker before the next is sent (no camera queue overflows)
+        h.frame(i)
+        assert env.spin_until(lambda: h.node._tickets > i, timeout=10), f"frame set {i} not taken"
+    assert h.wait(n, timeout=20), f"{len(h.clouds)} of {n} clouds"
+    # every set taken has had its turn to publish: none published twice, none left behind
+    assert env.spin_until(lambda: h.node._turn["publish"] == h.node._tickets == n, timeout=5)
+    assert len(h.clouds) == n
+    stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in h.clouds]
+    assert stamps == [10**9 + i * 33_000_000 for i in range(n)]
+    assert set(threads) == {"voxel_carver_worker0", "voxel_carver_worker1"}
+    occ = [h.occupancy(k) for k in range(n)]
+    for k in range(2, n):  # the capture's two frames alternate
+        assert occ[k].sum() > 0 and np.array_equal(occ[k], occ[k % 2])
+    assert not np.array_equal(occ[0], occ[1])
+    assert h.node.processed == n and not h.node.drops
+
+
+def test_two_workers_survive_a_failing_set_and_keep_the_order(env, small_capture, monkeypatch):
+    """With workers: 2, a set whose carving raises is counted and logged, and the sets after it are not
+    held up waiting for its turn."""
+    import threading
+
+    from voxel_carving_ros.pipeline import Reconstructor
+
+    real, calls, lock = Reconstructor.reconstruct, [], threading.Lock()
+
+    def fail_second(self, images, masks=None, stamp=None):
+        with lock:
+            calls.append(stamp)
+            k = len(calls)
+        if k == 2:
+            raise ZeroDivisionError("a bug in one frame set")
+        return real(self, images, masks, stamp)
+
+    monkeypatch.setattr(Reconstructor, "reconstruct", fail_second)
+    h = Harness(env, small_capture, threaded=True, workers=2, worker_queue=20, queue_size=20)
+    for i in range(5):
+        h.frame(i)
+        assert env.spin_until(lambda: h.node._tickets > i, timeout=10), f"frame set {i} not taken"
+    assert h.wait(4, timeout=20), f"{len(h.clouds)} of 4 clouds"
+    assert env.spin_until(lambda: h.node.drops["error"] == 1, timeout=5)
+    stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in h.clouds]
+    assert stamps == sorted(stamps) and len(stamps) == 4
+    assert all(t.is_alive() for t in h.node._workers)

@@ -172,3 +172,14 @@ def test_binary_params_file_is_one_error_naming_it(tmp_path):
     f.write_text("resolution: [64\noutside: keep\n")
     with pytest.raises(ParamError, match=r"p\.yaml:2:8: not valid YAML: expected ',' or '\]'"):
         CarverParams.from_yaml(f)
+
+
+def test_workers_need_independent_frame_sets():
+    """Several workers carve frame sets side by side: refused where each set is carved from the one
+    before (a photo method with dynamic), allowed for the visual hull or without dynamic."""
+    CarverParams(workers=2).validate()
+    CarverParams(workers=2, method="gvc", dynamic=False).validate()
+    with pytest.raises(ParamError, match=r"workers: 2 .* method gvc with dynamic: true .* set workers: 1"):
+        CarverParams(workers=2, method="gvc").validate()
+    with pytest.raises(ParamError, match=r"workers: 0 is outside \[1, 16\]"):
+        CarverParams(workers=0).validate()

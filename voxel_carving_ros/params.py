@@ -135,6 +135,10 @@ class CarverParams:
     worker_queue: int = _p(3, "frame sets waiting for the carving worker; when full the oldest is dropped "
                               "(busy): absorbs bursts from the transport, bounds the latency", lo=1, hi=100,
                            live=True)
+    workers: int = _p(1, "frame sets carved side by side, each on a thread of its own with its share of the "
+                         "numba threads, published in stamp order: more sets a second where one set's stages "
+                         "do not keep the cores busy, at some latency; a photo method with dynamic carves "
+                         "each set from the one before, so needs 1", lo=1, hi=16)
     image_transport: str = _p("raw", "camera images as sensor_msgs/Image (raw) or CompressedImage "
                                      "(compressed, on <image_topic>/compressed)", choices=("raw", "compressed"))
     mask_transport: str = _p("raw", "mask topics as sensor_msgs/Image (raw) or CompressedImage PNG "
@@ -162,6 +166,9 @@ class CarverParams:
         if self.silhouettes == "none" and self.method not in PHOTO_METHODS:
             raise ParamError(f"silhouettes: none needs a photo method (method: {', '.join(PHOTO_METHODS)}); "
                              f"visual_hull carves by silhouettes only")
+        if self.workers > 1 and self.dynamic and self.method in PHOTO_METHODS:
+            raise ParamError(f"workers: {self.workers} carves frame sets side by side, but method {self.method} with "
+                             f"dynamic: true carves each from the one before: set workers: 1 or dynamic: false")
         if bool(self.volume_min) != bool(self.volume_max):
             raise ParamError("volume_min/volume_max: give both or neither")
         if self.volume_min and any(a >= b for a, b in zip(self.volume_min, self.volume_max)):

@@ -14,9 +14,11 @@ import threading
 import time
 import traceback
 from collections import Counter, deque
+from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -99,8 +101,10 @@ class CarverNode(Node):
         # reconstructors, one per camera subset; these counters outlive them)
         self.seeding = {"seeded_frames": 0, "resets": 0, "detections": 0, "last_reset": "", "seeded_share": 1.0,
                         "unexplained_share": 0.0}
+        # why the next stream starts from scratch, until each worker's next reconstructor has said so
         self._reset_reason: str | None = "first frame set"
-        self._last_present: tuple | None = None  # the cameras of the last frame set carved
+        self._reason_told: set = set()
+        self._last_present: dict = {}  # worker -> the cameras of the last frame set it carved
         self.processed = 0
         self._warned: dict = {}
         if self.params.background_dir:
@@ -148,13 +152,20 @@ class CarverNode(Node):
         self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._pending: deque = deque()  # frame sets waiting for the worker (at most worker_queue)
+        self._pending: deque = deque()  # frame sets waiting for the workers (at most worker_queue)
         self._cond = threading.Condition()
         self._stop = False
-        self._worker = None
+        # with several workers, each set taken gets a ticket; its preparation (conversion, background
+        # learning) and its publication wait for their turn, so both happen in stamp order
+        self._tickets = 0
+        self._turn = {"prepare": 0, "publish": 0}
+        self._workers: list = []
         if threaded:
-            self._worker = threading.Thread(target=self._work, name="voxel_carver_worker", daemon=True)
-            self._worker.start()
+            n = self.params.workers
+            for w in range(n):
+                t = threading.Thread(target=self._work, args=(w, n), name=f"voxel_carver_worker{w}", daemon=True)
+                t.start()
+                self._workers.append(t)
         if self.rig.has_intrinsics:
             with notice_if_slow(COMPILE_NOTICE_S, lambda: self.get_logger().info(COMPILE_NOTICE)):
                 t = Reconstructor(self.rig, self.params).warmup()
@@ -310,8 +321,10 @@ class CarverNode(Node):
             self._cond.notify()
 
     # --- worker -------------------------------------------------------------------------------
-    def _work(self) -> None:
-        name_os_thread("vc_worker")
+    def _work(self, worker: int, workers: int) -> None:
+        name_os_thread("vc_worker" if workers == 1 else f"vc_worker{worker}")
+        if workers > 1:  # thread-local: each worker's kernels share the cores with the other workers'
+            numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS // workers))
         while True:
             with self._cond:
                 while not self._pending and not self._stop:
@@ -319,20 +332,46 @@ class CarverNode(Node):
                 if self._stop:
                     return
                 fs = self._pending.popleft()
-            self._process_safely(fs)
+                ticket = self._tickets if workers > 1 else None
+                self._tickets += 1
+            self._process_safely(fs, worker, ticket)
 
-    def _process_safely(self, fs: FrameSet) -> None:
+    @contextmanager
+    def _turn_of(self, stage: str, ticket: int | None):
+        """Run the block when every set taken before `ticket` has passed `stage` (no ticket: at once)."""
+        if ticket is None:
+            yield
+            return
+        with self._cond:
+            while self._turn[stage] < ticket and not self._stop:
+                self._cond.wait(0.5)
         try:
-            self.process(fs)
+            yield
+        finally:
+            self._pass(stage, ticket)
+
+    def _pass(self, stage: str, ticket: int | None) -> None:
+        if ticket is not None:
+            with self._cond:
+                self._turn[stage] = max(self._turn[stage], ticket + 1)
+                self._cond.notify_all()
+
+    def _process_safely(self, fs: FrameSet, worker: int = 0, ticket: int | None = None) -> None:
+        try:
+            self.process(fs, worker, ticket)
         except Exception as e:  # one bad set must never kill the node
             if not self.context.ok():  # shutting down (Ctrl-C, SIGTERM): nowhere left to publish it
                 return
-            self.drops["error"] += 1
+            with self._lock:
+                self.drops["error"] += 1
             self.error_rate.tick()
             # bad input (a background of another size than a camera's CameraInfo) in one line; a bug
             # with its traceback
             why = str(e) if isinstance(e, InputError) else f"{e}\n{traceback.format_exc()}"
             self._warn_once("error", f"frame set at {fs.stamp_ns} ns failed: {why}", error=True)
+        finally:  # a set that failed or was dropped half way must not hold up the ones after it
+            self._pass("prepare", ticket)
+            self._pass("publish", ticket)
 
     def _warn_once(self, key, text: str, error: bool = False, period: float = 5.0) -> None:
         """Log at most once per `period` seconds per key (a bad camera at 30 Hz must not flood)."""
@@ -368,7 +407,7 @@ class CarverNode(Node):
             with self._lock:
                 cam.set_intrinsics(K, D, w, h, model)
                 self._reconstructors.clear()
-                self._reset_reason = f"intrinsics of camera '{cam.name}' changed"
+                self._note_reset(f"intrinsics of camera '{cam.name}' changed")
             self.get_logger().info(f"camera '{cam.name}': intrinsics from {topic} (fx {K[0, 0]:.1f}, {w}x{h})")
 
     def _convert(self, fs: FrameSet) -> tuple[dict, dict, list]:
@@ -424,9 +463,13 @@ class CarverNode(Node):
             self.state = "ok"
         return self.state
 
-    def _reconstructor(self, names: tuple) -> Reconstructor:
+    def _note_reset(self, why: str) -> None:
+        """The reconstructors were cleared: the next stream of every worker starts from scratch, for `why`."""
+        self._reset_reason, self._reason_told = why, set()
+
+    def _reconstructor(self, names: tuple, worker: int = 0) -> Reconstructor:
         with self._lock:
-            rec = self._reconstructors.get(names)
+            rec = self._reconstructors.get((worker, names))
             if rec is None:
                 bgs = {n: self.backgrounds[n] for n in names if n in self.backgrounds}
                 # carve_votes is bounded by the cameras live (degraded mode carves with fewer)
@@ -434,49 +477,31 @@ class CarverNode(Node):
                 rec = Reconstructor(self.rig.subset(names), p, bgs if self.params.silhouettes == "background" else None)
                 # why this stream starts from scratch: the node's first frame set, a reset or parameter
                 # change (which cleared the reconstructors), or another set of live cameras
-                rec.stream.reset(self._reset_reason or f"cameras changed: {len(names)} of {len(self.rig.names)} live")
-                self._reset_reason = None
-                self._reconstructors[names] = rec
+                told = worker in self._reason_told
+                rec.stream.reset((None if told else self._reset_reason)
+                                 or f"cameras changed: {len(names)} of {len(self.rig.names)} live")
+                self._reason_told.add(worker)
+                self._reconstructors[(worker, names)] = rec
             return rec
 
-    def process(self, fs: FrameSet) -> dict | None:
-        """Convert, segment, carve and publish one frame set; returns the outputs published (or None)."""
+    def process(self, fs: FrameSet, worker: int = 0, ticket: int | None = None) -> dict | None:
+        """Convert, segment, carve and publish one frame set; returns the outputs published (or None).
+        With several workers (`ticket` given) the conversion and the publication take their turn in the
+        order the sets were taken; the carving runs beside the other workers'."""
         t0 = time.perf_counter()
         p = self.params
-        images, masks, rejected = self._convert(fs)
-        t1 = time.perf_counter()
-        with self._lock:  # ~/reset and ~/capture_background replace it from the executor thread
-            learner = self.learner
-        if learner is not None and learner.add(images):
-            bgs = learner.result()
-            with self._lock:
-                if self.learner is learner:  # not reset or restarted meanwhile
-                    self.backgrounds.update(bgs)
-                    self._reconstructors.clear()
-                    self._reset_reason = "background learned"
-                    self.learner = None
-                    self.get_logger().info(f"background learned for {', '.join(sorted(bgs))}")
-        # a camera counts when it brought what carving needs: its mask (mask_topic), its image (silhouettes
-        # from images, and the photo methods, which test colours in every view they carve with)
-        needs_image = p.silhouettes != "mask_topic" or p.method in PHOTO_METHODS
-        present = [n for n in self.rig.names if n not in rejected and
-                   (p.silhouettes != "mask_topic" or n in masks) and (not needs_image or n in images)]
-        if len(present) < len(self.rig.names) and (p.degraded_mode == "wait" or not present):
-            self.drops["incomplete"] += 1
+        with self._turn_of("prepare", ticket):
+            waited = time.perf_counter() - t0
+            prepared = self._prepare(fs, p, worker)
+        if prepared is None:
             return None
-        if self._update_state() != "ok":
-            self.drops["not_ready"] += 1
-            return None
-        rec = self._reconstructor(tuple(present))
-        if self._last_present not in (None, tuple(present)) and rec.stream.frames:
-            # this camera subset's stream last carved before another subset did: its result is stale
-            rec.stream.reset(f"cameras changed: {len(present)} of {len(self.rig.names)} live")
-        self._last_present = tuple(present)
+        images, masks, present, rec, t_convert = prepared
         try:
             r = rec.reconstruct({n: images[n] for n in present if n in images},
                                 {n: masks[n] for n in present} if masks else None, stamp=fs.stamp_ns / 1e9)
         except FrameSetError as e:
-            self.drops["invalid"] += 1
+            with self._lock:
+                self.drops["invalid"] += 1
             self._warn_once("invalid", str(e))
             return None
         t2 = time.perf_counter()
@@ -488,17 +513,63 @@ class CarverNode(Node):
         if p.publish_markers and (not self._threaded or self.pub_markers.get_subscription_count() > 0):
             markers = self.marker_bytes(r, header)
         t3 = time.perf_counter()
+        with self._turn_of("publish", ticket):
+            waited += time.perf_counter() - t3
+            times = {"convert": t_convert, "messages": t3 - t2, "total": time.perf_counter() - t0 - waited}
+            return self._publish(fs, p, rec, r, cloud, markers, header, times)
+
+    def _prepare(self, fs: FrameSet, p: CarverParams, worker: int) -> tuple | None:
+        """The frame set's images and masks, the cameras it carves with and their reconstructor (None: the
+        set is dropped, and counted)."""
+        t0 = time.perf_counter()
+        images, masks, rejected = self._convert(fs)
+        t_convert = time.perf_counter() - t0
+        with self._lock:  # ~/reset and ~/capture_background replace it from the executor thread
+            learner = self.learner
+        if learner is not None and learner.add(images):
+            bgs = learner.result()
+            with self._lock:
+                if self.learner is learner:  # not reset or restarted meanwhile
+                    self.backgrounds.update(bgs)
+                    self._reconstructors.clear()
+                    self._note_reset("background learned")
+                    self.learner = None
+                    self.get_logger().info(f"background learned for {', '.join(sorted(bgs))}")
+        # a camera counts when it brought what carving needs: its mask (mask_topic), its image (silhouettes
+        # from images, and the photo methods, which test colours in every view they carve with)
+        needs_image = p.silhouettes != "mask_topic" or p.method in PHOTO_METHODS
+        present = [n for n in self.rig.names if n not in rejected and
+                   (p.silhouettes != "mask_topic" or n in masks) and (not needs_image or n in images)]
+        if len(present) < len(self.rig.names) and (p.degraded_mode == "wait" or not present):
+            with self._lock:
+                self.drops["incomplete"] += 1
+            return None
+        if self._update_state() != "ok":
+            with self._lock:
+                self.drops["not_ready"] += 1
+            return None
+        rec = self._reconstructor(tuple(present), worker)
+        if self._last_present.get(worker) not in (None, tuple(present)) and rec.stream.frames:
+            # this camera subset's stream last carved before another subset did: its result is stale
+            rec.stream.reset(f"cameras changed: {len(present)} of {len(self.rig.names)} live")
+        self._last_present[worker] = tuple(present)
+        return images, masks, present, rec, t_convert
+
+    def _publish(self, fs: FrameSet, p: CarverParams, rec: Reconstructor, r, cloud, markers, header,
+                 times: dict) -> dict:
+        """Publish a carved frame set and account for it (its turn: one publisher at a time, in order)."""
+        t0 = time.perf_counter()
         self.pub_cloud.publish(cloud)
         if markers is not None:
             self.pub_markers.publish(markers)
         if p.publish_silhouettes:
             self._publish_silhouettes(rec, r.silhouettes, header)
-        t4 = time.perf_counter()
+        publish = time.perf_counter() - t0
         self.out_rate.tick()
         self.processed += 1
         self.occupied = r.occupied
         tm = self.timing
-        tm["convert"].add(t1 - t0)
+        tm["convert"].add(times["convert"])
         # the stages this frame set had (a photo method's colours are in photo), and their parts: the
         # octree alone; a photo method's views, calibration and seeded start
         for key in (*STAGES, *PARTS):
@@ -511,8 +582,8 @@ class CarverNode(Node):
         self.findings = r.findings
         for f in r.findings:
             self._warn_once(("finding",) + f.key, f.text, period=30.0)
-        tm["messages"].add(t3 - t2)
-        tm["total"].add(t4 - t0)
+        tm["messages"].add(times["messages"])
+        tm["total"].add(times["total"] + publish)
         now = self.get_clock().now().nanoseconds
         tm["latency"].add((now - fs.stamp_ns) / 1e9)
         outputs = {"cloud": cloud, "markers": markers, "reconstruction": r, "missing": fs.missing}
@@ -565,7 +636,7 @@ class CarverNode(Node):
             self.sync.reset()
             self.learner = None
             self._reconstructors.clear()
-            self._reset_reason = "~/reset"
+            self._note_reset("~/reset")
             with self._cond:  # under the lock: no set formed before the reset is queued after it
                 self._pending.clear()
         response.success = True
@@ -597,7 +668,7 @@ class CarverNode(Node):
             with self._lock:
                 self.params = new
                 self._reconstructors.clear()
-                self._reset_reason = f"parameters changed ({', '.join(sorted(p.name for p in params))})"
+                self._note_reset(f"parameters changed ({', '.join(sorted(p.name for p in params))})")
                 if "sync" in rebuild:
                     self._make_sync()
                 if "grid" in rebuild:
@@ -614,8 +685,8 @@ class CarverNode(Node):
         with self._cond:
             self._stop = True
             self._cond.notify_all()
-        if self._worker is not None:
-            self._worker.join(timeout=5.0)
+        for t in self._workers:
+            t.join(timeout=5.0)
         return super().destroy_node()
 
 
