@@ -4,8 +4,10 @@ Data flow: camera callbacks take the serialized bytes (raw subscriptions: no des
 executor), read the stamp and queue them in the synchroniser; complete frame sets go to a worker
 thread through a short queue (worker_queue sets; when it is full the oldest is dropped and counted as
 `busy`), so subscriptions keep flowing while the numba kernels (nogil) carve. The worker parses the
-images (zero-copy, ros/cdr.py), segments, carves and publishes. One bad message is logged with its
-topic and dropped; the node carries on.
+images (zero-copy, ros/cdr.py), segments, carves and publishes. With `workers` > 1 several workers
+carve sets side by side, each with its own reconstructors; a ticket per set taken keeps conversion
+and publication in stamp order. One bad message is logged with its topic and dropped; the node
+carries on.
 """
 from __future__ import annotations
 
