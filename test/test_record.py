@@ -286,12 +286,34 @@ def test_errors_are_one_line_and_exit_2(tmp_path, capsys, argv, words):
     assert not (tmp_path / "x.mcap").exists()
 
 
-def test_duration_stops_and_writes_a_complete_file(tmp_path, capsys):
+def test_duration_stops_and_a_recording_of_nothing_is_no_file_and_exit_2(tmp_path, capsys):
+    """Nothing recorded (a topic nobody publishes): said, no empty bag left behind, exit 2; and with
+    --overwrite the old bag is kept, not replaced by an empty one."""
     out = tmp_path / "d.mcap"
     before = signal.getsignal(signal.SIGTERM)
-    assert _cli(["-o", str(out), "--topics", "/nobody", "--duration", "0.5", "--compression", "zstd"]) == 0
+    assert _cli(["-o", str(out), "--topics", "/nobody", "--duration", "0.5", "--compression", "zstd"]) == 2
     assert signal.getsignal(signal.SIGTERM) is before  # handlers restored
     text = capsys.readouterr().out
-    assert "stopped by --duration" in text and "/nobody: not recorded: no publisher appeared" in text
-    msgs, contents = _read(out)
-    assert msgs == [] and contents.complete and contents.statistics.message_count == 0
+    assert "no messages were recorded" in text and "stopped by --duration" in text
+    assert "/nobody: not recorded: no publisher appeared" in text and "nothing written" in text
+    assert not out.exists()
+    out.write_bytes(b"an old recording")
+    assert _cli(["-o", str(out), "--topics", "/nobody", "--duration", "0.3", "--overwrite"]) == 2
+    assert f"nothing written; {out} is left as it was" in capsys.readouterr().out
+    assert out.read_bytes() == b"an old recording" and list(tmp_path.iterdir()) == [out]
+
+
+def test_settle_replaces_an_old_bag_only_with_a_recording_that_holds_messages(tmp_path):
+    """--overwrite records beside the old file and moves over it at the end: with messages it replaces
+    it; after a writer failure both stay (the new one under its partial name)."""
+    from voxel_carving_ros.ros.recorder import settle
+
+    out, part = tmp_path / "r.mcap", tmp_path / "r.partial-7.mcap"
+    out.write_bytes(b"old")
+    part.write_bytes(b"new")
+    summary = {"error": None, "messages": 3, "path": str(part)}
+    assert settle(part, out, summary) == (0, "") and out.read_bytes() == b"new" and not part.exists()
+    assert summary["path"] == str(out)
+    part.write_bytes(b"newer, cut short")
+    code, note = settle(part, out, {"error": "OSError: disk full", "messages": 2, "path": str(part)})
+    assert code == 1 and str(part) in note and out.read_bytes() == b"new" and part.exists()

@@ -300,7 +300,9 @@ def _options(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--max-queue-mb", type=float, default=DEFAULT_QUEUE_BYTES / 2**20, metavar="MB",
                    help="write queue bound; messages beyond it are dropped and counted (default 512)")
-    p.add_argument("--overwrite", action="store_true", help="replace OUT.mcap if it exists")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace OUT.mcap if it exists, once the new recording holds a message (until then it "
+                        "is written beside it as NAME.partial-PID.mcap, and the old file stays)")
     return p
 
 
@@ -364,9 +366,13 @@ def run_record(args) -> int:
         for s in (signal.SIGINT, signal.SIGTERM):
             old[s] = signal.signal(s, on_signal)
     rec = ex = None
+    out = Path(args.output)
+    # an existing OUT (--overwrite) is replaced only by a recording that holds something: until then,
+    # and after a crash, the new one is its own file beside it and the old one is intact
+    written = out.with_name(f"{out.stem}.partial-{os.getpid()}{out.suffix}") if out.exists() else out
     try:
         try:
-            rec = Recorder(args.output, args.topics, all_topics=args.all, compression=args.compression,
+            rec = Recorder(written, args.topics, all_topics=args.all, compression=args.compression,
                            chunk_size=args.chunk_size, max_queue_bytes=int(args.max_queue_mb * 2**20),
                            context=ctx, report=lambda line: print(f"warning: {line}", file=sys.stderr))
         except OSError as e:
@@ -394,16 +400,37 @@ def run_record(args) -> int:
             rclpy.shutdown(context=ctx)
         for s, h in old.items():
             signal.signal(s, h)
+    code, note = settle(written, out, summary)
     print_summary(summary, why=received[0] if received else ("--duration" if args.duration else "shutdown"))
-    return 1 if summary["error"] else 0
+    if note:
+        print(f"  {note}")
+    return code
+
+
+def settle(written: Path, out: Path, summary: dict) -> tuple[int, str]:
+    """Put the finished recording `written` where it belongs, `out` (the two differ when `out` existed):
+    the exit code and what was done, when it is not the plain case. Nothing recorded: no file is left and
+    an old `out` is untouched (exit 2); a writer failure keeps both files (exit 1)."""
+    if summary["error"]:
+        return 1, ("" if written == out else f"the recording stays in {written}; {out} is left as it was")
+    if not summary["messages"]:
+        written.unlink(missing_ok=True)
+        return 2, "nothing written" + ("" if written == out else f"; {out} is left as it was")
+    if written != out:
+        os.replace(written, out)
+        summary["path"] = str(out)
+    return 0, ""
 
 
 def print_summary(s: dict, why: str = "", out=None, max_rows: int = 20) -> None:
     out = out or sys.stdout
     p = functools.partial(print, file=out)
-    p(f"wrote {s['path']}: {s['messages']} messages on {len(s['topics'])} topics, {s['bytes'] / 1e6:.1f} MB "
-      f"of messages in {s['duration_s']:.1f} s ({s['file_bytes'] / 1e6:.1f} MB on disk)"
-      + (f", stopped by {why}" if why else ""))
+    if s["messages"] or s["error"]:
+        p(f"wrote {s['path']}: {s['messages']} messages on {len(s['topics'])} topics, {s['bytes'] / 1e6:.1f} MB "
+          f"of messages in {s['duration_s']:.1f} s ({s['file_bytes'] / 1e6:.1f} MB on disk)"
+          + (f", stopped by {why}" if why else ""))
+    else:
+        p(f"no messages were recorded in {s['duration_s']:.1f} s" + (f", stopped by {why}" if why else ""))
     rows = sorted(s["topics"].items(), key=lambda kv: -kv[1]["bytes"])
     if rows:
         w = min(max(len(t) for t, _ in rows), 48)
@@ -421,8 +448,6 @@ def print_summary(s: dict, why: str = "", out=None, max_rows: int = 20) -> None:
         p(f"  {t}: not recorded: no publisher appeared")
     if s["error"]:
         p(f"  ERROR: {s['error']}")
-    if not s["messages"] and not s["error"]:
-        p("  no messages were recorded")
 
 
 def main(argv=None) -> int:
