@@ -867,3 +867,33 @@ def test_two_workers_survive_a_failing_set_and_keep_the_order(env, small_capture
     stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in h.clouds]
     assert stamps == sorted(stamps) and len(stamps) == 4
     assert all(t.is_alive() for t in h.node._workers)
+
+
+def test_diagnostics_warn_when_camera_messages_form_no_frame_set(env, small_capture):
+    """Messages that keep arriving but form no set (here the same stamps again: stale) make the
+    synchronisation WARN with the cause counted since the last report and a hint, instead of OK."""
+    import time
+
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, small_capture)
+    h.frame(0)
+    assert h.wait(1)
+
+    def stale():
+        return sum(st.drops["stale"] for st in h.node.sync.stats.values())
+
+    deadline = time.monotonic() + 15  # the set rate's window (2 s) has to pass without a set
+    while True:
+        n = stale()
+        h.frame(0)
+        assert env.spin_until(lambda: stale() > n, timeout=5)
+        sync = next(s for s in carver_diagnostics(h.node).status if s.name.endswith("synchronisation"))
+        if sync.level == DiagnosticStatus.WARN:
+            break
+        assert sync.level == DiagnosticStatus.OK and time.monotonic() < deadline, sync.message
+    assert sync.message.startswith("camera messages arrive but form no frame set (")
+    assert "stale since the last report" in sync.message and "~/reset" in sync.message
+    assert len(h.clouds) == 1

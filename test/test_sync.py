@@ -184,6 +184,29 @@ def test_time_going_back_restarts_matching():
     assert sync.stats["a"].drops["stale"] == 1 and sync.jumps == 2
 
 
+def test_a_loop_shorter_than_jump_back_restarts_when_every_camera_went_back():
+    """A 0.5 s bag looped (shorter than jump_back): every camera's stamps go back below its own last
+    one, and matching starts over once all have; each later loop loses only its first frame set (the
+    first cameras' first messages came before the last one showed the restart). A camera that lags
+    behind the others, its stamps still going forward, never counts as time going back."""
+    sync = ApproxTimeSync(["a", "b", "c"], slop=0.005, queue_size=5, jump_back=1.0)
+    period = 33 * MS
+    stamps = []
+    for loop in range(3):
+        for f in range(15):
+            for ch in ("a", "b", "c"):
+                stamps += [s.stamp_ns for s in sync.add(ch, 10**9 + f * period, f)]
+    stamps += [s.stamp_ns for s in sync.flush()]
+    one = [10**9 + f * period for f in range(15)]
+    assert stamps == one + one[1:] + one[1:] and sync.jumps == 2
+
+    lag = ApproxTimeSync(["a", "b", "c"], slop=0.005, queue_size=5, jump_back=1.0)
+    for f in range(40):  # c is 10 frames (330 ms) behind a and b, always going forward
+        for ch, g in (("a", f), ("b", f), ("c", f - 10)):
+            lag.add(ch, 10**9 + g * period, g)
+    assert lag.jumps == 0
+
+
 def pairs(sets):
     """Each set as its payloads (channel, stamp in ms, rounded), in channel order."""
     return [tuple((c, round(s.stamps[c] / MS, 2)) for c in sorted(s.stamps)) for s in sets]

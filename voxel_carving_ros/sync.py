@@ -19,8 +19,10 @@ emits sets out of order, keeps stale messages and drops silently). The rules:
 - every message is used at most once, and sets come out with strictly increasing stamps: a message
   no later than its channel's last one, or no later than the last set, is stale and dropped; the
   messages of a channel older than the one it gives a set can no longer be used and are dropped;
-- unless it is more than `jump_back` seconds older than the last set: then time went back (a bag
-  looped, a replay restarted, a simulation reset), the queues are cleared and matching starts over
+- unless it is more than `jump_back` seconds older than the last set, or every live channel went
+  back (each below its own last stamp and over two frame periods behind the last set: a bag shorter
+  than `jump_back` looped; the first message of each but the last is lost): then time went back (a
+  bag looped, a replay restarted, a simulation reset), the queues are cleared and matching starts over
   from it (counted in `jumps`; the node logs it);
 - a channel silent for `timeout` seconds while others publish is dead (all silent = paused): with
   degraded 'continue' sets are formed from the other channels (the set lists what is missing), with
@@ -100,6 +102,8 @@ class ApproxTimeSync:
         self._stream_start = now
         self._last_popped = {c: -1 for c in self.channels}
         self._last_set = -1
+        self._prev = {c: -1 for c in self.channels}  # each channel's last stamp received, used or not
+        self._back: set = set()  # channels whose time went back (behind the last set, and behind themselves)
         # recent stamps per channel, for its frame period; cleared too: a looped bag repeats stamps
         self._recent = {c: [] for c in self.channels}
         self._period_ns = {c: None for c in self.channels}
@@ -120,9 +124,10 @@ class ApproxTimeSync:
             # timeout, so the first camera back does not form sets alone
             self._stream_start = now
         self._last_arrival[channel] = now
-        if self._last_set >= 0 and stamp_ns < self._last_set - self.jump_back_ns:
+        if self._went_back(channel, stamp_ns):
             self.reset()  # time went back: start over from this message (statistics kept)
             self._last_arrival[channel] = now
+            self._prev[channel] = stamp_ns
             self.jumps += 1
         stamps = self._stamps[channel]
         if stamp_ns <= self._last_popped[channel] or stamp_ns <= self._last_set or stamp_ns in stamps:
@@ -138,6 +143,22 @@ class ApproxTimeSync:
             st.drops["overflow"] += 1
             out += self._match()
         return out
+
+    def _went_back(self, channel, stamp_ns: int) -> bool:
+        """Time went back: this stamp is more than jump_back older than the last set, or every live
+        channel has gone back, each behind its own last stamp and over two frame periods behind the last
+        set (a bag shorter than jump_back looped). A lagging camera goes forward, so it never counts."""
+        prev, self._prev[channel] = self._prev[channel], stamp_ns
+        if self._last_set < 0:
+            return False
+        if stamp_ns < self._last_set - self.jump_back_ns:
+            return True
+        margin = 2 * max(self._period_ns[channel] or 0, self._slop_in_use_ns())
+        if stamp_ns < prev and stamp_ns < self._last_set - margin:
+            self._back.add(channel)
+        elif stamp_ns > self._last_set:
+            self._back.discard(channel)
+        return bool(self._back) and self._back >= set(self.channels) - set(self.dead())
 
     def _note_rate(self, channel, stamp_ns: int) -> None:
         recent = self._recent[channel]

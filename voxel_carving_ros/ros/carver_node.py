@@ -16,7 +16,7 @@ import threading
 import time
 import traceback
 from collections import Counter, deque
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 import cv2
@@ -89,6 +89,7 @@ class CarverNode(Node):
         self._reconstructors: dict = {}
         self.state = "starting"
         self.drops = Counter()           # set-level drops by cause
+        self.sync_drops_reported = Counter()  # the synchroniser's drops by cause at the last /diagnostics
         self.bad = Counter()             # per-camera rejected messages
         self.rates = {c: RateMeter() for c in self.rig.names}
         self.set_rate = RateMeter()
@@ -498,9 +499,15 @@ class CarverNode(Node):
         if prepared is None:
             return None
         images, masks, present, rec, t_convert = prepared
+        # a reconstructor's first set may be the first use of a method's kernels since they changed (a
+        # runtime method change): numba compiles them for minutes, so say so instead of looking hung
+        say = (lambda: self.get_logger().info(f"the first frame set with method {p.method} is still carving after "
+                                              f"{COMPILE_NOTICE_S:g} s: numba is compiling its kernels (once: "
+                                              f"they are cached for the next start)"))
         try:
-            r = rec.reconstruct({n: images[n] for n in present if n in images},
-                                {n: masks[n] for n in present} if masks else None, stamp=fs.stamp_ns / 1e9)
+            with notice_if_slow(COMPILE_NOTICE_S, say) if not rec.stream.frames else nullcontext():
+                r = rec.reconstruct({n: images[n] for n in present if n in images},
+                                    {n: masks[n] for n in present} if masks else None, stamp=fs.stamp_ns / 1e9)
         except FrameSetError as e:
             with self._lock:
                 self.drops["invalid"] += 1

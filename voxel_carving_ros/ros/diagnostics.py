@@ -1,9 +1,13 @@
 """The carver's /diagnostics: synchronisation per camera, and reconstruction health and timing."""
 from __future__ import annotations
 
+from collections import Counter
+
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
+STALE_HINT = ("stamps no later than the last set's; if the source restarted by less than the "
+              "synchroniser's 1 s jump (a short bag replayed again), call ~/reset")
 
 
 def _kv(key, value) -> KeyValue:
@@ -41,7 +45,15 @@ def carver_diagnostics(node) -> DiagnosticArray:
     s.values.append(_kv("sync_slop_source", sync.slop_source))  # set, auto (from the rate) or fallback
     topics = {link.channel: link.topic for link in getattr(node, "links", {}).values()}
     never = [topics.get(ch, ch) for ch, st in sync.stats.items() if st.received == 0]
-    silent = sync.sets_emitted and not any(m.recent() for m in node.rates.values())
+    arriving = any(m.recent() for m in node.rates.values())
+    silent = sync.sets_emitted and not arriving
+    # messages that arrive and form no set: what the synchroniser dropped them for since the last report
+    drops = Counter()
+    for ch, st in sync.stats.items():
+        drops.update(st.drops)
+    fresh = drops - node.sync_drops_reported
+    node.sync_drops_reported = drops
+    unformed = arriving and not never and not node.set_rate.recent() and fresh
     if never:  # what is awaited, by topic: a camera that never published is not "ok"
         s.level = WARN
         s.message = f"waiting for the first message on {', '.join(never[:4])}" + (
@@ -57,11 +69,22 @@ def carver_diagnostics(node) -> DiagnosticArray:
     elif silent:
         s.level = WARN
         s.message = f"no camera message for over {node.rates[node.rig.names[0]].window:g} s (stream paused?)"
+    elif unformed:
+        s.level = WARN
+        why = ", ".join(f"{n} {cause}" for cause, n in fresh.most_common())
+        s.message = (f"camera messages arrive but form no frame set ({why} since the last report)"
+                     + (f": {STALE_HINT}" if fresh.most_common(1)[0][0] == "stale" else ""))
     arr.status.append(s)
 
     r = DiagnosticStatus(name=f"{name}: reconstruction", hardware_id=node.rig.source)
     r.level = OK if node.state == "ok" else WARN
     r.message = node.state
+    window = node.out_rate.window
+    if r.level == OK and node.set_rate.recent() and not node.out_rate.recent():
+        r.level = WARN
+        r.message = (f"frame sets are formed but none was published in the last {window:g} s"
+                     + (f" (dropped: {', '.join(f'{c} {n}' for c, n in sorted(node.drops.items()))})"
+                        if node.drops else " (still carving the first: numba compiling? see the log)"))
     r.values.append(_kv("processed", node.processed))
     r.values.append(_kv("output_rate_hz", node.out_rate.rate()))
     r.values.append(_kv("occupied_voxels", node.occupied))
