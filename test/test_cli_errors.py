@@ -422,3 +422,15 @@ def test_a_volume_no_camera_sees_is_refused_before_the_run(own_capture, tmp_path
     assert code == 2 and lines[-1].startswith("voxel-carving reconstruct: error: the working volume [10.0, 10.0, "
                                               "10.0] .. [11.0, 11.0, 11.0] lies outside every camera's view")
     assert "--bounds" in lines[-1] and not out.exists()
+
+
+def test_an_output_under_a_file_names_the_file_in_the_way(own_capture, tmp_path, capfd):
+    """An output whose folder would have to go through a file (`-o bag.mcap/out.mcap`): one line naming
+    the output and the file in the way, not the OS's 'File exists'; the file is untouched."""
+    blocker = tmp_path / "cap1.mcap"
+    blocker.write_bytes(b"a bag")
+    out = blocker / "sub" / "rec"
+    code, _, err = run(capfd, ["reconstruct", own_capture, "--out", out, "--resolution", "16"])
+    want = f"voxel-carving reconstruct: error: {out}: cannot be created: {blocker} is a file, not a folder"
+    assert code == 2 and err.strip().splitlines()[-1] == want, err
+    assert blocker.read_bytes() == b"a bag"

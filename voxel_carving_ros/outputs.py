@@ -136,6 +136,18 @@ def _names(out: Path, paths) -> str:
     return first.relative_to(out).as_posix() + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
 
 
+def _make_parent(out, place: Path) -> None:
+    """The folder the output goes in, created where missing; a path through a file, or a folder that
+    cannot be made (read-only, no permission), is refused naming the output."""
+    try:
+        place.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        blocker = next((a for a in (place.parent, *place.parent.parents) if a.exists() and not a.is_dir()), None)
+        if blocker is not None:
+            raise OutputError(f"{out}: cannot be created: {blocker} is a file, not a folder") from None
+        raise OutputError(f"{out}: its folder {place.parent} cannot be created ({e.strerror})") from None
+
+
 @contextmanager
 def output_path(out, inputs=(), overwrite: bool = False, ours=None):
     """Yield a temporary path beside `out`; on success it replaces `out`, on any error it is removed
@@ -153,7 +165,7 @@ def output_path(out, inputs=(), overwrite: bool = False, ours=None):
             raise OutputError(f"{out}: is the working directory (or holds it); choose another folder")
     elif out.is_dir():
         raise OutputError(f"{out}: is a folder, the output a file")
-    place.parent.mkdir(parents=True, exist_ok=True)
+    _make_parent(out, place)
     # the output's suffix at the end too: image writers pick the format by it
     tmp = place.with_name(f".{place.name}.partial-{os.getpid()}{place.suffix}")
     _remove(tmp)

@@ -245,8 +245,10 @@ def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None) -> Car
             return p.replace(silhouettes="mask_topic")
         p = p.replace(silhouettes="background")
         if report is not None:
+            source = (f"the images in background_dir {p.background_dir}" if p.background_dir
+                      else "the bag's background images" if meta.backgrounds else "background images")
             report(f"{path} has no mask topics for the rig's cameras: silhouettes from background subtraction "
-                   f"of the bag's background images (--set silhouettes=threshold for a dark backdrop)")
+                   f"of {source} (--set silhouettes=threshold for a dark backdrop)")
     return p
 
 
