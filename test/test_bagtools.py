@@ -13,7 +13,7 @@ from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2  # noqa: E402
 
-from voxel_carving_ros.bag import BagContents, read_bag  # noqa: E402
+from voxel_carving_ros.bag import BagContents, BagError, read_bag  # noqa: E402
 from voxel_carving_ros.capture import Capture  # noqa: E402
 from voxel_carving_ros.cli import main  # noqa: E402
 from voxel_carving_ros.metrics import compare, resample  # noqa: E402
@@ -109,6 +109,32 @@ def test_process_reports_bad_messages_and_carries_on(cap_dir, tmp_path):
     st = process_bag(bad, tmp_path / "out.mcap", CarverParams(resolution=48), report=lines.append)
     assert any("/cam1/image_raw" in line and "does not deserialize" in line for line in lines)
     assert st["clouds"] == 3  # the other three frame sets are carved
+
+
+def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):
+    """A bag without one rig camera's image topic: said up front, naming the camera and the topics
+    looked for, and the frame sets are carved with the other cameras."""
+    from voxel_carving_ros.bag import BagWriter
+
+    src = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, src)
+    cut = tmp_path / "no_cam2.mcap"
+    contents = BagContents()
+    with BagWriter(cut) as w:
+        for m in read_bag(src, contents=contents):
+            if not m.topic.startswith("/cam2/image_raw"):
+                w.write(m.topic, m.type_name, m.data, m.log_time)
+        for name, blob in contents.attachments.items():
+            w.attach(name, blob)
+    lines = []
+    st = process_bag(cut, tmp_path / "out.mcap", CarverParams(resolution=32), report=lines.append)
+    assert f"{cut}: camera 'cam2' has no image topic (/cam2/image_raw or /cam2/image_raw/compressed): " \
+           f"carving with the other 3 cameras" in lines
+    assert not any("cam0" in line or "cam1" in line for line in lines)
+    assert st["clouds"] == 4
+    with pytest.raises(BagError, match=r"no frame set can be carved \(degraded_mode: wait\): camera 'cam2' has no "
+                                       r"image topic"):
+        process_bag(cut, tmp_path / "out2.mcap", CarverParams(resolution=32, degraded_mode="wait"))
 
 
 def test_replay_publishes_with_timing(cap_dir, tmp_path):
@@ -263,15 +289,16 @@ def test_commands_never_write_over_inputs_or_existing_outputs(cap_dir, tmp_path,
 
 
 def test_process_that_carves_nothing_fails_with_a_reason(cap_dir, tmp_path, capsys):
-    """A bag whose frame sets all fail (here: silhouettes from masks that the bag does not carry) makes
-    `process` exit 2 with one line saying why, writing no output."""
+    """A bag whose frame sets cannot be carved (here: silhouettes from masks that the bag does not carry)
+    makes `process` exit 2 with one line saying why, naming the topics missing, writing no output."""
     bag = tmp_path / "x.mcap"
     assert main(["capture-to-bag", str(cap_dir), "-o", str(bag)]) == 0
     capsys.readouterr()
     out = tmp_path / "y.mcap"
     assert main(["process", str(bag), "-o", str(out), "--set", "silhouettes=mask_topic", "--set", "resolution=24"]) == 2
     err = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.startswith("warning:")]
-    assert len(err) == 1 and "no frame set carved" in err[0] and "not written" in err[0], err
+    assert len(err) == 1 and f"{bag}: no frame set can be carved: camera 'cam0' has no mask topic (/cam0/mask or " \
+        "/cam0/mask/compressed); camera 'cam1'" in err[0] and err[0].endswith(" and 1 more"), err
     assert "nan" not in err[0] and "{" not in err[0]
     assert not out.exists() and not [p for p in tmp_path.iterdir() if ".partial" in p.name]
 

@@ -24,7 +24,7 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from ..bag import MAX_RATE_HZ, MIN_RATE_HZ, RIG_ATTACHMENT, BagContents, BagError, BagWriter, qos_yaml, read_bag
 from ..capture import Capture, CaptureError, write_mono, write_rgb
 from ..errors import InputError
-from ..params import CarverParams
+from ..params import PHOTO_METHODS, CarverParams
 from ..rig import Rig
 from ..sync import ApproxTimeSync
 from .convert import (ConversionError, camera_info_msg, compressed_to_mono, compressed_to_rgb, image_to_mono,
@@ -228,12 +228,31 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) ->
             "left_incomplete": left, "bad_messages": dict(bad)}
 
 
-def _has_mask_topics(path, rig: Rig) -> bool:
+def _bag_topics(path) -> set:
     contents = BagContents()
     for _ in read_bag(path, topics=(), contents=contents):
         pass
+    return {ch.topic for ch in contents.channels.values()}
+
+
+def _has_mask_topics(path, rig: Rig) -> bool:
     masks = {t for t, (_, kind) in _camera_topics(rig).items() if kind == "mask"}
-    return any(ch.topic in masks for ch in contents.channels.values())
+    return bool(masks & _bag_topics(path))
+
+
+def absent_cameras(path, rig: Rig, p: CarverParams) -> dict:
+    """camera -> why, for each rig camera whose image (or, from mask topics, mask) topic the bag lacks."""
+    have = _bag_topics(path)
+    absent = {}
+    for cam in rig.cameras:
+        img, _, mask = _topics(cam)
+        need = [("mask", mask)] if p.silhouettes == "mask_topic" else []
+        if p.silhouettes != "mask_topic" or p.colour or p.method in PHOTO_METHODS:
+            need.append(("image", img))
+        for kind, topic in need:
+            if not {topic, topic + "/compressed"} & have and cam.name not in absent:
+                absent[cam.name] = f"camera '{cam.name}' has no {kind} topic ({topic} or {topic}/compressed)"
+    return absent
 
 
 def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None) -> CarverParams:
@@ -266,6 +285,17 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         missing = [c for c in meta.rig.names if c not in meta.backgrounds]
         raise BagError(f"{path}: silhouettes 'background' but no background attachment for {', '.join(missing)}; "
                        f"set background_dir or use another silhouette source")
+    absent = absent_cameras(path, meta.rig, p)
+    if absent:  # known for the whole bag: carve every set with the others (live, such a camera times out)
+        if p.degraded_mode == "wait" or len(absent) == len(meta.rig.cameras):
+            whys = list(absent.values())
+            raise BagError(f"{path}: no frame set can be carved"
+                           + (" (degraded_mode: wait)" if p.degraded_mode == "wait" else "") + ": "
+                           + "; ".join(whys[:3]) + (f" and {len(whys) - 3} more" if len(whys) > 3 else ""))
+        kept = [n for n in meta.rig.names if n not in absent]
+        for why in absent.values():
+            report(f"{path}: {why}: carving with the other {len(kept)} cameras")
+        meta.rig = meta.rig.subset(kept)
     topics = _camera_topics(meta.rig)
     overrides = [Parameter(k, value=v) for k, v in p.to_dict().items() if k != "rig_file"
                  and not (isinstance(v, list) and not v)]
