@@ -897,3 +897,45 @@ def test_diagnostics_warn_when_camera_messages_form_no_frame_set(env, small_capt
     assert sync.message.startswith("camera messages arrive but form no frame set (")
     assert "stale since the last report" in sync.message and "~/reset" in sync.message
     assert len(h.clouds) == 1
+
+
+def test_two_workers_a_set_dropped_early_does_not_let_later_ones_overtake(env, small_capture, monkeypatch):
+    """The first set carves slowly; the second is dropped (invalid) while it does. The third must still
+    be published after the first, not as soon as the second gave up its turn."""
+    import threading
+    import time
+
+    from voxel_carving_ros.pipeline import FrameSetError, Reconstructor
+
+    real, calls, lock = Reconstructor.reconstruct, [], threading.Lock()
+
+    def slow_then_invalid(self, images, masks=None, stamp=None):
+        with lock:
+            calls.append(stamp)
+            k = len(calls)
+        if k == 1:
+            time.sleep(0.5)  # simulated slow carving of the first set
+        if k == 2:
+            raise FrameSetError("camera 'cam1': a frame set that does not fit")
+        return real(self, images, masks, stamp)
+
+    monkeypatch.setattr(Reconstructor, "reconstruct", slow_then_invalid)
+    h = Harness(env, small_capture, threaded=True, workers=2, worker_queue=20, queue_size=20)
+    for i in range(4):
+        h.frame(i)
+        assert env.spin_until(lambda: h.node._tickets > i, timeout=10), f"frame set {i} not taken"
+    assert h.wait(3, timeout=20), f"{len(h.clouds)} of 3 clouds"
+    stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in h.clouds]
+    assert stamps == [10**9 + i * 33_000_000 for i in (0, 2, 3)] and h.node.drops["invalid"] == 1
+
+
+def test_workers_need_a_thread_safe_numba_layer(env, small_capture, monkeypatch):
+    """numba's workqueue layer aborts the process when two threads run parallel kernels: more than one
+    worker is refused there, in one line naming the parameter."""
+    from voxel_carving_ros.params import ParamError
+    from voxel_carving_ros.ros import carver_node
+
+    monkeypatch.setattr(carver_node, "numba_threading_layer", lambda: "workqueue")
+    with pytest.raises(ParamError, match=r"workers: 2 needs numba's omp or tbb threading layer .* has workqueue"):
+        make_node(env, small_capture, workers=2)
+    make_node(env, small_capture, workers=1)  # one worker runs on any layer

@@ -12,6 +12,7 @@ import dataclasses
 import time
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 
 from . import health, silhouette
@@ -32,6 +33,23 @@ from .temporal import SeedReport, SeededStart, StreamState
 
 class FrameSetError(InputError):
     """A frame set that does not fit the rig (missing camera, wrong image size, no silhouette source)."""
+
+
+@nb.njit(cache=True, parallel=True)
+def _parallel_touch(a):
+    for i in nb.prange(a.shape[0]):
+        a[i] = i
+
+
+def numba_threading_layer() -> str:
+    """The layer numba's parallel kernels run on in this process (omp, tbb or workqueue, chosen at the
+    first parallel call: a tiny one is made if none has run yet). Only omp and tbb take parallel
+    kernels from several threads at once; workqueue aborts the process."""
+    try:
+        return nb.threading_layer()
+    except ValueError:
+        _parallel_touch(np.zeros(2))
+        return nb.threading_layer()
 
 
 def grid_for(rig: Rig, p: CarverParams) -> VoxelGrid:

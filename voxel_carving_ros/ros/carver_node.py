@@ -34,7 +34,7 @@ from ..background import BackgroundLearner
 from ..capture import CaptureError, read_rgb
 from ..errors import InputError
 from ..params import PHOTO_METHODS, CarverParams, ParamError
-from ..pipeline import PARTS, STAGES, FrameSetError, Reconstructor, grid_for
+from ..pipeline import PARTS, STAGES, FrameSetError, Reconstructor, grid_for, numba_threading_layer
 from ..progress import COMPILE_NOTICE, COMPILE_NOTICE_S, notice_if_slow
 from ..rig import Rig
 from ..stats import RateMeter, Samples
@@ -56,6 +56,10 @@ def stamp_ns(header) -> int:
 
 AWAIT_LOG_S = 5.0     # a node with no input says what it awaits after this long, then every 30 s
 ERROR_WINDOW = 10.0  # seconds: failed frame sets in this window make /diagnostics ERROR
+
+
+class Stopped(Exception):
+    """A worker waiting for its turn while the node shuts down: its frame set is abandoned."""
 
 
 class CarverNode(Node):
@@ -162,17 +166,22 @@ class CarverNode(Node):
         # learning) and its publication wait for their turn, so both happen in stamp order
         self._tickets = 0
         self._turn = {"prepare": 0, "publish": 0}
+        self._passed = {"prepare": set(), "publish": set()}  # tickets through a stage ahead of their turn
         self._workers: list = []
-        if threaded:
-            n = self.params.workers
-            for w in range(n):
-                t = threading.Thread(target=self._work, args=(w, n), name=f"voxel_carver_worker{w}", daemon=True)
-                t.start()
-                self._workers.append(t)
         if self.rig.has_intrinsics:
             with notice_if_slow(COMPILE_NOTICE_S, lambda: self.get_logger().info(COMPILE_NOTICE)):
                 t = Reconstructor(self.rig, self.params).warmup()
             self.get_logger().info(f"numba kernels ready in {t:.2f} s")
+        if threaded:
+            n = self.params.workers
+            layer = numba_threading_layer()
+            if n > 1 and layer not in ("omp", "tbb"):  # workqueue aborts the process on a second caller
+                raise ParamError(f"workers: {n} needs numba's omp or tbb threading layer to carve on several "
+                                 f"threads at once; this process has {layer}: set workers: 1 (or install tbb)")
+            for w in range(n):
+                t = threading.Thread(target=self._work, args=(w, n), name=f"voxel_carver_worker{w}", daemon=True)
+                t.start()
+                self._workers.append(t)
         self._update_state()
         self.get_logger().info(
             f"carving {len(self.rig.cameras)} cameras ({', '.join(self.rig.names)}) from {self.rig.source}, "
@@ -321,7 +330,7 @@ class CarverNode(Node):
                 self._pending.popleft()  # the worker is behind: the newest sets matter most live
                 self.drops["busy"] += 1
             self._pending.append(fs)
-            self._cond.notify()
+            self._cond.notify_all()  # not notify(): it could wake a worker waiting for its turn, not an idle one
 
     # --- worker -------------------------------------------------------------------------------
     def _work(self, worker: int, workers: int) -> None:
@@ -341,27 +350,40 @@ class CarverNode(Node):
 
     @contextmanager
     def _turn_of(self, stage: str, ticket: int | None):
-        """Run the block when every set taken before `ticket` has passed `stage` (no ticket: at once)."""
+        """Run the block when every set taken before `ticket` has passed `stage` (no ticket: at once);
+        a node shutting down abandons the set (Stopped)."""
         if ticket is None:
             yield
             return
         with self._cond:
             while self._turn[stage] < ticket and not self._stop:
                 self._cond.wait(0.5)
+            if self._stop:
+                raise Stopped
         try:
             yield
         finally:
             self._pass(stage, ticket)
 
     def _pass(self, stage: str, ticket: int | None) -> None:
+        """`ticket` is through `stage`: the turn moves on over every ticket through it in a row (a set
+        dropped early passes here ahead of its turn, and must not let the sets after it overtake the
+        ones before it)."""
         if ticket is not None:
             with self._cond:
-                self._turn[stage] = max(self._turn[stage], ticket + 1)
+                passed = self._passed[stage]
+                if ticket >= self._turn[stage]:
+                    passed.add(ticket)
+                while self._turn[stage] in passed:
+                    passed.discard(self._turn[stage])
+                    self._turn[stage] += 1
                 self._cond.notify_all()
 
     def _process_safely(self, fs: FrameSet, worker: int = 0, ticket: int | None = None) -> None:
         try:
             self.process(fs, worker, ticket)
+        except Stopped:  # the node is shutting down: the set is abandoned
+            return
         except Exception as e:  # one bad set must never kill the node
             if not self.context.ok():  # shutting down (Ctrl-C, SIGTERM): nowhere left to publish it
                 return
