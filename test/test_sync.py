@@ -206,6 +206,11 @@ def test_a_loop_shorter_than_jump_back_restarts_when_every_camera_went_back():
             lag.add(ch, 10**9 + g * period, g)
     assert lag.jumps == 0
 
+    one = ApproxTimeSync(["a"], slop=0.005, queue_size=5, jump_back=1.0)  # one camera: a late message
+    for f in list(range(10)) + [6]:                                       # is stale, not a restart
+        one.add("a", 10**9 + f * period, f)
+    assert one.jumps == 0 and one.stats["a"].drops["stale"] == 1
+
 
 def pairs(sets):
     """Each set as its payloads (channel, stamp in ms, rounded), in channel order."""

@@ -136,13 +136,21 @@ def _names(out: Path, paths) -> str:
     return first.relative_to(out).as_posix() + (f" and {len(paths) - 1} more" if len(paths) > 1 else "")
 
 
+def _is_file(path: Path) -> bool:
+    """Something other than a folder is at `path` (False where it cannot be looked at: no permission)."""
+    try:
+        return path.exists() and not path.is_dir()
+    except OSError:
+        return False
+
+
 def _make_parent(out, place: Path) -> None:
     """The folder the output goes in, created where missing; a path through a file, or a folder that
     cannot be made (read-only, no permission), is refused naming the output."""
     try:
         place.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        blocker = next((a for a in (place.parent, *place.parent.parents) if a.exists() and not a.is_dir()), None)
+        blocker = next((a for a in (place.parent, *place.parent.parents) if _is_file(a)), None)
         if blocker is not None:
             raise OutputError(f"{out}: cannot be created: {blocker} is a file, not a folder") from None
         raise OutputError(f"{out}: its folder {place.parent} cannot be created ({e.strerror})") from None

@@ -21,6 +21,7 @@ class RateMeter:
         with self._lock:
             now = self.clock()
             self._t.append(now)
+            self._last = now
             self.count += 1
             self._trim(now)
 
@@ -30,6 +31,11 @@ class RateMeter:
             if len(self._t) < 2:
                 return 0.0
             return (len(self._t) - 1) / max(self._t[-1] - self._t[0], 1e-9)
+
+    def since_last(self) -> float:
+        """Seconds since the last event (inf: none yet)."""
+        with self._lock:
+            return self.clock() - self._last if self.count else float("inf")
 
     def recent(self) -> int:
         """Events in the last `window` seconds."""

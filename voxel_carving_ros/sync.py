@@ -19,11 +19,11 @@ emits sets out of order, keeps stale messages and drops silently). The rules:
 - every message is used at most once, and sets come out with strictly increasing stamps: a message
   no later than its channel's last one, or no later than the last set, is stale and dropped; the
   messages of a channel older than the one it gives a set can no longer be used and are dropped;
-- unless it is more than `jump_back` seconds older than the last set, or every live channel went
-  back (each below its own last stamp and over two frame periods behind the last set: a bag shorter
-  than `jump_back` looped; the first message of each but the last is lost): then time went back (a
-  bag looped, a replay restarted, a simulation reset), the queues are cleared and matching starts over
-  from it (counted in `jumps`; the node logs it);
+- unless it is more than `jump_back` seconds older than the last set, or every live channel (two or
+  more) went back, each below its own last stamp and over two frame periods behind the last set (a
+  bag shorter than `jump_back` looped; the first message of each but the last is lost): then time
+  went back (a bag looped, a replay restarted, a simulation reset), the queues are cleared and
+  matching starts over from it (counted in `jumps`; the node logs it);
 - a channel silent for `timeout` seconds while others publish is dead (all silent = paused): with
   degraded 'continue' sets are formed from the other channels (the set lists what is missing), with
   'wait' nothing is emitted until it returns.
@@ -158,7 +158,9 @@ class ApproxTimeSync:
             self._back.add(channel)
         elif stamp_ns > self._last_set:
             self._back.discard(channel)
-        return bool(self._back) and self._back >= set(self.channels) - set(self.dead())
+        # two live channels at least: one alone going back is as likely a late message as a restart
+        live = set(self.channels) - set(self.dead())
+        return len(live) >= 2 and self._back >= live
 
     def _note_rate(self, channel, stamp_ns: int) -> None:
         recent = self._recent[channel]

@@ -240,19 +240,23 @@ def _has_mask_topics(path, rig: Rig) -> bool:
     return bool(masks & _bag_topics(path))
 
 
-def absent_cameras(path, rig: Rig, p: CarverParams) -> dict:
-    """camera -> why, for each rig camera whose image (or, from mask topics, mask) topic the bag lacks."""
+def absent_cameras(path, rig: Rig, p: CarverParams) -> tuple[dict, dict]:
+    """(camera -> why) for the rig cameras the bag cannot carve with (no mask topic where silhouettes
+    come from masks, no image topic where they come from images or a photo method tests colours), and
+    for those it has masks of but no images to colour from."""
     have = _bag_topics(path)
-    absent = {}
+    absent, uncoloured = {}, {}
     for cam in rig.cameras:
         img, _, mask = _topics(cam)
         need = [("mask", mask)] if p.silhouettes == "mask_topic" else []
-        if p.silhouettes != "mask_topic" or p.colour or p.method in PHOTO_METHODS:
+        if p.silhouettes != "mask_topic" or p.method in PHOTO_METHODS:
             need.append(("image", img))
         for kind, topic in need:
             if not {topic, topic + "/compressed"} & have and cam.name not in absent:
                 absent[cam.name] = f"camera '{cam.name}' has no {kind} topic ({topic} or {topic}/compressed)"
-    return absent
+        if cam.name not in absent and p.colour and not {img, img + "/compressed"} & have:
+            uncoloured[cam.name] = f"camera '{cam.name}' has no image topic ({img} or {img}/compressed)"
+    return absent, uncoloured
 
 
 def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None) -> CarverParams:
@@ -285,7 +289,9 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         missing = [c for c in meta.rig.names if c not in meta.backgrounds]
         raise BagError(f"{path}: silhouettes 'background' but no background attachment for {', '.join(missing)}; "
                        f"set background_dir or use another silhouette source")
-    absent = absent_cameras(path, meta.rig, p)
+    absent, uncoloured = absent_cameras(path, meta.rig, p)
+    for why in uncoloured.values():  # carved from its masks; colours need every camera's image
+        report(f"{path}: {why}: the clouds are not coloured")
     if absent:  # known for the whole bag: carve every set with the others (live, such a camera times out)
         if p.degraded_mode == "wait" or len(absent) == len(meta.rig.cameras):
             whys = list(absent.values())
@@ -296,6 +302,8 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         for why in absent.values():
             report(f"{path}: {why}: carving with the other {len(kept)} cameras")
         meta.rig = meta.rig.subset(kept)
+        if p.carve_votes > len(kept):  # as live, where votes are bounded by the cameras that publish
+            p = p.replace(carve_votes=len(kept))
     topics = _camera_topics(meta.rig)
     overrides = [Parameter(k, value=v) for k, v in p.to_dict().items() if k != "rig_file"
                  and not (isinstance(v, list) and not v)]

@@ -53,7 +53,10 @@ def carver_diagnostics(node) -> DiagnosticArray:
         drops.update(st.drops)
     fresh = drops - node.sync_drops_reported
     node.sync_drops_reported = drops
-    unformed = arriving and not never and not node.set_rate.recent() and fresh
+    # no set for longer than the windows, and than three frame periods of the slowest camera (slow rigs)
+    periods = [p for p in (sync.period_s(c) for c in sync.channels) if p]
+    quiet = max(node.set_rate.window, 3 * max(periods, default=0.0))
+    unformed = arriving and not never and fresh and node.set_rate.since_last() > quiet
     if never:  # what is awaited, by topic: a camera that never published is not "ok"
         s.level = WARN
         s.message = f"waiting for the first message on {', '.join(never[:4])}" + (
@@ -79,10 +82,14 @@ def carver_diagnostics(node) -> DiagnosticArray:
     r = DiagnosticStatus(name=f"{name}: reconstruction", hardware_id=node.rig.source)
     r.level = OK if node.state == "ok" else WARN
     r.message = node.state
-    window = node.out_rate.window
-    if r.level == OK and node.set_rate.recent() and not node.out_rate.recent():
+    # nothing published for longer than the window and than three sets' carving (a slow method is busy)
+    carving = node.timing["total"].summary()
+    quiet = max(node.out_rate.window, 3 * (carving["median"] if carving["n"] else 0.0))
+    since = node.out_rate.since_last()
+    if r.level == OK and node.set_rate.recent() and since > quiet:
         r.level = WARN
-        r.message = (f"frame sets are formed but none was published in the last {window:g} s"
+        r.message = (f"frame sets are formed but none was published in the last "
+                     f"{since if since < float('inf') else quiet:.3g} s"
                      + (f" (dropped: {', '.join(f'{c} {n}' for c, n in sorted(node.drops.items()))})"
                         if node.drops else " (still carving the first: numba compiling? see the log)"))
     r.values.append(_kv("processed", node.processed))
