@@ -160,6 +160,38 @@ def test_background_kernel_matches_a_plain_numpy_rule():
         assert box == (0, 0, 0, 0) and not mask.any()
 
 
+def test_all_cameras_at_once_equals_one_by_one():
+    """foreground_many (one parallel region for every camera) gives each camera exactly foreground()'s
+    mask and box: images of different sizes, a grey camera (no shadow test), one with nothing in front,
+    morphology on, more cameras than one tuple step, and the given buffers written in."""
+    rng = np.random.default_rng(7)
+    p = CarverParams()
+    images, backgrounds = [], []
+    for c in range(11):
+        h, w = int(rng.integers(40, 90)), int(rng.integers(50, 120))
+        bg = rng.integers(20, 230, (h, w, 3)).astype(np.uint8)
+        if c == 3:  # a mono camera stored as RGB
+            bg[:] = bg[..., :1]
+        img = np.clip(bg.astype(int) + rng.normal(0, 3, bg.shape), 0, 255).astype(np.uint8)
+        if c != 5:  # camera 5 sees the empty scene
+            y, x = int(rng.integers(0, h // 2)), int(rng.integers(0, w // 2))
+            img[y:y + h // 3, x:x + w // 3] = rng.integers(0, 255, 3)
+            shade = np.s_[h // 2:h // 2 + 8, w // 2:w // 2 + 12]  # a cast shadow
+            img[shade] = (bg[shade] * 0.6).astype(np.uint8)
+        if c == 3:
+            img[:] = img[..., :1]
+        images.append(img)
+        backgrounds.append(bg)
+    one = [silhouette.foreground(i, b, p) for i, b in zip(images, backgrounds)]
+    bufs = [np.full(i.shape[:2], 7, np.uint8) if c % 2 else None for c, i in enumerate(images)]
+    many = silhouette.foreground_many(images, backgrounds, p, [None] * len(images), bufs)
+    assert [box for _, box in many] == [box for _, box in one]
+    for c, ((m, _), (want, _)) in enumerate(zip(many, one)):
+        assert np.array_equal(m, want), c
+        assert bufs[c] is None or np.shares_memory(m, bufs[c])
+    assert one[5][1] == (0, 0, 0, 0) and sum(bool(b[2]) for _, b in one) == 10
+
+
 def test_pipeline_subtracts_into_the_mask_stack(synth_capture):
     """Background silhouettes are written straight into the mask stack the next build reuses (no copy
     into it): frame after frame the stack holds exactly what from_background gives each image, its

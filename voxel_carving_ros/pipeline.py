@@ -186,6 +186,8 @@ class Reconstructor:
         if self.params.silhouettes == "background":  # its kernels, compiled before the first frame set
             tiny_rgb = np.zeros((4, 4, 3), np.uint8)
             silhouette.from_background(tiny_rgb, tiny_rgb, self.params)
+            n = len(cams)  # the rig's count: the kernel is compiled per tuple length (padded, TUPLE_STEP)
+            silhouette.foreground_many([tiny_rgb] * n, [tiny_rgb] * n, self.params, [None] * n, [None] * n)
         if self.params.method != "visual_hull":
             images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
             test = PhotoTest.from_params(self.params, 1.0)
@@ -214,6 +216,7 @@ class Reconstructor:
             return None
         out = []
         boxes = [None] * len(self.rig.cameras)
+        subtract = []  # (camera index, image, background, noise threshold, mask buffer)
         for cam in self.rig.cameras:
             if p.silhouettes in ("masks", "mask_topic"):
                 m = (masks or {}).get(cam.name)
@@ -239,10 +242,15 @@ class Reconstructor:
                     # written straight into the mask stack the frame set's build reuses (not under outside:
                     # keep, where the build marks unseen pixels in that buffer)
                     buf = in_stack(self._stack, len(out), img.shape[:2]) if p.outside != "keep" else None
-                    sil, boxes[len(out)] = silhouette.foreground(img, bg, p, self._bg_noise[cam.name], out=buf)
+                    subtract.append((len(out), img, bg, self._bg_noise[cam.name], buf))
+                    sil = None  # all cameras' subtractions at once, below
                 else:
                     sil = silhouette.from_threshold(img, p)
             out.append(sil)
+        if subtract:
+            k, imgs, bgs, noises, bufs = zip(*subtract)
+            for c, (sil, box) in zip(k, silhouette.foreground_many(list(imgs), list(bgs), p, list(noises), list(bufs))):
+                out[c], boxes[c] = sil, box
         self._boxes = boxes if all(b is not None for b in boxes) else None
         return out
 

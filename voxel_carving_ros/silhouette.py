@@ -103,34 +103,63 @@ ROW_CHUNKS = 16  # rows are split into this many parallel chunks (a few per thre
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _bg_kernel(I, B, thr, shadow_min, chroma_thr, shadow, out, bounds):  # noqa: E741 (I: image, B: background)
     """out = squared RGB distance > thr^2, on integers in a loop LLVM vectorises; then the shadow test
-    on the few foreground pixels. d^2 is an integer, so d^2 > thr^2 <=> d^2 > floor(thr^2).
-    bounds[q] (ROW_CHUNKS + 1, 4: first row, last row + 1, first column, last column + 1): where chunk
-    q's foreground lies (rows h, 0 when it has none); bounds[ROW_CHUNKS]: the image's, as x, y, w, h."""
-    h, w = I.shape[0], I.shape[1]
-    t2 = np.int32(min(np.floor(thr * thr), 3 * 255 * 255))
+    on the few foreground pixels (see _bg_rows). bounds[q] (ROW_CHUNKS + 1, 4: first row, last row + 1,
+    first column, last column + 1): where chunk q's foreground lies (rows h, 0 when it has none);
+    bounds[ROW_CHUNKS]: the image's, as x, y, w, h."""
+    t2 = _squared_threshold(thr)
     for q in nb.prange(ROW_CHUNKS):
-        bounds[q, 0], bounds[q, 1], bounds[q, 2], bounds[q, 3] = h, 0, w, 0
-        for r in range(q * h // ROW_CHUNKS, (q + 1) * h // ROW_CHUNKS):
-            Ir, Br, o = I[r].ravel(), B[r].ravel(), out[r]
-            lo, hi = w, -1
-            for c in range(w):  # the span as min/max reductions LLVM vectorises with the rest
-                d0 = np.int32(Ir[3 * c]) - np.int32(Br[3 * c])
-                d1 = np.int32(Ir[3 * c + 1]) - np.int32(Br[3 * c + 1])
-                d2 = np.int32(Ir[3 * c + 2]) - np.int32(Br[3 * c + 2])
-                fg = d0 * d0 + d1 * d1 + d2 * d2 > t2
-                o[c] = fg
-                lo = min(lo, c if fg else w)
-                hi = max(hi, c if fg else -1)
-            if shadow and lo <= hi:  # only between the row's first and last foreground pixel
-                for c in range(lo, hi + 1):
-                    if o[c] and _is_shadow(Ir, Br, c, shadow_min, chroma_thr):
-                        o[c] = 0
-                lo, hi = _row_span(o, lo, hi)
-            if lo <= hi:
-                bounds[q, 0], bounds[q, 1] = min(bounds[q, 0], r), r + 1
-                bounds[q, 2], bounds[q, 3] = min(bounds[q, 2], lo), max(bounds[q, 3], hi + 1)
-    # the last row: all chunks together, as x, y, w, h (0 0 0 0: no foreground)
-    r0, r1, c0, c1 = h, 0, w, 0
+        _bg_rows(I, B, t2, shadow_min, chroma_thr, shadow, out, bounds, q)
+    _bg_box(bounds)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _bg_many_kernel(images, backgrounds, thr, shadow_min, chroma_thr, shadow, outs, bounds, n):
+    """_bg_kernel for the first n cameras of the tuples at once: one parallel region for all of them
+    (each region's start and end is a barrier the threads wait at), the same rows and arithmetic."""
+    for t in nb.prange(n * ROW_CHUNKS):
+        c = t // ROW_CHUNKS
+        _bg_rows(images[c], backgrounds[c], _squared_threshold(thr[c]), shadow_min, chroma_thr, shadow[c], outs[c],
+                 bounds[c], t % ROW_CHUNKS)
+    for c in range(n):
+        _bg_box(bounds[c])
+
+
+@nb.njit(cache=True, inline="always")
+def _squared_threshold(thr):
+    """d^2 is an integer, so d^2 > thr^2 <=> d^2 > floor(thr^2) (capped: no distance is larger)."""
+    return np.int32(min(np.floor(thr * thr), 3 * 255 * 255))
+
+
+@nb.njit(cache=True, inline="always")
+def _bg_rows(I, B, t2, shadow_min, chroma_thr, shadow, out, bounds, q):  # noqa: E741 (I: image, B: background)
+    """Row chunk q of the subtraction, and where its foreground lies (bounds[q])."""
+    h, w = I.shape[0], I.shape[1]
+    bounds[q, 0], bounds[q, 1], bounds[q, 2], bounds[q, 3] = h, 0, w, 0
+    for r in range(q * h // ROW_CHUNKS, (q + 1) * h // ROW_CHUNKS):
+        Ir, Br, o = I[r].ravel(), B[r].ravel(), out[r]
+        lo, hi = w, -1
+        for c in range(w):  # the span as min/max reductions LLVM vectorises with the rest
+            d0 = np.int32(Ir[3 * c]) - np.int32(Br[3 * c])
+            d1 = np.int32(Ir[3 * c + 1]) - np.int32(Br[3 * c + 1])
+            d2 = np.int32(Ir[3 * c + 2]) - np.int32(Br[3 * c + 2])
+            fg = d0 * d0 + d1 * d1 + d2 * d2 > t2
+            o[c] = fg
+            lo = min(lo, c if fg else w)
+            hi = max(hi, c if fg else -1)
+        if shadow and lo <= hi:  # only between the row's first and last foreground pixel
+            for c in range(lo, hi + 1):
+                if o[c] and _is_shadow(Ir, Br, c, shadow_min, chroma_thr):
+                    o[c] = 0
+            lo, hi = _row_span(o, lo, hi)
+        if lo <= hi:
+            bounds[q, 0], bounds[q, 1] = min(bounds[q, 0], r), r + 1
+            bounds[q, 2], bounds[q, 3] = min(bounds[q, 2], lo), max(bounds[q, 3], hi + 1)
+
+
+@nb.njit(cache=True, inline="always")
+def _bg_box(bounds):
+    """The last row of bounds: all chunks together, as x, y, w, h (0 0 0 0: no foreground)."""
+    r0, r1, c0, c1 = 1 << 30, 0, 1 << 30, 0
     for q in range(ROW_CHUNKS):
         r0, r1, c0, c1 = min(r0, bounds[q, 0]), max(r1, bounds[q, 1]), min(c0, bounds[q, 2]), max(c1, bounds[q, 3])
     t = ROW_CHUNKS
@@ -233,6 +262,40 @@ def foreground(image: np.ndarray, background: np.ndarray, p: CarverParams,
     _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out,
                bounds)
     return clean_in_box(out, p.morph_open, p.morph_close, tuple(bounds[ROW_CHUNKS].tolist()))
+
+
+TUPLE_STEP = 8  # camera tuples are padded to a multiple of this: numba compiles a kernel per tuple length
+_PAD_RGB = readonly(np.zeros((1, 1, 3), np.uint8))
+
+
+def foreground_many(images: list, backgrounds: list, p: CarverParams, noises: list, outs: list) -> list[tuple]:
+    """foreground() for every camera at once, (mask, box) each, the same masks: one parallel region for
+    all the subtractions instead of one per camera. `outs[c]`: the buffer for camera c's mask, or None."""
+    n = len(images)
+    imgs, bgs, masks = [], [], []
+    thr = np.empty(n)
+    shadow = np.empty(n, np.bool_)
+    for c, (image, background, noise, out) in enumerate(zip(images, backgrounds, noises, outs)):
+        if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
+            raise InputError(f"background: image shape {image.shape} differs from background {background.shape} "
+                             f"(both must be RGB)")
+        if out is None:
+            out = np.empty(image.shape[:2], np.uint8)
+        elif out.shape != image.shape[:2] or out.dtype != np.uint8 or not out.flags.c_contiguous:
+            raise ValueError(f"outs[{c}]: expected a C-contiguous uint8 {image.shape[:2]}, got {out.dtype} {out.shape}")
+        image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
+        shadow[c] = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
+        thr[c] = (noise or NoiseThreshold()).get(image, background, p)
+        imgs.append(image)
+        bgs.append(background)
+        masks.append(out)
+    pad = -n % TUPLE_STEP
+    bounds = np.empty((n, ROW_CHUNKS + 1, 4), np.int64)
+    _bg_many_kernel(tuple(imgs + [_PAD_RGB] * pad), tuple(bgs + [_PAD_RGB] * pad), thr,
+                    np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow,
+                    tuple(masks + [np.zeros((1, 1), np.uint8)] * pad), bounds, n)
+    return [clean_in_box(m, p.morph_open, p.morph_close, tuple(bounds[c, ROW_CHUNKS].tolist()))
+            for c, m in enumerate(masks)]
 
 
 def _is_grey(img: np.ndarray) -> bool:
