@@ -90,21 +90,28 @@ def test_process_is_deterministic_and_matches_truth(cap_dir, tmp_path):
     assert {"/voxel_carver/occupancy", "/voxel_carver/markers", "/diagnostics"} <= topics
 
 
-def test_process_reports_bad_messages_and_carries_on(cap_dir, tmp_path):
+def rewrite_bag(src, dst, data_of):
+    """A copy of bag `src` at `dst`, attachments included, each message's data as `data_of(message)`
+    gives it (None: left out)."""
     from voxel_carving_ros.bag import BagWriter
 
-    src = tmp_path / "in.mcap"
-    capture_to_bag(cap_dir, src)
-    bad = tmp_path / "bad.mcap"
     contents = BagContents()
-    with BagWriter(bad) as w:
+    with BagWriter(dst) as w:
         for m in read_bag(src, contents=contents):
-            data = m.data
-            if m.topic == "/cam1/image_raw" and m.log_time == min(x.log_time for x in read_bag(src, topics=[m.topic])):
-                data = data[:100]  # a message that does not deserialize
-            w.write(m.topic, m.type_name, data, m.log_time)
+            data = data_of(m)
+            if data is not None:
+                w.write(m.topic, m.type_name, data, m.log_time)
         for name, blob in contents.attachments.items():
             w.attach(name, blob)
+    return dst
+
+
+def test_process_reports_bad_messages_and_carries_on(cap_dir, tmp_path):
+    src = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, src)
+    first = min(x.log_time for x in read_bag(src, topics=["/cam1/image_raw"]))
+    bad = rewrite_bag(src, tmp_path / "bad.mcap", lambda m: m.data[:100] if m.topic == "/cam1/image_raw"
+                      and m.log_time == first else m.data)  # a message that does not deserialize
     lines = []
     st = process_bag(bad, tmp_path / "out.mcap", CarverParams(resolution=48), report=lines.append)
     assert any("/cam1/image_raw" in line and "does not deserialize" in line for line in lines)
@@ -114,18 +121,10 @@ def test_process_reports_bad_messages_and_carries_on(cap_dir, tmp_path):
 def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):
     """A bag without one rig camera's image topic: said up front, naming the camera and the topics
     looked for, and the frame sets are carved with the other cameras."""
-    from voxel_carving_ros.bag import BagWriter
-
     src = tmp_path / "in.mcap"
     capture_to_bag(cap_dir, src)
-    cut = tmp_path / "no_cam2.mcap"
-    contents = BagContents()
-    with BagWriter(cut) as w:
-        for m in read_bag(src, contents=contents):
-            if not m.topic.startswith("/cam2/image_raw"):
-                w.write(m.topic, m.type_name, m.data, m.log_time)
-        for name, blob in contents.attachments.items():
-            w.attach(name, blob)
+    cut = rewrite_bag(src, tmp_path / "no_cam2.mcap",
+                      lambda m: None if m.topic.startswith("/cam2/image_raw") else m.data)
     lines = []
     st = process_bag(cut, tmp_path / "out.mcap", CarverParams(resolution=32), report=lines.append)
     assert f"{cut}: camera 'cam2' has no image topic (/cam2/image_raw or /cam2/image_raw/compressed): " \

@@ -13,7 +13,7 @@ import numpy as np
 
 from .carving.projection import depth, focal_lengths, footprint, pixel_of, voxel_centre
 from .grid import VoxelGrid
-from .images import readonly
+from .images import camera_tuple, readonly
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -84,17 +84,9 @@ def _colour_one(n, ijk, origin, s, P, sizes, zbuf, tol, images, out, excess, acc
         out[n, ch] = np.uint8(acc[ch] / k + 0.5)
 
 
-TUPLE_STEP = 8  # image tuples are padded to a multiple of this many entries
-_PAD = readonly(np.zeros((1, 1, 3), np.uint8))
-
-
 def image_tuple(images: list) -> tuple:
-    """The images as they are, as a tuple the kernels index by camera (no 7 MB stack copied per set).
-    A tuple's type includes its length, and numba compiles a kernel per type: padded to a multiple of
-    TUPLE_STEP (entries past the cameras are never read), a camera dropping out of an 8-camera rig
-    does not compile a new kernel in the middle of a live stream."""
-    views = [readonly(np.ascontiguousarray(im)) for im in images]
-    return tuple(views + [_PAD] * (-len(views) % TUPLE_STEP))
+    """The RGB images as read-only views in a padded camera tuple (images.camera_tuple)."""
+    return camera_tuple([readonly(np.ascontiguousarray(im)) for im in images])
 
 
 class ColourBuffers:

@@ -186,7 +186,7 @@ class Reconstructor:
         if self.params.silhouettes == "background":  # its kernels, compiled before the first frame set
             tiny_rgb = np.zeros((4, 4, 3), np.uint8)
             silhouette.from_background(tiny_rgb, tiny_rgb, self.params)
-            n = len(cams)  # the rig's count: the kernel is compiled per tuple length (padded, TUPLE_STEP)
+            n = len(cams)  # the rig's count: the kernel is compiled per tuple length (images.camera_tuple)
             silhouette.foreground_many([tiny_rgb] * n, [tiny_rgb] * n, self.params, [None] * n, [None] * n)
         if self.params.method != "visual_hull":
             images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]

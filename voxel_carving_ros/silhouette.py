@@ -11,7 +11,7 @@ import numba as nb
 import numpy as np
 
 from .errors import InputError
-from .images import readonly
+from .images import camera_tuple, readonly
 from .params import CarverParams
 
 
@@ -248,54 +248,41 @@ def foreground(image: np.ndarray, background: np.ndarray, p: CarverParams,
     """from_background(), and the bounding box (x, y, w, h) of its foreground, found by the subtraction
     itself (no whole-image scan after it). `out`: a C-contiguous uint8 (H, W) array to write the mask
     in (the pipeline's mask stack: no copy into it afterwards)."""
-    if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
-        raise InputError(f"background: image shape {image.shape} differs from background {background.shape} "
-                         f"(both must be RGB)")
-    if out is None:
-        out = np.empty(image.shape[:2], np.uint8)
-    elif out.shape != image.shape[:2] or out.dtype != np.uint8 or not out.flags.c_contiguous:
-        raise ValueError(f"out: expected a C-contiguous uint8 {image.shape[:2]}, got {out.dtype} {out.shape}")
-    image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
-    shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
-    thr = (noise or NoiseThreshold()).get(image, background, p)
+    image, background, shadow, thr, out = _subtraction_inputs(image, background, p, noise, out, "out")
     bounds = np.empty((ROW_CHUNKS + 1, 4), np.int64)
     _bg_kernel(image, background, thr, np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow, out,
                bounds)
     return clean_in_box(out, p.morph_open, p.morph_close, tuple(bounds[ROW_CHUNKS].tolist()))
 
 
-TUPLE_STEP = 8  # camera tuples are padded to a multiple of this: numba compiles a kernel per tuple length
-_PAD_RGB = readonly(np.zeros((1, 1, 3), np.uint8))
-
-
 def foreground_many(images: list, backgrounds: list, p: CarverParams, noises: list, outs: list) -> list[tuple]:
     """foreground() for every camera at once, (mask, box) each, the same masks: one parallel region for
     all the subtractions instead of one per camera. `outs[c]`: the buffer for camera c's mask, or None."""
     n = len(images)
-    imgs, bgs, masks = [], [], []
-    thr = np.empty(n)
-    shadow = np.empty(n, np.bool_)
-    for c, (image, background, noise, out) in enumerate(zip(images, backgrounds, noises, outs)):
-        if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
-            raise InputError(f"background: image shape {image.shape} differs from background {background.shape} "
-                             f"(both must be RGB)")
-        if out is None:
-            out = np.empty(image.shape[:2], np.uint8)
-        elif out.shape != image.shape[:2] or out.dtype != np.uint8 or not out.flags.c_contiguous:
-            raise ValueError(f"outs[{c}]: expected a C-contiguous uint8 {image.shape[:2]}, got {out.dtype} {out.shape}")
-        image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
-        shadow[c] = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
-        thr[c] = (noise or NoiseThreshold()).get(image, background, p)
-        imgs.append(image)
-        bgs.append(background)
-        masks.append(out)
-    pad = -n % TUPLE_STEP
+    cams = [_subtraction_inputs(image, background, p, noise, out, f"outs[{c}]")
+            for c, (image, background, noise, out) in enumerate(zip(images, backgrounds, noises, outs))]
+    imgs, bgs, shadow, thr, masks = (list(v) for v in zip(*cams))
     bounds = np.empty((n, ROW_CHUNKS + 1, 4), np.int64)
-    _bg_many_kernel(tuple(imgs + [_PAD_RGB] * pad), tuple(bgs + [_PAD_RGB] * pad), thr,
-                    np.float32(p.bg_shadow_min), np.float32(p.bg_chroma_threshold), shadow,
-                    tuple(masks + [np.zeros((1, 1), np.uint8)] * pad), bounds, n)
+    _bg_many_kernel(camera_tuple(imgs), camera_tuple(bgs), np.array(thr, np.float64), np.float32(p.bg_shadow_min),
+                    np.float32(p.bg_chroma_threshold), np.array(shadow, np.bool_),
+                    camera_tuple(masks, np.zeros((1, 1), np.uint8)), bounds, n)
     return [clean_in_box(m, p.morph_open, p.morph_close, tuple(bounds[c, ROW_CHUNKS].tolist()))
             for c, m in enumerate(masks)]
+
+
+def _subtraction_inputs(image, background, p: CarverParams, noise, out, out_name: str) -> tuple:
+    """One camera's checked inputs to the subtraction: read-only contiguous image and background,
+    whether the shadow test applies, the noise-adaptive threshold, and the mask buffer."""
+    if image.shape != background.shape or image.ndim != 3 or image.shape[2] != 3:
+        raise InputError(f"background: image shape {image.shape} differs from background {background.shape} "
+                         f"(both must be RGB)")
+    if out is None:
+        out = np.empty(image.shape[:2], np.uint8)
+    elif out.shape != image.shape[:2] or out.dtype != np.uint8 or not out.flags.c_contiguous:
+        raise ValueError(f"{out_name}: expected a C-contiguous uint8 {image.shape[:2]}, got {out.dtype} {out.shape}")
+    image, background = readonly(np.ascontiguousarray(image)), readonly(np.ascontiguousarray(background))
+    shadow = p.bg_shadow_min < 1.0 and not (_is_grey(image) and _is_grey(background))
+    return image, background, shadow, (noise or NoiseThreshold()).get(image, background, p), out
 
 
 def _is_grey(img: np.ndarray) -> bool:
