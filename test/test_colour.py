@@ -85,3 +85,49 @@ def test_depth_buffers_reused_hold_nothing_of_earlier_calls():
     np.testing.assert_array_equal(reused.zbuf, fresh.zbuf)
     np.testing.assert_array_equal(depth_buffers(grid, ijk, P, sizes), fresh.zbuf)
     assert 0.01 < np.isfinite(fresh.zbuf).mean() < 0.5
+
+
+def plain_depth_buffers(grid, ijk, cams, hmax, wmax):
+    """Each voxel's footprint square (half-width s f / (2 z) around its centre's projection, the pixels
+    the square overlaps), written voxel by voxel in plain numpy: the nearest depth per pixel."""
+    out = np.full((len(cams), hmax, wmax), np.inf, np.float32)
+    X = grid.centres(ijk)
+    for c, cam in enumerate(cams):
+        h = X @ cam.P[:, :3].T + cam.P[:, 3]
+        z = h[:, 2]
+        u, v = h[:, 0] / z, h[:, 1] / z
+        hw = 0.5 * grid.voxel_size * cam.K[0, 0] / z
+        for n in np.flatnonzero(z > 0):
+            c0, c1 = max(int(np.floor(u[n] - hw[n] + 0.5)), 0), min(int(np.floor(u[n] + hw[n] + 0.5)), cam.width - 1)
+            r0, r1 = max(int(np.floor(v[n] - hw[n] + 0.5)), 0), min(int(np.floor(v[n] + hw[n] + 0.5)), cam.height - 1)
+            if c0 <= c1 and r0 <= r1:
+                block = out[c, r0:r1 + 1, c0:c1 + 1]
+                np.minimum(block, np.float32(z[n]), out=block)
+    return out
+
+
+def test_depth_buffers_match_a_plain_splat_near_and_far():
+    """Footprints 1 to over 10 pixels wide (a camera near the object, one far), cameras of different
+    sizes (the buffers are as wide as the widest), voxels leaving an image's edge: the buffers equal a
+    plain numpy splat of the same squares wherever the squares' edges are not within 1e-6 px of a
+    pixel boundary, and no buffer pixel of a smaller camera outside its image is written."""
+    from voxel_carving_ros.colour import depth_buffers
+
+    prims, _ = scene()
+    grid = VoxelGrid.auto([-0.4, -0.4, 0.1], [0.55, 0.4, 0.9], 40)
+    ijk = surface_indices(occupancy(prims, grid))
+    cams = [look_at("near", CENTRE + [0.0, -0.7, 0.1], CENTRE, [0, 0, 1], 320, 240, 70),
+            look_at("far", CENTRE + [3.0, 1.0, 0.4], CENTRE, [0, 0, 1], 80, 60, 40),
+            look_at("edge", CENTRE + [-1.2, 0.3, 0.2], CENTRE + [0.3, 0.0, 0.0], [0, 0, 1], 200, 100, 50)]
+    P = np.stack([c.P for c in cams])
+    sizes = np.array([(c.width, c.height) for c in cams])
+    got = depth_buffers(grid, ijk, P, sizes)
+    want = plain_depth_buffers(grid, ijk, cams, 240, 320)
+    widths = 0.5 * grid.voxel_size * np.array([c.K[0, 0] for c in cams])[:, None] / (
+        np.einsum("nj,cj->cn", grid.centres(ijk), P[:, 2, :3]) + P[:, 2, 3][:, None])
+    assert widths.max() > 5.0 and widths.min() < 0.5  # footprints over 10 and of 1 pixel
+    same = np.isclose(got, want, rtol=1e-6) | (np.isinf(got) & np.isinf(want))
+    assert same.mean() > 0.9995, same.mean()
+    for c, cam in enumerate(cams):
+        assert np.isinf(got[c, cam.height:, :]).all() and np.isinf(got[c, :, cam.width:]).all()
+        assert np.isfinite(got[c]).sum() > 200

@@ -11,57 +11,67 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .carving.projection import depth, focal_lengths, footprint, pixel_of, voxel_centre
+from .carving.projection import focal_lengths, footprint_h, pixel_of_h, project_h, voxel_centre
 from .grid import VoxelGrid
 from .images import camera_tuple, readonly
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _depth_kernel(ijk, origin, s, P, fx, sizes, zbuf, spans):
-    """Nearest z_cam of the voxels ijk over their footprints in each camera's buffer. The buffers are
-    +inf outside the row spans the last call wrote (`spans[c, row]`: first, last column); those are
-    cleared first, so a buffer never needs a whole-image clear and each call's writes are its own."""
+def _depth_kernel(ijk, origin, s, P, fx, sizes, zbuf, box, pix, zs):
+    """Nearest z_cam of the voxels ijk over their footprints in each camera's buffer, and each voxel's
+    centre pixel in each view (pix: row * Wmax + col, -1 outside the image) and depth (zs), which the
+    colour kernel reads instead of projecting again. The buffers are +inf outside the box the last call
+    wrote (`box[c]`: c0, c1, r0, r1); that is cleared first, so a buffer never needs a whole-image
+    clear and each call's writes are its own."""
     half_s = 0.5 * s
+    wmax = zbuf.shape[2]
     for c in nb.prange(P.shape[0]):  # one camera per thread: no write races on its buffer
-        for row in range(spans.shape[1]):
-            for col in range(spans[c, row, 0], spans[c, row, 1] + 1):
-                zbuf[c, row, col] = np.inf
-            spans[c, row, 0], spans[c, row, 1] = zbuf.shape[2], -1
+        for row in range(box[c, 2], box[c, 3] + 1):
+            zbuf[c, row, box[c, 0]:box[c, 1] + 1] = np.inf
+        bc0, bc1, br0, br1 = wmax, -1, zbuf.shape[1], -1
         for n in range(ijk.shape[0]):
             x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
-            c0, c1, r0, r1, zc = footprint(P, sizes, fx, c, x, y, z, half_s)
+            hu, hv, zc = project_h(P, c, x, y, z)
+            col, row, inside = pixel_of_h(sizes, c, hu, hv, zc)
+            pix[c, n] = row * wmax + col if inside else -1
+            zs[c, n] = zc
+            c0, c1, r0, r1 = footprint_h(sizes, fx, c, hu, hv, zc, half_s)
+            if c0 > c1 or r0 > r1:
+                continue
+            bc0, bc1, br0, br1 = min(bc0, c0), max(bc1, c1), min(br0, r0), max(br1, r1)
             z32 = np.float32(zc)
-            for row in range(r0, r1 + 1):
-                if c0 <= c1:
-                    spans[c, row, 0] = min(spans[c, row, 0], c0)
-                    spans[c, row, 1] = max(spans[c, row, 1], c1)
-                for col in range(c0, c1 + 1):  # branch-free: LLVM vectorises the row
-                    zbuf[c, row, col] = min(zbuf[c, row, col], z32)
+            if c1 - c0 < 4 and c0 + 4 <= wmax:  # the common footprint, at most 4 wide: one masked 4-lane
+                for row in range(r0, r1 + 1):     # min a row (lanes past c1 write back what they read)
+                    for d in range(4):
+                        old = zbuf[c, row, c0 + d]
+                        zbuf[c, row, c0 + d] = min(old, z32) if c0 + d <= c1 else old
+            else:
+                for row in range(r0, r1 + 1):
+                    for col in range(c0, c1 + 1):
+                        zbuf[c, row, col] = min(zbuf[c, row, col], z32)
+        box[c, 0], box[c, 1], box[c, 2], box[c, 3] = bc0, bc1, br0, br1
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _colour_kernel(ijk, origin, s, P, sizes, zbuf, tol, images, out):
-    C = P.shape[0]
-    N = ijk.shape[0]
+def _colour_kernel(pix, zs, zbuf, tol, images, out):
+    N = pix.shape[1]
     chunks = min(N, 64)
     for q in nb.prange(chunks):  # scratch arrays once per chunk, not per voxel
-        excess = np.empty(C)
-        acc = np.empty(3)
+        excess = np.empty(pix.shape[0])
         for n in range(q * N // chunks, (q + 1) * N // chunks):
-            _colour_one(n, ijk, origin, s, P, sizes, zbuf, tol, images, out, excess, acc)
+            _colour_one(n, pix, zs, zbuf, tol, images, out, excess)
 
 
 @nb.njit(cache=True, inline="always")
-def _colour_one(n, ijk, origin, s, P, sizes, zbuf, tol, images, out, excess, acc):
-    C = P.shape[0]
-    x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
+def _colour_one(n, pix, zs, zbuf, tol, images, out, excess):
+    C, wmax = pix.shape[0], zbuf.shape[2]
     # how far behind the nearest surface each view has the voxel (inf: not imaged)
     best = np.inf
     for c in range(C):
         excess[c] = np.inf
-        col, row, inside = pixel_of(P, sizes, c, x, y, z)
-        if inside:
-            excess[c] = depth(P, c, x, y, z) - zbuf[c, row, col]
+        p = pix[c, n]
+        if p >= 0:
+            excess[c] = zs[c, n] - zbuf[c, p // wmax, p % wmax]
             best = min(best, excess[c])
     if best == np.inf:
         for ch in range(3):
@@ -71,17 +81,15 @@ def _colour_one(n, ijk, origin, s, P, sizes, zbuf, tol, images, out, excess, acc
     # neighbours' footprints cover in every view): the views where it is least hidden, never one
     # that another object hides it from
     limit = tol if best <= tol else best + tol
-    acc[:] = 0.0
+    a0 = a1 = a2 = 0.0
     k = 0
     for c in range(C):
         if excess[c] <= limit:
-            col, row, _ = pixel_of(P, sizes, c, x, y, z)
+            row, col = pix[c, n] // wmax, pix[c, n] % wmax
             im = images[c]
-            for ch in range(3):
-                acc[ch] += im[row, col, ch]
+            a0, a1, a2 = a0 + im[row, col, 0], a1 + im[row, col, 1], a2 + im[row, col, 2]
             k += 1
-    for ch in range(3):
-        out[n, ch] = np.uint8(acc[ch] / k + 0.5)
+    out[n, 0], out[n, 1], out[n, 2] = np.uint8(a0 / k + 0.5), np.uint8(a1 / k + 0.5), np.uint8(a2 / k + 0.5)
 
 
 def image_tuple(images: list) -> tuple:
@@ -91,20 +99,29 @@ def image_tuple(images: list) -> tuple:
 
 class ColourBuffers:
     """Depth buffers kept between frame sets (allocating ~10 MB a frame costs more than the colouring
-    itself under load), +inf but where the footprints of the last call with voxels lie (`spans`: their
-    row spans, cleared by the next such call). One user at a time."""
+    itself under load), +inf but in the box of the footprints of the last call with voxels (`box`,
+    cleared by the next such call), and the voxels' centre pixels and depths per view. One user at a
+    time."""
 
     def __init__(self):
-        self.zbuf = self.spans = None
+        self.zbuf = self.box = None
+        self._centres = np.empty((0, 0), np.int32), np.empty((0, 0))
         self._fx = (None, None)  # (P bytes, focal lengths): the rig's P rarely changes
 
     def get(self, n: int, hmax: int, wmax: int) -> tuple[np.ndarray, np.ndarray]:
-        """The (n, hmax, wmax) float32 buffers and their (n, hmax, 2) int32 written row spans."""
+        """The (n, hmax, wmax) float32 buffers and the (n, 4) box (c0, c1, r0, r1) they were written in."""
         if self.zbuf is None or self.zbuf.shape != (n, hmax, wmax):
             self.zbuf = np.full((n, hmax, wmax), np.inf, np.float32)
-            self.spans = np.empty((n, hmax, 2), np.int32)
-            self.spans[..., 0], self.spans[..., 1] = wmax, -1  # nothing written
-        return self.zbuf, self.spans
+            self.box = np.array([[0, -1, 0, -1]] * n, np.int64)  # nothing written
+        return self.zbuf, self.box
+
+    def centres(self, n: int, voxels: int) -> tuple[np.ndarray, np.ndarray]:
+        """(n, voxels) int32 centre pixels and float64 depths, views of arrays grown as needed."""
+        pix, zs = self._centres
+        if pix.shape[0] != n or pix.shape[1] < voxels:
+            size = max(voxels, 2 * pix.shape[1] if pix.shape[0] == n else 0)
+            pix, zs = self._centres = np.empty((n, size), np.int32), np.empty((n, size))
+        return pix[:, :voxels], zs[:, :voxels]
 
     def focal_lengths(self, P: np.ndarray) -> np.ndarray:
         key = P.tobytes()
@@ -116,12 +133,14 @@ class ColourBuffers:
 def depth_buffers(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, sizes: np.ndarray,
                   buffers: ColourBuffers | None = None) -> np.ndarray:
     """(C, Hmax, Wmax) float32 nearest z_cam of the voxels ijk (N, 3) of `grid` (cubes) in each view,
-    over their footprints, +inf elsewhere; the colour kernel reads them at voxel centres' pixels."""
+    over their footprints, +inf elsewhere; the colour kernel reads them at voxel centres' pixels
+    (kept in `buffers`, with the depths there)."""
     buffers = buffers or ColourBuffers()
-    zbuf, spans = buffers.get(len(P), int(sizes[:, 1].max()), int(sizes[:, 0].max()))
+    zbuf, box = buffers.get(len(P), int(sizes[:, 1].max()), int(sizes[:, 0].max()))
     P = np.ascontiguousarray(P, dtype=np.float64)
+    pix, zs = buffers.centres(len(P), len(ijk))
     _depth_kernel(np.ascontiguousarray(ijk, dtype=np.int64), grid.min, float(grid.voxel_size), P,
-                  buffers.focal_lengths(P), sizes, zbuf, spans)
+                  buffers.focal_lengths(P), sizes, zbuf, box, pix, zs)
     return zbuf
 
 
@@ -137,10 +156,7 @@ def colour_voxels(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, images: list[
     sizes = np.array([(im.shape[1], im.shape[0]) for im in images], np.int64).reshape(-1, 2)
     out = np.zeros((len(ijk), 3), np.uint8)
     if len(ijk):
-        P = np.ascontiguousarray(P, dtype=np.float64)
-        ijk = np.ascontiguousarray(ijk, dtype=np.int64)
         zbuf = depth_buffers(grid, ijk, P, sizes, buffers)
-        views = image_tuple(images)
-        _colour_kernel(ijk, grid.min, float(grid.voxel_size), P, sizes, zbuf, tol_voxels * grid.voxel_size, views,
-                       out)
+        pix, zs = buffers.centres(len(P), len(ijk))
+        _colour_kernel(pix, zs, zbuf, tol_voxels * grid.voxel_size, image_tuple(images), out)
     return out

@@ -56,10 +56,17 @@ def pixel_index(u, n):
 
 
 @nb.njit(cache=True, inline="always")
+def project_h(P, c, x, y, z):
+    """The homogeneous projection (hu, hv, zc) = P X of a world point in camera c: (u, v) = (hu, hv) / zc."""
+    return (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3],
+            P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3], depth(P, c, x, y, z))
+
+
+@nb.njit(cache=True, inline="always")
 def pixel_of(P, sizes, c, x, y, z):
     """(col, row, inside): the pixel of camera c a world point falls in, and whether it is in the image."""
-    return pixel_of_h(sizes, c, P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3],
-                      P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3], depth(P, c, x, y, z))
+    hu, hv, zc = project_h(P, c, x, y, z)
+    return pixel_of_h(sizes, c, hu, hv, zc)
 
 
 @nb.njit(cache=True, inline="always")
@@ -92,16 +99,24 @@ def pixel_in(sizes, c, hu, hv, zc):
 def footprint(P, sizes, fx, c, x, y, z, half_s):
     """Footprint square (c0, c1, r0, r1, zc) of the voxel of half-edge half_s centred at (x, y, z),
     clipped to the image; c0 > c1 when the centre is not in front or the square misses the image."""
-    u, v, zc = project(P, c, x, y, z)
+    hu, hv, zc = project_h(P, c, x, y, z)
+    c0, c1, r0, r1 = footprint_h(sizes, fx, c, hu, hv, zc, half_s)
+    return c0, c1, r0, r1, zc
+
+
+@nb.njit(cache=True, inline="always")
+def footprint_h(sizes, fx, c, hu, hv, zc, half_s):
+    """footprint from the homogeneous projection (hu, hv, zc) = P X of the centre (project_h)."""
     if zc <= Z_MIN:
-        return 1, 0, 1, 0, zc
+        return 1, 0, 1, 0
+    u, v = hu / zc, hv / zc
     w, h = sizes[c, 0], sizes[c, 1]
     hw = half_s * fx[c] / zc
     c0 = max(pixel_index(u - hw, w), 0)
     c1 = min(pixel_index(u + hw, w), w - 1)
     r0 = max(pixel_index(v - hw, h), 0)
     r1 = min(pixel_index(v + hw, h), h - 1)
-    return c0, c1, r0, r1, zc
+    return c0, c1, r0, r1
 
 
 @nb.njit(cache=True, inline="always")
