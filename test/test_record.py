@@ -186,7 +186,7 @@ def killed_and_terminated(tmp_path_factory):
     ros_env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": domain}
     child_env = dict(os.environ, **ros_env, FASTDDS_BUILTIN_TRANSPORTS="UDPv4", PYTHONUNBUFFERED="1")
     child_env["PYTHONPATH"] = os.pathsep.join([str(REPO), child_env.get("PYTHONPATH", "")])
-    paths = {k: tmp / f"{k}.mcap" for k in "AB"}
+    paths = {"A": tmp / "A.mcap", "B": tmp / "new" / "folder" / "B.mcap"}  # B's folder is made by record
     logs = {k: open(tmp / f"{k}.log", "w+") for k in "AB"}
     procs = {k: subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.recorder", "-o", str(paths[k]),
                                   "--topics", "/counter"], env=child_env, cwd=REPO, stdout=logs[k],
@@ -271,7 +271,7 @@ def _cli(argv):
 @pytest.mark.parametrize("argv, words", [
     (["-o", "{tmp}/x.mcap"], "no topics"),
     (["-o", "{tmp}/x.mcap", "--topics", "/a", "--compression", "bogus"], "--compression"),
-    (["-o", "{tmp}/no/such/dir/x.mcap", "--all"], "does not exist"),
+    (["-o", "{tmp}/exists.mcap/dir/x.mcap", "--all"], "exists.mcap is a file, not a folder"),
     (["-o", "{tmp}/exists.mcap", "--all"], "exists"),
     (["-o", "{tmp}", "--all"], "is a directory"),
     (["-o", "{tmp}/x.mcap", "--all", "--chunk-size", "0"], "--chunk-size"),
@@ -301,6 +301,11 @@ def test_duration_stops_and_a_recording_of_nothing_is_no_file_and_exit_2(tmp_pat
     assert _cli(["-o", str(out), "--topics", "/nobody", "--duration", "0.3", "--overwrite"]) == 2
     assert f"nothing written; {out} is left as it was" in capsys.readouterr().out
     assert out.read_bytes() == b"an old recording" and list(tmp_path.iterdir()) == [out]
+    # a missing folder is made for the recording, and taken away again when nothing was recorded
+    (tmp_path / "kept").mkdir()
+    deep = tmp_path / "kept" / "a" / "b" / "d.mcap"
+    assert _cli(["-o", str(deep), "--topics", "/nobody", "--duration", "0.3"]) == 2
+    assert list((tmp_path / "kept").iterdir()) == []
 
 
 def test_settle_replaces_an_old_bag_only_with_a_recording_that_holds_messages(tmp_path):

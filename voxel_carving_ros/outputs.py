@@ -144,9 +144,11 @@ def _is_file(path: Path) -> bool:
         return False
 
 
-def _make_parent(out, place: Path) -> None:
-    """The folder the output goes in, created where missing; a path through a file, or a folder that
-    cannot be made (read-only, no permission), is refused naming the output."""
+def make_parent(out, place: Path) -> list[Path]:
+    """The folder the output goes in, created where missing (the folders made, outermost first); a path
+    through a file, or a folder that cannot be made (read-only, no permission), is refused naming the
+    output."""
+    missing = [a for a in (place.parent, *place.parent.parents) if not a.exists()][::-1]
     try:
         place.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -154,6 +156,7 @@ def _make_parent(out, place: Path) -> None:
         if blocker is not None:
             raise OutputError(f"{out}: cannot be created: {blocker} is a file, not a folder") from None
         raise OutputError(f"{out}: its folder {place.parent} cannot be created ({e.strerror})") from None
+    return missing
 
 
 @contextmanager
@@ -173,7 +176,7 @@ def output_path(out, inputs=(), overwrite: bool = False, ours=None):
             raise OutputError(f"{out}: is the working directory (or holds it); choose another folder")
     elif out.is_dir():
         raise OutputError(f"{out}: is a folder, the output a file")
-    _make_parent(out, place)
+    make_parent(out, place)
     # the output's suffix at the end too: image writers pick the format by it
     tmp = place.with_name(f".{place.name}.partial-{os.getpid()}{place.suffix}")
     _remove(tmp)

@@ -34,6 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..bag import COMPRESSION, BagError, BagWriter, schema_text
 from ..errors import InputError
+from ..outputs import OutputError, make_parent
 from .msgtypes import message_class, qos_metadata
 
 PROG = "voxel-carving record"
@@ -337,9 +338,11 @@ def _check(args) -> str | None:
         return f"{out}: is a directory (give a file name such as {out / 'recording.mcap'})"
     if out.exists() and not args.overwrite:
         return f"{out}: exists (choose another name or give --overwrite)"
+    try:  # a missing folder is made (as process and reconstruct make theirs), and removed if nothing is recorded
+        args.made_folders = make_parent(out, out)
+    except OutputError as e:
+        return str(e)
     parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        return f"{out}: cannot write: folder {parent} does not exist"
     if not os.access(parent, os.W_OK):
         return f"{out}: cannot write: folder {parent} is not writable"
     return None
@@ -401,6 +404,12 @@ def run_record(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     code, note = settle(written, out, summary)
+    if code == 2:  # no file: nor the folders made for it (innermost first; only while they are empty)
+        for folder in reversed(getattr(args, "made_folders", [])):
+            try:
+                folder.rmdir()
+            except OSError:
+                break
     print_summary(summary, why=received[0] if received else ("--duration" if args.duration else "shutdown"))
     if note:
         print(f"  {note}")
