@@ -64,6 +64,8 @@ def test_dense_octree_reference_identical(seed, outside):
     for leaf in (1, 4):
         np.testing.assert_array_equal(visual_hull_octree(stack, grid, outside, leaf=leaf)[0], ref)
     assert stats.cells_tested >= 1 and stats.occupied == int(ref.sum())  # counted as carved, not by a pass
+    # the rows the octree marked as it carved: those of the reference that hold a voxel
+    np.testing.assert_array_equal(stats.rows, ref.any(axis=2).astype(np.uint8))
 
 
 def test_sphere_hull_contains_sphere_and_is_tight():
@@ -139,7 +141,9 @@ def test_carve_votes_dense_octree_and_per_camera_count_agree(seed, votes):
         assert 0 < truth.sum() < truth.size and (rejections >= 1).sum() > (rejections >= votes).sum()
         np.testing.assert_array_equal(visual_hull_dense(stack, grid, outside, votes=votes)[0], truth)
         for leaf in (1, 2, 4):
-            np.testing.assert_array_equal(visual_hull_octree(stack, grid, outside, leaf=leaf, votes=votes)[0], truth)
+            occ, stats = visual_hull_octree(stack, grid, outside, leaf=leaf, votes=votes)
+            np.testing.assert_array_equal(occ, truth)
+            np.testing.assert_array_equal(stats.rows, truth.any(axis=2).astype(np.uint8))
         np.testing.assert_array_equal(visual_hull_reference(P, masks, grid, outside, votes=votes), truth)
 
 

@@ -306,13 +306,13 @@ def _surface_words_kernel(occ, rows):
     return out
 
 
-def surface_indices(occ: np.ndarray) -> np.ndarray:
+def surface_indices(occ: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
     """Indices (N, 3) of the surface voxels, in C order (as np.argwhere(surface_voxels(occ)) gives,
     faster: rows without an occupied voxel are skipped, and 8 voxels are tested at once where rows
     are whole 8-byte words; the byte shifts assume a little-endian machine, as x86-64 and aarch64
-    are)."""
+    are). rows: occupied_rows(occ), where the caller has it (the octree's)."""
     occ = _as_occupancy(occ, "surface_indices")
-    rows = occupied_rows(occ)
+    rows = occupied_rows(occ) if rows is None else rows
     if occ.shape[2] % 8 == 0:
         return _surface_words_kernel(occ, rows)
     return _surface_index_kernel(occ, rows)

@@ -89,6 +89,7 @@ class Reconstruction:
     silhouettes: list | None = field(default=None, repr=False)
 
     _surface: np.ndarray | None = field(default=None, repr=False)
+    _rows: np.ndarray | None = field(default=None, repr=False)  # grid.occupied_rows(occupancy), where known
 
     @property
     def seconds(self) -> float:
@@ -98,7 +99,7 @@ class Reconstruction:
     def surface(self) -> np.ndarray:
         """Indices (N, 3) of the surface voxels (computed once)."""
         if self._surface is None:
-            self._surface = surface_indices(self.occupancy)
+            self._surface = surface_indices(self.occupancy, self._rows)
         return self._surface
 
     def dense_colours(self) -> np.ndarray | None:
@@ -301,6 +302,7 @@ class Reconstructor:
             self._geometry = health.geometry_findings(self.rig.names, self._P, sizes, self.grid, p.outside)
         t1 = time.perf_counter()
         timings["silhouettes"] = t1 - t0
+        rows = None  # the hull's grid.occupied_rows, where the octree found them
         if sils is None:
             hull, cells, n_hull = np.ones(self.grid.shape, np.uint8), 0, self.grid.size
         else:
@@ -311,14 +313,14 @@ class Reconstructor:
                                                         unseen=unseen, boxes=self._boxes)
             hull, stats = (visual_hull_octree if p.octree else visual_hull_dense)(stack, self.grid, p.outside,
                                                                                   votes=p.carve_votes)
-            cells = stats.cells_tested
+            cells, rows = stats.cells_tested, stats.rows
             timings["hull"] = stats.seconds
             n_hull = stats.occupied if stats.occupied >= 0 else int(np.count_nonzero(hull))
         t2 = time.perf_counter()
         timings["carve"] = t2 - t1
         self._streaming = True  # from here on the stream's state may change
         why, reset = self.stream.begin(p.dynamic, stamp, p.seed_max_gap)
-        result = Reconstruction(hull, self.grid, None, timings, cells, silhouettes=sils)
+        result = Reconstruction(hull, self.grid, None, timings, cells, silhouettes=sils, _rows=rows)
         findings = list(self._geometry)
         if sils is not None:
             pixels = stack.sizes[:, 0] * stack.sizes[:, 1]
@@ -343,10 +345,10 @@ class Reconstructor:
             t3 = time.perf_counter()
             timings["views"] = t3 - t2
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
-                test = dataclasses.replace(calibrated(views, self.grid, hull, test), calibrate=False)
+                test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows), calibrate=False)
             t4 = time.perf_counter()
             timings["calibrate"] = t4 - t3
-            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull)
+            seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull, rows)
             timings["seed"] = time.perf_counter() - t4
             seed = SeedReport(False, why, reset, start_voxels=n_hull) if seeded is None else seeded.report
             if not p.dynamic or p.method == "voxel_coloring":  # layered: no buffers or voxel lists to carry
@@ -357,6 +359,7 @@ class Reconstructor:
                 carry = None if self.stream.pause else self.stream.fresh_carry(self.grid)
                 carved = method(views, self.grid, hull, test, hull=hull, carry=carry)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
+            result._rows = None  # those were the hull's
             timings["photo"] = time.perf_counter() - t2
             if p.dynamic and p.method != "voxel_coloring" and not reset:
                 self.stream.timed(seed.seeded, timings["photo"])

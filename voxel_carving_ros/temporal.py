@@ -263,7 +263,7 @@ class SeededStart:
     """
 
     def __init__(self, state: StreamState, views: PhotoViews, hull: np.ndarray, grid: VoxelGrid, params,
-                 test: PhotoTest, n_hull: int | None = None):
+                 test: PhotoTest, n_hull: int | None = None, rows: np.ndarray | None = None):
         self.bufs: ItemBuffers | None = None
         self.carry: Carry | None = None  # what the method is handed: voxels to test, colours, verdicts
         self.start = hull
@@ -289,7 +289,7 @@ class SeededStart:
             grown = state.everywhere
         candidates = np.zeros(seeding.block_shape(grid.shape), np.uint8)
         counts = np.zeros((grid.shape[0], 2), np.int64)
-        rows = occupied_rows(hull)
+        rows = occupied_rows(hull) if rows is None else rows  # the octree's, where it carved the hull
         seeding.seed_blocks(hull, state.hull, state.previous, grown, seeding.BLOCK, candidates, counts, rows)
         if state.bufs is not None:
             blocks = seeding.changed_blocks(near, state.bufs, views.P, views.sizes, grid, candidates)

@@ -271,21 +271,22 @@ def _rim_kernel(ijk, hull, lo, hi, P, sizes, fx, images, gate, centres, Minv, or
 
 
 def rim_ratios(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
-               ijk: np.ndarray | None = None) -> np.ndarray:
+               ijk: np.ndarray | None = None, rows: np.ndarray | None = None) -> np.ndarray:
     """The inconsistencies that calibrate the test: of the hull's rim voxels among `ijk` (default: the
-    hull's surface voxels) with the views that see them in the hull (see calibrated)."""
-    ratio = rim_ratios_of(views, grid, hull, test, surface_indices(hull) if ijk is None else ijk)
+    hull's surface voxels) with the views that see them in the hull (see calibrated). rows: the
+    hull's occupied_rows, where the caller has them."""
+    ratio = rim_ratios_of(views, grid, hull, test, surface_indices(hull, rows) if ijk is None else ijk, rows)
     return ratio[ratio >= 0]
 
 
 def rim_ratios_of(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
-                  ijk: np.ndarray) -> np.ndarray:
+                  ijk: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
     """Per voxel of `ijk` (hull surface voxels): its rim inconsistency, -1 where it is not a rim voxel."""
     ratio = np.zeros(len(ijk))
     if len(ijk):
         hull = np.ascontiguousarray(hull, np.uint8)
         centres, Minv = ray_frames(views.P)
-        i0, i1 = occupied_box(hull)
+        i0, i1 = occupied_box(hull, rows)
         origin = np.asarray(grid.origin, np.float64)
         lo, hi = origin + i0 * grid.voxel_size, origin + np.maximum(i1, i0) * grid.voxel_size
         _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, lo, hi, views.P, views.sizes, views.fx, views.images,
@@ -304,17 +305,17 @@ def scaled_by(test: PhotoTest, ratios: np.ndarray, quantile: float = CALIBRATION
 
 
 def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
-               quantile: float = CALIBRATION_QUANTILE) -> PhotoTest:
+               quantile: float = CALIBRATION_QUANTILE, rows: np.ndarray | None = None) -> PhotoTest:
     """The test with its threshold raised (never lowered) so that `quantile` of the visual hull's rim
     voxels pass with the views that see them in the hull. A rim voxel's centre falls on the silhouette
     edges of RIM_VIEWS views or more, where the hull touches the object: its inconsistency is what this
     rig's lighting (view-dependent shading on the Middlebury sets), noise and calibration make of true
     surface. It depends on the hull and the images only, not on what any carving did, so a frame
     carved from its predecessor's result calibrates as it would from scratch. A no-op without
-    silhouettes or when test.calibrate is off."""
+    silhouettes or when test.calibrate is off. rows: the hull's occupied_rows, where known."""
     if not test.calibrate or not views.has_silhouettes:
         return test
-    return scaled_by(test, rim_ratios(views, grid, hull, test), quantile)
+    return scaled_by(test, rim_ratios(views, grid, hull, test, rows=rows), quantile)
 
 
 def prepare(name: str, views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,

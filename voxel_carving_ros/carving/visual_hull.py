@@ -174,10 +174,11 @@ def _in_box(bi, bj, bk, i0, i1, j0, j1, k0, k1):
 
 
 @nb.njit(cache=True, inline="always")
-def _blocks_kept(P, masks, sizes, cams, rejected, votes, origin, s, i0, i1, j0, j1, k0, k1, policy, occ):
+def _blocks_kept(P, masks, sizes, cams, rejected, votes, origin, s, i0, i1, j0, j1, k0, k1, policy, occ, rows):
     """Decide every centre of the box [i0, i1) x ... by the blocks it overlaps: write 1 where kept (occ is
-    0 there already) and return the number kept."""
+    0 there already), and in rows[i, j] for its row (unless rows is empty), and return the number kept."""
     kept = 0
+    mark = rows.shape[0] > 0
     for bi in range(i0 - i0 % 2, i1, 2):
         for bj in range(j0 - j0 % 2, j1, 2):
             for bk in range(k0 - k0 % 2, k1, 2):
@@ -185,7 +186,10 @@ def _blocks_kept(P, masks, sizes, cams, rejected, votes, origin, s, i0, i1, j0, 
                                      _in_box(bi, bj, bk, i0, i1, j0, j1, k0, k1), policy)
                 for q in range(8):
                     if (alive >> q) & 1:
-                        occ[bi + (q >> 2), bj + ((q >> 1) & 1), bk + (q & 1)] = 1
+                        i, j = bi + (q >> 2), bj + ((q >> 1) & 1)
+                        occ[i, j, bk + (q & 1)] = 1
+                        if mark:
+                            rows[i, j] = 1
                         kept += 1
     return kept
 
@@ -193,9 +197,10 @@ def _blocks_kept(P, masks, sizes, cams, rejected, votes, origin, s, i0, i1, j0, 
 @nb.njit(cache=True, parallel=True, nogil=True)
 def _dense_kernel(P, masks, sizes, origin, s, nx, ny, nz, policy, votes, occ):
     all_cams = (np.int64(1) << P.shape[0]) - 1
+    no_rows = np.zeros((0, 0), np.uint8)  # _blocks_kept marks no rows
     for t in nb.prange((nx + 1) // 2):
         _blocks_kept(P, masks, sizes, all_cams, 0, votes, origin, s, 2 * t, min(2 * t + 2, nx), 0, ny, 0, nz,
-                     policy, occ)
+                     policy, occ, no_rows)
 
 
 @nb.njit(cache=True, inline="always")
@@ -262,7 +267,9 @@ def _cell_test(P, sat, box, sizes, c, x0, y0, z0, ex, ey, ez, policy):
 
 @nb.njit(cache=True, parallel=True, nogil=True)
 def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels, leaf, policy, votes, stride, occ,
-                   tested, filled):
+                   tested, filled, rows):
+    # rows[i, j] = 1 for every row (i, j, :) that gets a voxel (rows start zeroed): occupied_rows(occ)
+    # without a pass over the grid; threads only ever write 1 there
     C = P.shape[0]
     all_cams = (np.int64(1) << C) - 1
     tx = (nx + top - 1) // top
@@ -294,7 +301,7 @@ def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels
             n_tested += 1
             if b <= leaf:
                 n_filled += _blocks_kept(P, masks, sizes, mask, rejected, votes, origin, s, i0, i1, j0, j1, k0, k1,
-                                         policy, occ)
+                                         policy, occ, rows)
                 continue
             x0 = origin[0] + (i0 + 0.5) * s
             y0 = origin[1] + (j0 + 0.5) * s
@@ -315,6 +322,7 @@ def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels
                 continue
             if rejected + mixed < votes:  # full: even the undecided cameras cannot carve a voxel
                 occ[i0:i1, j0:j1, k0:k1] = 1
+                rows[i0:i1, j0:j1] = 1
                 n_filled += (i1 - i0) * (j1 - j0) * (k1 - k0)
                 continue
             h = b // 2
@@ -341,6 +349,7 @@ class CarveStats:
     seconds: float
     cells_tested: int
     occupied: int = -1  # occupied voxels (-1: not counted)
+    rows: np.ndarray | None = None  # grid.occupied_rows of the result, where the carving found them (octree)
 
 
 def _policy(outside: str) -> int:
@@ -396,11 +405,12 @@ def visual_hull_octree(stack: SilhouetteStack, grid: VoxelGrid, outside: str = "
     n_top = int(np.prod([(n + top - 1) // top for n in grid.shape]))
     tested = np.zeros(n_top, np.int64)
     filled = np.zeros(n_top, np.int64)
+    rows = np.zeros(grid.shape[:2], np.uint8)
     t = time.perf_counter()
     _octree_kernel(stack.P, stack.masks, stack.sat, stack.box, stack.sizes, np.asarray(grid.origin), grid.voxel_size,
                    *grid.shape, top, levels, max(1, int(leaf)), _policy(outside), votes, _golden_stride(n_top),
-                   occ, tested, filled)
-    return occ, CarveStats(time.perf_counter() - t, int(tested.sum()), int(filled.sum()))
+                   occ, tested, filled, rows)
+    return occ, CarveStats(time.perf_counter() - t, int(tested.sum()), int(filled.sum()), rows)
 
 
 def _out(out, grid: VoxelGrid) -> np.ndarray:
