@@ -297,12 +297,13 @@ class SeededStart:
             blocks = seeding.detection_blocks(changed, views.P, views.sizes, grid, candidates)
         blocks[state.phase::REFRESH] = 1  # the slab refreshed this frame set
         start = np.empty_like(hull)
-        seeding.start_kernel(hull, state.previous, grown, blocks, seeding.BLOCK, state.ratios, CARVED_DOUBT * scale,
-                             start, rows)
+        n_start = seeding.start_kernel(hull, state.previous, grown, blocks, seeding.BLOCK, state.ratios,
+                                       CARVED_DOUBT * scale, start, rows)
         added = 0
         if views.has_silhouettes and counts[:, 0].any():
             new = hull & (grown == 0)
             added += int(seeding.add_detections(start, hull, seeding.NO_BLOCKS, seeding.BLOCK, True, new))
+        n_start += added
         # gained: voxels to test first; dirty: those whose views changed (lost a pixel, or to test)
         gained, dirty = state.flags("gained", grid.size), state.flags("dirty", grid.size)
         bufs = state.bufs
@@ -311,12 +312,14 @@ class SeededStart:
             bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
             bufs.cast(start, surface_indices(start))
         else:
-            bufs.update(start, views.gate, box, self._added(start, state.previous), gained, dirty,
+            bufs.update(start, views.gate, box, seeding.added_indices(start, state.previous, rows), gained, dirty,
                         keep=state.keep_before(bufs))
         bad, total = seeding.unexplained(foreground, bufs.owner, box)
-        if np.count_nonzero(bad):
-            bad = seeding.within_reach(bad, surface_indices(hull), views.P, views.sizes, grid)
-        share = float(np.count_nonzero(bad)) / total if total else 0.0
+        n_bad = np.count_nonzero(bad)
+        if n_bad:
+            bad = seeding.within_reach(bad, surface_indices(hull, rows), views.P, views.sizes, grid)
+            n_bad = np.count_nonzero(bad)
+        share = float(n_bad) / total if total else 0.0
         if share > params.seed_reset_share:
             state.bufs = None  # updated for a start that is not carved
             self.report = SeedReport(False, f"unexplained {share:.2f} > seed_reset_share {params.seed_reset_share:g}",
@@ -327,8 +330,9 @@ class SeededStart:
             before_found = start.copy()
             more = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes))
             if more:
-                bufs.update(start, views.gate, box, self._added(start, before_found), gained, dirty)
+                bufs.update(start, views.gate, box, seeding.added_indices(start, before_found, rows), gained, dirty)
             added += more
+            n_start += more
         # test the voxels that gained a pixel, those whose footprint holds a changed pixel, and the slab
         seeding.mark_owners(bufs.owner, near, box, start, state.phase, REFRESH, seeding.BLOCK, state.ratios,
                             KEPT_DOUBT * scale, gained)
@@ -339,14 +343,7 @@ class SeededStart:
         self.carry = Carry(todo, dirty, state.colours, state.ratios, state.spare, more)
         self.start, self.bufs = start, bufs
         carved_again = min(float(np.count_nonzero(blocks & candidates)) * seeding.BLOCK ** 3 / grid.size, 1.0)
-        self.report = SeedReport(True, "", False, carved_again, share, added + int(counts[:, 1].sum()),
-                                 int(np.count_nonzero(start)))
-
-    @staticmethod
-    def _added(start: np.ndarray, before: np.ndarray) -> np.ndarray:
-        """(N, 3) indices of the surface voxels of start that are not in before (a ray meets a surface
-        voxel first)."""
-        return seeding.added_indices(start, before)
+        self.report = SeedReport(True, "", False, carved_again, share, added + int(counts[:, 1].sum()), n_start)
 
 
 class Shadows:

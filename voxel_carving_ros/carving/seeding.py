@@ -219,15 +219,19 @@ def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows=No
     """start = hull & (previous | (seed & the marked blocks) | doubtful), seed = grown >= 2: the previous
     result where nothing changed in any view, the seed where something did, and the voxels outside
     previous with a last inconsistency (ratios, over the grid) in (0, doubt]: noise may keep them now.
-    rows: occupied_rows(hull)."""
-    _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, occupied_rows(hull) if rows is None else rows)
+    rows: occupied_rows(hull). Returns the number of voxels of start."""
+    counts = np.zeros(hull.shape[0], np.int64)
+    _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, occupied_rows(hull) if rows is None else rows,
+                  counts)
+    return int(counts.sum())
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows):
+def _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows, counts):
     nx, ny, nz = hull.shape
     for i in nb.prange(nx):
         a = i // B
+        n = 0
         for j in range(ny):
             b = j // B
             if not rows[i, j]:
@@ -241,11 +245,14 @@ def _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows):
                 else:
                     r = ratios[(i * ny + j) * nz + k]
                     start[i, j, k] = r > 0.0 and r <= doubt  # 0: never tested
+                n += start[i, j, k]
+        counts[i] = n
 
 
-def added_indices(now, before):
-    """(N, 3) indices of the surface voxels of `now` (sweep.is_surface) that are not in `before`."""
-    return _added_kernel(now, before, occupied_rows(now))
+def added_indices(now, before, rows=None):
+    """(N, 3) indices of the surface voxels of `now` (sweep.is_surface) that are not in `before`. rows:
+    (nx, ny) nonzero at least where a row of `now` holds a voxel (default: occupied_rows(now))."""
+    return _added_kernel(now, before, occupied_rows(now) if rows is None else rows)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
