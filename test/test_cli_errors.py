@@ -434,3 +434,13 @@ def test_an_output_under_a_file_names_the_file_in_the_way(own_capture, tmp_path,
     want = f"voxel-carving reconstruct: error: {out}: cannot be created: {blocker} is a file, not a folder"
     assert code == 2 and err.strip().splitlines()[-1] == want, err
     assert blocker.read_bytes() == b"a bag"
+
+
+def test_an_output_folder_that_cannot_be_made_leaves_none_of_its_parents(own_capture, tmp_path, capfd):
+    """A folder deep in the output path cannot be made (a name longer than the file system allows): one
+    line naming the output, and the folders made above it before it failed are taken away again."""
+    out = tmp_path / "new" / ("x" * 300) / "rec"
+    code, _, err = run(capfd, ["reconstruct", own_capture, "--out", out, "--resolution", "16"])
+    last = err.strip().splitlines()[-1]
+    assert code == 2 and last.startswith(f"voxel-carving reconstruct: error: {out}: its folder") and "cannot be" in last
+    assert not (tmp_path / "new").exists()

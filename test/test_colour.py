@@ -84,13 +84,19 @@ def test_depth_buffers_reused_hold_nothing_of_earlier_calls():
     np.testing.assert_array_equal(colour_voxels(grid, ijk, P, images, buffers=reused), want)
     np.testing.assert_array_equal(reused.zbuf, fresh.zbuf)
     np.testing.assert_array_equal(depth_buffers(grid, ijk, P, sizes), fresh.zbuf)
+    # after the larger call, the arrays the kernels get stay C-contiguous (a slice of wider ones would be
+    # another numba type: both kernels compiled again in the middle of a stream)
+    assert all(a.flags.c_contiguous and a.shape == (len(P), len(ijk)) for a in reused.centres(len(P), len(ijk)))
     assert 0.01 < np.isfinite(fresh.zbuf).mean() < 0.5
 
 
 def plain_depth_buffers(grid, ijk, cams, hmax, wmax):
     """Each voxel's footprint square (half-width s f / (2 z) around its centre's projection, the pixels
-    the square overlaps), written voxel by voxel in plain numpy: the nearest depth per pixel."""
+    the square overlaps), written voxel by voxel in plain numpy: the nearest depth per pixel; and where
+    a square's edge falls within 1e-6 px of a pixel boundary (rounding may take either side), its
+    pixels and their neighbours, marked as not comparable."""
     out = np.full((len(cams), hmax, wmax), np.inf, np.float32)
+    unsure = np.zeros(out.shape, bool)
     X = grid.centres(ijk)
     for c, cam in enumerate(cams):
         h = X @ cam.P[:, :3].T + cam.P[:, 3]
@@ -98,19 +104,22 @@ def plain_depth_buffers(grid, ijk, cams, hmax, wmax):
         u, v = h[:, 0] / z, h[:, 1] / z
         hw = 0.5 * grid.voxel_size * cam.K[0, 0] / z
         for n in np.flatnonzero(z > 0):
-            c0, c1 = max(int(np.floor(u[n] - hw[n] + 0.5)), 0), min(int(np.floor(u[n] + hw[n] + 0.5)), cam.width - 1)
-            r0, r1 = max(int(np.floor(v[n] - hw[n] + 0.5)), 0), min(int(np.floor(v[n] + hw[n] + 0.5)), cam.height - 1)
+            edges = np.array([u[n] - hw[n], u[n] + hw[n], v[n] - hw[n], v[n] + hw[n]]) + 0.5
+            c0, c1 = max(int(np.floor(edges[0])), 0), min(int(np.floor(edges[1])), cam.width - 1)
+            r0, r1 = max(int(np.floor(edges[2])), 0), min(int(np.floor(edges[3])), cam.height - 1)
             if c0 <= c1 and r0 <= r1:
                 block = out[c, r0:r1 + 1, c0:c1 + 1]
                 np.minimum(block, np.float32(z[n]), out=block)
-    return out
+            if (np.abs(edges - np.round(edges)) < 1e-6).any():
+                unsure[c, max(r0 - 1, 0):r1 + 2, max(c0 - 1, 0):c1 + 2] = True
+    return out, unsure
 
 
 def test_depth_buffers_match_a_plain_splat_near_and_far():
     """Footprints 1 to over 10 pixels wide (a camera near the object, one far), cameras of different
     sizes (the buffers are as wide as the widest), voxels leaving an image's edge: the buffers equal a
-    plain numpy splat of the same squares wherever the squares' edges are not within 1e-6 px of a
-    pixel boundary, and no buffer pixel of a smaller camera outside its image is written."""
+    plain numpy splat of the same squares pixel for pixel, but where a square's edge is within 1e-6 px
+    of a pixel boundary, and no buffer pixel of a smaller camera outside its image is written."""
     from voxel_carving_ros.colour import depth_buffers
 
     prims, _ = scene()
@@ -122,12 +131,13 @@ def test_depth_buffers_match_a_plain_splat_near_and_far():
     P = np.stack([c.P for c in cams])
     sizes = np.array([(c.width, c.height) for c in cams])
     got = depth_buffers(grid, ijk, P, sizes)
-    want = plain_depth_buffers(grid, ijk, cams, 240, 320)
+    want, unsure = plain_depth_buffers(grid, ijk, cams, 240, 320)
     widths = 0.5 * grid.voxel_size * np.array([c.K[0, 0] for c in cams])[:, None] / (
         np.einsum("nj,cj->cn", grid.centres(ijk), P[:, 2, :3]) + P[:, 2, 3][:, None])
     assert widths.max() > 5.0 and widths.min() < 0.5  # footprints over 10 and of 1 pixel
+    assert unsure.mean() < 0.001
     same = np.isclose(got, want, rtol=1e-6) | (np.isinf(got) & np.isinf(want))
-    assert same.mean() > 0.9995, same.mean()
+    assert same[~unsure].all(), f"{np.count_nonzero(~same[~unsure])} pixels differ"
     for c, cam in enumerate(cams):
         assert np.isinf(got[c, cam.height:, :]).all() and np.isinf(got[c, :, cam.width:]).all()
         assert np.isfinite(got[c]).sum() > 200

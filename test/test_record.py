@@ -301,10 +301,14 @@ def test_duration_stops_and_a_recording_of_nothing_is_no_file_and_exit_2(tmp_pat
     assert _cli(["-o", str(out), "--topics", "/nobody", "--duration", "0.3", "--overwrite"]) == 2
     assert f"nothing written; {out} is left as it was" in capsys.readouterr().out
     assert out.read_bytes() == b"an old recording" and list(tmp_path.iterdir()) == [out]
-    # a missing folder is made for the recording, and taken away again when nothing was recorded
+    # a missing folder is made for the recording, and taken away again when nothing was recorded, or
+    # when the recorder refuses its topics (after the folder was made)
     (tmp_path / "kept").mkdir()
     deep = tmp_path / "kept" / "a" / "b" / "d.mcap"
     assert _cli(["-o", str(deep), "--topics", "/nobody", "--duration", "0.3"]) == 2
+    assert list((tmp_path / "kept").iterdir()) == []
+    assert _cli(["-o", str(deep), "--topics", "/ok", "bad topic!"]) == 2
+    assert "not a valid topic name" in capsys.readouterr().err
     assert list((tmp_path / "kept").iterdir()) == []
 
 

@@ -186,3 +186,24 @@ def test_octree_top_cell_order_is_a_permutation():
     # two threads' halves of 8^3 top cells each reach the whole volume, not one slab of it
     order = [(t * _golden_stride(512)) % 512 for t in range(512)]
     assert {o // 64 for o in order[:256]} == set(range(8)) == {o // 64 for o in order[256:]}
+
+
+def test_a_replaced_occupancy_is_not_read_through_the_hulls_rows():
+    """Reconstruction keeps the octree's occupied rows for the hull it carved; assigning another
+    occupancy must give that occupancy's surface (the rows describe the hull only)."""
+    from voxel_carving_ros.grid import surface_indices
+    from voxel_carving_ros.pipeline import Reconstruction
+
+    rng = np.random.default_rng(3)
+    cams = random_rig(rng, 4)
+    masks = random_masks(rng, cams)
+    stack = SilhouetteStack.build(np.stack([c.P for c in cams]), masks)
+    grid = VoxelGrid.from_bounds([-0.5, -0.5, 0.0], [0.5, 0.5, 1.0], 0.03)
+    hull, stats = visual_hull_octree(stack, grid)
+    assert 0 < hull.sum() < hull.size
+    r = Reconstruction(hull, grid, _rows=(hull, stats.rows))
+    other = np.zeros_like(hull)
+    other[~stats.rows.astype(bool)] = 1  # only where the hull has no voxel
+    r.occupancy = other
+    np.testing.assert_array_equal(r.surface(), surface_indices(other))
+    assert len(r.surface()) > 0

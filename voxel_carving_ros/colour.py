@@ -105,7 +105,7 @@ class ColourBuffers:
 
     def __init__(self):
         self.zbuf = self.box = None
-        self._centres = np.empty((0, 0), np.int32), np.empty((0, 0))
+        self._centres = np.empty(0, np.int32), np.empty(0)  # flat storage, grown as needed
         self._fx = (None, None)  # (P bytes, focal lengths): the rig's P rarely changes
 
     def get(self, n: int, hmax: int, wmax: int) -> tuple[np.ndarray, np.ndarray]:
@@ -116,12 +116,14 @@ class ColourBuffers:
         return self.zbuf, self.box
 
     def centres(self, n: int, voxels: int) -> tuple[np.ndarray, np.ndarray]:
-        """(n, voxels) int32 centre pixels and float64 depths, views of arrays grown as needed."""
+        """(n, voxels) int32 centre pixels and float64 depths: C-contiguous views of flat arrays grown as
+        needed (a column slice of a wider array would be another array type to numba: a second compile
+        of both kernels in the middle of a stream)."""
         pix, zs = self._centres
-        if pix.shape[0] != n or pix.shape[1] < voxels:
-            size = max(voxels, 2 * pix.shape[1] if pix.shape[0] == n else 0)
-            pix, zs = self._centres = np.empty((n, size), np.int32), np.empty((n, size))
-        return pix[:, :voxels], zs[:, :voxels]
+        if len(pix) < n * voxels:
+            size = max(n * voxels, 2 * len(pix))
+            pix, zs = self._centres = np.empty(size, np.int32), np.empty(size)
+        return pix[:n * voxels].reshape(n, voxels), zs[:n * voxels].reshape(n, voxels)
 
     def focal_lengths(self, P: np.ndarray) -> np.ndarray:
         key = P.tobytes()

@@ -148,15 +148,27 @@ def make_parent(out, place: Path) -> list[Path]:
     """The folder the output goes in, created where missing (the folders made, outermost first); a path
     through a file, or a folder that cannot be made (read-only, no permission), is refused naming the
     output."""
-    missing = [a for a in (place.parent, *place.parent.parents) if not a.exists()][::-1]
+    # os.path.exists: False (not an error) for a name the file system refuses, which mkdir then reports
+    missing = [a for a in (place.parent, *place.parent.parents) if not os.path.exists(a)][::-1]
     try:
         place.parent.mkdir(parents=True, exist_ok=True)
     except OSError as e:
+        remove_folders(missing)  # those made before a deeper one failed
         blocker = next((a for a in (place.parent, *place.parent.parents) if _is_file(a)), None)
         if blocker is not None:
             raise OutputError(f"{out}: cannot be created: {blocker} is a file, not a folder") from None
         raise OutputError(f"{out}: its folder {place.parent} cannot be created ({e.strerror})") from None
     return missing
+
+
+def remove_folders(made: list[Path]) -> None:
+    """Remove the folders make_parent made (outermost first in `made`), innermost first, while empty."""
+    for folder in reversed(made):
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (someone else's now), or never made
+            if os.path.exists(folder):
+                break
 
 
 @contextmanager

@@ -89,7 +89,7 @@ class Reconstruction:
     silhouettes: list | None = field(default=None, repr=False)
 
     _surface: np.ndarray | None = field(default=None, repr=False)
-    _rows: np.ndarray | None = field(default=None, repr=False)  # grid.occupied_rows(occupancy), where known
+    _rows: tuple | None = field(default=None, repr=False)  # (array, its grid.occupied_rows), where known
 
     @property
     def seconds(self) -> float:
@@ -99,7 +99,9 @@ class Reconstruction:
     def surface(self) -> np.ndarray:
         """Indices (N, 3) of the surface voxels (computed once)."""
         if self._surface is None:
-            self._surface = surface_indices(self.occupancy, self._rows)
+            # the octree's rows, only for the array they were found for (occupancy may have been replaced)
+            rows = self._rows[1] if self._rows is not None and self._rows[0] is self.occupancy else None
+            self._surface = surface_indices(self.occupancy, rows)
         return self._surface
 
     def dense_colours(self) -> np.ndarray | None:
@@ -320,7 +322,8 @@ class Reconstructor:
         timings["carve"] = t2 - t1
         self._streaming = True  # from here on the stream's state may change
         why, reset = self.stream.begin(p.dynamic, stamp, p.seed_max_gap)
-        result = Reconstruction(hull, self.grid, None, timings, cells, silhouettes=sils, _rows=rows)
+        result = Reconstruction(hull, self.grid, None, timings, cells, silhouettes=sils,
+                                _rows=None if rows is None else (hull, rows))
         findings = list(self._geometry)
         if sils is not None:
             pixels = stack.sizes[:, 0] * stack.sizes[:, 1]
@@ -359,7 +362,6 @@ class Reconstructor:
                 carry = None if self.stream.pause else self.stream.fresh_carry(self.grid)
                 carved = method(views, self.grid, hull, test, hull=hull, carry=carry)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
-            result._rows = None  # those were the hull's
             timings["photo"] = time.perf_counter() - t2
             if p.dynamic and p.method != "voxel_coloring" and not reset:
                 self.stream.timed(seed.seeded, timings["photo"])

@@ -34,7 +34,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 
 from ..bag import COMPRESSION, BagError, BagWriter, schema_text
 from ..errors import InputError
-from ..outputs import OutputError, make_parent
+from ..outputs import OutputError, make_parent, remove_folders
 from .msgtypes import message_class, qos_metadata
 
 PROG = "voxel-carving record"
@@ -338,21 +338,33 @@ def _check(args) -> str | None:
         return f"{out}: is a directory (give a file name such as {out / 'recording.mcap'})"
     if out.exists() and not args.overwrite:
         return f"{out}: exists (choose another name or give --overwrite)"
-    try:  # a missing folder is made (as process and reconstruct make theirs), and removed if nothing is recorded
-        args.made_folders = make_parent(out, out)
-    except OutputError as e:
-        return str(e)
-    parent = out.parent if str(out.parent) else Path(".")
-    if not os.access(parent, os.W_OK):
+    # the folder may not exist yet (run_record makes it): the nearest one that does must be writable
+    parent = next((a for a in (out.absolute().parent, *out.absolute().parents) if a.exists()), Path("/"))
+    if parent.is_dir() and not os.access(parent, os.W_OK):
         return f"{out}: cannot write: folder {parent} is not writable"
     return None
 
 
 def run_record(args) -> int:
-    """The `record` command: spin until SIGINT, SIGTERM or --duration, then finish the file and summarise."""
+    """The `record` command: spin until SIGINT, SIGTERM or --duration, then finish the file and summarise.
+    A missing output folder is made (as process and reconstruct make theirs), and taken away again
+    when no recording is left in it (nothing recorded, or the recorder failed to start)."""
     bad = _check(args)
     if bad:
         return _error(bad)
+    out = Path(args.output)
+    try:
+        made = make_parent(out, out)
+    except OutputError as e:
+        return _error(str(e))
+    try:
+        return _record(args, out)
+    finally:
+        if not out.exists():
+            remove_folders(made)
+
+
+def _record(args, out: Path) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     ctx = Context()
@@ -369,7 +381,6 @@ def run_record(args) -> int:
         for s in (signal.SIGINT, signal.SIGTERM):
             old[s] = signal.signal(s, on_signal)
     rec = ex = None
-    out = Path(args.output)
     # an existing OUT (--overwrite) is replaced only by a recording that holds something: until then,
     # and after a crash, the new one is its own file beside it and the old one is intact
     written = out.with_name(f"{out.stem}.partial-{os.getpid()}{out.suffix}") if out.exists() else out
@@ -404,12 +415,6 @@ def run_record(args) -> int:
         for s, h in old.items():
             signal.signal(s, h)
     code, note = settle(written, out, summary)
-    if code == 2:  # no file: nor the folders made for it (innermost first; only while they are empty)
-        for folder in reversed(getattr(args, "made_folders", [])):
-            try:
-                folder.rmdir()
-            except OSError:
-                break
     print_summary(summary, why=received[0] if received else ("--duration" if args.duration else "shutdown"))
     if note:
         print(f"  {note}")
