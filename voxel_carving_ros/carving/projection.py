@@ -63,6 +63,14 @@ def project_h(P, c, x, y, z):
 
 
 @nb.njit(cache=True, inline="always")
+def edge_steps(P, c, ex, ey, ez):
+    """What moving ex, ey, ez along x, y, z adds to project_h's (hu, hv, zc) in camera c (P X is affine
+    in X): (xu, xv, xz, yu, yv, yz, zu, zv, zz), for kernels that step a projection along the grid."""
+    return (P[c, 0, 0] * ex, P[c, 1, 0] * ex, P[c, 2, 0] * ex, P[c, 0, 1] * ey, P[c, 1, 1] * ey, P[c, 2, 1] * ey,
+            P[c, 0, 2] * ez, P[c, 1, 2] * ez, P[c, 2, 2] * ez)
+
+
+@nb.njit(cache=True, inline="always")
 def pixel_of(P, sizes, c, x, y, z):
     """(col, row, inside): the pixel of camera c a world point falls in, and whether it is in the image."""
     hu, hv, zc = project_h(P, c, x, y, z)

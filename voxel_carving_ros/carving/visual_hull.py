@@ -27,7 +27,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..grid import VoxelGrid
-from .projection import Z_MIN, pixel_in
+from .projection import Z_MIN, edge_steps, pixel_in, project_h
 
 CARVE, KEEP = 0, 1
 OUTSIDE_POLICIES = {"carve": CARVE, "keep": KEEP}
@@ -114,12 +114,8 @@ def _block_accepts(P, masks, sizes, c, x0, y0, z0, s, alive, policy):
     """The centres of `alive` (bit 4a + 2b + d: the centre (x0 + a s, y0 + b s, z0 + d s) of a 2x2x2
     block) that camera c accepts. Each projects as the block's first centre plus edge steps (P X is
     affine in X): 3 additions a coordinate instead of a 3x4 product."""
-    pu = P[c, 0, 0] * x0 + P[c, 0, 1] * y0 + P[c, 0, 2] * z0 + P[c, 0, 3]
-    pv = P[c, 1, 0] * x0 + P[c, 1, 1] * y0 + P[c, 1, 2] * z0 + P[c, 1, 3]
-    pz = P[c, 2, 0] * x0 + P[c, 2, 1] * y0 + P[c, 2, 2] * z0 + P[c, 2, 3]
-    xu, xv, xz = P[c, 0, 0] * s, P[c, 1, 0] * s, P[c, 2, 0] * s
-    yu, yv, yz = P[c, 0, 1] * s, P[c, 1, 1] * s, P[c, 2, 1] * s
-    zu, zv, zz = P[c, 0, 2] * s, P[c, 1, 2] * s, P[c, 2, 2] * s
+    pu, pv, pz = project_h(P, c, x0, y0, z0)
+    xu, xv, xz, yu, yv, yz, zu, zv, zz = edge_steps(P, c, s, s, s)
     for q in range(8):
         if not (alive >> q) & 1:
             continue
@@ -220,12 +216,8 @@ def _cell_test(P, sat, box, sizes, c, x0, y0, z0, ex, ey, ez, policy):
     """Camera c on the box of centres [x0, x0+ex] x ...: 0 = rejects all, 1 = accepts all, 2 = mixed."""
     # P X is affine in X: the corners are the first corner's homogeneous projection plus edge vectors,
     # and the depth range is read off the signs of the edges' depth steps without projecting
-    pu = P[c, 0, 0] * x0 + P[c, 0, 1] * y0 + P[c, 0, 2] * z0 + P[c, 0, 3]
-    pv = P[c, 1, 0] * x0 + P[c, 1, 1] * y0 + P[c, 1, 2] * z0 + P[c, 1, 3]
-    pz = P[c, 2, 0] * x0 + P[c, 2, 1] * y0 + P[c, 2, 2] * z0 + P[c, 2, 3]
-    xu, xv, xz = P[c, 0, 0] * ex, P[c, 1, 0] * ex, P[c, 2, 0] * ex
-    yu, yv, yz = P[c, 0, 1] * ey, P[c, 1, 1] * ey, P[c, 2, 1] * ey
-    zu, zv, zz = P[c, 0, 2] * ez, P[c, 1, 2] * ez, P[c, 2, 2] * ez
+    pu, pv, pz = project_h(P, c, x0, y0, z0)
+    xu, xv, xz, yu, yv, yz, zu, zv, zz = edge_steps(P, c, ex, ey, ez)
     zmin = pz + min(xz, 0.0) + min(yz, 0.0) + min(zz, 0.0)
     zmax = pz + max(xz, 0.0) + max(yz, 0.0) + max(zz, 0.0)
     if zmax <= Z_MIN:  # the whole box is behind the camera (z is linear, the box convex)
