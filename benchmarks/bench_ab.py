@@ -7,8 +7,8 @@
 
 This machine's speed swings by 2x within minutes, more than most changes gain, so benchmark runs one
 after the other compare the machine as much as the code. Here both codes run in one process: the
-other checkout's package is imported under another name (`base_vc`, from a folder of links made for
-the run), each has its own Reconstructor, and they take turns frame set by frame set, in alternating
+other checkout's package is imported under another name (`base_vc`, a copy of its sources beside
+it), each has its own Reconstructor, and they take turns frame set by frame set, in alternating
 order, on the same frames, so noise and cache warmth hit both alike. Each frame set is
 Reconstructor.reconstruct plus the PointCloud2 message, as the node runs it. Occupancy and colours of
 the two are compared on every frame set and any difference is counted. Photo methods seed every
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import shutil
 import statistics
 import sys
 import tempfile
@@ -30,13 +31,22 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def load_base(base: Path, tmp: Path):
-    """The other checkout's package, imported as `base_vc` (its relative imports stay within it)."""
+def load_base(base: Path):
+    """The other checkout's package, imported as `base_vc` (its relative imports stay within it): a copy
+    of its sources in BASE/.bench_ab/base_vc, refreshed each run. A copy, not a link: numba caches
+    compiled kernels beside their source with the module's name inside, so the checkout's own cache
+    (under voxel_carving_ros) must not be read as base_vc's, nor the other way round; the copies keep
+    their sources' times, so the copy's cache stays valid from run to run."""
     pkg = base / "voxel_carving_ros"
     if not (pkg / "pipeline.py").is_file():
         raise SystemExit(f"--base {base}: no voxel_carving_ros/pipeline.py there (expected a checkout of this repo)")
-    (tmp / "base_vc").symlink_to(pkg.resolve(), target_is_directory=True)
-    sys.path.insert(0, str(tmp))
+    dest = base / ".bench_ab" / "base_vc"
+    for src in pkg.rglob("*"):
+        if src.suffix in (".py", ".xml") and "__pycache__" not in src.parts:
+            out = dest / src.relative_to(pkg)
+            out.parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, out)
+    sys.path.insert(0, str(dest.parent))
     return importlib.import_module("base_vc.pipeline"), importlib.import_module("base_vc.params")
 
 
@@ -55,7 +65,7 @@ def main() -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        old_pipeline, old_params = load_base(args.base, tmp)
+        old_pipeline, old_params = load_base(args.base)
         old_temporal = importlib.import_module("base_vc.temporal")
         temporal.COST_MARGIN = old_temporal.COST_MARGIN = float("inf")  # seed every frame set, both
         moving = args.scene == "moving"
