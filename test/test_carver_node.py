@@ -840,28 +840,43 @@ def test_two_workers_carve_side_by_side_and_publish_in_stamp_order(env, small_ca
     assert h.node.processed == n and not h.node.drops
 
 
-def test_two_workers_survive_a_failing_set_and_keep_the_order(env, small_capture, monkeypatch):
-    """With workers: 2, a set whose carving raises is counted and logged, and the sets after it are not
-    held up waiting for its turn."""
+def _patch_reconstruct(monkeypatch, before):
+    """Reconstructor.reconstruct runs before(k) first, k the call's number (1, 2, ...: counted under a
+    lock, the workers call it from two threads), then the real one."""
     import threading
 
     from voxel_carving_ros.pipeline import Reconstructor
 
     real, calls, lock = Reconstructor.reconstruct, [], threading.Lock()
 
-    def fail_second(self, images, masks=None, stamp=None):
+    def patched(self, images, masks=None, stamp=None):
         with lock:
             calls.append(stamp)
             k = len(calls)
-        if k == 2:
-            raise ZeroDivisionError("a bug in one frame set")
+        before(k)
         return real(self, images, masks, stamp)
 
-    monkeypatch.setattr(Reconstructor, "reconstruct", fail_second)
+    monkeypatch.setattr(Reconstructor, "reconstruct", patched)
+
+
+def _two_workers_fed(env, small_capture, n):
+    """A two-worker node given frame sets 0..n-1, each taken before the next is sent."""
     h = Harness(env, small_capture, threaded=True, workers=2, worker_queue=20, queue_size=20)
-    for i in range(5):
+    for i in range(n):
         h.frame(i)
         assert env.spin_until(lambda: h.node._tickets > i, timeout=10), f"frame set {i} not taken"
+    return h
+
+
+def test_two_workers_survive_a_failing_set_and_keep_the_order(env, small_capture, monkeypatch):
+    """With workers: 2, a set whose carving raises is counted and logged, and the sets after it are not
+    held up waiting for its turn."""
+    def fail_second(k):
+        if k == 2:
+            raise ZeroDivisionError("a bug in one frame set")
+
+    _patch_reconstruct(monkeypatch, fail_second)
+    h = _two_workers_fed(env, small_capture, 5)
     assert h.wait(4, timeout=20), f"{len(h.clouds)} of 4 clouds"
     assert env.spin_until(lambda: h.node.drops["error"] == 1, timeout=5)
     stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in h.clouds]
@@ -902,28 +917,18 @@ def test_diagnostics_warn_when_camera_messages_form_no_frame_set(env, small_capt
 def test_two_workers_a_set_dropped_early_does_not_let_later_ones_overtake(env, small_capture, monkeypatch):
     """The first set carves slowly; the second is dropped (invalid) while it does. The third must still
     be published after the first, not as soon as the second gave up its turn."""
-    import threading
     import time
 
-    from voxel_carving_ros.pipeline import FrameSetError, Reconstructor
+    from voxel_carving_ros.pipeline import FrameSetError
 
-    real, calls, lock = Reconstructor.reconstruct, [], threading.Lock()
-
-    def slow_then_invalid(self, images, masks=None, stamp=None):
-        with lock:
-            calls.append(stamp)
-            k = len(calls)
+    def slow_then_invalid(k):
         if k == 1:
             time.sleep(0.5)  # simulated slow carving of the first set
         if k == 2:
             raise FrameSetError("camera 'cam1': a frame set that does not fit")
-        return real(self, images, masks, stamp)
 
-    monkeypatch.setattr(Reconstructor, "reconstruct", slow_then_invalid)
-    h = Harness(env, small_capture, threaded=True, workers=2, worker_queue=20, queue_size=20)
-    for i in range(4):
-        h.frame(i)
-        assert env.spin_until(lambda: h.node._tickets > i, timeout=10), f"frame set {i} not taken"
+    _patch_reconstruct(monkeypatch, slow_then_invalid)
+    h = _two_workers_fed(env, small_capture, 4)
     assert h.wait(3, timeout=20), f"{len(h.clouds)} of 3 clouds"
     stamps = [c.header.stamp.sec * 10**9 + c.header.stamp.nanosec for c in h.clouds]
     assert stamps == [10**9 + i * 33_000_000 for i in (0, 2, 3)] and h.node.drops["invalid"] == 1

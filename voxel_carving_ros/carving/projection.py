@@ -40,12 +40,10 @@ def depth(P, c, x, y, z):
 @nb.njit(cache=True, inline="always")
 def project(P, c, x, y, z):
     """(u, v, zc) of a world point in camera c; u = v = -1e9 when it is not in front (zc <= Z_MIN)."""
-    zc = depth(P, c, x, y, z)
+    hu, hv, zc = project_h(P, c, x, y, z)
     if zc <= Z_MIN:
         return -1e9, -1e9, zc
-    u = (P[c, 0, 0] * x + P[c, 0, 1] * y + P[c, 0, 2] * z + P[c, 0, 3]) / zc
-    v = (P[c, 1, 0] * x + P[c, 1, 1] * y + P[c, 1, 2] * z + P[c, 1, 3]) / zc
-    return u, v, zc
+    return hu / zc, hv / zc, zc
 
 
 @nb.njit(cache=True, inline="always")
