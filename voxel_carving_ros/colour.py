@@ -53,25 +53,27 @@ def _depth_kernel(ijk, origin, s, P, fx, sizes, zbuf, box, pix, zs):
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _colour_kernel(pix, zs, zbuf, tol, images, out):
+def _colour_kernel(pix, zs, zbuf, wmax, tol, images, out):
+    # zbuf: the depth buffers (C, Hmax * Wmax), each raveled
     N = pix.shape[1]
     chunks = min(N, 64)
     for q in nb.prange(chunks):  # scratch arrays once per chunk, not per voxel
         excess = np.empty(pix.shape[0])
         for n in range(q * N // chunks, (q + 1) * N // chunks):
-            _colour_one(n, pix, zs, zbuf, tol, images, out, excess)
+            _colour_one(n, pix, zs, zbuf, wmax, tol, images, out, excess)
 
 
 @nb.njit(cache=True, inline="always")
-def _colour_one(n, pix, zs, zbuf, tol, images, out, excess):
-    C, wmax = pix.shape[0], zbuf.shape[2]
-    # how far behind the nearest surface each view has the voxel (inf: not imaged)
+def _colour_one(n, pix, zs, zbuf, wmax, tol, images, out, excess):
+    C = pix.shape[0]
+    # how far behind the nearest surface each view has the voxel (inf: not imaged); zbuf read at the flat
+    # index pix (row * wmax + col) itself: a row and column would cost two integer divisions a view
     best = np.inf
     for c in range(C):
         excess[c] = np.inf
         p = pix[c, n]
         if p >= 0:
-            excess[c] = zs[c, n] - zbuf[c, p // wmax, p % wmax]
+            excess[c] = zs[c, n] - zbuf[c, p]
             best = min(best, excess[c])
     if best == np.inf:
         for ch in range(3):
@@ -160,5 +162,6 @@ def colour_voxels(grid: VoxelGrid, ijk: np.ndarray, P: np.ndarray, images: list[
     if len(ijk):
         zbuf = depth_buffers(grid, ijk, P, sizes, buffers)
         pix, zs = buffers.centres(len(P), len(ijk))
-        _colour_kernel(pix, zs, zbuf, tol_voxels * grid.voxel_size, image_tuple(images), out)
+        _colour_kernel(pix, zs, zbuf.reshape(len(zbuf), -1), zbuf.shape[2], tol_voxels * grid.voxel_size,
+                       image_tuple(images), out)
     return out

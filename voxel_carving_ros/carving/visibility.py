@@ -235,22 +235,22 @@ def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent,
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, owner, tent, gained, lost, keep_owner,
-                   keep_tent):
+def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, flat, owner, tent, gained, lost,
+                   keep_owner, keep_tent):
     # The cast occupancy became occ by removing voxels (now empty in occ) and adding voxels (zadd: the
     # nearest corner depth of the added voxels covering each pixel, inf where none does). A ray's first
     # occupied voxel is then its old owner, if still there and no added voxel starts before it; a voxel
     # behind a removed owner (from its entry on); or an added voxel (from zadd on): the same owner as a
     # cast of occ. Outside roi (per camera) no pixel is gated, was, or is covered by an added voxel.
     # gained/lost[v] = 1 for the voxels that gained or lost a pixel; zadd is left all inf. keep_owner and
-    # keep_tent (unless empty) get the buffers as they were, inside roi.
+    # keep_tent (unless empty) get the buffers as they were, inside roi. flat: occ raveled, read at the old
+    # owner's linear index (unravelling it took three 64-bit divisions a pixel).
     C = owner.shape[0]
     keep = keep_owner.shape == owner.shape
     rows = roi[:, 1] - roi[:, 0]
     starts = np.zeros(C + 1, np.int64)
     for c in range(C):
         starts[c + 1] = starts[c] + max(rows[c], 0)
-    ny, nz = occ.shape[1], occ.shape[2]
     for q in nb.prange(starts[C]):
         c = 0
         while starts[c + 1] <= q:
@@ -271,8 +271,7 @@ def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, own
                 if gate_old[c, row, col] == 0:
                     t0 = 0.0  # newly gated: a whole cast
                 elif old >= 0:
-                    i, j, k = unravel(old, ny, nz)
-                    if occ[i, j, k] == 0:
+                    if flat[old] == 0:
                         t0 = min(told, za * (1 - 1e-7))
                     elif za < told:
                         t0 = za * (1 - 1e-7)
@@ -451,7 +450,7 @@ class ItemBuffers:
         roi[:, 1] = np.maximum(roi[:, 1], roi[:, 0])
         keep_owner, keep_tent = (NO_OWNER, NO_TENT) if keep is None else keep
         _update_kernel(self.centres, self.Minv, roi, self.gate, gate, self._zadd, self.origin, self.s, occ,
-                       self.owner, self.tent, gained, lost, keep_owner, keep_tent)
+                       occ.reshape(-1), self.owner, self.tent, gained, lost, keep_owner, keep_tent)
         self.gate = gate
         return np.stack([roi[:, 2], roi[:, 0], np.maximum(roi[:, 3] - roi[:, 2], 0), roi[:, 1] - roi[:, 0]], axis=1)
 
