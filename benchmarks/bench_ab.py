@@ -12,7 +12,8 @@ it), each has its own Reconstructor, and they take turns frame set by frame set,
 order, on the same frames, so noise and cache warmth hit both alike. Each frame set is
 Reconstructor.reconstruct plus the PointCloud2 message, as the node runs it. Occupancy and colours of
 the two are compared on every frame set and any difference is counted. Photo methods seed every
-frame set of the stream (`dynamic`, no cost pause), as the moving-scenes benchmark's --always-seed.
+frame set of the stream (`dynamic`, no cost pause), as the moving-scenes benchmark's --always-seed, or
+with --no-dynamic carve each from scratch.
 """
 from __future__ import annotations
 
@@ -57,6 +58,8 @@ def main() -> int:
     ap.add_argument("--scene", default="moving", choices=["moving", "wave"])
     ap.add_argument("--resolution", type=int, default=128)
     ap.add_argument("--sets", type=int, default=0, help="frame sets each (default 80, photo methods 24)")
+    ap.add_argument("--dynamic", action=argparse.BooleanOptionalAction, default=None,
+                    help="photo methods: seed every frame set from the one before (default) or carve each from scratch")
     args = ap.parse_args()
     from voxel_carving_ros import params as new_params, pipeline as new_pipeline, temporal
     from voxel_carving_ros.capture import Capture
@@ -73,7 +76,8 @@ def main() -> int:
                                  resolution=64 if moving else 128))
         backgrounds = {c: cap.background(c) for c in cap.rig.names} if moving else None
         config = {"silhouettes": "background" if moving else "masks", "resolution": args.resolution,
-                  "method": args.method, "dynamic": args.method != "visual_hull"}
+                  "method": args.method,
+                  "dynamic": args.method != "visual_hull" if args.dynamic is None else args.dynamic}
         recs = {"base": old_pipeline.Reconstructor(cap.rig, old_params.CarverParams.from_dict(config), backgrounds),
                 "this": new_pipeline.Reconstructor(cap.rig, new_params.CarverParams.from_dict(config), backgrounds)}
         for r in recs.values():

@@ -23,7 +23,7 @@ from .params import CarverParams, ParamError
 from .rig import Rig
 from .carving import photo_method, seeding, visibility
 from .carving.consistency import estimate_noise
-from .carving.gvc import calibrated
+from .carving.gvc import calibrated, hull_buffers
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.projection import focal_lengths
 from .carving.voxel_coloring import check_ordinal_visibility
@@ -347,8 +347,13 @@ class Reconstructor:
             method = photo_method(p.method)
             t3 = time.perf_counter()
             timings["views"] = t3 - t2
+            bufs = None  # item buffers cast on the hull, where this frame set is carved from it
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
-                test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows), calibrate=False)
+                if why:  # from scratch: the carving's first buffers also say who sees which rim voxel
+                    ijk = surface_indices(hull, rows)
+                    bufs = hull_buffers(views, self.grid, hull, ijk)
+                test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows, bufs=bufs,
+                                                      ijk=None if bufs is None else ijk), calibrate=False)
             t4 = time.perf_counter()
             timings["calibrate"] = t4 - t3
             seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull, rows)
@@ -360,7 +365,7 @@ class Reconstructor:
                 carved = method(views, self.grid, seeded.start, test, hull=hull, bufs=seeded.bufs, carry=seeded.carry)
             else:  # carried state is only kept for a frame set the next may seed from
                 carry = None if self.stream.pause else self.stream.fresh_carry(self.grid)
-                carved = method(views, self.grid, hull, test, hull=hull, carry=carry)
+                carved = method(views, self.grid, hull, test, hull=hull, carry=carry, bufs=bufs)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2
             if p.dynamic and p.method != "voxel_coloring" and not reset:

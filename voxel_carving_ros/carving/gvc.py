@@ -21,7 +21,7 @@ from .consistency import inconsistency, inconsistency_into, sample_view
 from .photo import CarveResult, Carry, PhotoTest, PhotoViews, SurfaceColours
 from .projection import pixel_of, ray_frames, unravel, voxel_centre
 from .sweep import is_surface
-from .visibility import ItemBuffers, box_entry, march
+from .visibility import NO_OWNER, ItemBuffers, box_entry, march
 
 
 @nb.njit(cache=True, inline="always")
@@ -233,12 +233,14 @@ def _on_edge(gate, c, row, col):
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _rim_kernel(ijk, hull, lo, hi, P, sizes, fx, images, gate, centres, Minv, origin, s, test, tau2, noise2, fmax,
-                outliers, r, ratio):
+                outliers, r, owner, ratio):
     """ratio[n]: inconsistency of hull voxel ijk[n] with the views that see it in the hull, when its
-    centre falls on the silhouette edge of RIM_VIEWS views or more; -1 otherwise."""
+    centre falls on the silhouette edge of RIM_VIEWS views or more; -1 otherwise. owner: item buffers
+    cast on the hull, read instead of marching the ray (empty: march)."""
     C = P.shape[0]
     S = (2 * r + 1) ** 2
     nx, ny, nz = hull.shape
+    cast = owner.shape[0] == C
     for n in nb.prange(ijk.shape[0]):
         v = (ijk[n, 0] * ny + ijk[n, 1]) * nz + ijk[n, 2]
         x, y, z = voxel_centre(origin, s, ijk[n, 0], ijk[n, 1], ijk[n, 2])
@@ -258,6 +260,11 @@ def _rim_kernel(ijk, hull, lo, hi, P, sizes, fx, images, gate, centres, Minv, or
             col, row, inside = pixel_of(P, sizes, c, x, y, z)
             if not inside or not gate[c, row, col]:
                 continue
+            if cast:  # the ray through this pixel's centre meets v first exactly when the buffer says so
+                if owner[c, row, col] == v:
+                    sample_view(P, sizes, fx, images, gate, c, x, y, z, 0.5 * s, r, means, within, nshift)
+                    active[c] = nshift[c] > 0
+                continue
             dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
             dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
             dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
@@ -271,17 +278,20 @@ def _rim_kernel(ijk, hull, lo, hi, P, sizes, fx, images, gate, centres, Minv, or
 
 
 def rim_ratios(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
-               ijk: np.ndarray | None = None, rows: np.ndarray | None = None) -> np.ndarray:
+               ijk: np.ndarray | None = None, rows: np.ndarray | None = None,
+               bufs: ItemBuffers | None = None) -> np.ndarray:
     """The inconsistencies that calibrate the test: of the hull's rim voxels among `ijk` (default: the
     hull's surface voxels) with the views that see them in the hull (see calibrated). rows: the
-    hull's occupied_rows, where the caller has them."""
-    ratio = rim_ratios_of(views, grid, hull, test, surface_indices(hull, rows) if ijk is None else ijk, rows)
+    hull's occupied_rows, where the caller has them; bufs: item buffers cast on the hull, where the
+    caller has them (their owners say who sees what, without marching a ray)."""
+    ratio = rim_ratios_of(views, grid, hull, test, surface_indices(hull, rows) if ijk is None else ijk, rows, bufs)
     return ratio[ratio >= 0]
 
 
 def rim_ratios_of(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
-                  ijk: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
-    """Per voxel of `ijk` (hull surface voxels): its rim inconsistency, -1 where it is not a rim voxel."""
+                  ijk: np.ndarray, rows: np.ndarray | None = None, bufs: ItemBuffers | None = None) -> np.ndarray:
+    """Per voxel of `ijk` (hull surface voxels): its rim inconsistency, -1 where it is not a rim voxel;
+    bufs: as rim_ratios."""
     ratio = np.zeros(len(ijk))
     if len(ijk):
         hull = np.ascontiguousarray(hull, np.uint8)
@@ -291,7 +301,8 @@ def rim_ratios_of(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: Ph
         lo, hi = origin + i0 * grid.voxel_size, origin + np.maximum(i1, i0) * grid.voxel_size
         _rim_kernel(np.ascontiguousarray(ijk, np.int64), hull, lo, hi, views.P, views.sizes, views.fx, views.images,
                     views.gate, centres, Minv, np.asarray(grid.origin, np.float64), grid.voxel_size,
-                    test.test, test.tau2, test.noise2, test.fmax, test.outliers + RIM_DROP, test.r_pixels, ratio)
+                    test.test, test.tau2, test.noise2, test.fmax, test.outliers + RIM_DROP, test.r_pixels,
+                    NO_OWNER if bufs is None else bufs.owner, ratio)
     return ratio
 
 
@@ -305,30 +316,45 @@ def scaled_by(test: PhotoTest, ratios: np.ndarray, quantile: float = CALIBRATION
 
 
 def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: PhotoTest,
-               quantile: float = CALIBRATION_QUANTILE, rows: np.ndarray | None = None) -> PhotoTest:
+               quantile: float = CALIBRATION_QUANTILE, rows: np.ndarray | None = None,
+               bufs: ItemBuffers | None = None, ijk: np.ndarray | None = None) -> PhotoTest:
     """The test with its threshold raised (never lowered) so that `quantile` of the visual hull's rim
     voxels pass with the views that see them in the hull. A rim voxel's centre falls on the silhouette
     edges of RIM_VIEWS views or more, where the hull touches the object: its inconsistency is what this
     rig's lighting (view-dependent shading on the Middlebury sets), noise and calibration make of true
     surface. It depends on the hull and the images only, not on what any carving did, so a frame
     carved from its predecessor's result calibrates as it would from scratch. A no-op without
-    silhouettes or when test.calibrate is off. rows: the hull's occupied_rows, where known."""
+    silhouettes or when test.calibrate is off. rows: the hull's occupied_rows, where known; bufs: item
+    buffers cast on the hull, where cast already (see rim_ratios); ijk: the hull's surface voxels, where
+    listed already."""
     if not test.calibrate or not views.has_silhouettes:
         return test
-    return scaled_by(test, rim_ratios(views, grid, hull, test, rows=rows), quantile)
+    return scaled_by(test, rim_ratios(views, grid, hull, test, ijk, rows, bufs), quantile)
+
+
+def hull_buffers(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray,
+                 ijk: np.ndarray | None = None) -> ItemBuffers:
+    """Item buffers cast on `hull` (uint8 occupancy); ijk: its surface voxels, where listed already."""
+    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+    bufs.cast(hull, surface_indices(hull) if ijk is None else ijk)
+    return bufs
 
 
 def prepare(name: str, views: PhotoViews, grid: VoxelGrid, start: np.ndarray, test: PhotoTest,
             hull: np.ndarray | None, bufs: ItemBuffers | None) -> tuple[np.ndarray, PhotoTest, ItemBuffers]:
     """What a carving method starts with: its own copy of `start`, the test calibrated on the hull
-    (default: start), and item buffers cast on start (unless given)."""
+    (default: start), and item buffers cast on start (unless given). Carving from the hull itself, the
+    calibration reads who sees which rim voxel from those buffers instead of marching rays."""
     if start.shape != grid.shape:
         raise ValueError(f"{name}: start occupancy {start.shape} does not match the grid {grid.shape}")
     occ = np.ascontiguousarray(start, dtype=np.uint8).copy()
-    test = calibrated(views, grid, start if hull is None else hull, test)
+    ijk = None
     if bufs is None:
-        bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
-        bufs.cast(occ, surface_indices(occ))
+        ijk = surface_indices(occ)
+        bufs = hull_buffers(views, grid, occ, ijk)
+    from_hull = hull is None or hull is start
+    test = calibrated(views, grid, start if hull is None else hull, test, bufs=bufs if from_hull else None,
+                      ijk=ijk if from_hull else None)
     return occ, test, bufs
 
 
