@@ -565,6 +565,33 @@ def test_rim_voxels_against_an_erosion(synth_capture):
     assert np.array_equal(rim, count >= gvc.RIM_VIEWS)
 
 
+def test_rim_visibility_from_item_buffers_is_the_marched_one(synth_capture):
+    """Calibrating from the hull's item buffers (who owns the pixel of a rim voxel's centre) gives the rim
+    ratios that marching each view's ray from the hull's bounding box gives, voxel for voxel."""
+    from voxel_carving_ros.carving import gvc
+    from voxel_carving_ros.carving.photo import PhotoTest, PhotoViews
+    from voxel_carving_ros.carving.visual_hull import SilhouetteStack, visual_hull_octree
+    from voxel_carving_ros.grid import surface_indices
+    from voxel_carving_ros.pipeline import grid_for
+
+    cap = Capture(synth_capture("wave", n_cameras=8, frames=1))
+    grid = grid_for(cap.rig, CarverParams(resolution=40))
+    P = cap.rig.projections()
+    frame = cap.frames[0]
+    sils = [cap.mask(c, frame) > 0 for c in cap.rig.names]
+    views = PhotoViews.build(P, [cap.image(c, frame) for c in cap.rig.names], sils)
+    hull, _ = visual_hull_octree(SilhouetteStack.build(P, sils), grid, "carve")
+    ijk = surface_indices(hull)
+    test = PhotoTest(0, 64.0, 4.0, 3.0, 0, 0)
+    marched = gvc.rim_ratios_of(views, grid, hull, test, ijk)
+    read = gvc.rim_ratios_of(views, grid, hull, test, ijk, bufs=gvc.hull_buffers(views, grid, hull, ijk))
+    assert (marched >= 0).sum() > 200 and (marched > 0).sum() > 20
+    assert np.array_equal(marched, read)
+    # and through prepare: carving from the hull calibrates to the scale of marching rays
+    cal = PhotoTest(0, 64.0, 4.0, 3.0, 0, 0, True)
+    assert gvc.prepare("gvc", views, grid, hull, cal, None, None)[1].scale == gvc.calibrated(views, grid, hull, cal).scale
+
+
 def test_unexplained_pixels_against_an_opening():
     """Foreground pixels no voxel of the start explains, opened with a 3x3 square inside each camera's
     box: seeding.unexplained (opened only around what it finds) against OpenCV on the whole box."""
