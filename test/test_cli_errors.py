@@ -444,3 +444,20 @@ def test_an_output_folder_that_cannot_be_made_leaves_none_of_its_parents(own_cap
     last = err.strip().splitlines()[-1]
     assert code == 2 and last.startswith(f"voxel-carving reconstruct: error: {out}: its folder") and "cannot be" in last
     assert not (tmp_path / "new").exists()
+
+
+def test_an_output_whose_writer_fails_leaves_none_of_the_folders_made_for_it(tmp_path):
+    """output_path makes the missing folders of the output; when the writer then fails, it takes them
+    away again (while empty) with its temporary, and keeps folders that were there before."""
+    from voxel_carving_ros.outputs import output_path
+
+    (tmp_path / "there").mkdir()
+    out = tmp_path / "there" / "a" / "b" / "out.ply"
+    with pytest.raises(RuntimeError, match="writer failed"):
+        with output_path(out) as tmp:
+            tmp.write_bytes(b"half a file")
+            raise RuntimeError("writer failed")
+    assert list(tmp_path.iterdir()) == [tmp_path / "there"] and list((tmp_path / "there").iterdir()) == []
+    with output_path(out) as tmp:  # and on success they stay, with the output
+        tmp.write_bytes(b"a file")
+    assert out.read_bytes() == b"a file"

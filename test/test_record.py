@@ -310,6 +310,11 @@ def test_duration_stops_and_a_recording_of_nothing_is_no_file_and_exit_2(tmp_pat
     assert _cli(["-o", str(deep), "--topics", "/ok", "bad topic!"]) == 2
     assert "not a valid topic name" in capsys.readouterr().err
     assert list((tmp_path / "kept").iterdir()) == []
+    # 'new/../kept' is the folder kept, which exists: nothing of it is taken away, and nothing is left
+    (tmp_path / "kept" / "empty").mkdir()
+    dotted = tmp_path / "new" / ".." / "kept" / "empty" / "d.mcap"
+    assert _cli(["-o", str(dotted), "--topics", "/nobody", "--duration", "0.3"]) == 2
+    assert (tmp_path / "kept" / "empty").is_dir() and not (tmp_path / "new").exists()
 
 
 def test_settle_replaces_an_old_bag_only_with_a_recording_that_holds_messages(tmp_path):

@@ -148,6 +148,9 @@ def make_parent(out, place: Path) -> list[Path]:
     """The folder the output goes in, created where missing (the folders made, outermost first); a path
     through a file, or a folder that cannot be made (read-only, no permission), is refused naming the
     output."""
+    # '..' resolved first, for the check and the mkdir alike: 'new/../old' names the folder 'old', which
+    # exists, not a 'new/..' and a 'new/../old' to be made (and later removed)
+    place = Path(os.path.abspath(place))
     # os.path.exists: False (not an error) for a name the file system refuses, which mkdir then reports
     missing = [a for a in (place.parent, *place.parent.parents) if not os.path.exists(a)][::-1]
     try:
@@ -188,7 +191,7 @@ def output_path(out, inputs=(), overwrite: bool = False, ours=None):
             raise OutputError(f"{out}: is the working directory (or holds it); choose another folder")
     elif out.is_dir():
         raise OutputError(f"{out}: is a folder, the output a file")
-    make_parent(out, place)
+    made = make_parent(out, place)  # removed again (while empty) when nothing is written
     # the output's suffix at the end too: image writers pick the format by it
     tmp = place.with_name(f".{place.name}.partial-{os.getpid()}{place.suffix}")
     _remove(tmp)
@@ -197,11 +200,13 @@ def output_path(out, inputs=(), overwrite: bool = False, ours=None):
         yield tmp
     except OSError as e:  # the temporary beside the output cannot be written: name the output
         _remove(tmp)
+        remove_folders(made)
         if e.filename is not None and str(e.filename).startswith(str(tmp)):
             raise OutputError(f"{out}: cannot be written ({e.strerror})") from None
         raise
     except BaseException:
         _remove(tmp)
+        remove_folders(made)
         raise
     if place.is_dir() and not tmp.is_dir():
         _remove(tmp)
