@@ -186,9 +186,10 @@ def test_time_going_back_restarts_matching():
 
 def test_a_loop_shorter_than_jump_back_restarts_when_every_camera_went_back():
     """A 0.5 s bag looped (shorter than jump_back): every camera's stamps go back below its own last
-    one, and matching starts over once all have; each later loop loses only its first frame set (the
-    first cameras' first messages came before the last one showed the restart). A camera that lags
-    behind the others, its stamps still going forward, never counts as time going back."""
+    one, and matching starts over once all have stayed back for two messages; each later loop loses
+    only its first two frame sets (the first cameras' messages came before the last one showed the
+    restart). A camera that lags behind the others, its stamps still going forward, never counts as
+    time going back, nor do one late message from each camera in the same burst."""
     sync = ApproxTimeSync(["a", "b", "c"], slop=0.005, queue_size=5, jump_back=1.0)
     period = 33 * MS
     stamps = []
@@ -198,7 +199,21 @@ def test_a_loop_shorter_than_jump_back_restarts_when_every_camera_went_back():
                 stamps += [s.stamp_ns for s in sync.add(ch, 10**9 + f * period, f)]
     stamps += [s.stamp_ns for s in sync.flush()]
     one = [10**9 + f * period for f in range(15)]
-    assert stamps == one + one[1:] + one[1:] and sync.jumps == 2
+    assert stamps == one + one[2:] + one[2:] and sync.jumps == 2
+
+    burst = ApproxTimeSync(["a", "b"], slop=0.005, queue_size=5, jump_back=1.0)
+    got = []
+    for f in list(range(10)) + [11, 12, 13]:  # frame 10 of both comes late, after frame 13
+        for ch in ("a", "b"):
+            got += [s.stamp_ns for s in burst.add(ch, 10**9 + f * period, f)]
+    for ch in ("a", "b"):
+        got += [s.stamp_ns for s in burst.add(ch, 10**9 + 10 * period, 10)]
+    for f in range(14, 20):
+        for ch in ("a", "b"):
+            got += [s.stamp_ns for s in burst.add(ch, 10**9 + f * period, f)]
+    got += [s.stamp_ns for s in burst.flush()]
+    assert burst.jumps == 0 and burst.stats["a"].drops["stale"] == burst.stats["b"].drops["stale"] == 1
+    assert got == [10**9 + f * period for f in range(20) if f != 10]
 
     lag = ApproxTimeSync(["a", "b", "c"], slop=0.005, queue_size=5, jump_back=1.0)
     for f in range(40):  # c is 10 frames (330 ms) behind a and b, always going forward
