@@ -134,6 +134,25 @@ def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):
     with pytest.raises(BagError, match=r"no frame set can be carved \(degraded_mode: wait\): camera 'cam2' has no "
                                        r"image topic"):
         process_bag(cut, tmp_path / "out2.mcap", CarverParams(resolution=32, degraded_mode="wait"))
+    # nothing of cam2 at all, its background neither: background subtraction for the others still carves,
+    # and a camera that has images but no background is still refused, named
+    from voxel_carving_ros.bag import BagWriter
+
+    for drop, clouds in (("cam2", 4), ("cam1", None)):
+        bare = tmp_path / f"bare_{drop}.mcap"
+        contents = BagContents()
+        with BagWriter(bare) as w:
+            for m in read_bag(cut, contents=contents):
+                w.write(m.topic, m.type_name, m.data, m.log_time)
+            for name, blob in contents.attachments.items():
+                if name != f"background/{drop}.png":
+                    w.attach(name, blob)
+        params = CarverParams(resolution=32, silhouettes="background")
+        if clouds is None:
+            with pytest.raises(BagError, match=r"no background attachment for cam1; set background_dir"):
+                process_bag(bare, tmp_path / "out4.mcap", params, report=lambda line: None)
+        else:
+            assert process_bag(bare, tmp_path / "out3.mcap", params, report=lambda line: None)["clouds"] == clouds
 
 
 def test_replay_publishes_with_timing(cap_dir, tmp_path):

@@ -285,10 +285,6 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
 
     meta = bag_attachments(path, rig_file)
     p = resolve_silhouettes(path, meta, params or CarverParams(), info)
-    if p.silhouettes == "background" and not p.background_dir and len(meta.backgrounds) < len(meta.rig.cameras):
-        missing = [c for c in meta.rig.names if c not in meta.backgrounds]
-        raise BagError(f"{path}: silhouettes 'background' but no background attachment for {', '.join(missing)}; "
-                       f"set background_dir or use another silhouette source")
     absent, uncoloured = absent_cameras(path, meta.rig, p)
     for why in uncoloured.values():  # carved from its masks; colours need every camera's image
         report(f"{path}: {why}: the clouds are not coloured")
@@ -304,6 +300,11 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         meta.rig = meta.rig.subset(kept)
         if p.carve_votes > len(kept):  # as live, where votes are bounded by the cameras that publish
             p = p.replace(carve_votes=len(kept))
+    # (after the cameras the bag has nothing of are set aside: those need no background either)
+    missing = [c for c in meta.rig.names if c not in meta.backgrounds]
+    if p.silhouettes == "background" and not p.background_dir and missing:
+        raise BagError(f"{path}: silhouettes 'background' but no background attachment for {', '.join(missing)}; "
+                       f"set background_dir or use another silhouette source")
     topics = _camera_topics(meta.rig)
     overrides = [Parameter(k, value=v) for k, v in p.to_dict().items() if k != "rig_file"
                  and not (isinstance(v, list) and not v)]
