@@ -42,11 +42,16 @@ def load_base(base: Path):
     if not (pkg / "pipeline.py").is_file():
         raise SystemExit(f"--base {base}: no voxel_carving_ros/pipeline.py there (expected a checkout of this repo)")
     dest = base / ".bench_ab" / "base_vc"
+    copied = set()
     for src in pkg.rglob("*"):
         if src.suffix in (".py", ".xml") and "__pycache__" not in src.parts:
             out = dest / src.relative_to(pkg)
             out.parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(src, out)
+            copied.add(out)
+    for old in list(dest.rglob("*.py")) + list(dest.rglob("*.xml")):  # a module the checkout no longer has
+        if old not in copied and "__pycache__" not in old.parts:
+            old.unlink()
     sys.path.insert(0, str(dest.parent))
     return importlib.import_module("base_vc.pipeline"), importlib.import_module("base_vc.params")
 

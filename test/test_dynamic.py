@@ -82,6 +82,27 @@ def test_seeded_matches_scratch(synth_capture, scene, method):
     assert rec.stream.resets == 0
 
 
+def test_the_start_count_is_the_start(synth_capture, monkeypatch):
+    """SeedReport.start_voxels (counted by the kernel that writes the start, plus what the detections add)
+    is the number of voxels of the start the carving is handed, on every seeded frame set, detections
+    included (the jumping ball of `fast`)."""
+    import voxel_carving_ros.pipeline as pipeline_module
+
+    seen = []
+
+    class Counted(pipeline_module.SeededStart):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            seen.append((self.report.seeded, self.report.start_voxels, int(np.count_nonzero(self.start)),
+                         self.report.detections))
+
+    monkeypatch.setattr(pipeline_module, "SeededStart", Counted)
+    run_stream(synth_capture("fast", **SCENES["fast"]), method="gvc", dynamic=True, seed_reset_share=1.0)
+    seeded = [s for s in seen if s[0]]
+    assert len(seeded) == len(seen) == SCENES["fast"]["frames"] - 1 and all(s[3] > 0 for s in seeded)
+    assert all(reported == counted > 0 for _, reported, counted, _ in seeded), seeded
+
+
 def test_a_small_seed_radius_still_follows_motion(synth_capture):
     """With a motion bound far below the motion, moved voxels are outside the seed: the detections keep
     the model right (slower, not wrong)."""
@@ -589,7 +610,8 @@ def test_rim_visibility_from_item_buffers_is_the_marched_one(synth_capture):
     assert np.array_equal(marched, read)
     # and through prepare: carving from the hull calibrates to the scale of marching rays
     cal = PhotoTest(0, 64.0, 4.0, 3.0, 0, 0, True)
-    assert gvc.prepare("gvc", views, grid, hull, cal, None, None)[1].scale == gvc.calibrated(views, grid, hull, cal).scale
+    marched_scale = gvc.calibrated(views, grid, hull, cal).scale
+    assert gvc.prepare("gvc", views, grid, hull, cal, None, None)[1].scale == marched_scale
 
 
 def test_unexplained_pixels_against_an_opening():
