@@ -637,3 +637,35 @@ def test_unexplained_pixels_against_an_opening():
                                             borderType=cv2.BORDER_CONSTANT, borderValue=0)
     assert total == count
     assert want.sum() > 150 and np.array_equal(bad, want)
+
+
+def test_mark_owners_against_the_plain_rule():
+    """The owners marked for testing: of a changed pixel, in the slab the rolling refresh takes, or last
+    found doubtful; the kernel (slab index without a division) against a plain loop, owners on the slab
+    boundaries included, on grids whose planes are not powers of two."""
+    from voxel_carving_ros.carving import seeding
+
+    rng = np.random.default_rng(0)
+    B, period = seeding.BLOCK, 3
+    for shape in [(40, 40, 40), (37, 53, 29), (130, 64, 64)]:
+        n = int(np.prod(shape))
+        C, H, W = 3, 50, 60
+        owner = rng.integers(-1, n, (C, H, W)).astype(np.int32)
+        slab = B * shape[1] * shape[2]
+        edges = np.arange(200) // 2 * slab - np.arange(200) % 2  # a slab's first voxel and the one before
+        owner.flat[:200] = np.where(edges < n, edges, -1)
+        pixels = (rng.random((C, H, W)) < 0.1).astype(np.uint8)
+        box = np.array([[3, 5, 50, 40]] * C)
+        ratios = rng.random(n).astype(np.float32)
+        for phase in range(period):
+            out = np.zeros(n, np.uint8)
+            seeding.mark_owners(owner, pixels, box, np.zeros(shape, np.uint8), phase, period, B, ratios, 0.9, out)
+            want = np.zeros(n, np.uint8)
+            for c in range(C):
+                for row in range(5, 45):
+                    for col in range(3, 53):
+                        v = int(owner[c, row, col])
+                        plane = v // (shape[1] * shape[2])
+                        if v >= 0 and (pixels[c, row, col] or (plane // B) % period == phase or ratios[v] > 0.9):
+                            want[v] = 1
+            assert np.array_equal(out, want), (shape, phase)

@@ -289,21 +289,37 @@ def marked_ids(flags: np.ndarray) -> np.ndarray:
     return flagged_ids(flags)
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
 def mark_owners(owner, pixels, box, occ, phase, period, B, ratios, doubt, out):
     """out[v] = 1 for the owners v of the marked `pixels` (C, H, W), those whose block of x-index a has
     a % period == phase (the rolling refresh), and those whose last inconsistency (ratios) is above
     `doubt`: noise may carve them now; box (C, 4) x, y, w, h: where pixels are owned."""
+    nx, ny, nz = occ.shape
+    slab = B * ny * nz  # voxels per block of x-index a: v's is v // slab
+    refresh = (np.arange(-(-nx // B)) % period == phase).astype(np.uint8)
+    _mark_owners_kernel(owner, pixels, np.asarray(box, np.int64), slab, 1.0 / slab, refresh, ratios, doubt, out)
+
+
+@nb.njit(cache=True, nogil=True, parallel=True)
+def _mark_owners_kernel(owner, pixels, box, slab, inv, refresh, ratios, doubt, out):
     C, H, W = owner.shape
-    ny, nz = occ.shape[1], occ.shape[2]
     for q in nb.prange(C * H):
         c, row = q // H, q % H
         if row < box[c, 1] or row >= box[c, 1] + box[c, 3]:
             continue
         for col in range(box[c, 0], box[c, 0] + box[c, 2]):
             v = owner[c, row, col]
-            if v >= 0 and (pixels[c, row, col] or (v // (ny * nz) // B) % period == phase or ratios[v] > doubt):
-                out[v] = 1
+            if v < 0:
+                continue
+            if not pixels[c, row, col]:
+                # v // slab without an integer division a pixel: the product is within one of it (v < 2^31)
+                a = int(v * inv)
+                if a * slab > v:
+                    a -= 1
+                elif (a + 1) * slab <= v:
+                    a += 1
+                if not refresh[a] and not ratios[v] > doubt:
+                    continue
+            out[v] = 1
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
