@@ -41,3 +41,24 @@ assert main(['demo']) == 2   # needs ROS: a one-line error, no traceback
     assert r.returncode == 0, r.stderr
     assert "demo needs ROS 2 (rclpy)" in r.stderr and "Traceback" not in r.stderr
     assert "1.0000" in r.stdout  # the octree hull equals the brute-force reference
+
+
+def test_kernel_caches_stay_out_of_the_package(tmp_path):
+    """numba's cache of our kernels goes to the user's cache folder (or NUMBA_CACHE_DIR), not beside the
+    sources: in an installed package those files outlive an uninstall and turn voxel_carving_ros/ into
+    a namespace package that hides the next install. Whether numba is imported before us or not."""
+    import os
+
+    show = ("import voxel_carving_ros.carving.visual_hull as vh\n"
+            "print(vh._octree_kernel._cache._cache_path)\n")
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+    for first in ("", "import numba\n"):
+        r = subprocess.run([sys.executable, "-c", first + show], capture_output=True, text=True, timeout=120,
+                           env={**env, "XDG_CACHE_HOME": str(tmp_path / "cache")})
+        assert r.returncode == 0, r.stderr
+        path = Path(r.stdout.strip())
+        assert path.is_relative_to(tmp_path / "cache" / "voxel_carving_ros" / "numba"), (first, path)
+        assert not path.is_relative_to(PKG)
+    r = subprocess.run([sys.executable, "-c", show], capture_output=True, text=True, timeout=120,
+                       env={**env, "NUMBA_CACHE_DIR": str(tmp_path / "mine")})
+    assert Path(r.stdout.strip()).is_relative_to(tmp_path / "mine"), r.stdout + r.stderr

@@ -4,5 +4,27 @@ The package root and its modules (camera, rig, grid, silhouette, visual_hull, ..
 algorithm library: numpy, numba and OpenCV only, no ROS import. The ROS layer lives in
 ``voxel_carving_ros.ros`` and is imported only by the node executables.
 """
+import os
+import sys
 
 __version__ = "0.1.0"
+
+
+def numba_cache_dir() -> str | None:
+    """Where our numba kernels are cached: NUMBA_CACHE_DIR when set, else the user's cache folder
+    (XDG_CACHE_HOME or ~/.cache)/voxel_carving_ros/numba; None where neither can be named."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return os.environ["NUMBA_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.expanduser(os.path.join("~", ".cache"))
+    return os.path.join(base, "voxel_carving_ros", "numba") if os.path.isabs(base) else None
+
+
+# numba caches a kernel beside its source by default: inside an installed package those are files pip
+# does not know, so an uninstall leaves voxel_carving_ros/ behind (a namespace package without
+# __init__.py) and it hides an editable install made after it. Set before any kernel is defined; a
+# folder that cannot be written makes numba fall back to the source's __pycache__.
+_CACHE = numba_cache_dir()
+if _CACHE:
+    os.environ.setdefault("NUMBA_CACHE_DIR", _CACHE)
+    if "numba" in sys.modules:  # imported before us: its configuration has read the environment already
+        sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
