@@ -62,3 +62,19 @@ def test_kernel_caches_stay_out_of_the_package(tmp_path):
     r = subprocess.run([sys.executable, "-c", show], capture_output=True, text=True, timeout=120,
                        env={**env, "NUMBA_CACHE_DIR": str(tmp_path / "mine")})
     assert Path(r.stdout.strip()).is_relative_to(tmp_path / "mine"), r.stdout + r.stderr
+
+
+def test_no_kernel_has_an_array_default():
+    """A numba kernel's default argument that is an array enters its cache key by identity, so every new
+    process compiles the kernel again and adds a file to the cache (seeding.add_detections did: 4-5 s
+    at every start of a photo method). Every default of a jitted function is a plain constant."""
+    import ast
+
+    found = []
+    for path in sorted(PKG.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.FunctionDef) and any("jit" in ast.unparse(d) for d in node.decorator_list):
+                defaults = node.args.defaults + [d for d in node.args.kw_defaults if d is not None]
+                found += [f"{path.name}:{node.name}={ast.unparse(d)}" for d in defaults
+                          if not isinstance(d, ast.Constant)]
+    assert not found, found

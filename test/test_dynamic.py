@@ -445,12 +445,12 @@ def test_detections_grow_along_the_hull():
     start[2:4, 2:4, 2:4] = 1
     blocks = np.zeros(seeding.block_shape(hull.shape), np.uint8)
     blocks[1, 1, 1] = 1          # voxels 4..7: the far corner of the first body
-    added = seeding.add_detections(start, hull, blocks, seeding.BLOCK, True)
+    added = seeding.add_detections(start, hull, blocks, seeding.BLOCK, True, seeding.NO_VOXELS)
     want = hull.copy()
     want[2:4, 10:14, 2:4] = 0
     assert np.array_equal(start, want) and added == int(want.sum()) - 8
     start = np.zeros_like(hull)
-    seeding.add_detections(start, hull, blocks, seeding.BLOCK, False)  # no growth: the block only
+    seeding.add_detections(start, hull, blocks, seeding.BLOCK, False, seeding.NO_VOXELS)  # no growth: the block only
     assert np.array_equal(start[4:8, 4:8, 4:8], hull[4:8, 4:8, 4:8]) and start.sum() == hull[4:8, 4:8, 4:8].sum()
 
 

@@ -328,7 +328,8 @@ class SeededStart:
         found = seeding.detection_blocks(bad, views.P, views.sizes, grid)
         if found.any():
             before_found = start.copy()
-            more = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes))
+            more = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes,
+                                              seeding.NO_VOXELS))
             if more:
                 bufs.update(start, views.gate, box, seeding.added_indices(start, before_found, rows), gained, dirty)
             added += more

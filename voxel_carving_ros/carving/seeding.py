@@ -403,8 +403,9 @@ def detection_blocks(bad: np.ndarray, P: np.ndarray, sizes: np.ndarray, grid: Vo
 
 
 @nb.njit(cache=True, nogil=True)
-def add_detections(start, hull, blocks, B, grow, voxels=NO_VOXELS):
-    """start |= the hull's voxels in the marked blocks (edge B voxels) and the marked `voxels`, and with
+def add_detections(start, hull, blocks, B, grow, voxels):
+    """start |= the hull's voxels in the marked blocks (edge B voxels) and the marked `voxels` (NO_VOXELS:
+    none; no default: numba keys its cache by an array default's identity, a new compile each run), and with
     `grow` every hull voxel connected to them (26-neighbours) outside start: a body that is new or
     moved beyond the seed is only partly found (where other voxels cover its pixels in every view it
     is not), but it is connected. Returns how many voxels were added."""
@@ -458,7 +459,7 @@ def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     box = np.tile(np.array([0, 0, bad.shape[2], bad.shape[1]], np.int64), (len(P), 1))
     changed = changed_pixels(images, bad, images, bad, 10.0, box)
     found = detection_blocks(bad, P, sizes, grid)
-    add_detections(occ.copy(), occ, found, BLOCK, True)
+    add_detections(occ.copy(), occ, found, BLOCK, True, NO_VOXELS)
     add_detections(occ.copy(), occ, NO_BLOCKS, BLOCK, True, occ)
     unexplained(bad, np.full(bad.shape, -1, np.int32), box)
     within_reach(bad, np.zeros((1, 3), np.int64), P, sizes, grid)
