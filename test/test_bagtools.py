@@ -436,6 +436,17 @@ def test_demo_refuses_its_input_and_foreign_files_but_reruns(tmp_path, capsys, m
     assert (tmp_path / "d" / "notes.txt").read_text() == "mine"
 
 
+def test_demo_renders_from_raw_images_too(cap_dir, tmp_path, capsys, monkeypatch):
+    """A bag of raw Image topics (capture-to-bag's default, what `record` takes from raw cameras): the
+    renders take the first camera's raw images as they take compressed ones."""
+    monkeypatch.chdir(tmp_path)
+    capture_to_bag(cap_dir, tmp_path / "raw.mcap", rate=15.0, masks=False)
+    assert main(["demo", "--bag", "raw.mcap", "--out", "d", "--set", "resolution=24"]) == 0
+    out = capsys.readouterr().out
+    assert "4 occupancy clouds" in out and "renders: d/frame_" in out, out
+    assert len(list((tmp_path / "d").glob("frame_*.png"))) == 3
+
+
 def test_bag_to_capture_reports_what_the_synchroniser_dropped(cap_dir, tmp_path, capsys):
     """Frames that share a stamp form one set, the others are stale: said by camera and cause, not
     '1 frame sets (0 messages skipped)'."""

@@ -570,11 +570,11 @@ def find_sample_bag() -> Path:
 def cmd_demo(args) -> int:
     _ros("demo")
     from rclpy.serialization import deserialize_message
-    from sensor_msgs.msg import CompressedImage, PointCloud2
+    from sensor_msgs.msg import CompressedImage, Image, PointCloud2
 
     from .bag import read_bag
     from .ros.bagtools import bag_attachments, process_bag, resolve_silhouettes
-    from .ros.convert import compressed_to_rgb, read_pointcloud2
+    from .ros.convert import compressed_to_rgb, image_to_rgb, read_pointcloud2
 
     bag = Path(args.bag) if args.bag else find_sample_bag()
     out_bag, out_dir = Path(f"{args.out}.mcap"), Path(args.out)
@@ -609,10 +609,15 @@ def cmd_demo(args) -> int:
         _compare_with_scratch(bag, out_bag, params, st)
     # the results, read back from the output bag like any user would
     first_cam = meta.rig.cameras[0]
-    inputs = {}
-    for bm in read_bag(bag, topics=[(first_cam.image_topic or f"/{first_cam.name}/image_raw") + "/compressed"]):
-        m = deserialize_message(bm.data, CompressedImage)
-        inputs[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = compressed_to_rgb(m, bm.topic)
+    raw = first_cam.image_topic or f"/{first_cam.name}/image_raw"
+    inputs = {}  # the first camera's images, raw or compressed, by stamp: the renders' input column
+    for bm in read_bag(bag, topics=[raw, raw + "/compressed"]):
+        if bm.topic == raw:
+            m = deserialize_message(bm.data, Image)
+            inputs[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = image_to_rgb(m, bm.topic)
+        else:
+            m = deserialize_message(bm.data, CompressedImage)
+            inputs[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = compressed_to_rgb(m, bm.topic)
     names = {v: k for k, v in meta.frames.items()}
     from .grid import VoxelGrid, surface_voxels
     from .pipeline import grid_for
@@ -648,7 +653,11 @@ def cmd_demo(args) -> int:
         for name, n, iou, iou_hull in rows:
             print(f"{name:>8} {n:>8} {iou:13.3f} {iou_hull:11.3f}")
         print(f"{'mean':>8} {'':>8} {np.mean([r[2] for r in rows]):13.3f} {np.mean([r[3] for r in rows]):11.3f}")
-    print(f"renders: {', '.join(str(p) for p in pngs)}")
+    if pngs:
+        print(f"renders: {', '.join(str(p) for p in pngs)}")
+    else:
+        print(f"renders: none ({bag} has no image of camera '{first_cam.name}' at the stamps of the clouds "
+              f"rendered, on {raw} or {raw}/compressed)")
     return 0
 
 
