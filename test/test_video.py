@@ -103,7 +103,9 @@ def test_import_video_errors_name_the_input(videos, tmp_path, capsys):
     (src / "cam1" / "video.avi").write_bytes(b"not a video")
     refused(["import-video", src, tmp_path / "o5"], "cam1/video.avi", "not a video")
     refused(["import-video", tmp_path / "nowhere", tmp_path / "o6"], "nowhere", "not found")
-    assert not any((tmp_path / f"o{i}").exists() for i in range(1, 7))
+    (src / "cam1" / "video.avi").unlink()  # a camera folder without its video: named, not left out quietly
+    refused(["import-video", src, tmp_path / "o7"], "cam1: has config.xml", "but no video.avi")
+    assert not any((tmp_path / f"o{i}").exists() for i in range(1, 8))
 
 
 def test_import_video_of_uneven_recordings(videos, tmp_path, capsys):

@@ -92,10 +92,17 @@ def median_background(path: Path, count: int = BACKGROUND_FRAMES) -> np.ndarray:
     return np.median(np.stack(stack), axis=0).round().astype(np.uint8)
 
 
-def camera_folders(src: Path, video: str) -> list[Path]:
-    """The subfolders of SRC that hold a `video` file, by name: one camera each."""
+def camera_folders(src: Path, video: str, also: tuple = ()) -> list[Path]:
+    """The subfolders of SRC that hold a `video` file, by name: one camera each. A subfolder that holds
+    one of the camera files `also` (its calibration, its background video) but no `video` is refused
+    by name: a camera left out of the rig without a word."""
     if not src.is_dir():
         raise CaptureError(f"{src}: source folder not found")
+    for d in sorted(d for d in src.iterdir() if d.is_dir() and not (d / video).is_file()):
+        has = [name for name in also if name and (d / name).is_file()]
+        if has:
+            raise CaptureError(f"{d}: has {' and '.join(has)} but no {video}; every camera folder needs its video "
+                               f"(move the folder out of {src} to import without that camera)")
     folders = sorted(d for d in src.iterdir() if d.is_dir() and (d / video).is_file())
     if not folders:
         raise CaptureError(f"{src}: no camera folder holds a {video} (expected SRC/<camera>/{video})")
@@ -111,7 +118,7 @@ def import_video(src, out, frames: range = range(0, END), *, video: str = "video
     the calibration frame's pose in the rig's world (4x4); `volume`: (min, max), else estimated as
     the box the cameras see together. Returns what was written (frames, cameras, volume)."""
     src, out = Path(src), Path(out)
-    folders = camera_folders(src, video)
+    folders = camera_folders(src, video, (calibration, background))
     cams, corrections = [], {}
     for folder in folders:
         f = folder / calibration
