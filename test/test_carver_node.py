@@ -412,6 +412,16 @@ def test_parameters_live_rebuild_and_rejection(env, small_capture):
     xyz = read_pointcloud2(h.clouds[-1])[0]
     assert 0 < len(xyz) < n_before / 4  # 24 instead of 64 voxels an edge: far fewer voxels
     assert node._reconstructor(tuple(h.cap.rig.names)).grid.shape[0] == 24
+    # the volume one corner at a time (as `ros2 param set` does): the other corner stays the rig's
+    lo, hi = (np.asarray(v, float) for v in h.cap.rig.volume)
+    r = node.set_parameters([Parameter("volume_min", value=list(lo + 0.25 * (hi - lo)))])[0]
+    assert r.successful, r.reason
+    grid = node._reconstructor(tuple(h.cap.rig.names)).grid
+    assert np.allclose(grid.min, lo + 0.25 * (hi - lo)) and np.all(grid.max <= hi + 1e-9)
+    r = node.set_parameters([Parameter("volume_max", value=list(lo + 0.1 * (hi - lo)))])[0]  # below volume_min
+    assert not r.successful and "volume" in r.reason and "below" in r.reason, r.reason
+    r = node.set_parameters([Parameter("volume_max", value=list(hi))])[0]
+    assert r.successful, r.reason
 
 
 def test_reset_service_clears_queues(env, small_capture):

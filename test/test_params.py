@@ -24,7 +24,6 @@ def test_defaults_valid_and_documented():
     ({"mask_threshold": 300}, "mask_threshold"),
     ({"bg_threshold": float("nan")}, "bg_threshold"),
     ({"volume_min": [0, 0]}, "volume_min"),
-    ({"volume_min": [0, 0, 0]}, "volume_min/volume_max"),
     ({"volume_min": [0, 0, 0], "volume_max": [1, -1, 1]}, "volume_min"),
 ])
 def test_rejects_named(changes, name):

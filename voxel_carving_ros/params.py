@@ -45,9 +45,9 @@ class CarverParams:
                            rebuild=True)
     resolution: int = _p(128, "voxels along the longest volume edge when voxel_size is 0", lo=1, hi=2048,
                          rebuild=True)
-    volume_min: list = _p([], "working volume min corner [x, y, z] in the rig frame; empty = rig's volume",
+    volume_min: list = _p([], "working volume min corner [x, y, z] in the rig frame; empty = the rig's volume's",
                           rebuild=True)
-    volume_max: list = _p([], "working volume max corner [x, y, z]; empty = rig's volume", rebuild=True)
+    volume_max: list = _p([], "working volume max corner [x, y, z]; empty = the rig's volume's", rebuild=True)
     # --- carving -----------------------------------------------------------------------------
     method: str = _p("visual_hull", "reconstruction method: visual_hull (silhouettes only), or the photo hull by "
                                     "voxel_coloring (one depth-ordered pass; cameras on one side of the volume), "
@@ -169,9 +169,9 @@ class CarverParams:
         if self.workers > 1 and self.dynamic and self.method in PHOTO_METHODS:
             raise ParamError(f"workers: {self.workers} carves frame sets side by side, but method {self.method} with "
                              f"dynamic: true carves each from the one before: set workers: 1 or dynamic: false")
-        if bool(self.volume_min) != bool(self.volume_max):
-            raise ParamError("volume_min/volume_max: give both or neither")
-        if self.volume_min and any(a >= b for a, b in zip(self.volume_min, self.volume_max)):
+        # one corner alone replaces that corner of the rig's volume (grid_for checks the box it makes): one
+        # parameter at a time is how `ros2 param set` and the set_parameters service change them
+        if self.volume_min and self.volume_max and any(a >= b for a, b in zip(self.volume_min, self.volume_max)):
             raise ParamError(f"volume_min: {self.volume_min} must be below volume_max {self.volume_max} "
                              f"on every axis")
         return self

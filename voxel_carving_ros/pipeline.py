@@ -53,14 +53,17 @@ def numba_threading_layer() -> str:
 
 
 def grid_for(rig: Rig, p: CarverParams) -> VoxelGrid:
-    """The working grid: the parameters' volume if given, else the rig's, at voxel_size or resolution."""
-    if p.volume_min:
-        lo, hi, what = np.asarray(p.volume_min, float), np.asarray(p.volume_max, float), "volume_min/volume_max"
-    elif rig.volume is not None:
-        lo, hi, what = rig.volume[0], rig.volume[1], f"{rig.source}: volume"
-    else:
-        raise FrameSetError(f"volume: {rig.source} has no 'volume' and no volume_min/volume_max was given "
+    """The working grid: the rig's volume with the corners the parameters give (volume_min, volume_max)
+    in its place, at voxel_size or resolution."""
+    given = [name for name in ("volume_min", "volume_max") if getattr(p, name)]
+    if rig.volume is None and len(given) < 2:
+        no = "no volume_min/volume_max was" if not given else f"only {given[0]} was"
+        raise FrameSetError(f"volume: {rig.source} has no 'volume' and {no} given "
                             f"(use --bounds XMIN YMIN ZMIN XMAX YMAX ZMAX)")
+    lo = np.asarray(p.volume_min, float) if p.volume_min else rig.volume[0]
+    hi = np.asarray(p.volume_max, float) if p.volume_max else rig.volume[1]
+    what = (f"{rig.source}: volume" if not given else "/".join(given) if len(given) == 2
+            else f"{given[0]} with {rig.source}'s volume")
     if p.voxel_size > 0:
         return VoxelGrid.from_bounds(lo, hi, p.voxel_size, what)
     return VoxelGrid.auto(lo, hi, p.resolution, what)
