@@ -954,3 +954,24 @@ def test_workers_need_a_thread_safe_numba_layer(env, small_capture, monkeypatch)
     with pytest.raises(ParamError, match=r"workers: 2 needs numba's omp or tbb threading layer .* has workqueue"):
         make_node(env, small_capture, workers=2)
     make_node(env, small_capture, workers=1)  # one worker runs on any layer
+
+
+def test_a_link_says_when_its_publisher_left():
+    """auto reliability: no publisher yet, then the publishers' reliability, and once they are gone (a
+    replay that ended) 'no publisher now' with the reliability kept, not 'no publisher yet' beside the
+    messages the camera received."""
+    from types import SimpleNamespace
+
+    from rclpy.qos import ReliabilityPolicy
+
+    from voxel_carving_ros.ros.qos import NO_PUBLISHER, CameraLink
+
+    pubs = []
+    node = SimpleNamespace(get_publishers_info_by_topic=lambda topic: list(pubs))
+    link = CameraLink("cam0", "/cam0/image_raw", PointCloud2, lambda m: None)  # (the class is not used here)
+    assert link.wanted(node, "auto") == ("best_effort", NO_PUBLISHER)
+    pubs.append(SimpleNamespace(qos_profile=SimpleNamespace(reliability=ReliabilityPolicy.RELIABLE)))
+    assert link.wanted(node, "auto") == ("reliable", "auto: 1 reliable publisher")
+    link.reliability = "reliable"  # what follow() subscribed with
+    pubs.clear()
+    assert link.wanted(node, "auto") == ("reliable", "auto: no publisher now, reliable kept")

@@ -40,7 +40,7 @@ from ..rig import Rig
 from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
 from . import cdr, parameters
-from .qos import NO_PUBLISHER, CameraLink, camera_qos
+from .qos import NO_PUBLISHER, PUBLISHER_GONE, CameraLink, camera_qos
 from .spin import name_os_thread, run_node
 from .taker import Taker
 from .convert import (ConversionError, box_lines, camera_info_intrinsics, compressed_to_mono, compressed_to_rgb,
@@ -251,7 +251,7 @@ class CarverNode(Node):
         reliability (auto; the messages in flight while a subscription is remade are lost, so this
         settles fast when cameras start), and say what can never match."""
         self._link_ticks += 1
-        waiting = any(link.why == NO_PUBLISHER for link in self.links.values())
+        waiting = any(link.why.startswith((NO_PUBLISHER, PUBLISHER_GONE)) for link in self.links.values())
         if not waiting and self._link_ticks % 4:
             return
         for link in self.links.values():

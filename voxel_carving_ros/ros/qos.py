@@ -12,6 +12,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from ..params import CarverParams
 
 NO_PUBLISHER = "auto: no publisher yet"
+PUBLISHER_GONE = "auto: no publisher now"  # after one was seen (a replay that ended): the reliability is kept
 
 
 def camera_qos(p: CarverParams, reliability: str | None = None, publisher: bool = False) -> QoSProfile:
@@ -36,6 +37,7 @@ class CameraLink:
         self.sub = None
         self.reliability, self.why = "", ""
         self.lost = 0
+        self.seen = False  # a publisher was seen on the topic
 
     def wanted(self, node, setting: str) -> tuple[str, str]:
         """The reliability to subscribe with, and why."""
@@ -43,7 +45,10 @@ class CameraLink:
             return setting, "image_reliability"
         pubs = node.get_publishers_info_by_topic(self.topic)
         if not pubs:
+            if self.seen:
+                return self.reliability, f"{PUBLISHER_GONE}, {self.reliability} kept"
             return self.reliability or "best_effort", NO_PUBLISHER
+        self.seen = True
         n = sum(p.qos_profile.reliability == ReliabilityPolicy.RELIABLE for p in pubs)
         if n == len(pubs):
             return "reliable", f"auto: {n} reliable publisher{'s' * (n > 1)}"
