@@ -509,3 +509,18 @@ def test_bag_to_capture_slop_is_auto_by_default():
 
     with pytest.raises(InputError, match="sync_slop: must be a finite number"):
         ApproxTimeSync(["a"], float("nan"))
+
+
+def test_replay_remap_is_ours_not_rcl(tmp_path, capfd, monkeypatch):
+    """`replay --remap a:=b` publishes a on b, and the summary says so; the command line is not handed
+    to rcl as ROS arguments (it warned that 'a:=b' is deprecated remap syntax, and applied it again)."""
+    from voxel_carving_ros.cli import find_sample_bag
+
+    topic = "/cam0/image_raw/compressed"
+    argv = ["replay", str(find_sample_bag()), "--fast", "--delay", "0", "--topics", topic,
+            "--remap", f"{topic}:=/elsewhere"]
+    monkeypatch.setattr("sys.argv", ["voxel-carving", *argv])
+    assert main(argv) == 0
+    out, err = capfd.readouterr()
+    assert f"  {topic} as /elsewhere: 12" in out, out
+    assert "deprecated" not in err and "remap rule" not in err, err

@@ -549,8 +549,9 @@ def cmd_replay(args) -> int:
                         + [f"{t}: {k} message(s) that do not deserialize" for t, k in sorted(r["bad"].items())])
         raise InputError(f"{args.bag}: no message replayed{' (' + why + ')' if why else ''}")
     print(f"replayed {n} messages on {len(r['sent'])} topics in {time.perf_counter() - t:.1f} s")
+    remaps = parse_remaps(args.remap)
     for topic, k in sorted(r["sent"].items()):
-        print(f"  {topic}: {k}")
+        print(f"  {topic}{' as ' + remaps[topic] if topic in remaps else ''}: {k}")
     for topic, why in sorted(r["skipped"].items()):
         print(f"  {topic}: not replayed ({why})")
     return 0

@@ -310,7 +310,7 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
                  and not (isinstance(v, list) and not v)]
     bag_now = [0.0]
     ctx = Context()
-    rclpy.init(context=ctx)
+    rclpy.init(context=ctx, args=[])  # the command line is ours, not ROS arguments
     writer = BagWriter(out, compression=compression)
     stats = {"sets": 0, "clouds": 0, "skipped": {}, "carve_ms": [], "total_ms": []}
     try:

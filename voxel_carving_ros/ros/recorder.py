@@ -368,7 +368,7 @@ def _record(args, out: Path) -> int:
     from rclpy.signals import SignalHandlerOptions
 
     ctx = Context()
-    rclpy.init(context=ctx, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)  # (our options, not ROS's)
     stop = threading.Event()
     received = []
 

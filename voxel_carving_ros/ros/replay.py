@@ -77,7 +77,7 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
     own = context is None
     ctx = context or Context()
     if own:
-        rclpy.init(context=ctx)
+        rclpy.init(context=ctx, args=[])  # the command's own options are not ROS arguments (--remap's a:=b)
     node = Node("voxel_carving_replay", context=ctx)
     pubs, skipped, sent, bad = {}, {}, {}, {}
     try:
