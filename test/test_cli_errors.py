@@ -461,3 +461,12 @@ def test_an_output_whose_writer_fails_leaves_none_of_the_folders_made_for_it(tmp
     with output_path(out) as tmp:  # and on success they stay, with the output
         tmp.write_bytes(b"a file")
     assert out.read_bytes() == b"a file"
+
+
+def test_set_rig_file_is_refused_not_ignored(capfd, synth_capture, tmp_path):
+    """reconstruct takes the capture's rig.yaml: `--set rig_file=...` (the node's parameter) is refused
+    by name, not ignored."""
+    cap = synth_capture("moving", n_cameras=3, frames=1)
+    one_error(capfd, ["reconstruct", str(cap), "--out", str(tmp_path / "o"), "--set", "rig_file=other.yaml"],
+              "--set rig_file", "rig.yaml")
+    assert not (tmp_path / "o").exists()

@@ -206,6 +206,9 @@ def _params_from(args, **defaults) -> CarverParams:
     if getattr(args, "dynamic", None) is not None:
         changes["dynamic"] = args.dynamic
     unknown_parameters(changes, "--set")
+    if "rig_file" in changes:  # (in a params file it is the node's, shared with it, and left alone)
+        raise ParamError("--set rig_file: the node's parameter; the commands take the rig from the capture's rig.yaml, "
+                         "or from the bag's attachment or --rig FILE where they read bags")
     return dataclasses.replace(base, **changes).validate()
 
 
