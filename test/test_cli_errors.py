@@ -424,6 +424,28 @@ def test_a_volume_no_camera_sees_is_refused_before_the_run(own_capture, tmp_path
     assert "--bounds" in lines[-1] and not out.exists()
 
 
+def test_a_volume_a_camera_does_not_image_is_refused_under_carve(own_capture, tmp_path, capfd):
+    """One camera turned away from the volume carves all of it under outside: carve, so every frame
+    would come out empty: exit 2 in one line naming the camera and the way out; with outside: keep, or
+    two votes needed to carve, the run goes ahead."""
+    from voxel_carving_ros.rig import Rig
+
+    rig = Rig.load(own_capture / "rig.yaml")
+    cam = rig.cameras[0]
+    cam.R = np.diag([-1.0, 1.0, -1.0]) @ cam.R
+    cam.t = np.diag([-1.0, 1.0, -1.0]) @ cam.t
+    rig.save(own_capture / "rig.yaml")
+    out = tmp_path / "rec"
+    code, _, err = run(capfd, ["reconstruct", own_capture, "--out", out, "--resolution", "16"])
+    last = err.strip().splitlines()[-1]
+    assert code == 2 and f"camera(s) '{cam.name}'" in last and "every frame would be empty" in last, err
+    assert "--outside keep" in last and not out.exists()
+    for more in (["--outside", "keep"], ["--set", "carve_votes=2"]):
+        code, _, err = run(capfd, ["reconstruct", own_capture, "--out", tmp_path / more[-1], "--resolution", "16",
+                                   *more])
+        assert code == 0, err
+
+
 def test_an_output_under_a_file_names_the_file_in_the_way(own_capture, tmp_path, capfd):
     """An output whose folder would have to go through a file (`-o bag.mcap/out.mcap`): one line naming
     the output and the file in the way, not the OS's 'File exists'; the file is untouched."""

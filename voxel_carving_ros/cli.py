@@ -303,14 +303,24 @@ def cmd_reconstruct(args) -> int:
 
 
 def _refuse_a_volume_no_camera_sees(rig, grid, params) -> None:
-    """A working volume outside every camera's view carves nothing in any frame: refused before the
-    run, in one line (the node, which cannot refuse a frame set it has not seen, warns instead)."""
+    """A working volume outside every camera's view carves nothing in any frame, and one that carve_votes
+    cameras do not image at all is carved whole under outside: carve: refused before the run, in one
+    line (the node, which cannot refuse a frame set it has not seen, warns instead)."""
     from .health import geometry_findings
 
     sizes = np.array([(c.width, c.height) for c in rig.cameras])
-    for f in geometry_findings(rig.names, rig.projections(), sizes, grid, params.outside):
+    findings = geometry_findings(rig.names, rig.projections(), sizes, grid, params.outside)
+    for f in findings:
         if f.cause == "outside_every_view":
             raise InputError(f"{f.text} (here: --bounds, or the rig file's volume)")
+    blind = [f.camera for f in findings if f.cause == "no_view"]
+    # (without silhouettes no camera carves by its view: a photo method starts from the whole volume)
+    if params.outside == "carve" and params.silhouettes != "none" and len(blind) >= params.carve_votes:
+        names = ", ".join(f"'{n}'" for n in blind[:4]) + (f" and {len(blind) - 4} more" if len(blind) > 4 else "")
+        raise InputError(f"the working volume {grid.min.round(3).tolist()} .. {grid.max.round(3).tolist()} does not "
+                         f"project into the images of camera(s) {names}: under outside: carve "
+                         f"{'it carves' if len(blind) == 1 else 'they carve'} every voxel, so every frame would "
+                         f"be empty (here: --bounds, or the rig file's volume; or --outside keep)")
 
 
 def _param_files(args) -> list:
