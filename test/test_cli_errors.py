@@ -492,3 +492,14 @@ def test_set_rig_file_is_refused_not_ignored(capfd, synth_capture, tmp_path):
     one_error(capfd, ["reconstruct", str(cap), "--out", str(tmp_path / "o"), "--set", "rig_file=other.yaml"],
               "--set rig_file", "rig.yaml")
     assert not (tmp_path / "o").exists()
+
+
+def test_a_file_that_is_not_a_result_and_a_missing_truth_are_named(capfd, result, tmp_path):
+    """preview of a rig file or a .npy, and eval against a capture without truth/: one line each that
+    says what the file is not, or what is missing."""
+    cap, path = result
+    one_error(capfd, ["preview", str(cap / "rig.yaml"), "-o", str(tmp_path / "a.png")], "rig.yaml: not an npz archive",
+              "expected a result")
+    np.save(tmp_path / "one.npy", np.zeros(3))
+    one_error(capfd, ["preview", str(tmp_path / "one.npy"), "-o", str(tmp_path / "b.png")], "a .npy array")
+    one_error(capfd, ["eval", str(path.parent), "--truth", str(tmp_path / "nowhere")], "nowhere/truth: not found")

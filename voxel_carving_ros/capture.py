@@ -185,11 +185,21 @@ def save_truth(path: Path, occupancy: np.ndarray, grid: VoxelGrid, **extra) -> N
 
 def load_truth(path: Path) -> tuple[np.ndarray, VoxelGrid, dict]:
     """Occupancy, its grid, and any extra arrays of a truth (or result) npz."""
+    expected = "expected a result or truth <frame>.npz (occupancy, origin, voxel_size)"
     try:
-        with np.load(path) as z:
+        z = np.load(path)  # (without allow_pickle, any other file is refused as pickled data)
+    except ValueError as e:
+        what = "not an npz archive" if "pickle" in str(e) else f"unreadable npz ({e})"
+        raise CaptureError(f"{path}: {what}; {expected}") from None
+    except OSError as e:
+        raise CaptureError(f"{path}: unreadable npz ({e}); {expected}") from None
+    if not isinstance(z, np.lib.npyio.NpzFile):  # a .npy: one array
+        raise CaptureError(f"{path}: a .npy array, not an npz archive; {expected}")
+    try:
+        with z:
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as e:
-        raise CaptureError(f"{path}: unreadable npz ({e})") from None
+    except (OSError, ValueError) as e:  # a damaged member
+        raise CaptureError(f"{path}: unreadable npz ({e}); {expected}") from None
     for k in ("occupancy", "origin", "voxel_size"):
         if k not in data:
             raise CaptureError(f"{path}: missing array '{k}'")

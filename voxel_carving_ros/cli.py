@@ -345,6 +345,9 @@ def cmd_eval(args) -> int:
     files = sorted(result_dir.glob("*.npz"))
     if not files:
         raise CaptureError(f"{result_dir}: no <frame>.npz results (run `voxel-carving reconstruct` first)")
+    if not (cap_dir / "truth").is_dir():
+        raise CaptureError(f"{cap_dir}/truth: not found (expected the capture's truth/<frame>.npz, as `synth` "
+                           f"writes them)")
     rows = []
     for f in files:
         truth_path = cap_dir / "truth" / f.name
