@@ -422,6 +422,15 @@ def test_parameters_live_rebuild_and_rejection(env, small_capture):
     assert not r.successful and "volume" in r.reason and "below" in r.reason, r.reason
     r = node.set_parameters([Parameter("volume_max", value=list(hi))])[0]
     assert r.successful, r.reason
+    # a parameter the node never declared, as `ros2 param set` sends it: refused naming it and the closest
+    from rcl_interfaces.srv import SetParameters
+
+    cli = h.tester.create_client(SetParameters, "/voxel_carver/set_parameters")
+    assert cli.wait_for_service(timeout_sec=5)
+    fut = cli.call_async(SetParameters.Request(parameters=[Parameter("resolutoin", value=24).to_parameter_msg()]))
+    assert env.spin_until(fut.done, timeout=5)
+    reason = fut.result().results[0].reason
+    assert not fut.result().results[0].successful and "resolutoin (did you mean resolution?)" in reason, reason
 
 
 def test_reset_service_clears_queues(env, small_capture):

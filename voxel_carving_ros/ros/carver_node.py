@@ -62,7 +62,7 @@ class Stopped(Exception):
     """A worker waiting for its turn while the node shuts down: its frame set is abandoned."""
 
 
-class CarverNode(Node):
+class CarverNode(parameters.NamesUndeclared, Node):
     """The live carver. `threaded=False` processes every set inline (deterministic, for bag processing)."""
 
     def __init__(self, node_name: str = "voxel_carver", *, threaded: bool = True, rig: Rig | None = None,

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import ParameterNotDeclaredException
 from rclpy.parameter import Parameter
 
 from ..params import CarverParams, ParamError, check_value
@@ -93,20 +94,44 @@ def check_change(current: CarverParams, params: list[Parameter]) -> tuple[SetPar
     return SetParametersResult(successful=True), new, rebuild
 
 
+def _hints(node, names) -> list[str]:
+    """Each name, with the closest parameter the node declared."""
+    import difflib
+
+    known = [p.name for p in node._parameters.values()]
+    out = []
+    for k in names:
+        close = difflib.get_close_matches(k, known, n=1)
+        out.append(f"{k} (did you mean {close[0]}?)" if close else k)
+    return out
+
+
+class NamesUndeclared:
+    """Node mixin: a runtime set of a parameter the node never declared is refused naming it, and the
+    closest declared name (rclpy's refusal names none in Jazzy: 'undeclared parameter(s): []'). The
+    parameter services call set_parameters_atomically."""
+
+    def _refuse_undeclared_set(self, parameter_list) -> None:
+        extra = [p.name for p in parameter_list if not self.has_parameter(p.name)]
+        if extra:
+            raise ParameterNotDeclaredException(_hints(self, extra))
+
+    def set_parameters_atomically(self, parameter_list):
+        self._refuse_undeclared_set(parameter_list)
+        return super().set_parameters_atomically(parameter_list)
+
+    def set_parameters(self, parameter_list):
+        self._refuse_undeclared_set(parameter_list)
+        return super().set_parameters(parameter_list)
+
+
 def refuse_undeclared(node) -> None:
     """Raise ParamError for overrides (-p, --params-file) of parameters the node never declared: rclpy
     drops them silently, so a typo (`resolutoin`) would run with the default. Call after declaring."""
-    import difflib
-
     overrides = getattr(node, "_parameter_overrides", {})  # rclpy's: the -p and params-file values for this node
     extra = sorted(n for n in overrides if not node.has_parameter(n) and not n.startswith("qos_overrides."))
     if extra:
-        names = [p.name for p in node._parameters.values()]
-        hints = []
-        for k in extra:
-            close = difflib.get_close_matches(k, names, n=1)
-            hints.append(f"{k} (did you mean {close[0]}?)" if close else k)
-        raise ParamError(f"{node.get_name()}: unknown parameter(s) {', '.join(hints)}")
+        raise ParamError(f"{node.get_name()}: unknown parameter(s) {', '.join(_hints(node, extra))}")
 
 
 def usage(program: str, summary: str, extra: dict | None = None) -> str:

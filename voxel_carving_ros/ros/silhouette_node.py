@@ -35,7 +35,7 @@ from .convert import (ConversionError, compressed_to_rgb, image_to_rgb, mono_to_
 AWAIT_LOG_S = 5.0  # a node with no input says so after this long, then every 30 s
 
 
-class SilhouetteNode(Node):
+class SilhouetteNode(parameters.NamesUndeclared, Node):
     def __init__(self, node_name: str = "silhouette", **node_kwargs):
         super().__init__(node_name, **node_kwargs)
         self.params = parameters.declare(self)
