@@ -1,6 +1,7 @@
 """CarverParams: one source of truth; invalid values are refused with the parameter's name."""
 import dataclasses
 
+import numpy as np
 import pytest
 
 from voxel_carving_ros.params import CarverParams, ParamError
@@ -182,3 +183,21 @@ def test_workers_need_independent_frame_sets():
         CarverParams(workers=2, method="gvc").validate()
     with pytest.raises(ParamError, match=r"workers: 0 is outside \[1, 16\]"):
         CarverParams(workers=0).validate()
+
+
+def test_one_corner_of_the_volume_replaces_the_rigs(synth_capture):
+    """volume_min or volume_max alone takes the rig's other corner; a corner beyond the other is refused
+    naming both and where the other came from, not as a negative voxel size."""
+    from voxel_carving_ros.capture import Capture
+    from voxel_carving_ros.errors import InputError
+    from voxel_carving_ros.pipeline import grid_for
+
+    rig = Capture(synth_capture("moving", n_cameras=3, frames=1)).rig
+    lo, hi = (np.asarray(v, float) for v in rig.volume)
+    mid = list((lo + hi) / 2)
+    grid = grid_for(rig, CarverParams(volume_min=mid, resolution=16))
+    assert np.allclose(grid.min, mid) and np.all(grid.max <= hi + 1e-9) and np.all(grid.max > hi - grid.voxel_size)
+    with pytest.raises(InputError, match=r"volume_min with .*'s volume: min .* must be below max"):
+        grid_for(rig, CarverParams(volume_min=list(hi + 1.0)))
+    with pytest.raises(InputError, match=r"volume_max with .*'s volume: min"):
+        grid_for(rig, CarverParams(volume_max=list(lo - 1.0)))

@@ -186,7 +186,8 @@ def killed_and_terminated(tmp_path_factory):
     ros_env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST", "ROS_DOMAIN_ID": domain}
     child_env = dict(os.environ, **ros_env, FASTDDS_BUILTIN_TRANSPORTS="UDPv4", PYTHONUNBUFFERED="1")
     child_env["PYTHONPATH"] = os.pathsep.join([str(REPO), child_env.get("PYTHONPATH", "")])
-    paths = {"A": tmp / "A.mcap", "B": tmp / "new" / "folder" / "B.mcap"}  # B's folder is made by record
+    # B's folder is made by record, through a '..' (resolved as written: 'gone' is never made)
+    paths = {"A": tmp / "A.mcap", "B": tmp / "gone" / ".." / "new" / "folder" / "B.mcap"}
     logs = {k: open(tmp / f"{k}.log", "w+") for k in "AB"}
     procs = {k: subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.recorder", "-o", str(paths[k]),
                                   "--topics", "/counter"], env=child_env, cwd=REPO, stdout=logs[k],
@@ -229,6 +230,8 @@ def killed_and_terminated(tmp_path_factory):
         f.seek(0)
         out[k] = f.read()
         f.close()
+    assert not (tmp / "gone").exists()
+    paths["B"] = tmp / "new" / "folder" / "B.mcap"
     return {"paths": paths, "rc": rc, "log": out, "sent": sent, "t_kill": t_kill}
 
 

@@ -22,9 +22,10 @@ def numba_cache_dir() -> str | None:
 # numba caches a kernel beside its source by default: inside an installed package those are files pip
 # does not know, so an uninstall leaves voxel_carving_ros/ behind (a namespace package without
 # __init__.py) and it hides an editable install made after it. Set before any kernel is defined; a
-# folder that cannot be written makes numba fall back to the source's __pycache__.
+# folder that cannot be written makes numba fall back to the source's __pycache__. It is the process's
+# setting: other numba code here and in child processes caches there too (by source folder, harmless).
 _CACHE = numba_cache_dir()
 if _CACHE:
-    os.environ.setdefault("NUMBA_CACHE_DIR", _CACHE)
+    os.environ["NUMBA_CACHE_DIR"] = _CACHE  # (an empty NUMBA_CACHE_DIR counts as unset, as numba reads it)
     if "numba" in sys.modules:  # imported before us: its configuration has read the environment already
         sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]

@@ -64,6 +64,9 @@ def grid_for(rig: Rig, p: CarverParams) -> VoxelGrid:
     hi = np.asarray(p.volume_max, float) if p.volume_max else rig.volume[1]
     what = (f"{rig.source}: volume" if not given else "/".join(given) if len(given) == 2
             else f"{given[0]} with {rig.source}'s volume")
+    if np.any(np.asarray(lo) >= np.asarray(hi)):  # (a corner given alone may pass the rig's other one)
+        raise FrameSetError(f"{what}: min {np.round(lo, 6).tolist()} must be below max {np.round(hi, 6).tolist()} "
+                            f"on every axis")
     if p.voxel_size > 0:
         return VoxelGrid.from_bounds(lo, hi, p.voxel_size, what)
     return VoxelGrid.auto(lo, hi, p.resolution, what)

@@ -107,22 +107,25 @@ def _hints(node, names) -> list[str]:
 
 
 class NamesUndeclared:
-    """Node mixin: a runtime set of a parameter the node never declared is refused naming it, and the
-    closest declared name (rclpy's refusal names none in Jazzy: 'undeclared parameter(s): []'). The
-    parameter services call set_parameters_atomically."""
+    """Node mixin: rclpy's refusal of a runtime set of a parameter the node never declared, raised again
+    naming it and the closest declared name (Jazzy's names none: 'undeclared parameter(s): []'); what
+    is set and what is refused stays rclpy's. The parameter services call set_parameters_atomically."""
 
-    def _refuse_undeclared_set(self, parameter_list) -> None:
-        extra = [p.name for p in parameter_list if not self.has_parameter(p.name)]
-        if extra:
-            raise ParameterNotDeclaredException(_hints(self, extra))
+    def _named(self, parameter_list) -> ParameterNotDeclaredException:
+        return ParameterNotDeclaredException(_hints(self, [p.name for p in parameter_list
+                                                           if not self.has_parameter(p.name)]))
 
     def set_parameters_atomically(self, parameter_list):
-        self._refuse_undeclared_set(parameter_list)
-        return super().set_parameters_atomically(parameter_list)
+        try:
+            return super().set_parameters_atomically(parameter_list)
+        except ParameterNotDeclaredException:
+            raise self._named(parameter_list) from None
 
     def set_parameters(self, parameter_list):
-        self._refuse_undeclared_set(parameter_list)
-        return super().set_parameters(parameter_list)
+        try:
+            return super().set_parameters(parameter_list)
+        except ParameterNotDeclaredException:
+            raise self._named(parameter_list) from None
 
 
 def refuse_undeclared(node) -> None:

@@ -352,7 +352,9 @@ def run_record(args) -> int:
     bad = _check(args)
     if bad:
         return _error(bad)
-    out = Path(args.output)
+    # '..' resolved as make_parent resolves it: 'new/../kept/x.mcap' is written in kept/, which exists, not
+    # through a 'new' nobody makes
+    out = Path(os.path.normpath(args.output))
     try:
         made = make_parent(out, out)
     except OutputError as e:
