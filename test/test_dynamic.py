@@ -553,13 +553,9 @@ def test_node_reports_seeding_and_resets(env, synth_capture):
     assert int(values()["seed.seeded_frames"]) == 3
 
 
-def test_rim_voxels_against_an_erosion(synth_capture):
-    """A rim voxel's centre falls on the silhouette edge (gate & ~erode) of 3 views or more: the rim
-    kernel's edge test against OpenCV's erosion and a numpy projection."""
-    import cv2
-
-    from voxel_carving_ros.carving import gvc
-    from voxel_carving_ros.carving.photo import PhotoTest, PhotoViews
+def _wave_hull(synth_capture):
+    """(P, grid, views, hull, surface voxels) of the `wave` scene's first frame set at 40 voxels."""
+    from voxel_carving_ros.carving.photo import PhotoViews
     from voxel_carving_ros.carving.visual_hull import SilhouetteStack, visual_hull_octree
     from voxel_carving_ros.grid import surface_indices
     from voxel_carving_ros.pipeline import grid_for
@@ -571,7 +567,18 @@ def test_rim_voxels_against_an_erosion(synth_capture):
     sils = [cap.mask(c, frame) > 0 for c in cap.rig.names]
     views = PhotoViews.build(P, [cap.image(c, frame) for c in cap.rig.names], sils)
     hull, _ = visual_hull_octree(SilhouetteStack.build(P, sils), grid, "carve")
-    ijk = surface_indices(hull)
+    return P, grid, views, hull, surface_indices(hull)
+
+
+def test_rim_voxels_against_an_erosion(synth_capture):
+    """A rim voxel's centre falls on the silhouette edge (gate & ~erode) of 3 views or more: the rim
+    kernel's edge test against OpenCV's erosion and a numpy projection."""
+    import cv2
+
+    from voxel_carving_ros.carving import gvc
+    from voxel_carving_ros.carving.photo import PhotoTest
+
+    P, grid, views, hull, ijk = _wave_hull(synth_capture)
     rim = gvc.rim_ratios_of(views, grid, hull, PhotoTest(0, 64.0, 4.0, 3.0, 0, 0), ijk) >= 0
     xyz = np.hstack([grid.centres(ijk), np.ones((len(ijk), 1))])
     count = np.zeros(len(ijk), int)
@@ -590,19 +597,9 @@ def test_rim_visibility_from_item_buffers_is_the_marched_one(synth_capture):
     """Calibrating from the hull's item buffers (who owns the pixel of a rim voxel's centre) gives the rim
     ratios that marching each view's ray from the hull's bounding box gives, voxel for voxel."""
     from voxel_carving_ros.carving import gvc
-    from voxel_carving_ros.carving.photo import PhotoTest, PhotoViews
-    from voxel_carving_ros.carving.visual_hull import SilhouetteStack, visual_hull_octree
-    from voxel_carving_ros.grid import surface_indices
-    from voxel_carving_ros.pipeline import grid_for
+    from voxel_carving_ros.carving.photo import PhotoTest
 
-    cap = Capture(synth_capture("wave", n_cameras=8, frames=1))
-    grid = grid_for(cap.rig, CarverParams(resolution=40))
-    P = cap.rig.projections()
-    frame = cap.frames[0]
-    sils = [cap.mask(c, frame) > 0 for c in cap.rig.names]
-    views = PhotoViews.build(P, [cap.image(c, frame) for c in cap.rig.names], sils)
-    hull, _ = visual_hull_octree(SilhouetteStack.build(P, sils), grid, "carve")
-    ijk = surface_indices(hull)
+    _, grid, views, hull, ijk = _wave_hull(synth_capture)
     test = PhotoTest(0, 64.0, 4.0, 3.0, 0, 0)
     marched = gvc.rim_ratios_of(views, grid, hull, test, ijk)
     read = gvc.rim_ratios_of(views, grid, hull, test, ijk, bufs=gvc.hull_buffers(views, grid, hull, ijk))
