@@ -201,6 +201,18 @@ def test_a_loop_shorter_than_jump_back_restarts_when_every_camera_went_back():
     one = [10**9 + f * period for f in range(15)]
     assert stamps == one + one[2:] + one[2:] and sync.jumps == 2
 
+    # a loop shorter than two frame periods plus the slop (7 frames at 30 Hz, slop 0.1 s) stalled for good
+    # when a camera had to go back by that much: each loop now loses its first two sets, no more
+    tiny = ApproxTimeSync(["a", "b"], slop=0.1, queue_size=5, jump_back=1.0)
+    per_loop = []
+    for loop in range(4):
+        got = 0
+        for f in range(7):
+            for ch in ("a", "b"):
+                got += len(tiny.add(ch, 10**9 + f * period, f))
+        per_loop.append(got + len(tiny.flush()))
+    assert per_loop == [7, 5, 5, 5] and tiny.jumps == 3
+
     burst = ApproxTimeSync(["a", "b"], slop=0.005, queue_size=5, jump_back=1.0)
     got = []
     for f in list(range(10)) + [11, 12, 13]:  # frame 10 of both comes late, after frame 13

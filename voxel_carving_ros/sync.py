@@ -20,10 +20,10 @@ emits sets out of order, keeps stale messages and drops silently). The rules:
   no later than its channel's last one, or no later than the last set, is stale and dropped; the
   messages of a channel older than the one it gives a set can no longer be used and are dropped;
 - unless it is more than `jump_back` seconds older than the last set, or every live channel (two or
-  more) went back, each below its own last stamp and over two frame periods behind the last set, and
-  its next message no later than the last set either (a bag shorter than `jump_back` looped; the
-  first two messages of each but the last are lost; one late message from each camera in a burst is
-  no restart): then time
+  more) went back, each with a message below its own last stamp and no later than the last set, and
+  the next one no later than the last set either (a bag shorter than `jump_back` looped; the first
+  two messages of each but the last are lost; one late message from each camera in a burst is no
+  restart): then time
   went back (a bag looped, a replay restarted, a simulation reset), the queues are cleared and
   matching starts over from it (counted in `jumps`; the node logs it);
 - a channel silent for `timeout` seconds while others publish is dead (all silent = paused): with
@@ -149,20 +149,16 @@ class ApproxTimeSync:
 
     def _went_back(self, channel, stamp_ns: int) -> bool:
         """Time went back: this stamp is more than jump_back older than the last set, or every live
-        channel has gone back, each behind its own last stamp and over two frame periods behind the last
-        set, and then on its next message still no later than the last set (a bag shorter than jump_back
-        looped). A lagging camera goes forward, so it never counts; a late message is followed by one
+        channel has gone back: a message behind its own last stamp and no later than the last set, and
+        the next one no later than the last set either (a bag shorter than jump_back looped, however
+        short). A lagging camera goes forward, so it never counts; a late message is followed by one
         ahead of the last set again."""
         prev, self._prev[channel] = self._prev[channel], stamp_ns
         if self._last_set < 0:
             return False
         if stamp_ns < self._last_set - self.jump_back_ns:
             return True
-        margin = 2 * max(self._period_ns[channel] or 0, self._slop_in_use_ns())
-        if stamp_ns < prev and stamp_ns < self._last_set - margin:
-            self._back[channel] = 1
-        elif stamp_ns <= self._last_set and self._back[channel]:
-            # the next one need only be stale: a loop's second frame may be within the margin already
+        if stamp_ns <= self._last_set and (stamp_ns < prev or self._back[channel]):
             self._back[channel] += 1
         else:
             self._back[channel] = 0
