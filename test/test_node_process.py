@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import numpy as np
@@ -259,3 +260,62 @@ def test_sigterm_stops_replay_as_a_failure_and_leaves_rclpys_handler_to_embedder
     r = subprocess.run([sys.executable, "-c", embedder], env=_node_env(8), capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0 and r.stdout.strip().splitlines()[-1] == "alive False", (r.returncode, r.stderr[-2000:])
+
+
+def test_replay_ended_by_ctrl_c(tmp_path, monkeypatch):
+    """Ctrl-C is how a replay ends: after it published, `replay` exits 0 and says how many messages; cut
+    short before the first one (still waiting for a subscriber), 130, as any command cut short."""
+    import signal
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import CompressedImage
+
+    bag = TEST_DIR.parent / "bags" / "sample.mcap"
+    topic = "/cam0/image_raw/compressed"
+    env = _node_env(5)
+    for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
+        monkeypatch.setenv(k, env[k])
+    ctx = Context()
+    rclpy.init(context=ctx)  # the environment is read here
+    executor = SingleThreadedExecutor(context=ctx)
+    node = rclpy.create_node("replay_listener", context=ctx)
+    executor.add_node(node)
+    got = []
+    node.create_subscription(CompressedImage, topic, got.append, qos_profile_sensor_data)
+
+    def spin_until(cond, seconds):
+        end = time.monotonic() + seconds
+        while not cond() and time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+        return cond()
+
+    def replay(*args):
+        return subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.cli", "replay", str(bag), "--topics", topic,
+                                 *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    try:
+        slow = replay("--rate", "0.02", "--delay", "10")  # a message, then 55 s to the next
+        assert spin_until(lambda: got, 60), "no message from replay"
+        slow.send_signal(signal.SIGINT)
+        _, err = slow.communicate(timeout=30)
+        assert slow.returncode == 0 and "replay: stopped after 1 messages" in err, (slow.returncode, err)
+        executor.remove_node(node)
+        node.destroy_node()  # nobody subscribes now: the next replay waits for a subscriber (60 s)
+        node = rclpy.create_node("replay_watcher", context=ctx)
+        executor.add_node(node)
+        waiting = replay("--delay", "60")
+        assert spin_until(lambda: "voxel_carving_replay" in node.get_node_names(), 60), "replay never came up"
+        waiting.send_signal(signal.SIGINT)
+        _, err = waiting.communicate(timeout=30)
+        assert waiting.returncode == 130 and "replay: stopped after 0 messages" in err, (waiting.returncode, err)
+    finally:
+        for p in ("slow", "waiting"):
+            proc = locals().get(p)
+            if proc is not None and proc.poll() is None:
+                proc.kill()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)

@@ -556,10 +556,12 @@ def cmd_replay(args) -> int:
                    remap=parse_remaps(args.remap), report=lambda line: print(f"warning: {line}", file=sys.stderr))
     except Terminated:  # a supervisor stopping us: not a success (main says so, exit 143)
         raise
-    except KeyboardInterrupt:
-        print("replay: stopped", file=sys.stderr)
-        return 0
+    except KeyboardInterrupt:  # before replay() took over (opening the bag, waiting for subscribers)
+        r = {"sent": {}, "interrupted": True}
     n = sum(r["sent"].values())
+    if r["interrupted"]:  # Ctrl-C: how a (looped) replay ends; a success only when something was published
+        print(f"replay: stopped after {n} messages", file=sys.stderr)
+        return 0 if n else 130
     if not n:  # nothing published: not a success
         why = "; ".join([f"{t}: {w}" for t, w in sorted(r["skipped"].items())]
                         + [f"{t}: {k} message(s) that do not deserialize" for t, k in sorted(r["bad"].items())])

@@ -67,8 +67,9 @@ def wait_for_subscribers(publishers, timeout: float, settle: float = 0.5) -> int
 
 def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topics=None, remap=None,
            delay: float = 5.0, report=print, context=None, stop=lambda: False) -> dict:
-    """Publish the bag; returns per-topic counts. `stop()` ends a loop (Ctrl-C does too). `delay`:
-    at most this many seconds waiting for subscribers before the first message (wait_for_subscribers)."""
+    """Publish the bag; returns per-topic counts, and `interrupted`: Ctrl-C ended it (the counts are what
+    was published until then). `stop()` ends a loop too. `delay`: at most this many seconds waiting for
+    subscribers before the first message (wait_for_subscribers)."""
     if not fast and not (math.isfinite(rate) and rate > 0):
         raise InputError(f"--rate: must be a finite number > 0, got {rate}")
     if not (math.isfinite(delay) and delay >= 0):
@@ -80,6 +81,7 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
         rclpy.init(context=ctx, args=[])  # the command's own options are not ROS arguments (--remap's a:=b)
     node = Node("voxel_carving_replay", context=ctx)
     pubs, skipped, sent, bad = {}, {}, {}, {}
+    interrupted = False
     try:
         contents = BagContents()
         total = 0
@@ -109,39 +111,42 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
         if not wait_for_subscribers([p for p, _ in pubs.values()], delay) and pubs:
             report(f"no subscriber on any of the {len(pubs)} topics after {delay:g} s; replaying anyway")
         bar = Progress(total, "replay")
-        while True:
-            t_wall0, t_bag0, n = time.monotonic(), None, 0
-            for bm in read_bag(path, topics=topics):
-                if stop():
-                    return {"sent": sent, "skipped": skipped, "bad": bad}
-                n += 1
-                entry = pubs.get(bm.topic)
-                if entry is None:
-                    continue
-                pub, cls = entry
-                try:
-                    deserialize_message(bm.data, cls)
-                except Exception as e:  # noqa: BLE001
-                    bad[bm.topic] = bad.get(bm.topic, 0) + 1
-                    if bad[bm.topic] == 1:
-                        report(f"{bm.topic}: message at {bm.log_time} ns does not deserialize ({e}); skipped")
-                    continue
-                if not fast:
-                    t_bag0 = bm.log_time if t_bag0 is None else t_bag0
-                    wait = t_wall0 + (bm.log_time - t_bag0) / 1e9 / rate - time.monotonic()
-                    if wait > 0:
-                        time.sleep(wait)
-                pub.publish(bm.data)
-                if fast:
-                    # as fast as the consumers take them: a reliable topic waits for its
-                    # subscribers' acknowledgement (best-effort ones return at once)
-                    pub.wait_for_all_acked(Duration(seconds=5))
-                sent[bm.topic] = sent.get(bm.topic, 0) + 1
-                bar.update(n)
-            if not loop:
-                break
+        try:
+            while True:
+                t_wall0, t_bag0, n = time.monotonic(), None, 0
+                for bm in read_bag(path, topics=topics):
+                    if stop():
+                        return {"sent": sent, "skipped": skipped, "bad": bad, "interrupted": False}
+                    n += 1
+                    entry = pubs.get(bm.topic)
+                    if entry is None:
+                        continue
+                    pub, cls = entry
+                    try:
+                        deserialize_message(bm.data, cls)
+                    except Exception as e:  # noqa: BLE001
+                        bad[bm.topic] = bad.get(bm.topic, 0) + 1
+                        if bad[bm.topic] == 1:
+                            report(f"{bm.topic}: message at {bm.log_time} ns does not deserialize ({e}); skipped")
+                        continue
+                    if not fast:
+                        t_bag0 = bm.log_time if t_bag0 is None else t_bag0
+                        wait = t_wall0 + (bm.log_time - t_bag0) / 1e9 / rate - time.monotonic()
+                        if wait > 0:
+                            time.sleep(wait)
+                    pub.publish(bm.data)
+                    if fast:
+                        # as fast as the consumers take them: a reliable topic waits for its
+                        # subscribers' acknowledgement (best-effort ones return at once)
+                        pub.wait_for_all_acked(Duration(seconds=5))
+                    sent[bm.topic] = sent.get(bm.topic, 0) + 1
+                    bar.update(n)
+                if not loop:
+                    break
+        except KeyboardInterrupt:  # the user's way to end a replay: what was published is the result
+            interrupted = True
     finally:
         node.destroy_node()
         if own:
             rclpy.shutdown(context=ctx)
-    return {"sent": sent, "skipped": skipped, "bad": bad}
+    return {"sent": sent, "skipped": skipped, "bad": bad, "interrupted": interrupted}
