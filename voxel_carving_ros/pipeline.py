@@ -353,13 +353,13 @@ class Reconstructor:
             method = photo_method(p.method)
             t3 = time.perf_counter()
             timings["views"] = t3 - t2
-            bufs = None  # item buffers cast on the hull, where this frame set is carved from it
+            bufs = ijk = None  # item buffers cast on the hull (and its surface), where carved from it
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
                 if why:  # from scratch: the carving's first buffers also say who sees which rim voxel
                     ijk = surface_indices(hull, rows)
                     bufs = hull_buffers(views, self.grid, hull, ijk)
-                test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows, bufs=bufs,
-                                                      ijk=None if bufs is None else ijk), calibrate=False)
+                test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows, bufs=bufs, ijk=ijk),
+                                           calibrate=False)
             t4 = time.perf_counter()
             timings["calibrate"] = t4 - t3
             seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull, rows)

@@ -112,37 +112,7 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
             report(f"no subscriber on any of the {len(pubs)} topics after {delay:g} s; replaying anyway")
         bar = Progress(total, "replay")
         try:
-            while True:
-                t_wall0, t_bag0, n = time.monotonic(), None, 0
-                for bm in read_bag(path, topics=topics):
-                    if stop():
-                        return {"sent": sent, "skipped": skipped, "bad": bad, "interrupted": False}
-                    n += 1
-                    entry = pubs.get(bm.topic)
-                    if entry is None:
-                        continue
-                    pub, cls = entry
-                    try:
-                        deserialize_message(bm.data, cls)
-                    except Exception as e:  # noqa: BLE001
-                        bad[bm.topic] = bad.get(bm.topic, 0) + 1
-                        if bad[bm.topic] == 1:
-                            report(f"{bm.topic}: message at {bm.log_time} ns does not deserialize ({e}); skipped")
-                        continue
-                    if not fast:
-                        t_bag0 = bm.log_time if t_bag0 is None else t_bag0
-                        wait = t_wall0 + (bm.log_time - t_bag0) / 1e9 / rate - time.monotonic()
-                        if wait > 0:
-                            time.sleep(wait)
-                    pub.publish(bm.data)
-                    if fast:
-                        # as fast as the consumers take them: a reliable topic waits for its
-                        # subscribers' acknowledgement (best-effort ones return at once)
-                        pub.wait_for_all_acked(Duration(seconds=5))
-                    sent[bm.topic] = sent.get(bm.topic, 0) + 1
-                    bar.update(n)
-                if not loop:
-                    break
+            _publish(path, topics, pubs, rate, fast, loop, stop, report, bar, sent, bad)
         except KeyboardInterrupt:  # the user's way to end a replay: what was published is the result
             interrupted = True
     finally:
@@ -150,3 +120,39 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
         if own:
             rclpy.shutdown(context=ctx)
     return {"sent": sent, "skipped": skipped, "bad": bad, "interrupted": interrupted}
+
+
+def _publish(path, topics, pubs, rate, fast, loop, stop, report, bar, sent, bad) -> None:
+    """replay's passes over the bag: each message in its timing (or as fast as acknowledged), counted
+    in `sent`; those that do not deserialize counted in `bad` and skipped."""
+    while True:
+        t_wall0, t_bag0, n = time.monotonic(), None, 0
+        for bm in read_bag(path, topics=topics):
+            if stop():
+                return
+            n += 1
+            entry = pubs.get(bm.topic)
+            if entry is None:
+                continue
+            pub, cls = entry
+            try:
+                deserialize_message(bm.data, cls)
+            except Exception as e:  # noqa: BLE001
+                bad[bm.topic] = bad.get(bm.topic, 0) + 1
+                if bad[bm.topic] == 1:
+                    report(f"{bm.topic}: message at {bm.log_time} ns does not deserialize ({e}); skipped")
+                continue
+            if not fast:
+                t_bag0 = bm.log_time if t_bag0 is None else t_bag0
+                wait = t_wall0 + (bm.log_time - t_bag0) / 1e9 / rate - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+            pub.publish(bm.data)
+            if fast:
+                # as fast as the consumers take them: a reliable topic waits for its
+                # subscribers' acknowledgement (best-effort ones return at once)
+                pub.wait_for_all_acked(Duration(seconds=5))
+            sent[bm.topic] = sent.get(bm.topic, 0) + 1
+            bar.update(n)
+        if not loop:
+            break
