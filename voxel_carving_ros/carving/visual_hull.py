@@ -318,6 +318,11 @@ def _octree_kernel(P, masks, sat, box, sizes, origin, s, nx, ny, nz, top, levels
                 n_filled += (i1 - i0) * (j1 - j0) * (k1 - k0)
                 continue
             h = b // 2
+            if h <= leaf:  # the children are leaves: their blocks decided here, not pushed and popped one by one
+                n_tested += ((i1 - i0 + h - 1) // h) * ((j1 - j0 + h - 1) // h) * ((k1 - k0 + h - 1) // h)
+                n_filled += _blocks_kept(P, masks, sizes, mask, rejected, votes, origin, s, i0, i1, j0, j1, k0, k1,
+                                         policy, occ, rows)
+                continue
             for a in range(2):
                 ci = i0 + a * h
                 if ci >= nx:
