@@ -371,7 +371,7 @@ def test_dead_camera_continue_and_wait(env, small_capture):
         env2.close()
 
 
-def test_malformed_image_rejected_node_keeps_running(env, small_capture):
+def test_malformed_image_rejected_node_keeps_running(env, small_capture, monkeypatch):
     from sensor_msgs.msg import Image
 
     h = Harness(env, small_capture)
@@ -389,6 +389,17 @@ def test_malformed_image_rejected_node_keeps_running(env, small_capture):
     h.frame(1)
     assert h.wait(1)  # the next good frame set is carved
     assert h.occupancy().sum() > 100
+    from voxel_carving_ros.ros import diagnostics
+
+    sync = diagnostics.carver_diagnostics(h.node).status[0]
+    assert sync.level == diagnostics.WARN and sync.message.startswith("rejected messages from cam1 in the last")
+    assert {kv.key: kv.value for kv in sync.values}["cam1.rejected_messages"] == "1"
+    # a window later, with good frame sets since: the camera is fine again, and the total is kept
+    start = diagnostics.CLOCK()
+    monkeypatch.setattr(diagnostics, "CLOCK", lambda: start + h.node.error_rate.window + 1)
+    sync = diagnostics.carver_diagnostics(h.node).status[0]
+    assert sync.level == diagnostics.OK and "rejected" not in sync.message, sync.message
+    assert {kv.key: kv.value for kv in sync.values}["cam1.rejected_messages"] == "1"
 
 
 def test_parameters_live_rebuild_and_rejection(env, small_capture):

@@ -623,7 +623,9 @@ def test_unexplained_pixels_against_an_opening():
     owner[:, 5:15, 10:30] = -1  # a blob that survives the opening
     fg[:, 6:14, 12:28] = 1
     box = np.array([[2, 3, 40, 30], [0, 0, W, H], [10, 10, 0, 0]], np.int64)
-    bad, total = seeding.unexplained(fg, owner, box)
+    bad, n_bad, total = seeding.unexplained(fg, owner, box)
+    out, written = np.zeros_like(fg), np.full((C, 4), 99, np.int64)
+    assert seeding.unexplained(fg, owner, box, out, written)[0] is out and np.array_equal(out, bad)
     want = np.zeros_like(bad)
     count = 0
     for c, (x, y, w, h) in enumerate(box):
@@ -633,7 +635,19 @@ def test_unexplained_pixels_against_an_opening():
             want[c][roi] = cv2.morphologyEx(fg[c][roi] & (owner[c][roi] < 0), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8),
                                             borderType=cv2.BORDER_CONSTANT, borderValue=0)
     assert total == count
-    assert want.sum() > 150 and np.array_equal(bad, want)
+    assert want.sum() > 150 and np.array_equal(bad, want) and n_bad == int(want.sum())
+    # each camera's written box holds all it found (none: 0 0 0 0), and is its bounding box before the opening
+    for c in range(C):
+        x, y, w, h = written[c]
+        inside = np.zeros((H, W), bool)
+        inside[y:y + h, x:x + w] = True
+        assert not want[c][~inside].any()
+        unopened = np.argwhere(fg[c] & (owner[c] < 0) & np.pad(np.ones(box[c, 3:1:-1], bool), (
+            (box[c, 1], H - box[c, 1] - box[c, 3]), (box[c, 0], W - box[c, 0] - box[c, 2]))))
+        if len(unopened):
+            assert (y, x, y + h, x + w) == (*unopened.min(0), *(unopened.max(0) + 1))
+        else:
+            assert (x, y, w, h) == (0, 0, 0, 0)
 
 
 def test_mark_owners_against_the_plain_rule():

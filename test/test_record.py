@@ -64,7 +64,8 @@ def test_records_in_process_and_both_readers_agree(tmp_path):
             img_pub.publish(msg)
             info_pub.publish(CameraInfo(width=32, height=24, header=msg.header))
             env.spin_for(0.01)
-        env.spin_until(lambda: rec.received[IMG] == 20 and rec.received[INFO] == 20, timeout=3)
+        assert env.spin_until(lambda: rec.received[IMG] >= 18 and rec.received[INFO] == 20, timeout=3)
+        env.spin_until(lambda: rec.received[IMG] == 20, timeout=0.5)  # best effort: one may be lost
         summary = rec.stop()
     finally:
         env.close()
@@ -94,7 +95,7 @@ def test_records_in_process_and_both_readers_agree(tmp_path):
 
     got = {}
     for m in msgs:
-        assert m.log_time > 0 and m.publish_time > 0 and m.publish_time <= m.log_time + 10**9
+        assert 0 < m.publish_time <= m.log_time < m.publish_time + 10**9  # sent, then received
         if m.topic == IMG:
             img = deserialize_message(m.data, Image)
             got[img.header.frame_id] = bytes(img.data)
@@ -120,6 +121,31 @@ def test_records_in_process_and_both_readers_agree(tmp_path):
                 assert (msg.width, msg.height) == (32, 24)
     assert theirs == got
     assert counts == {t: r["messages"] for t, r in summary["topics"].items()}
+
+
+def test_log_time_is_the_arrival_not_the_callback(tmp_path):
+    """Messages that wait in the reader's queue while the executor is busy keep the time they arrived
+    (log_time) and were sent (publish_time), as rosbag2 records them, not the time their callback ran."""
+    env = RosEnv()
+    try:
+        node = env.add(rclpy.create_node("talker", context=env.context))
+        pub = node.create_publisher(String, "/t", 50)
+        rec = env.add(Recorder(tmp_path / "t.mcap", ["/t"], context=env.context))
+        assert env.spin_until(lambda: "/t" in rec.subscribed and pub.get_subscription_count() > 0, timeout=5)
+        sent = []
+        for i in range(10):
+            sent.append(time.time_ns())
+            pub.publish(String(data=str(i)))
+        time.sleep(0.4)  # the scenario, not a wait: the executor is busy elsewhere while they arrive
+        spun = time.time_ns()
+        assert env.spin_until(lambda: rec.received["/t"] == 10, timeout=5)
+        summary = rec.stop()
+    finally:
+        env.close()
+    assert summary["topics"]["/t"]["messages"] == 10
+    msgs, _ = _read(tmp_path / "t.mcap")
+    for m, t in zip(msgs, sent):
+        assert t <= m.publish_time <= m.log_time < spun - 2 * 10**8, (t, m.publish_time, m.log_time, spun)
 
 
 def test_all_topics_follows_discovery_and_skips_ros_internals(tmp_path):

@@ -239,6 +239,36 @@ def test_a_loop_shorter_than_jump_back_restarts_when_every_camera_went_back():
     assert one.jumps == 0 and one.stats["a"].drops["stale"] == 1
 
 
+@pytest.mark.parametrize("seed", range(40))
+def test_every_message_is_accounted_for_through_jumps_and_resets(seed):
+    """received = used + drops + queued for every camera, whatever happens: random jitter, lost and
+    late messages, time going back (a loop restarts matching: what was queued then counts as
+    `restart` drops), a reset (`reset`)."""
+    rng = np.random.default_rng(seed)
+    chans = ["a", "b", "c"]
+    clock = Clock()
+    sync = ApproxTimeSync(chans, slop=0.005, queue_size=4, timeout=0.5, jump_back=1.0, clock=clock)
+    used = 0
+    t, base = 1.0, 100 * 10**9  # stamps stay positive through every jump back
+    for f in range(300):
+        if f in (100, 200) or rng.random() < 0.02:  # a loop: back to earlier stamps
+            base -= int(rng.uniform(0.2, 3.0) * 1e9) if f not in (100, 200) else 3 * 10**9
+        if rng.random() < 0.01:
+            sync.reset()
+        t += 0.033
+        for c in chans:
+            if rng.random() < 0.1:
+                continue  # lost
+            clock.t = t + rng.uniform(0, 0.05)
+            stamp = base + f * 33 * MS + int(rng.uniform(-2, 2) * MS) - (int(0.2e9) if rng.random() < 0.03 else 0)
+            used += sum(len(s.stamps) for s in sync.add(c, stamp, f))
+    assert sync.jumps >= 2
+    for c in chans:
+        st = sync.stats[c]
+        assert st.received == st.used + sum(st.drops.values()) + sync.queued(c), (c, st)
+    assert used == sum(sync.stats[c].used for c in chans)
+
+
 def pairs(sets):
     """Each set as its payloads (channel, stamp in ms, rounded), in channel order."""
     return [tuple((c, round(s.stamps[c] / MS, 2)) for c in sorted(s.stamps)) for s in sets]

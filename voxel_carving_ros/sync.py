@@ -95,8 +95,13 @@ class ApproxTimeSync:
         self.jumps = 0
         self.reset()
 
-    def reset(self) -> None:
-        """Forget queued messages and timing state, frame periods included (statistics are kept)."""
+    def reset(self, cause: str = "reset") -> None:
+        """Forget queued messages and timing state, frame periods included (statistics are kept): the
+        queued messages count as drops of `cause`, so that received = used + drops + queued holds."""
+        if hasattr(self, "stats"):
+            for c, stamps in self._stamps.items():
+                if stamps:
+                    self.stats[c].drops[cause] += len(stamps)
         now = self.clock()
         self._stamps = {c: [] for c in self.channels}    # sorted stamps per channel
         self._payloads = {c: [] for c in self.channels}  # parallel to _stamps
@@ -128,7 +133,7 @@ class ApproxTimeSync:
             self._stream_start = now
         self._last_arrival[channel] = now
         if self._went_back(channel, stamp_ns):
-            self.reset()  # time went back: start over from this message (statistics kept)
+            self.reset("restart")  # time went back: start over from this message (statistics kept)
             self._last_arrival[channel] = now
             self._prev[channel] = stamp_ns
             self.jumps += 1

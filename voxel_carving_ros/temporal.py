@@ -139,8 +139,14 @@ class StreamState:
         threshold = CHANGE_SIGMAS * math.sqrt(2.0) * math.sqrt(test.noise2) + CHANGE_MARGIN
         box = views.box_with(before)
         bounds = np.zeros_like(box)
-        changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box, bounds)
-        near = seeding.dilate_pixels(changed, bounds, footprint_reach(views, grid, test.r_pixels))
+        # into the stream's scratch arrays, cleared next time over the boxes written (not 2 x 2.5 MB zeroed)
+        changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box, bounds,
+                                         self.pixels("changed", views.gate.shape))
+        self.pixels_written("changed", bounds)
+        reach = np.zeros_like(bounds)
+        near = seeding.dilate_pixels(changed, bounds, footprint_reach(views, grid, test.r_pixels),
+                                     self.pixels("near", views.gate.shape), reach)
+        self.pixels_written("near", reach)
         return Changes(box, changed, near)
 
     def flags(self, name: str, size: int) -> np.ndarray:
@@ -156,6 +162,24 @@ class StreamState:
             out[used] = 0
         self._flags[name] = (out, None)
         return out
+
+    def pixels(self, name: str, shape: tuple) -> np.ndarray:
+        """A zeroed uint8 (C, H, W) scratch array, the stream's own, reused like flags(): zeroed over the
+        boxes its last user said it wrote in (pixels_written), else whole."""
+        out, boxes = self._flags.get(name, (None, None))
+        if out is None or out.shape != tuple(shape):
+            out = np.zeros(shape, np.uint8)
+        elif boxes is None:
+            out.fill(0)
+        else:
+            for c, (x, y, w, h) in enumerate(boxes):
+                out[c, y:y + h, x:x + w] = 0
+        self._flags[name] = (out, None)
+        return out
+
+    def pixels_written(self, name: str, boxes: np.ndarray) -> None:
+        """pixels(name) is 0 outside these boxes ((C, 4) x, y, w, h) now."""
+        self._flags[name] = (self._flags[name][0], boxes)
 
     def flagged(self, name: str, ids: np.ndarray) -> None:
         """Only the entries `ids` (linear indices) of flags(name) are nonzero now."""
@@ -314,8 +338,10 @@ class SeededStart:
         else:
             bufs.update(start, views.gate, box, seeding.added_indices(start, state.previous, rows), gained, dirty,
                         keep=state.keep_before(bufs))
-        bad, total = seeding.unexplained(foreground, bufs.owner, box)
-        n_bad = np.count_nonzero(bad)
+        written = np.zeros((len(box), 4), np.int64)
+        bad, n_bad, total = seeding.unexplained(foreground, bufs.owner, box, state.pixels("bad", foreground.shape),
+                                                written)
+        state.pixels_written("bad", written)  # within_reach and the rest only clear pixels of it
         if n_bad:
             bad = seeding.within_reach(bad, surface_indices(hull, rows), views.P, views.sizes, grid)
             n_bad = np.count_nonzero(bad)

@@ -57,17 +57,23 @@ def dilate(occ: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
-def unexplained(foreground: np.ndarray, owner: np.ndarray, box: np.ndarray | None = None) -> tuple[np.ndarray, int]:
+def unexplained(foreground: np.ndarray, owner: np.ndarray, box: np.ndarray | None = None,
+                out: np.ndarray | None = None, written: np.ndarray | None = None) -> tuple[np.ndarray, int, int]:
     """Foreground pixels (C, H, W nonzero) whose ray meets no voxel of the start (item buffer owner < 0),
-    opened (uint8 0/1), and the number of foreground pixels. box: (C, 4) x, y, w, h holding each
-    camera's foreground (default: the whole image)."""
+    opened (uint8 0/1), how many, and the number of foreground pixels. box: (C, 4) x, y, w, h holding
+    each camera's foreground (default: the whole image). out: a zeroed (C, H, W) uint8 array to write
+    them in (default: a new one); written ((C, 4), written): the box x, y, w, h outside which each
+    camera's are all 0 (0 0 0 0: none), so that a caller can clear only that."""
     C, H, W = foreground.shape
     box = np.tile(np.array([0, 0, W, H], np.int64), (C, 1)) if box is None else np.asarray(box, np.int64)
-    bad = np.zeros(foreground.shape, np.uint8)
+    bad = np.zeros(foreground.shape, np.uint8) if out is None else out
     counts = np.zeros((C, H, 2), np.int64)  # per row: foreground pixels, and the first column unexplained
     span = np.zeros((C, H, 2), np.int64)    # the first and one past the last unexplained column, per row
     _unexplained_kernel(foreground, owner, box, bad, counts, span)
+    if written is not None:
+        written[:] = 0
     square = np.ones((3, 3), np.uint8)
+    n_bad = 0
     for c in range(C):
         rows = np.flatnonzero(counts[c, :, 1])
         if not len(rows):
@@ -79,7 +85,10 @@ def unexplained(foreground: np.ndarray, owner: np.ndarray, box: np.ndarray | Non
         roi = np.s_[y0:y1, x0:x1]
         bad[c][roi] = cv2.morphologyEx(bad[c][roi], cv2.MORPH_OPEN, square, borderType=cv2.BORDER_CONSTANT,
                                        borderValue=0)
-    return bad, int(counts[:, :, 0].sum())
+        n_bad += cv2.countNonZero(bad[c][roi])
+        if written is not None:
+            written[c] = (x0, y0, x1 - x0, y1 - y0)
+    return bad, n_bad, int(counts[:, :, 0].sum())
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -153,15 +162,17 @@ def _changed_kernel(images, gate, before, gate_before, t, box, out, span):
 
 
 def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gate_before: np.ndarray,
-                   threshold: float, box: np.ndarray | None = None, bounds: np.ndarray | None = None) -> np.ndarray:
+                   threshold: float, box: np.ndarray | None = None, bounds: np.ndarray | None = None,
+                   out: np.ndarray | None = None) -> np.ndarray:
     """(C, H, W) uint8: 1 where the gate changed, or inside the gate the colour changed by more than
     `threshold` in some channel (images (C, H, W, 3) as PhotoViews packs them). box: (C, 4) x, y, w, h
     holding both gates of each camera (default: the whole image); bounds ((C, 4), written): the
-    bounding box x, y, w, h of each camera's changed pixels (0 0 0 0: none)."""
+    bounding box x, y, w, h of each camera's changed pixels (0 0 0 0: none); out: a zeroed (C, H, W)
+    uint8 array to write them in (default: a new one)."""
     C, H, W = gate.shape
     if box is None:
         box = np.tile(np.array([0, 0, W, H], np.int64), (C, 1))
-    out = np.zeros(gate.shape, np.uint8)
+    out = np.zeros(gate.shape, np.uint8) if out is None else out
     span = np.zeros((C, H, 2), np.int64)
     _changed_kernel(images, gate, before, gate_before, int(threshold), np.asarray(box, np.int64), out, span)
     if bounds is not None:
@@ -174,15 +185,24 @@ def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gat
     return out
 
 
-def dilate_pixels(changed: np.ndarray, box: np.ndarray, reach: int) -> np.ndarray:
+def dilate_pixels(changed: np.ndarray, box: np.ndarray, reach: int, out: np.ndarray | None = None,
+                  written: np.ndarray | None = None) -> np.ndarray:
     """changed (C, H, W uint8, zero outside each camera's box: x, y, w, h) dilated by a square of
-    half-width `reach`: the pixels whose voxels' footprints hold a changed pixel."""
-    near = np.zeros_like(changed)
+    half-width `reach`: the pixels whose voxels' footprints hold a changed pixel. out: a zeroed array
+    like `changed` to write them in (default: a new one); written ((C, 4), written): the box x, y, w, h
+    outside which each camera's are 0."""
+    near = np.zeros_like(changed) if out is None else out
+    H, W = changed.shape[1:]
+    if written is not None:
+        written[:] = 0
     square = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * reach + 1,) * 2)
     for c, (x, y, w, h) in enumerate(box):
         if w and h:
-            roi = np.s_[max(y - reach, 0):y + h + reach, max(x - reach, 0):x + w + reach]
-            near[c][roi] = cv2.dilate(changed[c][roi], square)
+            y0, x0 = max(y - reach, 0), max(x - reach, 0)
+            y1, x1 = min(y + h + reach, H), min(x + w + reach, W)
+            near[c, y0:y1, x0:x1] = cv2.dilate(changed[c, y0:y1, x0:x1], square)
+            if written is not None:
+                written[c] = (x0, y0, x1 - x0, y1 - y0)
     return near
 
 
@@ -461,7 +481,7 @@ def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     found = detection_blocks(bad, P, sizes, grid)
     add_detections(occ.copy(), occ, found, BLOCK, True, NO_VOXELS)
     add_detections(occ.copy(), occ, NO_BLOCKS, BLOCK, True, occ)
-    unexplained(bad, np.full(bad.shape, -1, np.int32), box)
+    unexplained(bad, np.full(bad.shape, -1, np.int32), box, np.zeros_like(bad), np.zeros((len(P), 4), np.int64))
     within_reach(bad, np.zeros((1, 3), np.int64), P, sizes, grid)
     counts = np.zeros((grid.shape[0], 2), np.int64)
     seed_blocks(occ, occ, occ, occ, BLOCK, found, counts)

@@ -95,6 +95,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.drops = Counter()           # set-level drops by cause
         self.sync_drops_reported = Counter()  # the synchroniser's drops by cause at the last /diagnostics
         self.bad = Counter()             # per-camera rejected messages
+        self.diag_totals: dict = {}      # diagnostics: running totals at the last report, and when each grew
         self.rates = {c: RateMeter() for c in self.rig.names}
         self.set_rate = RateMeter()
         self.out_rate = RateMeter()
@@ -237,6 +238,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.sync = ApproxTimeSync(self._channels(), p.sync_slop, p.queue_size, p.camera_timeout, p.degraded_mode,
                                    clock=self._sync_clock)
         if old is not None:
+            old.reset("reconfigure")  # what it held is counted, not forgotten
             self.sync.stats, self.sync.sets_emitted, self.sync.jumps = old.stats, old.sets_emitted, old.jumps
 
     # --- camera links: QoS per topic --------------------------------------------------------------

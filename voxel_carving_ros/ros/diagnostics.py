@@ -1,6 +1,7 @@
 """The carver's /diagnostics: synchronisation per camera, and reconstruction health and timing."""
 from __future__ import annotations
 
+import time
 from collections import Counter
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -8,6 +9,18 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR
 STALE_HINT = ("stamps no later than the last set's; if the source restarted by less than the "
               "synchroniser's 1 s jump (a short bag replayed again), call ~/reset")
+CLOCK = time.monotonic  # of the windows below (a test moves it on)
+
+
+def _recent(node, key, total: int, window: float) -> bool:
+    """Whether a running total (rejected or lost messages) grew within the last `window` seconds: a
+    camera that sent one bad message is a warning for that long, not for the node's life."""
+    now = CLOCK()
+    last, when = node.diag_totals.get(key, (0, -float("inf")))
+    if total > last:
+        when = now
+    node.diag_totals[key] = (total, when)
+    return now - when <= window
 
 
 def _kv(key, value) -> KeyValue:
@@ -33,12 +46,15 @@ def carver_diagnostics(node) -> DiagnosticArray:
             s.values.append(_kv(f"{ch}.dropped.{cause}", n))
     for cam, n in sorted(node.bad.items()):
         s.values.append(_kv(f"{cam}.rejected_messages", n))
+    window = node.error_rate.window  # rejections and losses warn while recent, as failed sets do
+    bad = [cam for cam, n in sorted(node.bad.items()) if _recent(node, ("bad", cam), n, window)]
     lost = []
     for link in getattr(node, "links", {}).values():  # QoS and transport losses per camera topic
         s.values.append(_kv(f"{link.channel}.qos", f"{link.reliability} ({link.why})"))
         if link.lost:
             s.values.append(_kv(f"{link.channel}.lost_in_transport", link.lost))
-            lost.append(link.topic)
+            if _recent(node, ("lost", link.topic), link.lost, window):
+                lost.append(link.topic)
     s.values.append(_kv("set_rate_hz", node.set_rate.rate()))
     s.values.append(_kv("time_went_back", sync.jumps))  # restarts of the synchroniser (a bag looped)
     s.values.append(_kv("sync_slop_s", sync.slop_in_use_s))
@@ -65,10 +81,10 @@ def carver_diagnostics(node) -> DiagnosticArray:
         s.level = WARN
         mode = "carving without it" if node.params.degraded_mode == "continue" else "waiting for it"
         s.message = f"no messages from {', '.join(dead)} for over {node.params.camera_timeout} s: {mode}"
-    elif node.bad:
-        s.level, s.message = WARN, f"rejected messages from {', '.join(sorted(node.bad))}"
+    elif bad:
+        s.level, s.message = WARN, f"rejected messages from {', '.join(bad)} in the last {window:g} s"
     elif lost:
-        s.level, s.message = WARN, f"messages lost in transport on {', '.join(sorted(lost))}"
+        s.level, s.message = WARN, f"messages lost in transport on {', '.join(sorted(lost))} in the last {window:g} s"
     elif silent:
         s.level = WARN
         s.message = f"no camera message for over {node.rates[node.rig.names[0]].window:g} s (stream paused?)"

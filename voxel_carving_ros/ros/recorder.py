@@ -178,12 +178,13 @@ class Recorder(Node):
         return dict(self._skipped)
 
     # --- executor side: enqueue only --------------------------------------------------------------------
-    def _on_message(self, topic: str, data: bytes, info=None) -> None:
+    def _on_message(self, topic: str, data: bytes, info: dict) -> None:
+        # `info` takes no default: rclpy passes the message info only to a callback that cannot be called
+        # with the message alone (with a default, every log_time was the executor's, not the arrival's)
         if not self._accepting:
             return
-        now = time.time_ns()
-        log_time = (info or {}).get("received_timestamp") or now
-        pub_time = (info or {}).get("source_timestamp") or log_time
+        log_time = info.get("received_timestamp") or time.time_ns()  # as rosbag2: received, then sent
+        pub_time = info.get("source_timestamp") or log_time
         n = len(data)
         self.received[topic] += 1
         with self._cond:
