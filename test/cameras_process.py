@@ -115,7 +115,8 @@ def main() -> int:
     sent = set(stamps)
     # drain: what is still in flight arrives within a few frame periods
     spin_until(lambda: len({s for s, _ in arrivals} & sent) >= len(sent), 3.0)
-    spin_until(lambda: False, 1.5)  # one more diagnostics period
+    n_diag = len(diagnostics)  # then the diagnostics that follow the last cloud (about 1 Hz)
+    spin_until(lambda: len(diagnostics) > n_diag, 3.0)
     print("done", flush=True)
     t_first = stamps[0] if stamps else 0
     by_minute: dict = {}

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import random
 import signal
@@ -23,7 +24,7 @@ from std_msgs.msg import String  # noqa: E402
 
 from ros_util import RosEnv  # noqa: E402
 from voxel_carving_ros.bag import BagContents, read_bag  # noqa: E402
-from voxel_carving_ros.ros.recorder import Recorder, add_parser, run_record  # noqa: E402
+from voxel_carving_ros.ros.recorder import Recorder, add_parser, print_summary, run_record  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 IMG, INFO, LATCHED = "/cam0/image_raw", "/cam0/camera_info", "/rig/description"
@@ -159,12 +160,41 @@ def test_all_topics_follows_discovery_and_skips_ros_internals(tmp_path):
         assert env.spin_until(lambda: "/late" in rec.subscribed and late.get_subscription_count() > 0, timeout=3)
         first.publish(String(data="a"))
         late.publish(String(data="b"))
-        env.spin_until(lambda: rec.received["/first"] and rec.received["/late"], timeout=3)
+        assert env.spin_until(lambda: rec.received["/first"] and rec.received["/late"], timeout=3)
         summary = rec.stop()
     finally:
         env.close()
     assert set(summary["topics"]) == {"/first", "/late"}  # not /rosout, not /parameter_events
     assert summary["topics"]["/late"]["messages"] == 1
+
+
+@pytest.mark.parametrize("first, late, why", [
+    (QoSProfile(depth=5, durability=DurabilityPolicy.TRANSIENT_LOCAL), QoSProfile(depth=5),
+     "a volatile publisher appeared after the topic was subscribed transient_local"),
+    (QoSProfile(depth=5), qos_profile_sensor_data,
+     "a best_effort publisher appeared after the topic was subscribed reliable")])
+def test_a_late_publisher_that_can_never_match_is_reported_not_lost_silently(tmp_path, first, late, why):
+    lines = []
+    env = RosEnv()
+    try:
+        node = env.add(rclpy.create_node("talker", context=env.context))
+        a = node.create_publisher(String, "/t", first)
+        rec = env.add(Recorder(tmp_path / "t.mcap", ["/t"], report=lines.append, context=env.context))
+        assert env.spin_until(lambda: "/t" in rec.subscribed and a.get_subscription_count() > 0, timeout=5)
+        b = node.create_publisher(String, "/t", late)
+        assert env.spin_until(lambda: lines, timeout=5)
+        a.publish(String(data="a"))
+        b.publish(String(data="b"))
+        assert env.spin_until(lambda: rec.received["/t"] >= 1, timeout=5)
+        env.spin_for(0.3)  # b's message, were it (wrongly) matched, would be in by now
+        summary = rec.stop()
+    finally:
+        env.close()
+    assert lines == [f"/t: {why}; its messages are not recorded (restart the recording to include it)"]
+    assert summary["unmatched"] == {"/t": lines[0][len("/t: "):]} and summary["topics"]["/t"]["messages"] == 1
+    text = io.StringIO()
+    print_summary(summary, out=text)
+    assert lines[0] in text.getvalue()
 
 
 def test_full_queue_drops_are_counted(tmp_path):
@@ -176,7 +206,7 @@ def test_full_queue_drops_are_counted(tmp_path):
         assert env.spin_until(lambda: pub.get_subscription_count() > 0, timeout=3)
         for _ in range(5):
             pub.publish(String(data="x" * 100))
-        env.spin_until(lambda: rec.received["/big"] == 5, timeout=3)
+        assert env.spin_until(lambda: rec.received["/big"] == 5, timeout=3)
         summary = rec.stop()
     finally:
         env.close()

@@ -75,7 +75,7 @@ class Recorder(Node):
         self._qos: dict = {}           # topic -> QoSProfile subscribed with
         self._meta: dict = {}          # topic -> offered_qos_profiles YAML (all publishers at subscription)
         self._skipped: dict = {}       # topic -> reason (reported once)
-        self._warned: set = set()
+        self._unmatched: dict = {}  # topic -> why a later publisher's messages are not recorded
         self.received = collections.Counter()
         self.drops = collections.Counter()
         self.written = collections.Counter()
@@ -159,14 +159,23 @@ class Recorder(Node):
         self.get_logger().info(f"recording {topic} [{type_name}] ({rel}, {dur})")
 
     def _check_late_publishers(self, topic: str) -> None:
-        """A best-effort publisher that appears after a reliable subscription is never matched: say so."""
-        if topic in self._warned or self._qos[topic].reliability == ReliabilityPolicy.BEST_EFFORT:
+        """A publisher that appears after the topic was subscribed and can never match that subscription
+        (best_effort against reliable, volatile against transient_local) is not recorded: say so, once,
+        and keep it for the summary."""
+        if topic in self._unmatched:
             return
-        if any(i.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
-               for i in self.get_publishers_info_by_topic(topic)):
-            self._warned.add(topic)
-            self._report(f"{topic}: a best_effort publisher appeared after the topic was subscribed reliable; "
-                         "its messages are not recorded (restart the recording to include it)")
+        qos = self._qos[topic]
+        offered = [i.qos_profile for i in self.get_publishers_info_by_topic(topic)]
+        why = None
+        if qos.reliability == ReliabilityPolicy.RELIABLE and any(
+                q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered):
+            why = "a best_effort publisher appeared after the topic was subscribed reliable"
+        elif qos.durability == DurabilityPolicy.TRANSIENT_LOCAL and any(
+                q.durability == DurabilityPolicy.VOLATILE for q in offered):
+            why = "a volatile publisher appeared after the topic was subscribed transient_local"
+        if why:
+            self._unmatched[topic] = f"{why}; its messages are not recorded (restart the recording to include it)"
+            self._report(f"{topic}: {self._unmatched[topic]}")
 
     @property
     def subscribed(self) -> dict:
@@ -282,6 +291,7 @@ class Recorder(Node):
             "peak_queue_bytes": self.peak_queue_bytes,
             "topics": topics,
             "skipped": dict(self._skipped),
+            "unmatched": dict(self._unmatched),
             "missing": [t for t in self.topics if t not in self._types and t not in self._skipped],
             "error": self.error,
         }
@@ -463,6 +473,8 @@ def print_summary(s: dict, why: str = "", out=None, max_rows: int = 20) -> None:
         p(f"  {t}: not recorded: {why_skipped}")
     for t in s["missing"]:
         p(f"  {t}: not recorded: no publisher appeared")
+    for t, why_unmatched in sorted(s.get("unmatched", {}).items()):
+        p(f"  {t}: {why_unmatched}")
     if s["error"]:
         p(f"  ERROR: {s['error']}")
 
