@@ -118,6 +118,21 @@ def test_process_reports_bad_messages_and_carries_on(cap_dir, tmp_path):
     assert st["clouds"] == 3  # the other three frame sets are carved
 
 
+def test_process_drops_a_message_stamped_before_1970_and_carries_on(cap_dir, tmp_path, capfd):
+    import struct
+
+    src = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, src)
+    first = min(x.log_time for x in read_bag(src, topics=["/cam1/image_raw"]))
+    # header.stamp.sec is the int32 after the 4-byte CDR encapsulation header
+    neg = rewrite_bag(src, tmp_path / "neg.mcap", lambda m: m.data[:4] + struct.pack("<i", -5) + m.data[8:]
+                      if m.topic == "/cam1/image_raw" and m.log_time == first else m.data)
+    st = process_bag(neg, tmp_path / "out.mcap", CarverParams(resolution=48), report=print)
+    assert st["clouds"] == 3 and st["bad_messages"] == {"cam1": 1}  # the other three frame sets are carved
+    err = capfd.readouterr().err
+    assert "/cam1/image_raw: header.stamp -5.000 s is negative" in err, err
+
+
 def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):
     """A bag without one rig camera's image topic: said up front, naming the camera and the topics
     looked for, and the frame sets are carved with the other cameras."""

@@ -402,6 +402,20 @@ def test_malformed_image_rejected_node_keeps_running(env, small_capture, monkeyp
     assert {kv.key: kv.value for kv in sync.values}["cam1.rejected_messages"] == "1"
 
 
+def test_the_nodes_own_silhouettes_value_is_no_change(env, small_capture):
+    """silhouettes: masks runs as mask_topic; setting masks again (ros2 param load of the file it started
+    with) changes nothing and does not make a request with other, live values fail."""
+    node = env.add(CarverNode(context=env.context, parameter_overrides=[
+        Parameter("rig_file", value=str(small_capture / "rig.yaml")), Parameter("silhouettes", value="masks")]))
+    assert node.get_parameter("silhouettes").value == "masks" and node.params.silhouettes == "mask_topic"
+    r = node.set_parameters_atomically([Parameter("silhouettes", value="masks"),
+                                        Parameter("mask_threshold", value=100)])
+    assert r.successful, r.reason
+    assert node.params.mask_threshold == 100 and node.params.silhouettes == "mask_topic"
+    r = node.set_parameters([Parameter("silhouettes", value="background")])[0]
+    assert not r.successful and "restart" in r.reason
+
+
 def test_parameters_live_rebuild_and_rejection(env, small_capture):
     h = Harness(env, small_capture)
     node = h.node

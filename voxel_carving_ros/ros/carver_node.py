@@ -25,6 +25,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, PointCloud2
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -292,9 +293,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
             if not channel.endswith(MASK) or not self._image_subscriptions:  # a camera's rate: its images,
                 self.rates[cam].tick()                                          # or its masks where no images come
             stamp = cdr.stamp_ns(msg) if isinstance(msg, bytes) else stamp_ns(msg.header)
-            if stamp < 0:
+            if stamp < 0:  # no header (a truncated message), or a stamp before 1970
                 self.bad[cam] += 1
-                self._warn_once(("bad", cam), f"{topic}: message of {len(msg)} bytes has no header; dropped")
+                why = (f"message of {len(msg)} bytes has no header" if isinstance(msg, bytes) and len(msg) < 12
+                       else f"header.stamp {stamp / 1e9:.3f} s is negative (expected seconds since 1970 or sim time)")
+                self._warn_once(("bad", cam), f"{topic}: {why}; dropped")
                 return
             with self._lock:  # sets are queued under the lock: the taker and the executor's poll form them
                 jumps = self.sync.jumps
@@ -677,6 +680,9 @@ class CarverNode(parameters.NamesUndeclared, Node):
         return response
 
     def _on_set_parameters(self, params):
+        # silhouettes: masks is the node's mask_topic (as at start), so its own value is no change
+        params = [Parameter("silhouettes", value="mask_topic") if p.name == "silhouettes" and p.value == "masks" else p
+                  for p in params]
         result, new, rebuild = parameters.check_change(self.params, params)
         if result.successful and self._wants_images(new) and not self._image_subscriptions:
             what = f"method {new.method}" if new.method in PHOTO_METHODS else "colour: true"
