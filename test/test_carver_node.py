@@ -416,6 +416,24 @@ def test_the_nodes_own_silhouettes_value_is_no_change(env, small_capture):
     assert not r.successful and "restart" in r.reason
 
 
+def test_cameras_that_come_and_go_keep_two_reconstructors_a_worker(env, small_capture):
+    """One reconstructor per subset of live cameras ever seen would hold up to 2^N grids: the whole rig's
+    and the latest subset's are kept."""
+    import itertools
+
+    node = env.add(CarverNode(context=env.context, parameter_overrides=[
+        Parameter("rig_file", value=str(small_capture / "rig.yaml")), Parameter("resolution", value=24)]))
+    names = tuple(node.rig.names)
+    whole = node._reconstructor(names)
+    subsets = [c for n in (2, 3) for c in itertools.combinations(names, n)]
+    assert len(subsets) == 10
+    for sub in subsets:
+        rec = node._reconstructor(sub)
+        assert rec.rig.names == list(sub) and node._reconstructor(sub) is rec  # reused while it is the latest
+        assert set(node._reconstructors) == {(0, names), (0, sub)}
+    assert node._reconstructor(names) is whole
+
+
 def test_parameters_live_rebuild_and_rejection(env, small_capture):
     h = Harness(env, small_capture)
     node = h.node
@@ -686,9 +704,8 @@ def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_captur
 
     monkeypatch.setattr(rec, "reconstruct", failing)
     h.frame(0)
-    assert env.spin_until(lambda: h.node.drops["error"] == 1 and "error" in h.node._warned, timeout=10)
-    h.node._warned.clear()  # the next failure logged too (not throttled)
-    h.frame(1)
+    assert env.spin_until(lambda: h.node.drops["error"] == 1, timeout=10)
+    h.frame(1)  # within the rate limit's 5 s, but another failure: logged too
     assert env.spin_until(lambda: h.node.drops["error"] == 2, timeout=10)
     monkeypatch.setattr(rec, "reconstruct", real)
     h.frame(2)

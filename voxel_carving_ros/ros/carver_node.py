@@ -398,7 +398,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
             # bad input (a background of another size than a camera's CameraInfo) in one line; a bug
             # with its traceback
             why = str(e) if isinstance(e, InputError) else f"{e}\n{traceback.format_exc()}"
-            self._warn_once("error", f"frame set at {fs.stamp_ns} ns failed: {why}", error=True)
+            # rate-limited per kind of failure (its type and where it was raised): a second, different one is
+            # logged too, not only counted
+            tb = traceback.extract_tb(e.__traceback__)[-1:] or [None]
+            where = (tb[0].filename, tb[0].lineno) if tb[0] is not None else None
+            self._warn_once(("error", type(e), where), f"frame set at {fs.stamp_ns} ns failed: {why}", error=True)
         finally:  # a set that failed or was dropped half way must not hold up the ones after it
             self._pass("prepare", ticket)
             self._pass("publish", ticket)
@@ -511,6 +515,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 rec.stream.reset((None if told else self._reset_reason)
                                  or f"cameras changed: {len(names)} of {len(self.rig.names)} live")
                 self._reason_told.add(worker)
+                # kept: the whole rig's and this subset's (each holds grid-sized buffers and a stream whose
+                # state is stale once another subset carved): cameras that come and go add none
+                whole = tuple(self.rig.names)
+                for key in [k for k in self._reconstructors if k[0] == worker and k[1] != whole]:
+                    del self._reconstructors[key]
                 self._reconstructors[(worker, names)] = rec
             return rec
 
