@@ -406,6 +406,36 @@ def test_outputs_never_go_into_an_input_folder(cap_dir, tmp_path, capsys, monkey
     assert (work / "file").read_text() == "keep me" and sorted(p.name for p in work.iterdir()) == ["file"]
 
 
+def test_bag_to_capture_with_a_pose_only_rig_takes_the_intrinsics_from_camera_info(cap_dir, tmp_path):
+    """The rig file gives the poses only (the node and process take the rest from CameraInfo): the capture
+    written has the intrinsics the bag's CameraInfo carried, so `reconstruct` reads it; without CameraInfo
+    for a camera, no capture but one line naming it."""
+    import yaml
+
+    from voxel_carving_ros.rig import Rig
+
+    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
+    for c in rig["cameras"]:
+        for k in ("K", "D", "width", "height"):
+            c.pop(k, None)
+    poses = tmp_path / "poses.yaml"
+    poses.write_text(yaml.safe_dump(rig))
+    bag = tmp_path / "x.mcap"
+    capture_to_bag(cap_dir, bag)
+    st = bag_to_capture(bag, tmp_path / "back", rig_file=poses, report=print)
+    assert st["frames"] == len(Capture(cap_dir).frames)
+    want, got = Rig.load(cap_dir / "rig.yaml"), Rig.load(tmp_path / "back" / "rig.yaml")
+    for a, b in zip(want.cameras, got.cameras):
+        assert (a.width, a.height) == (b.width, b.height) and np.allclose(a.K, b.K) and np.allclose(a.P, b.P)
+    assert main(["reconstruct", str(tmp_path / "back"), "--out", str(tmp_path / "r"), "--resolution", "32",
+                 "--silhouettes", "background"]) == 0
+
+    no_info = rewrite_bag(bag, tmp_path / "no_info.mcap", lambda m: None if m.topic == "/cam1/camera_info" else m.data)
+    with pytest.raises(BagError, match=r"no intrinsics for camera\(s\) cam1: .* /cam1/camera_info"):
+        bag_to_capture(no_info, tmp_path / "none", rig_file=poses, report=print)
+    assert not (tmp_path / "none" / "rig.yaml").exists()
+
+
 def test_bag_to_capture_replaces_only_its_own_files(cap_dir, tmp_path, capsys):
     bag = tmp_path / "x.mcap"
     capture_to_bag(cap_dir, bag)

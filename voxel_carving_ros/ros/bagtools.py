@@ -27,8 +27,8 @@ from ..errors import InputError
 from ..params import PHOTO_METHODS, CarverParams
 from ..rig import Rig
 from ..sync import ApproxTimeSync
-from .convert import (ConversionError, camera_info_msg, compressed_to_mono, compressed_to_rgb, image_to_mono,
-                      image_to_rgb, rgb_to_compressed_msg, rgb_to_image_msg)
+from .convert import (ConversionError, camera_info_intrinsics, camera_info_msg, compressed_to_mono, compressed_to_rgb,
+                      image_to_mono, image_to_rgb, rgb_to_compressed_msg, rgb_to_image_msg)
 from .msgtypes import message_class
 
 FRAMES_ATTACHMENT = "frames.yaml"      # frame name -> stamp (ns): keeps names through a round trip
@@ -190,10 +190,19 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) ->
     for bm in read_bag(path, topics=list(topics), contents=contents):
         cam_name, kind = topics[bm.topic]
         cls = message_class(bm.type_name)
-        if cls is None or kind == "info":
+        if cls is None or (kind == "info" and rig.camera(cam_name).has_intrinsics):
             continue
         msg = _decode(bm, cls, report, bad)
         if msg is None:
+            continue
+        if kind == "info":  # a pose-only rig camera: its intrinsics from its first CameraInfo, as the node takes them
+            try:
+                info = camera_info_intrinsics(msg, bm.topic)
+            except ConversionError as e:
+                report(f"{e}; skipped")
+                bad[bm.topic] = bad.get(bm.topic, 0) + 1
+                continue
+            rig.camera(cam_name).set_intrinsics(info.K, info.D, info.width, info.height, info.distortion_model)
             continue
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
         compressed = isinstance(msg, CompressedImage)
@@ -220,6 +229,11 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) ->
                           ("left in incomplete sets", left)) if d)
         raise BagError(f"{path}: no complete frame set of cameras {', '.join(rig.names)} on their image topics"
                        + (f" ({lost})" if lost else ""))
+    lacking = [c.name for c in rig.cameras if not c.has_intrinsics]
+    if lacking:  # a capture no command could read
+        raise BagError(f"{path}: no intrinsics for camera(s) {', '.join(lacking)}: the rig gives only their poses and "
+                       f"the bag has no CameraInfo on {', '.join(_topics(rig.camera(c))[1] for c in lacking[:3])}"
+                       f"{' ...' if len(lacking) > 3 else ''}; give a rig file with intrinsics (--rig)")
     out.mkdir(parents=True, exist_ok=True)
     rig.save(out / "rig.yaml")
     for cam, bg in meta.backgrounds.items():
