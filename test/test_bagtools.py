@@ -88,6 +88,17 @@ def test_process_is_deterministic_and_matches_truth(cap_dir, tmp_path):
         assert hull_iou(cloud, grid, cap, frame) > 0.95
     topics = {m.topic for m in read_bag(tmp_path / "out0.mcap")}
     assert {"/voxel_carver/occupancy", "/voxel_carver/markers", "/diagnostics"} <= topics
+    # diagnostics in bag time: stamped when written, the latency the recording's (its stamps are the
+    # messages' log times here: 0), not the wall clock's distance to the bag's stamps
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    first, last = min(m.log_time for m in a), max(m.log_time for m in a)
+    for m in read_bag(tmp_path / "out0.mcap", topics=["/diagnostics"]):
+        d = deserialize_message(m.data, DiagnosticArray)
+        assert d.header.stamp.sec * 10**9 + d.header.stamp.nanosec == m.log_time
+        assert first - 10**9 <= m.log_time <= last + 10**9
+    values = {kv.key: kv.value for st in d.status for kv in st.values}
+    assert 0.0 <= float(values["latency_ms.median"]) < 1.0 and float(values["latency_ms.max"]) < 1.0
 
 
 def rewrite_bag(src, dst, data_of):

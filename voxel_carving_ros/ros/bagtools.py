@@ -332,6 +332,7 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         # warnings and errors still show
         rclpy.logging.set_logger_level("voxel_carver", rclpy.logging.LoggingSeverity.WARN)
         node = CarverNode(context=ctx, threaded=False, rig=meta.rig, sync_clock=lambda: bag_now[0],
+                          now_ns=lambda: int(round(bag_now[0] * 1e9)),
                           backgrounds={c: bg for c, bg in meta.backgrounds.items() if c in meta.rig.names},
                           parameter_overrides=overrides)
         rig_yaml = yaml.safe_dump(meta.rig.to_dict(), sort_keys=False).encode()

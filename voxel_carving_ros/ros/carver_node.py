@@ -67,12 +67,14 @@ class CarverNode(parameters.NamesUndeclared, Node):
     """The live carver. `threaded=False` processes every set inline (deterministic, for bag processing)."""
 
     def __init__(self, node_name: str = "voxel_carver", *, threaded: bool = True, rig: Rig | None = None,
-                 sync_clock=None, backgrounds: dict | None = None, **node_kwargs):
+                 sync_clock=None, now_ns=None, backgrounds: dict | None = None, **node_kwargs):
         """`rig` replaces rig_file; `sync_clock` (seconds) replaces the wall clock of the camera
-        timeouts, e.g. with bag time when processing a recording; `backgrounds` (camera -> RGB)
-        are empty-scene images from elsewhere (a bag's attachments); background_dir overrides them."""
+        timeouts, and `now_ns` (nanoseconds) the node's clock for latency and /diagnostics stamps, e.g.
+        with bag time when processing a recording; `backgrounds` (camera -> RGB) are empty-scene images
+        from elsewhere (a bag's attachments); background_dir overrides them."""
         super().__init__(node_name, **node_kwargs)
         self._sync_clock = sync_clock or time.monotonic
+        self.now_ns = now_ns or (lambda: self.get_clock().now().nanoseconds)
         self.on_output = None  # called with (frame set, outputs) after each publication
         self.params = parameters.declare(self)
         parameters.refuse_undeclared(self)
@@ -629,8 +631,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
             self._warn_once(("finding",) + f.key, f.text, period=30.0)
         tm["messages"].add(times["messages"])
         tm["total"].add(times["total"] + publish)
-        now = self.get_clock().now().nanoseconds
-        tm["latency"].add((now - fs.stamp_ns) / 1e9)
+        tm["latency"].add((self.now_ns() - fs.stamp_ns) / 1e9)
         outputs = {"cloud": cloud, "markers": markers, "reconstruction": r, "missing": fs.missing}
         if self.on_output is not None:
             self.on_output(fs, outputs)

@@ -32,7 +32,7 @@ def _kv(key, value) -> KeyValue:
 def carver_diagnostics(node) -> DiagnosticArray:
     name = node.get_name()
     arr = DiagnosticArray()
-    arr.header.stamp = node.get_clock().now().to_msg()
+    arr.header.stamp.sec, arr.header.stamp.nanosec = divmod(int(node.now_ns()), 1_000_000_000)
 
     sync = node.sync
     dead = sync.dead()
