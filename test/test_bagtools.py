@@ -181,6 +181,28 @@ def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):
             assert process_bag(bare, tmp_path / "out3.mcap", params, report=lambda line: None)["clouds"] == clouds
 
 
+def test_replay_loop_stops_when_a_pass_publishes_nothing(cap_dir, tmp_path):
+    """--loop over a bag whose messages all fail to deserialize would re-read it at full speed forever:
+    it stops after the first such pass, and says why."""
+    from voxel_carving_ros.ros.replay import replay
+
+    src = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, src)
+    broken = rewrite_bag(src, tmp_path / "broken.mcap", lambda m: m.data[:10] if m.topic == "/cam0/image_raw" else None)
+    lines, done = [], {}
+    env = RosEnv()
+    try:
+        t = threading.Thread(target=lambda: done.update(r=replay(broken, loop=True, delay=0.0, context=env.context,
+                                                                 report=lines.append)))
+        t.start()
+        t.join(timeout=20)
+        assert not t.is_alive(), "replay --loop kept going over a bag it can publish nothing of"
+    finally:
+        env.close()
+    assert done["r"]["sent"] == {} and done["r"]["bad"] == {"/cam0/image_raw": len(Capture(cap_dir).frames)}
+    assert lines[-1] == f"{broken}: --loop: a pass over the bag published nothing (every message skipped); stopped"
+
+
 def test_replay_publishes_with_timing(cap_dir, tmp_path):
     bag = tmp_path / "r.mcap"
     capture_to_bag(cap_dir, bag, rate=20.0)

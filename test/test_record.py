@@ -197,12 +197,18 @@ def test_a_late_publisher_that_can_never_match_is_reported_not_lost_silently(tmp
     assert lines[0] in text.getvalue()
 
 
-def test_full_queue_drops_are_counted(tmp_path):
+@pytest.mark.parametrize("bound", [1, "overhead"])
+def test_full_queue_drops_are_counted(tmp_path, bound):
+    """A queue bound too small for a message drops it, counted; its bound counts each message's
+    overhead too (a 130-byte message does not fit in its overhead + 100 bytes)."""
+    from voxel_carving_ros.ros.recorder import QUEUED_OVERHEAD
+
     env = RosEnv()
     try:
         node = env.add(rclpy.create_node("talker", context=env.context))
         pub = node.create_publisher(String, "/big", 50)
-        rec = env.add(Recorder(tmp_path / "q.mcap", ["/big"], max_queue_bytes=1, context=env.context))
+        limit = 1 if bound == 1 else QUEUED_OVERHEAD + 100
+        rec = env.add(Recorder(tmp_path / "q.mcap", ["/big"], max_queue_bytes=limit, context=env.context))
         assert env.spin_until(lambda: pub.get_subscription_count() > 0, timeout=3)
         for _ in range(5):
             pub.publish(String(data="x" * 100))

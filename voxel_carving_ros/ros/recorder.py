@@ -37,6 +37,10 @@ from ..errors import InputError
 from ..outputs import OutputError, make_parent, remove_folders
 from .msgtypes import message_class, qos_metadata
 
+# what a queued message costs beside its bytes (the bytes object, its tuple, the deque's slot), so that
+# the queue's bound holds for many small messages too
+QUEUED_OVERHEAD = 200
+
 PROG = "voxel-carving record"
 # benchmarks/bench_record.py, 8x 640x480 rgb8 at 30 Hz (221 MB/s) with sensor noise, 2 cores, 30 s: none keeps
 # up (peak queue < 50 MB); lz4 saves ~5 % on noisy images and falls behind (drops); zstd drops from the start.
@@ -194,7 +198,7 @@ class Recorder(Node):
             return
         log_time = info.get("received_timestamp") or time.time_ns()  # as rosbag2: received, then sent
         pub_time = info.get("source_timestamp") or log_time
-        n = len(data)
+        n = len(data) + QUEUED_OVERHEAD
         self.received[topic] += 1
         with self._cond:
             if self.error is None and self._queued_bytes + n <= self.max_queue_bytes:
@@ -237,7 +241,7 @@ class Recorder(Node):
                     except Exception as e:  # noqa: BLE001 (disk full, ...: stop writing, keep counting)
                         self._fail(e)
                 with self._cond:
-                    self._queued_bytes -= len(data)
+                    self._queued_bytes -= len(data) + QUEUED_OVERHEAD
                     if not ok:
                         self.drops[topic] += 1
             if dirty and time.monotonic() - last_flush >= self.flush_interval:

@@ -127,6 +127,7 @@ def _publish(path, topics, pubs, rate, fast, loop, stop, report, bar, sent, bad)
     in `sent`; those that do not deserialize counted in `bad` and skipped."""
     while True:
         t_wall0, t_bag0, n = time.monotonic(), None, 0
+        before = sum(sent.values())
         for bm in read_bag(path, topics=topics):
             if stop():
                 return
@@ -155,4 +156,7 @@ def _publish(path, topics, pubs, rate, fast, loop, stop, report, bar, sent, bad)
             sent[bm.topic] = sent.get(bm.topic, 0) + 1
             bar.update(n)
         if not loop:
+            break
+        if sum(sent.values()) == before:  # a pass that published nothing would be repeated at full speed, forever
+            report(f"{path}: --loop: a pass over the bag published nothing (every message skipped); stopped")
             break
