@@ -4,12 +4,13 @@
     python benchmarks/bench_contention.py [--sets 24] [--hogs 0 1]
 
 numba's parallel regions run on OpenMP (GNU libgomp). At the end of each region the threads wait
-for each other; by default a waiting thread spins (GOMP_SPINCOUNT, 300,000 turns) before it
-sleeps. On a machine with as many busy threads as cores, a spinning thread takes the core its
-partner needs, and each region then lasts a scheduler time slice: the photo methods run hundreds of
-regions a frame set. This prints, for each setting of the wait (left unset, GOMP_SPINCOUNT=10000,
-OMP_WAIT_POLICY=passive) and each number of busy processes beside it (--hogs: pure-Python loops, as
-camera drivers, a viewer or a second node would be), the median ms per frame set of
+for each other; libgomp's waiting thread spins (GOMP_SPINCOUNT, 300,000 turns) before it sleeps.
+On a machine with as many busy threads as cores, a spinning thread takes the core its partner
+needs, and each region then lasts a scheduler time slice: the photo methods run dozens of regions a
+frame set. The package sets OMP_WAIT_POLICY=passive unless the user set either variable. This
+prints, for each setting of the wait (libgomp's default spin, GOMP_SPINCOUNT=10000, passive) and
+each number of busy processes beside it (--hogs: pure-Python loops, as camera drivers, a viewer or
+a second node would be), the median ms per frame set of
 
 - the live visual hull frame set: 8 x 640x480, 128^3, background silhouettes, octree, colour;
 - `gvc` seeded and from scratch on `wave` (8 x 640x480, 128^3, mask silhouettes), interleaved.
@@ -30,8 +31,11 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-SETTINGS = {"unset (spin 300,000)": {}, "GOMP_SPINCOUNT=10000": {"GOMP_SPINCOUNT": "10000"},
-            "OMP_WAIT_POLICY=passive": {"OMP_WAIT_POLICY": "passive"}}
+# libgomp's own default is a spin of 300,000 turns: named, since the package sets passive where neither
+# variable is set
+SETTINGS = {"GOMP_SPINCOUNT=300000 (libgomp's default)": {"GOMP_SPINCOUNT": "300000"},
+            "GOMP_SPINCOUNT=10000": {"GOMP_SPINCOUNT": "10000"},
+            "OMP_WAIT_POLICY=passive (the package's default)": {"OMP_WAIT_POLICY": "passive"}}
 WAIT_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")
 
 

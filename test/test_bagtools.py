@@ -144,6 +144,22 @@ def test_process_drops_a_message_stamped_before_1970_and_carries_on(cap_dir, tmp
     assert "/cam1/image_raw: header.stamp -5.000 s is negative" in err, err
 
 
+@pytest.mark.parametrize("keep", [0.0, 0.3])
+def test_process_on_a_damaged_bag_says_so_first(cap_dir, tmp_path, keep):
+    """An empty file, or one cut inside its first chunk, loses its rig and topics with the damage: the
+    error leads with the damage (as `info` reports it), not with the attachment or topics it lost."""
+    bag = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, bag)
+    data = bag.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:int(keep * len(data))])
+    for rig in (None, cap_dir / "rig.yaml"):
+        with pytest.raises(BagError) as e:
+            process_bag(cut, tmp_path / "out.mcap", CarverParams(resolution=32), rig_file=rig, report=lambda line: None)
+        why = str(e.value)
+        assert why.startswith(f"{cut}: ") and ("the file ends inside" in why or "only 0 bytes" in why), why
+
+
 def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):
     """A bag without one rig camera's image topic: said up front, naming the camera and the topics
     looked for, and the frame sets are carved with the other cameras."""

@@ -64,6 +64,21 @@ def test_kernel_caches_stay_out_of_the_package(tmp_path):
     assert Path(r.stdout.strip()).is_relative_to(tmp_path / "mine"), r.stdout + r.stderr
 
 
+def test_openmp_threads_wait_passively_unless_the_user_said_otherwise():
+    """The package sets OMP_WAIT_POLICY=passive before numba starts its OpenMP threads (spinning
+    threads stall every parallel region on a busy machine: benchmarks/bench_contention.py); a setting
+    of the user's, of either variable, is kept."""
+    import os
+
+    show = "import voxel_carving_ros, os; print(os.environ.get('OMP_WAIT_POLICY'), os.environ.get('GOMP_SPINCOUNT'))"
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT")}
+    for extra, want in (({}, "passive None"), ({"OMP_WAIT_POLICY": "active"}, "active None"),
+                        ({"GOMP_SPINCOUNT": "300000"}, "None 300000")):
+        r = subprocess.run([sys.executable, "-c", show], capture_output=True, text=True, timeout=60,
+                           env={**env, **extra})
+        assert r.returncode == 0 and r.stdout.split() == want.split(), (extra, r.stdout, r.stderr)
+
+
 def test_no_kernel_has_an_array_default():
     """A numba kernel's default argument that is an array enters its cache key by identity, so every new
     process compiles the kernel again and adds a file to the cache (seeding.add_detections did: 4-5 s

@@ -264,7 +264,8 @@ def test_sigterm_stops_replay_as_a_failure_and_leaves_rclpys_handler_to_embedder
 
 def test_replay_ended_by_ctrl_c(tmp_path, monkeypatch):
     """Ctrl-C is how a replay ends: after it published, `replay` exits 0 and says how many messages; cut
-    short before the first one (still waiting for a subscriber), 130, as any command cut short."""
+    short before the first one (still waiting for a subscriber), 130, as any command cut short. SIGTERM
+    after it published is a supervisor's stop: 143."""
     import signal
 
     import rclpy
@@ -302,6 +303,13 @@ def test_replay_ended_by_ctrl_c(tmp_path, monkeypatch):
         slow.send_signal(signal.SIGINT)
         _, err = slow.communicate(timeout=30)
         assert slow.returncode == 0 and "replay: stopped after 1 messages" in err, (slow.returncode, err)
+        got.clear()  # SIGTERM after it published: a supervisor's stop is still no success (143), not Ctrl-C's 0
+        term = replay("--rate", "0.02", "--delay", "10")
+        assert spin_until(lambda: got, 60), "no message from replay"
+        term.send_signal(signal.SIGTERM)
+        _, err = term.communicate(timeout=30)
+        assert term.returncode == 128 + signal.SIGTERM, (term.returncode, err)
+        assert err.strip().splitlines()[-1] == "voxel-carving replay: terminated", err
         executor.remove_node(node)
         node.destroy_node()  # nobody subscribes now: the next replay waits for a subscriber (60 s)
         node = rclpy.create_node("replay_watcher", context=ctx)
@@ -312,7 +320,7 @@ def test_replay_ended_by_ctrl_c(tmp_path, monkeypatch):
         _, err = waiting.communicate(timeout=30)
         assert waiting.returncode == 130 and "replay: stopped after 0 messages" in err, (waiting.returncode, err)
     finally:
-        for p in ("slow", "waiting"):
+        for p in ("slow", "term", "waiting"):
             proc = locals().get(p)
             if proc is not None and proc.poll() is None:
                 proc.kill()

@@ -276,6 +276,31 @@ def test_gvc_certificate(synth_capture):
     assert checked >= 60 and ambiguous <= checked // 10, (checked, ambiguous)
 
 
+@pytest.mark.parametrize("method", ["gvc", "space_carving"])
+def test_serial_twins_give_what_the_parallel_kernels_give(synth_capture, monkeypatch, method):
+    """Rounds of few voxels run serial twins of the test and re-cast kernels (parallel.py): the same
+    code compiled without parallel, so the same photo hull and colours whichever runs."""
+    from voxel_carving_ros import parallel
+    from voxel_carving_ros.carving import photo_method
+
+    cap = Capture(synth_capture("bowl", n_cameras=6, size=(120, 90), layout="oblique", resolution=24))
+    frame = cap.frames[0]
+    _, grid, _ = cap.truth(frame)
+    P = cap.rig.projections()
+    masks = [(cap.mask(c, frame) > 127).astype(np.uint8) for c in cap.rig.names]
+    images = [cap.image(c, frame) for c in cap.rig.names]
+    hull, _ = visual_hull_octree(SilhouetteStack.build(P, masks), grid)
+    test = PhotoTest(test=0, tau2=64.0, noise2=4.0, fmax=16.0, outliers=0, r_pixels=0)
+    out = []
+    for small in (parallel.SMALL, 0, 10**9):  # as shipped, every kernel parallel, every one serial
+        monkeypatch.setattr(parallel, "_small", small)
+        r = photo_method(method)(PhotoViews.build(P, images, masks), grid, hull, test)
+        out.append((r.occupancy, r.surface_rgb))
+    assert 0 < out[0][0].sum() < hull.sum()
+    for occ, rgb in out[1:]:
+        assert np.array_equal(occ, out[0][0]) and np.array_equal(rgb, out[0][1])
+
+
 def test_photo_hull_does_not_depend_on_order_or_start(bowl):
     """The test is monotone, so GVC, space carving's sweeps and GVC started from any shape between the
     photo hull and the visual hull end at the same voxels (what seeding a frame with the previous

@@ -29,3 +29,13 @@ if _CACHE:
     os.environ["NUMBA_CACHE_DIR"] = _CACHE  # (an empty NUMBA_CACHE_DIR counts as unset, as numba reads it)
     if "numba" in sys.modules:  # imported before us: its configuration has read the environment already
         sys.modules["numba"].config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
+
+# OpenMP (numba's threading layer here) makes a thread that waits at the end of a parallel region spin
+# for 300,000 turns first. With as many busy threads as cores (camera drivers, a viewer, the
+# middleware beside the node) the spinning thread holds the core its partner needs, and every region
+# lasts a scheduler time slice: on 2 cores beside 2 busy processes a seeded gvc frame set took 497
+# against 53 ms waiting passively, which costs little on a quiet machine (benchmarks/bench_contention.py,
+# README "Busy machines"). libgomp reads this once, when numba first starts its threads; a setting of
+# the user's (either variable) is kept.
+if "OMP_WAIT_POLICY" not in os.environ and "GOMP_SPINCOUNT" not in os.environ:
+    os.environ["OMP_WAIT_POLICY"] = "passive"

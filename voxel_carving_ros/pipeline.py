@@ -8,6 +8,7 @@ maps (built once per camera) and the background model, and validates every input
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -19,6 +20,7 @@ from . import health, silhouette
 from .colour import ColourBuffers, colour_voxels
 from .errors import InputError
 from .grid import VoxelGrid, surface_indices, surface_voxels
+from .parallel import parallel_always
 from .params import CarverParams, ParamError
 from .rig import Rig
 from .carving import photo_method, seeding, visibility
@@ -201,8 +203,10 @@ class Reconstructor:
             images = [np.zeros((c.height, c.width, 3), np.uint8) for c in cams]
             test = PhotoTest.from_params(self.params, 1.0)
             views = PhotoViews.build(stack.P, images, masks)
-            photo_method(self.params.method)(views, tiny, occ, test)
-            visibility.warmup(views.P, views.sizes, views.gate, tiny.origin, tiny.voxel_size)
+            for twins in (False, True):  # the kernels for few voxels (serial twins), then the parallel ones
+                with parallel_always() if twins else contextlib.nullcontext():
+                    photo_method(self.params.method)(views, tiny, occ, test)
+                    visibility.warmup(views.P, views.sizes, views.gate, tiny.origin, tiny.voxel_size)
             if self.params.dynamic:
                 seeding.warmup(stack.P, stack.sizes, tiny)
         return time.perf_counter() - t

@@ -17,6 +17,7 @@ import numba as nb
 import numpy as np
 
 from ..grid import VoxelGrid, occupied_box, surface_indices
+from ..parallel import pick, serial_twin
 from .consistency import inconsistency, inconsistency_into, sample_view
 from .photo import CarveResult, Carry, PhotoTest, PhotoViews, SurfaceColours
 from .projection import pixel_of, ray_frames, unravel, voxel_centre
@@ -80,6 +81,9 @@ def _test_kernel(voxels, camsets, axis, occ, P, sizes, fx, images, gate, owner, 
                 if ratio[n] > 1.0:
                     spare[n] = inconsistency_into(means, within, nshift, seen, test, tau2, noise2, fmax, outliers + 1,
                                                   min_views, pairs, alive)
+
+
+_test_kernel_serial = serial_twin(_test_kernel)  # most rounds test a few dozen voxels
 
 
 @nb.njit(cache=True, inline="always")
@@ -200,8 +204,9 @@ def test_voxels(views: PhotoViews, bufs: ItemBuffers, occ: np.ndarray, voxels: n
     if len(voxels):
         if camsets is None:
             camsets, axis = np.ones((1, len(views.P)), np.uint8), -1
-        _test_kernel(voxels, camsets, axis, occ, views.P, views.sizes, views.fx, views.images, views.gate, bufs.owner,
-                     bufs.origin, bufs.s, *test.args(), min_views, ratio, spare)
+        pick(_test_kernel, _test_kernel_serial, len(voxels))(
+            voxels, camsets, axis, occ, views.P, views.sizes, views.fx, views.images, views.gate, bufs.owner,
+            bufs.origin, bufs.s, *test.args(), min_views, ratio, spare)
     return ratio
 
 

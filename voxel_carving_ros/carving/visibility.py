@@ -20,6 +20,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from ..parallel import pick, serial_twin
 from .projection import cover, ray_frames, unravel, voxel_centre
 
 NONE = -1
@@ -234,6 +235,9 @@ def _recast_kernel(carved, centres, Minv, P, sizes, origin, s, occ, owner, tent,
                     m += 1
 
 
+_recast_kernel_serial = serial_twin(_recast_kernel)  # most rounds re-cast a few dozen voxels
+
+
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, flat, owner, tent, gained, lost,
                    keep_owner, keep_tent):
@@ -312,10 +316,11 @@ def _shadow_kernel(centres, Minv, box, gate_old, owner_old, tent_old, owner, ten
                   tent_old[c, row, col] if old >= 0 else 1e300, origin, s, hull, occ, shadow)
 
 
-@nb.njit(cache=True, nogil=True, parallel=True)
+@nb.njit(cache=True, nogil=True)
 def _cover_areas(carved, P, sizes, origin, s, shape, areas):
+    # on the calling thread: a few rectangles a voxel, cheaper than a parallel region's start and barrier
     nx, ny, nz = shape
-    for n in nb.prange(carved.shape[0]):
+    for n in range(carved.shape[0]):
         v = carved[n]
         i, j, k = unravel(v, ny, nz)
         x, y, z = voxel_centre(origin, s, i, j, k)
@@ -473,8 +478,9 @@ class ItemBuffers:
         _cover_areas(carved, self.P, self.sizes, self.origin, self.s, occ.shape, offsets)
         np.cumsum(offsets, out=offsets)
         found = np.full(int(offsets[-1]), NONE, np.int64)
-        _recast_kernel(carved, self.centres, self.Minv, self.P, self.sizes, self.origin, self.s, occ,
-                       self.owner, self.tent, offsets, found)
+        pick(_recast_kernel, _recast_kernel_serial, len(carved))(
+            carved, self.centres, self.Minv, self.P, self.sizes, self.origin, self.s, occ, self.owner, self.tent,
+            offsets, found)
         return unique_ids(found, flags)
 
     def owners(self) -> np.ndarray:

@@ -110,6 +110,7 @@ class BagRig:
     backgrounds: dict = field(default_factory=dict)
     truth: dict = field(default_factory=dict)   # frame name -> npz bytes
     frames: dict = field(default_factory=dict)  # frame name -> stamp ns
+    problems: list = field(default_factory=list)  # the container's damage (truncated, bad CRC...), found reading it
 
 
 def bag_attachments(path, rig_file=None) -> BagRig:
@@ -122,9 +123,12 @@ def bag_attachments(path, rig_file=None) -> BagRig:
     elif RIG_ATTACHMENT in att:
         rig = Rig.from_dict(yaml.safe_load(att[RIG_ATTACHMENT].decode()), source=f"{path}:{RIG_ATTACHMENT}",
                             require_intrinsics=False)
+    elif contents.problems:  # a damaged file: its damage is the news, not the attachment it lost with it
+        raise BagError(f"{path}: {contents.problems[0]}; no {RIG_ATTACHMENT} attachment could be read "
+                       f"(give the rig file with --rig to use what is left)")
     else:
         raise BagError(f"{path}: no {RIG_ATTACHMENT} attachment; give the rig file (--rig RIG.yaml)")
-    out = BagRig(rig)
+    out = BagRig(rig, problems=list(contents.problems))
     for name, data in att.items():
         if name.startswith("background/") and name.endswith(".png"):
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
@@ -305,7 +309,8 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
     if absent:  # known for the whole bag: carve every set with the others (live, such a camera times out)
         if p.degraded_mode == "wait" or len(absent) == len(meta.rig.cameras):
             whys = list(absent.values())
-            raise BagError(f"{path}: no frame set can be carved"
+            damage = f"{meta.problems[0]}; then " if meta.problems else ""  # cameras lost in a truncated file
+            raise BagError(f"{path}: {damage}no frame set can be carved"
                            + (" (degraded_mode: wait)" if p.degraded_mode == "wait" else "") + ": "
                            + "; ".join(whys[:3]) + (f" and {len(whys) - 3} more" if len(whys) > 3 else ""))
         kept = [n for n in meta.rig.names if n not in absent]

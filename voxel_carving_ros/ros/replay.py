@@ -113,7 +113,9 @@ def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topi
         bar = Progress(total, "replay")
         try:
             _publish(path, topics, pubs, rate, fast, loop, stop, report, bar, sent, bad)
-        except KeyboardInterrupt:  # the user's way to end a replay: what was published is the result
+        except KeyboardInterrupt as e:  # the user's way to end a replay: what was published is the result
+            if type(e) is not KeyboardInterrupt:  # SIGTERM (the CLI's Terminated): a supervisor's stop, no success
+                raise
             interrupted = True
     finally:
         node.destroy_node()
