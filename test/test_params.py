@@ -1,5 +1,6 @@
 """CarverParams: one source of truth; invalid values are refused with the parameter's name."""
 import dataclasses
+import re
 
 import numpy as np
 import pytest
@@ -138,6 +139,28 @@ def test_numbers_read_as_ros_reads_a_params_file(tmp_path, capsys):
 
     args = build_parser().parse_args(["reconstruct", "c", "--out", "o", "--set", "voxel_size=1e-2"])
     assert _params_from(args).voxel_size == 0.01
+
+
+def test_a_bad_value_in_a_params_file_names_the_file_and_the_parameter(tmp_path):
+    f = tmp_path / "p.yaml"
+    f.write_text("resolution: sixty\n")
+    with pytest.raises(ParamError, match=rf"^{re.escape(str(f))}: resolution: expected an integer"):
+        CarverParams.from_yaml(f)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--resolution", "64", "--set", "resolution=32"], "--set resolution=32 and --resolution 64 disagree"),
+    (["--method", "gvc", "--set", "method=space_carving"], "--set method=space_carving and --method gvc disagree"),
+    (["--no-dynamic", "--set", "dynamic=true"], "--set dynamic=True and --no-dynamic disagree"),
+    (["--dense", "--set", "octree=true"], "--set octree=True and --dense disagree")])
+def test_a_flag_and_set_that_disagree_are_refused(argv, message):
+    """The flag used to win over --set silently: a reconstruction at 64 when 32 was asked for too."""
+    from voxel_carving_ros.cli import _params_from, build_parser
+
+    with pytest.raises(ParamError, match=re.escape(message)):
+        _params_from(build_parser().parse_args(["reconstruct", "c", "--out", "o", *argv]))
+    same = build_parser().parse_args(["reconstruct", "c", "--out", "o", "--resolution", "64", "--set", "resolution=64"])
+    assert _params_from(same).resolution == 64  # the same value both ways is no conflict
 
 
 def test_numbers_match_the_ros_parser(tmp_path):

@@ -187,7 +187,8 @@ def image_name(text: str) -> str:
 
 
 def _params_from(args, **defaults) -> CarverParams:
-    """Defaults <- --params FILE <- --set k=v <- dedicated flags; validated, errors name the parameter."""
+    """Defaults <- --params FILE <- --set k=v and dedicated flags; validated, errors name the parameter.
+    A parameter given both ways with two values is refused (which one was meant is not ours to guess)."""
     base = CarverParams.from_yaml(args.params) if args.params else CarverParams(**defaults)
     changes = {}
     for item in args.set or []:
@@ -195,16 +196,22 @@ def _params_from(args, **defaults) -> CarverParams:
             raise ParamError(f"--set: expected NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
         changes[k.strip()] = load_yaml(v)  # numbers read as a ROS params file reads them (1e-2 is a float)
+    flags = {}
     for flag, name in (("method", "method"), ("voxel_size", "voxel_size"), ("resolution", "resolution"),
                        ("silhouettes", "silhouettes"), ("outside", "outside"), ("ply", "output_voxels")):
         if getattr(args, flag, None) is not None:
-            changes[name] = getattr(args, flag)
+            flags[name] = (f"--{flag.replace('_', '-')} {getattr(args, flag)}", getattr(args, flag))
     if getattr(args, "bounds", None):
-        changes["volume_min"], changes["volume_max"] = list(args.bounds[:3]), list(args.bounds[3:])
+        given = "--bounds " + " ".join(f"{v:g}" for v in args.bounds)
+        flags["volume_min"], flags["volume_max"] = (given, list(args.bounds[:3])), (given, list(args.bounds[3:]))
     if getattr(args, "dense", False):
-        changes["octree"] = False
+        flags["octree"] = ("--dense", False)
     if getattr(args, "dynamic", None) is not None:
-        changes["dynamic"] = args.dynamic
+        flags["dynamic"] = ("--dynamic" if args.dynamic else "--no-dynamic", args.dynamic)
+    for name, (given, value) in flags.items():
+        if name in changes and changes[name] != value:
+            raise ParamError(f"--set {name}={changes[name]} and {given} disagree: give {name} once")
+        changes[name] = value
     unknown_parameters(changes, "--set")
     if "rig_file" in changes:  # (in a params file it is the node's, shared with it, and left alone)
         raise ParamError("--set rig_file: the node's parameter; the commands take the rig from the capture's rig.yaml, "

@@ -207,7 +207,12 @@ class CarverParams:
                     raise ParamError(f"{path}: section '{k}': expected ros__parameters: {{name: value, ...}}")
                 merged.update(params)
             data = merged
-        return cls.from_dict(data, source=str(path))
+        try:
+            return cls.from_dict(data, source=str(path))
+        except ParamError as e:  # a bad value names its parameter; say which file it came from too
+            if str(e).startswith(f"{path}:"):
+                raise
+            raise ParamError(f"{path}: {e}") from None
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
