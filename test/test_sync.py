@@ -179,6 +179,7 @@ def test_time_going_back_restarts_matching():
                 stamps += [s.stamp_ns for s in sync.add(ch, 10**9 + f * 100 * MS, f)]
     assert stamps == [10**9 + f * 100 * MS for f in range(20)] * 3
     assert sync.jumps == 2
+    assert sync.jump_reason == "stamp 1.000 s is more than 1 s before the last frame set's (2.900 s)"
     assert sum(st.drops["stale"] for st in sync.stats.values()) == 0
     assert sync.add("a", 10**9 + 19 * 100 * MS - 500 * MS, 0) == []  # 0.5 s back: late, not a restart
     assert sync.stats["a"].drops["stale"] == 1 and sync.jumps == 2
@@ -200,6 +201,8 @@ def test_a_loop_shorter_than_jump_back_restarts_when_every_camera_went_back():
     stamps += [s.stamp_ns for s in sync.flush()]
     one = [10**9 + f * period for f in range(15)]
     assert stamps == one + one[2:] + one[2:] and sync.jumps == 2
+    assert sync.jump_reason.startswith("every camera went back to stamps no later than the last frame set's "
+                                       "(1.462 s; now 1.033 s), two messages each"), sync.jump_reason
 
     # a loop shorter than two frame periods plus the slop (7 frames at 30 Hz, slop 0.1 s) stalled for good
     # when a camera had to go back by that much: each loop now loses its first two sets, no more

@@ -93,6 +93,7 @@ class ApproxTimeSync:
         self.clock = clock
         self.jump_back_ns = int(round(jump_back * 1e9))
         self.jumps = 0
+        self.jump_reason = ""  # why the synchroniser last restarted (time went back)
         self.reset()
 
     def reset(self, cause: str = "reset") -> None:
@@ -162,6 +163,8 @@ class ApproxTimeSync:
         if self._last_set < 0:
             return False
         if stamp_ns < self._last_set - self.jump_back_ns:
+            self.jump_reason = (f"stamp {stamp_ns / 1e9:.3f} s is more than {self.jump_back_ns / 1e9:g} s before "
+                                f"the last frame set's ({self._last_set / 1e9:.3f} s)")
             return True
         if stamp_ns <= self._last_set and (stamp_ns < prev or self._back[channel]):
             self._back[channel] += 1
@@ -169,7 +172,12 @@ class ApproxTimeSync:
             self._back[channel] = 0
         # two live channels at least: one alone going back is as likely a late message as a restart
         live = set(self.channels) - set(self.dead())
-        return len(live) >= 2 and all(self._back[c] >= 2 for c in live)
+        if len(live) >= 2 and all(self._back[c] >= 2 for c in live):
+            self.jump_reason = (f"every camera went back to stamps no later than the last frame set's "
+                                f"({self._last_set / 1e9:.3f} s; now {stamp_ns / 1e9:.3f} s), two messages each: the "
+                                f"sets of those first messages are lost")
+            return True
+        return False
 
     def _note_rate(self, channel, stamp_ns: int) -> None:
         recent = self._recent[channel]

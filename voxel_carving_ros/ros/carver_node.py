@@ -305,8 +305,8 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 jumps = self.sync.jumps
                 sets = self.sync.add(channel, stamp, (topic, cls, msg))
                 if self.sync.jumps != jumps:
-                    self.get_logger().info(f"{topic}: stamp {stamp / 1e9:.3f} s is more than 1 s before the last frame "
-                                           f"set: time went back (a bag looped?), synchroniser restarted")
+                    self.get_logger().info(f"{topic}: time went back (a bag looped or replayed again?): "
+                                           f"{self.sync.jump_reason}; synchroniser restarted")
                 for s in sets:
                     self._submit(s)
         return cb
