@@ -301,6 +301,61 @@ def test_serial_twins_give_what_the_parallel_kernels_give(synth_capture, monkeyp
         assert np.array_equal(occ, out[0][0]) and np.array_equal(rgb, out[0][1])
 
 
+def test_a_rig_beyond_the_kernels_camera_limit_is_refused_by_name():
+    """64 cameras: the kernels' camera sets are 64-bit masks (63 at most); refused when the reconstructor
+    is made, naming the rig, not by a kernel's ValueError at every frame set."""
+    from voxel_carving_ros.camera import look_at
+    from voxel_carving_ros.errors import InputError
+    from voxel_carving_ros.rig import Rig
+
+    def rig(n):
+        cams = [look_at(f"c{i}", (2 * np.cos(a), 2 * np.sin(a), 1.0), (0, 0, 0.5), (0, 0, 1), 32, 24, 50)
+                for i, a in enumerate(np.linspace(0, 2 * np.pi, n, endpoint=False))]
+        return Rig(cams, volume=(np.array([-0.5, -0.5, 0.0]), np.array([0.5, 0.5, 1.0])), source="big.yaml")
+
+    with pytest.raises(InputError, match=r"^big.yaml: 64 cameras; the carving kernels take at most 63"):
+        Reconstructor(rig(64), CarverParams(resolution=8))
+    rec = Reconstructor(rig(63), CarverParams(resolution=8))
+    rec.warmup()
+    images = {c.name: np.zeros((24, 32, 3), np.uint8) for c in rec.rig.cameras}
+    masks = {c.name: np.full((24, 32), 255, np.uint8) for c in rec.rig.cameras}
+    # all foreground: a voxel stays exactly where its centre is in every camera's image (outside: carve)
+    X = np.c_[rec.grid.all_centres(), np.ones(rec.grid.size)]
+    inside = np.ones(rec.grid.size, bool)
+    for cam in rec.rig.cameras:
+        u, v, w = (X @ cam.P.T).T
+        inside &= (w > 0) & (u / w >= -0.5) & (u / w < 31.5) & (v / w >= -0.5) & (v / w < 23.5)
+    occ = rec.reconstruct(images, masks).occupancy
+    assert 0 < inside.sum() < rec.grid.size and np.array_equal(occ.reshape(-1).astype(bool), inside)
+
+
+def test_warmup_stays_inside_a_grid_of_one_voxel(synth_capture):
+    """The warm-up carves a corner of the real grid, never more: a 2x2x2 one beyond a 1-voxel grid met
+    the cameras and voxel coloring's depth-order check refused a volume the reconstructor had taken."""
+    cap = Capture(synth_capture("moving", n_cameras=4, frames=1, size=(80, 60), resolution=32))
+    rec = Reconstructor(cap.rig, CarverParams(method="voxel_coloring", resolution=1))
+    rec.warmup()
+    assert rec.grid.shape == (1, 1, 1)
+
+
+def test_ftest_noise_is_not_frozen_by_a_frame_set_without_object(synth_capture):
+    """Without backgrounds the image noise comes from the object's pixels; a first frame set with none
+    (an empty scene) has nothing to estimate from: the floor stands in for it, and the next frame set
+    with an object is estimated (it was frozen at the floor for the stream's life)."""
+    from voxel_carving_ros.carving.consistency import estimate_noise
+
+    cap = Capture(synth_capture("moving", n_cameras=4, frames=1, size=(160, 120), resolution=32))
+    frame = cap.frames[0]
+    rec = Reconstructor(cap.rig, CarverParams(method="gvc", consistency="ftest", resolution=24))
+    images = [cap.image(c, frame) for c in cap.rig.names]
+    sils = [(cap.mask(c, frame) > 127).astype(np.uint8) for c in cap.rig.names]
+    empty = [np.zeros_like(m) for m in sils]
+    assert estimate_noise(images, empty) is None
+    assert rec.photo_test(images, empty).noise2 == 0.25  # the floor, 0.5
+    want = estimate_noise(images, sils)
+    assert want > 1.0 and rec.photo_test(images, sils).noise2 == pytest.approx(want ** 2)
+
+
 def test_photo_hull_does_not_depend_on_order_or_start(bowl):
     """The test is monotone, so GVC, space carving's sweeps and GVC started from any shape between the
     photo hull and the visual hull end at the same voxels (what seeding a frame with the previous

@@ -78,7 +78,8 @@ class CarverParams:
     # --- moving scenes -------------------------------------------------------------------------
     dynamic: bool = _p(True, "photo methods carve each frame set of a stream from the previous result: only "
                              "where a view changed, and what a change now hides, is carved again (an "
-                             "acceleration: the same answer as from scratch, to 0.01 IoU)", live=True)
+                             "acceleration: scored against the truth, within 0.01 IoU of carving from "
+                             "scratch, tested)", live=True)
     seed_radius: float = _p(0.0, "dynamic: largest motion between frame sets, metres: where a view changed, "
                                  "the carving starts from the previous result dilated by it (0: from the hull "
                                  "there, which needs no bound)", lo=0.0, hi=100.0, live=True)

@@ -29,7 +29,7 @@ from .carving.gvc import calibrated, hull_buffers
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.projection import focal_lengths
 from .carving.voxel_coloring import check_ordinal_visibility
-from .carving.visual_hull import SilhouetteStack, in_stack, visual_hull_dense, visual_hull_octree
+from .carving.visual_hull import MAX_CAMERAS, SilhouetteStack, in_stack, visual_hull_dense, visual_hull_octree
 from .temporal import SeedReport, SeededStart, StreamState
 
 
@@ -161,6 +161,9 @@ class Reconstructor:
         self.rig = rig
         self.params = (params or CarverParams()).validate()
         self.grid = grid_for(rig, self.params)
+        if len(rig.cameras) > MAX_CAMERAS:  # refused here, by the rig's name, not by a kernel at every frame set
+            raise InputError(f"{rig.source}: {len(rig.cameras)} cameras; the carving kernels take at most "
+                             f"{MAX_CAMERAS} (their camera sets are 64-bit masks): carve with a subset")
         if self.params.carve_votes > len(rig.cameras):
             raise ParamError(f"carve_votes: {self.params.carve_votes} is more than the {len(rig.cameras)} cameras "
                              f"of {rig.source}")
@@ -187,7 +190,8 @@ class Reconstructor:
         cams = self.rig.cameras
         masks = [np.ones((c.height, c.width), np.uint8) for c in cams]
         stack = SilhouetteStack.build(self.rig.projections(), masks)
-        tiny = VoxelGrid(self.grid.origin, self.grid.voxel_size, (2, 2, 2))
+        # a corner of the real grid (never beyond it: voxel coloring's depth-order check runs on it too)
+        tiny = VoxelGrid(self.grid.origin, self.grid.voxel_size, tuple(min(2, n) for n in self.grid.shape))
         occ, _ = visual_hull_octree(stack, tiny, self.params.outside)
         visual_hull_dense(stack, tiny, self.params.outside)
         colour_voxels(tiny, np.zeros((1, 3), np.int64), stack.P, [np.zeros((c.height, c.width, 3), np.uint8)
@@ -269,7 +273,8 @@ class Reconstructor:
 
     def photo_test(self, undistorted: list[np.ndarray], sils: list[np.ndarray] | None) -> PhotoTest:
         """The consistency test; the image noise for ftest is estimated once: from the background images,
-        else from the object's pixels (silhouettes) of the first frame set, else from whole images."""
+        else from the object's pixels (silhouettes) of the first frame set that has enough of them (100 in
+        a view), else from whole images. Until then the floor (0.5) stands in, and is not kept."""
         p = self.params
         if p.photo_noise > 0:
             return PhotoTest.from_params(p, p.photo_noise)
@@ -278,7 +283,7 @@ class Reconstructor:
                 self._noise = estimate_noise(list(self.backgrounds.values()))
             else:
                 self._noise = estimate_noise(undistorted, sils)
-        return PhotoTest.from_params(p, max(self._noise, 0.5))
+        return PhotoTest.from_params(p, max(self._noise or 0.0, 0.5))
 
     def reconstruct(self, images: dict, masks: dict | None = None, stamp: float | None = None) -> Reconstruction:
         """One frame set; `images` and `masks` map camera name -> array (RGB / mono). Consecutive calls are

@@ -170,10 +170,11 @@ def test_code(name: str) -> int:
         raise InputError(f"consistency: expected one of {', '.join(TESTS)}, got {name!r}") from None
 
 
-def estimate_noise(images: list[np.ndarray], masks: list[np.ndarray] | None = None) -> float:
+def estimate_noise(images: list[np.ndarray], masks: list[np.ndarray] | None = None) -> float | None:
     """Image noise sigma (8-bit units): median over views of Immerkaer's estimate, made robust to edges
     with the median absolute response of the 3x3 noise-Laplacian (sum of squared taps 36), over the
-    pixels of each mask (nonzero) when given: a black backdrop would say the noise is 0."""
+    pixels of each mask (nonzero) when given: a black backdrop would say the noise is 0. None when no
+    view has 100 such pixels (nothing to estimate from: an empty scene)."""
     import cv2
 
     kernel = np.array([[1, -2, 1], [-2, 4, -2], [1, -2, 1]], np.float32)
@@ -188,4 +189,4 @@ def estimate_noise(images: list[np.ndarray], masks: list[np.ndarray] | None = No
             resp = np.abs(cv2.filter2D(plane.astype(np.float32), cv2.CV_32F, kernel)[1:-1, 1:-1])
             per_channel.append(1.4826 * float(np.median(resp if where is None else resp[where])) / 6.0)
         sig.append(float(np.mean(per_channel)))
-    return float(np.median(sig)) if sig else 0.0
+    return float(np.median(sig)) if sig else None
