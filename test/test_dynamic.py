@@ -398,6 +398,61 @@ def test_without_silhouettes_changes_are_found(synth_capture):
         assert abs(iou_s - iou_f) <= TOLERANCE, (iou_s, iou_f)
 
 
+def test_difference_sigma_is_the_frame_to_frame_noise():
+    """The noise two frames differ by: textured images (a spatial estimate would call the texture noise)
+    with sigma 3 between the frames, a third of the pixels moved: about 3 sqrt(2), and the plain median
+    of the same samples; from the pixels both gates hold, in each camera's box."""
+    rng = np.random.default_rng(4)
+    before = rng.integers(0, 256, (2, 120, 160, 3)).astype(np.uint8)  # texture: neighbours unrelated
+    now = np.clip(np.rint(before + rng.normal(0, 3.0, before.shape)), 0, 255).astype(np.uint8)
+    moved = rng.random(before.shape[:3]) < 1 / 3
+    now[moved] = rng.integers(0, 256, (int(moved.sum()), 3))
+    gate = np.ones((2, 120, 160), np.uint8)
+    gate_before = gate.copy()
+    gate_before[1, :60] = 0  # half of camera 1 was not in its gate before
+    box = np.array([[0, 0, 160, 120], [0, 0, 160, 120]], np.int64)
+    got = seeding.difference_sigma(now, gate, before, gate_before, box, step=1)
+    both = (gate & gate_before).astype(bool)
+    d = np.abs(now.astype(int) - before.astype(int))[both]
+    assert got == pytest.approx(1.4826 * np.median(d), abs=0.6)  # (the plain median of integers, uninterpolated)
+    assert got == pytest.approx(3.0 * np.sqrt(2), rel=0.2)
+    assert seeding.difference_sigma(now, gate, before, gate_before, box) == pytest.approx(got, rel=0.1)  # sampled
+    assert seeding.difference_sigma(now, gate, before, gate_before, np.zeros((2, 4), np.int64)) is None
+
+
+def test_a_colour_that_changes_inside_an_unchanged_silhouette_is_carved_again(tmp_path, monkeypatch):
+    """The ball in the bowl changes colour in place (blue to teal; its silhouettes do not change): the
+    seeded frame set finds the change and gives scratch's photo hull and colours. The change threshold
+    from the object's spatial noise (texture: 12 against a true 2 here) missed it: 40 stale colours and
+    IoU 0.996 against scratch."""
+    from voxel_carving_ros import synth
+    from voxel_carving_ros.grid import surface_voxels
+
+    def recoloured(f, n):
+        rows = synth._bowl(f, n).copy()
+        if f >= 1:
+            rows[2, 2:5] = (0.3, 0.5, 0.6)  # the ball's colour, from frame 1 on
+        return rows
+
+    monkeypatch.setitem(synth.SCENES, "recolour", synth.Scene("recolour", synth.SCENES["bowl"].volume, 2,
+                                                              recoloured, "the bowl, its ball recoloured"))
+    cap = Capture(synth.synthesize("recolour", tmp_path / "cap", n_cameras=8, frames=2, size=(160, 120),
+                                   layout="oblique", resolution=40))
+    load = [({c: cap.image(c, f) for c in cap.rig.names}, {c: cap.mask(c, f) for c in cap.rig.names})
+            for f in cap.frames]
+    params = dict(silhouettes="masks", resolution=40, method="gvc")
+    seeded = Reconstructor(cap.rig, CarverParams(**params, dynamic=True))
+    seeded.reconstruct(*load[0])
+    a = seeded.reconstruct(*load[1])
+    b = Reconstructor(cap.rig, CarverParams(**params, dynamic=False)).reconstruct(*load[1])
+    assert a.seed.seeded
+    assert compare(a.occupancy, b.occupancy)["iou"] >= 0.999
+    both = surface_voxels(a.occupancy) & surface_voxels(b.occupancy)
+    ca, cb = a.dense_colours(), b.dense_colours()
+    stale = (np.abs(ca[both].astype(int) - cb[both].astype(int)).max(axis=1) > 20).sum()
+    assert both.sum() > 1000 and stale <= 5, (int(both.sum()), int(stale))
+
+
 def test_changed_pixels_against_plain_numpy():
     rng = np.random.default_rng(1)
     before = rng.integers(0, 256, (3, 20, 30, 3), dtype=np.uint8)

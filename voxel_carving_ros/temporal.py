@@ -136,8 +136,14 @@ class StreamState:
         before = self.views
         if self.previous is None or before is None or before.images.shape != views.images.shape:
             return None
-        threshold = CHANGE_SIGMAS * math.sqrt(2.0) * math.sqrt(test.noise2) + CHANGE_MARGIN
         box = views.box_with(before)
+        # the noise of a difference of two frames: the smaller of the test's (sqrt(2) sigma, estimated
+        # in space: texture inflates it, 2.5x and 6x on the synthetic scenes) and the frame-to-frame
+        # difference's own (motion inflates it): each bounds the true noise from above, so the smaller
+        # is the tighter bound, and a colour that changed inside an unchanged silhouette is found
+        sigma = math.sqrt(2.0) * math.sqrt(test.noise2)
+        measured = seeding.difference_sigma(views.images, views.gate, before.images, before.gate, box)
+        threshold = CHANGE_SIGMAS * (sigma if measured is None else min(sigma, measured)) + CHANGE_MARGIN
         bounds = np.zeros_like(box)
         # into the stream's scratch arrays, cleared next time over the boxes written (not 2 x 2.5 MB zeroed)
         changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box, bounds,

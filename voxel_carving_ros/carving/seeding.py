@@ -185,6 +185,39 @@ def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gat
     return out
 
 
+@nb.njit(cache=True, nogil=True)
+def _difference_histogram(images, gate, before, gate_before, box, step, hist):
+    # every step-th pixel of every step-th row of each camera's box, where both gates hold it
+    for c in range(gate.shape[0]):
+        for row in range(box[c, 1], box[c, 1] + box[c, 3], step):
+            for col in range(box[c, 0], box[c, 0] + box[c, 2], step):
+                if gate[c, row, col] and gate_before[c, row, col]:
+                    for ch in range(3):
+                        hist[abs(np.int32(images[c, row, col, ch]) - np.int32(before[c, row, col, ch]))] += 1
+
+
+def difference_sigma(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gate_before: np.ndarray,
+                     box: np.ndarray, step: int = 4) -> float | None:
+    """Sigma of the frame-to-frame difference of the pixels both gates hold (images (C, H, W, 3) uint8,
+    box (C, 4) x, y, w, h), from the median of |I - I_before| over a sample (every `step`-th row and
+    column): the noise two frames differ by where nothing moved, with neither texture (a spatial
+    estimate takes that for noise) nor, while under half the pixels move, motion in it. None with
+    fewer than 300 samples."""
+    hist = np.zeros(256, np.int64)
+    _difference_histogram(images, gate, before, gate_before, np.asarray(box, np.int64), int(step), hist)
+    n = int(hist.sum())
+    if n < 300:
+        return None
+    # the median of integer differences, interpolated within its bin: d stands for [d - 0.5, d + 0.5),
+    # and 0 for [0, 0.5)
+    cum = np.cumsum(hist)
+    d = int(np.searchsorted(cum, n / 2.0))
+    below = float(cum[d - 1]) if d else 0.0
+    lo, width = (0.0, 0.5) if d == 0 else (d - 0.5, 1.0)
+    median = lo + width * (n / 2.0 - below) / float(hist[d])
+    return 1.4826 * median  # sigma of a normal from the median of its absolute value
+
+
 def dilate_pixels(changed: np.ndarray, box: np.ndarray, reach: int, out: np.ndarray | None = None,
                   written: np.ndarray | None = None) -> np.ndarray:
     """changed (C, H, W uint8, zero outside each camera's box: x, y, w, h) dilated by a square of
@@ -478,6 +511,7 @@ def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     images = np.zeros(bad.shape + (3,), np.uint8)
     box = np.tile(np.array([0, 0, bad.shape[2], bad.shape[1]], np.int64), (len(P), 1))
     changed = changed_pixels(images, bad, images, bad, 10.0, box)
+    difference_sigma(images, bad, images, bad, box)
     found = detection_blocks(bad, P, sizes, grid)
     add_detections(occ.copy(), occ, found, BLOCK, True, NO_VOXELS)
     add_detections(occ.copy(), occ, NO_BLOCKS, BLOCK, True, occ)
