@@ -126,6 +126,15 @@ def test_reset_rules(synth_capture):
     out, rec = run_stream(cap, frames=Capture(cap).frames[:3], method="gvc", seed_reset_share=0.0)
     assert [rep.seeded for _, _, rep in out] == [False, False, False]
     assert out[1][2].reason.startswith("unexplained") and out[1][2].unexplained_share > 0
+    # such a frame set's time (a seeding given up, then carving from scratch) is no measure of either mode's
+    # cost: the stream weighs nothing by it (it weighed it as scratch's, making seeding look cheap)
+    from voxel_carving_ros import temporal
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(temporal, "COST_MARGIN", 1.1)  # the stream weighs costs, as the product runs
+        out, rec = run_stream(cap, frames=Capture(cap).frames[:3], method="gvc", seed_reset_share=0.0)
+        assert [rep.reset for _, _, rep in out] == [True, True, True]
+        assert rec.stream.cost == {True: None, False: None}
     # reset() and dynamic off
     rec.stream.reset("~/reset")
     assert rec.stream.begin(True, None, 1.0) == ("~/reset", True)
@@ -451,6 +460,31 @@ def test_a_colour_that_changes_inside_an_unchanged_silhouette_is_carved_again(tm
     ca, cb = a.dense_colours(), b.dense_colours()
     stale = (np.abs(ca[both].astype(int) - cb[both].astype(int)).max(axis=1) > 20).sum()
     assert both.sum() > 1000 and stale <= 5, (int(both.sum()), int(stale))
+
+
+def test_a_camera_facing_away_does_not_make_every_pixel_near_a_change():
+    """footprint_reach: how far around a changed pixel voxels read it. A camera with the whole volume
+    behind it sees none of it and reaches nothing; it made the reach the whole image (every seeded
+    frame set then re-tested everything). A camera inside the volume still does."""
+    from types import SimpleNamespace
+
+    from voxel_carving_ros.camera import look_at
+    from voxel_carving_ros.grid import VoxelGrid
+    from voxel_carving_ros.temporal import footprint_reach
+
+    grid = VoxelGrid((-0.5, -0.5, 0.0), 1 / 32, (32, 32, 32))
+    front = look_at("front", (2.5, 0.0, 0.5), (0, 0, 0.5), (0, 0, 1), 320, 240, 50)
+    away = look_at("away", (2.5, 0.0, 0.5), (5, 0, 0.5), (0, 0, 1), 320, 240, 50)
+    inside = look_at("inside", (0.0, 0.0, 0.5), (1, 0, 0.5), (0, 0, 1), 320, 240, 50)
+
+    def reach(cams):
+        P = np.array([c.P for c in cams])
+        fx = np.array([c.K[0, 0] for c in cams])
+        return footprint_reach(SimpleNamespace(P=P, fx=fx, gate=np.zeros((len(cams), 240, 320), np.uint8)), grid, 1)
+
+    assert reach([front]) < 10
+    assert reach([front, away]) == reach([front])
+    assert reach([front, inside]) == 240 + 320
 
 
 def test_changed_pixels_against_plain_numpy():

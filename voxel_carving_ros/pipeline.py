@@ -383,7 +383,9 @@ class Reconstructor:
                 carved = method(views, self.grid, hull, test, hull=hull, carry=carry, bufs=bufs)
             result.occupancy, result.surface_rgb, result.photo = carved.occupancy, carved.surface_rgb, carved
             timings["photo"] = time.perf_counter() - t2
-            if p.dynamic and p.method != "voxel_coloring" and not reset:
+            # (not a reset's time, nor that of a seeding given up for the unexplained share: neither is
+            # what carving from scratch costs)
+            if p.dynamic and p.method != "voxel_coloring" and not seed.reset:
                 self.stream.timed(seed.seeded, timings["photo"])
             if not p.colour:
                 result.surface_rgb = None

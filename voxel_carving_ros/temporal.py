@@ -271,6 +271,8 @@ def footprint_reach(views: PhotoViews, grid: VoxelGrid, r_pixels: int) -> int:
     for c in range(len(views.P)):
         z = corners @ views.P[c, :, :3].T + views.P[c, :, 3]
         zmin = float(z[:, 2].min())
+        if float(z[:, 2].max()) <= 0.0:  # the whole volume behind the camera: it sees none of it
+            continue
         if zmin <= grid.voxel_size:
             return int(views.gate.shape[1] + views.gate.shape[2])
         reach = max(reach, 0.87 * grid.voxel_size * float(views.fx[c]) / zmin)
