@@ -83,7 +83,8 @@ PARTS = {"hull": "carve", "views": "photo", "calibrate": "photo", "seed": "photo
 
 @dataclass
 class Reconstruction:
-    occupancy: np.ndarray                 # uint8 [nx, ny, nz]
+    occupancy: np.ndarray                 # uint8 [nx, ny, nz]; the stream's own (the next frame set is
+    #                                       seeded from it): copy it before changing it
     grid: VoxelGrid
     surface_rgb: np.ndarray | None = None  # uint8 (N, 3), the colours of surface() voxels
     timings: dict = field(default_factory=dict)  # seconds per stage (STAGES) and per part of one (PARTS)
