@@ -526,7 +526,8 @@ def test_markers_silhouettes_and_diagnostics(env, small_capture):
     status = {s.name: s for s in [d for d in diags if processed(d)][-1].status}
     rec = status["voxel_carver: reconstruction"]
     values = {kv.key: kv.value for kv in rec.values}
-    assert rec.level == b"\x00" and rec.message == "ok"
+    # (the harness stamps its frames 1 s after 1970: the note on their age follows)
+    assert rec.level == b"\x00" and rec.message.startswith("ok (frame set stamps are"), rec.message
     assert int(values["processed"]) == 1 and int(values["occupied_voxels"]) > 0
     assert "carve_ms.median" in values and "latency_ms.p99" in values
     sync = {kv.key: kv.value for kv in status["voxel_carver: synchronisation"].values}
@@ -613,6 +614,26 @@ def test_diagnostics_say_what_is_awaited_and_name_a_degenerate_camera(env, small
     rec, values = _status(diags, "reconstruction")
     assert rec.level == DiagnosticStatus.WARN and "camera 'cam1': empty silhouette" in rec.message
     assert "warning.empty_silhouette.cam1" in values and "warning.nothing_occupied" in values
+
+
+def test_diagnostics_say_when_stamps_are_far_from_the_nodes_clock(env, small_capture):
+    """A recording replayed with its own stamps: the latency measures their age, and the status says
+    so; stamps from the node's clock (live cameras) get no such note."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, small_capture)
+    h.frame(0)  # stamped 1 s after 1970
+    assert h.wait(1)
+    status = carver_diagnostics(h.node).status[1]
+    assert status.level == DiagnosticStatus.OK and "s behind the node's clock: latency_ms measures that" in \
+        status.message, status.message
+    h2 = Harness(env, small_capture)
+    h2.node.now_ns = lambda: 10**9 + 40_000_000  # a live clock: 40 ms after the frame set's stamp
+    h2.frame(0)
+    assert h2.wait(1)
+    status = carver_diagnostics(h2.node).status[1]
+    assert status.level == DiagnosticStatus.OK and status.message == "ok", status.message
 
 
 def test_errors_make_diagnostics_error_only_while_they_happen(env, small_capture, monkeypatch):

@@ -10,6 +10,7 @@ OK, WARN, ERROR = DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.E
 STALE_HINT = ("stamps no later than the last set's; if the source restarted by less than the "
               "synchroniser's 1 s jump (a short bag replayed again), call ~/reset")
 CLOCK = time.monotonic  # of the windows below (a test moves it on)
+STAMP_LAG_S = 60.0  # stamps further than this from the node's clock are not live ones
 
 
 def _recent(node, key, total: int, window: float) -> bool:
@@ -126,6 +127,12 @@ def carver_diagnostics(node) -> DiagnosticArray:
             r.values.append(_kv(f"{key}_ms.max", 1e3 * sm["max"]))
             if key == "latency":
                 r.values.append(_kv("latency_ms.p99", 1e3 * sm["p99"]))
+    lag = node.timing["latency"].summary()
+    if r.level == OK and lag["n"] and abs(lag["median"]) > STAMP_LAG_S:
+        # a recording replayed with its own stamps (replay, `ros2 bag play` without --clock), or a camera
+        # clock that is off: the latency then measures that, not the node
+        r.message += (f" (frame set stamps are {lag['median']:.3g} s {'behind' if lag['median'] > 0 else 'ahead of'} "
+                      f"the node's clock: latency_ms measures that)")
     for f in node.findings:  # degenerate inputs or result of the last frame set, each naming its camera
         r.values.append(_kv(f"warning.{f.cause}" + (f".{f.camera}" if f.camera else ""), f.text))
     if node.findings and r.level == OK:
