@@ -20,7 +20,9 @@ def test_synth_reconstruct_eval(scene, synth_capture, tmp_path, capsys):
     out = tmp_path / "rec"
     assert main(["reconstruct", str(cap), "--out", str(out), "--resolution", "64"]) == 0
     vh_json = str(tmp_path / "vh.json")
+    capsys.readouterr()
     assert main(["eval", str(out), "--truth", str(cap), "--key", "visual_hull", "--json", vh_json]) == 0
+    assert capsys.readouterr().out.splitlines()[-1] == f"wrote {vh_json}"  # says where the scores went
     vh = json.loads((tmp_path / "vh.json").read_text())
     assert len(vh["frames"]) == (frames or 1)
     for row in vh["frames"]:  # octree hull vs the brute-force per-voxel reference

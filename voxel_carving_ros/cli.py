@@ -387,6 +387,7 @@ def cmd_eval(args) -> int:
     if args.json:
         with output_path(args.json, [result_dir, cap_dir], args.overwrite) as tmp:
             tmp.write_text(json.dumps({"key": args.key, "frames": rows, "mean": mean}, indent=1))
+        print(f"wrote {args.json}")  # as --plot says what it wrote
     if args.plot:
         _plot_eval(args.plot, rows, result_dir, args.key)
     return 0
