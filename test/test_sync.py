@@ -258,18 +258,60 @@ def test_every_message_is_accounted_for_through_jumps_and_resets(seed):
             base -= int(rng.uniform(0.2, 3.0) * 1e9) if f not in (100, 200) else 3 * 10**9
         if rng.random() < 0.01:
             sync.reset()
-        t += 0.033
+        t += 0.033 + (1.0 if rng.random() < 0.02 else 0.0)  # now and then the stream pauses
         for c in chans:
             if rng.random() < 0.1:
                 continue  # lost
             clock.t = t + rng.uniform(0, 0.05)
             stamp = base + f * 33 * MS + int(rng.uniform(-2, 2) * MS) - (int(0.2e9) if rng.random() < 0.03 else 0)
             used += sum(len(s.stamps) for s in sync.add(c, stamp, f))
-    assert sync.jumps >= 2
+    assert sync.jumps >= 2  # the two forced loops at least
     for c in chans:
         st = sync.stats[c]
         assert st.received == st.used + sum(st.drops.values()) + sync.queued(c), (c, st)
     assert used == sum(sync.stats[c].used for c in chans)
+
+
+def test_time_going_back_before_any_set_formed_restarts_too():
+    """After a reset (or at the start) no set has formed, so there is no last set to go back from: a
+    camera's stamp more than jump_back before its own previous one restarts matching; the messages
+    were stale until the stream caught up with what was queued (2.5 s of sets lost)."""
+    sync = ApproxTimeSync(["a", "b"], slop=0.005, queue_size=5, jump_back=1.0)
+    sync.add("a", 10 * 10**9, 0)  # queued, never matched: b lost its message
+    got = []
+    for f in range(10):  # the source went back 2.5 s
+        for ch in ("a", "b"):
+            got += [s.stamp_ns for s in sync.add(ch, int(7.5e9) + f * 33 * MS, f)]
+    assert got == [int(7.5e9) + f * 33 * MS for f in range(10)] and sync.jumps == 1
+    assert sync.jump_reason == "stamp 7.500 s is more than 1 s before the camera's previous one (10.000 s)"
+    assert sync.stats["a"].drops == {"restart": 1} and not sync.stats["b"].drops
+
+
+def test_a_message_queued_before_a_pause_does_not_hold_up_the_next_stream():
+    """Replaying a bag's last two frames (they come back in time: a restart, the last camera's second
+    message left queued alone), then the whole bag: the queued message, ahead of the new stream's
+    stamps, stayed the pivot and dropped every newer message as too old: 1 set of 12. What is queued
+    when the whole stream has been silent for longer than the timeout is dropped, counted as paused."""
+    clock = Clock(0.0)
+    cams = [f"cam{i}" for i in range(8)]
+    sync = ApproxTimeSync(cams, slop=0.0, queue_size=10, timeout=1.0, clock=clock)
+    period = 33_333_333
+
+    def replay(frames):
+        sets = []
+        for f in frames:
+            for c in cams:
+                clock.t += 0.001
+                sets += sync.add(c, 10**9 + f * period, f)
+            clock.t += 0.030
+            sets += sync.poll()
+        clock.t += 3.0  # the pause between replays
+        return sets + sync.poll()
+
+    assert len(replay(range(12))) == 12
+    assert len(replay(range(10, 12))) == 0 and sync.queued("cam7") == 1  # went back: restarted on its last
+    assert [s.stamp_ns for s in replay(range(12))] == [10**9 + f * period for f in range(12)]
+    assert sync.stats["cam7"].drops["paused"] == 1 and all(sync.queued(c) == 0 for c in cams)
 
 
 def pairs(sets):

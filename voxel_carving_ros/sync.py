@@ -96,13 +96,19 @@ class ApproxTimeSync:
         self.jump_reason = ""  # why the synchroniser last restarted (time went back)
         self.reset()
 
+    def _discard(self, cause: str) -> None:
+        """Drop every queued message, counted as `cause`."""
+        for c, stamps in self._stamps.items():
+            if stamps:
+                self.stats[c].drops[cause] += len(stamps)
+                stamps.clear()
+                self._payloads[c].clear()
+
     def reset(self, cause: str = "reset") -> None:
         """Forget queued messages and timing state, frame periods included (statistics are kept): the
         queued messages count as drops of `cause`, so that received = used + drops + queued holds."""
         if hasattr(self, "stats"):
-            for c, stamps in self._stamps.items():
-                if stamps:
-                    self.stats[c].drops[cause] += len(stamps)
+            self._discard(cause)
         now = self.clock()
         self._stamps = {c: [] for c in self.channels}    # sorted stamps per channel
         self._payloads = {c: [] for c in self.channels}  # parallel to _stamps
@@ -130,8 +136,12 @@ class ApproxTimeSync:
         now = self.clock()
         if now - max(self._last_arrival.values()) > self.timeout:
             # the whole stream was silent (paused, replay restarted): give every camera a fresh
-            # timeout, so the first camera back does not form sets alone
+            # timeout, so the first camera back does not form sets alone; and what is still queued came
+            # before the pause, every set it could complete formed then: kept, a stamp ahead of the new
+            # stream's stays the pivot and drops every newer message as too old until the stream passes it
+            # (a replay of a bag's last frames, then of the whole bag: 1 set of 12)
             self._stream_start = now
+            self._discard("paused")
         self._last_arrival[channel] = now
         if self._went_back(channel, stamp_ns):
             self.reset("restart")  # time went back: start over from this message (statistics kept)
@@ -157,15 +167,21 @@ class ApproxTimeSync:
         """Time went back: this stamp is more than jump_back older than the last set, or every live
         channel has gone back: a message behind its own last stamp and no later than the last set, and
         the next one no later than the last set either (a bag shorter than jump_back looped, however
-        short). A lagging camera goes forward, so it never counts; a late message is followed by one
-        ahead of the last set again."""
+        short), or, also before any set formed, a stamp more than jump_back older than its own camera's
+        previous one (after a restart or reset no set may have formed yet, and every message older than
+        what was queued would be stale until the stream caught up). A lagging camera goes forward, so it
+        never counts; a late message is followed by one ahead of the last set again."""
         prev, self._prev[channel] = self._prev[channel], stamp_ns
-        if self._last_set < 0:
-            return False
-        if stamp_ns < self._last_set - self.jump_back_ns:
+        if self._last_set >= 0 and stamp_ns < self._last_set - self.jump_back_ns:
             self.jump_reason = (f"stamp {stamp_ns / 1e9:.3f} s is more than {self.jump_back_ns / 1e9:g} s before "
                                 f"the last frame set's ({self._last_set / 1e9:.3f} s)")
             return True
+        if prev >= 0 and stamp_ns < prev - self.jump_back_ns:
+            self.jump_reason = (f"stamp {stamp_ns / 1e9:.3f} s is more than {self.jump_back_ns / 1e9:g} s before "
+                                f"the camera's previous one ({prev / 1e9:.3f} s)")
+            return True
+        if self._last_set < 0:
+            return False
         if stamp_ns <= self._last_set and (stamp_ns < prev or self._back[channel]):
             self._back[channel] += 1
         else:
