@@ -294,8 +294,11 @@ def test_replay_ended_by_ctrl_c(tmp_path, monkeypatch):
         return cond()
 
     def replay(*args):
+        # SIGINT as a terminal's Ctrl-C delivers it: a shell without job control (CI scripts, `cmd &`) starts
+        # its background jobs with SIGINT ignored, and the children inherit that
         return subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.cli", "replay", str(bag), "--topics", topic,
-                                 *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                                 *args], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
     try:
         slow = replay("--rate", "0.02", "--delay", "10")  # a message, then 55 s to the next

@@ -147,9 +147,11 @@ def _publish(path, topics, pubs, rate, fast, loop, stop, report, bar, sent, bad)
                 continue
             if not fast:
                 t_bag0 = bm.log_time if t_bag0 is None else t_bag0
-                wait = t_wall0 + (bm.log_time - t_bag0) / 1e9 / rate - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
+                due = t_wall0 + (bm.log_time - t_bag0) / 1e9 / rate
+                # in slices: a Ctrl-C or SIGTERM that the middleware's thread took (not the main thread) only
+                # raises here between them; one long sleep held the signal off until the next message
+                while (wait := due - time.monotonic()) > 0:
+                    time.sleep(min(wait, 0.1))
             pub.publish(bm.data)
             if fast:
                 # as fast as the consumers take them: a reliable topic waits for its
