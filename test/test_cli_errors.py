@@ -4,6 +4,7 @@ import json
 import shutil
 import subprocess
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -383,6 +384,35 @@ def test_sigterm_during_reconstruct_leaves_nothing_behind(synth_capture, tmp_pat
     assert proc.returncode == 128 + signal.SIGTERM, err
     assert err.strip().splitlines()[-1] == "voxel-carving reconstruct: terminated" and "Traceback" not in err
     assert not out.exists() and not list(tmp_path.glob(".rec.partial-*"))
+
+
+def test_a_sigterm_whose_exception_python_swallowed_still_ends_the_run(own_capture, tmp_path, capfd, monkeypatch):
+    """A SIGTERM that lands inside a weakref callback or a destructor: Python prints "Exception ignored
+    in ..." and the command carried on, wrote its output and exited 0 (seen in CI). The handler's flag
+    stops the output from replacing its target, and the command exits 143."""
+    import signal
+
+    from voxel_carving_ros import cli
+    from voxel_carving_ros.pipeline import Reconstructor
+
+    real = Reconstructor.reconstruct
+
+    def swallowed(self, *a, **k):
+        try:
+            cli._on_sigterm(signal.SIGTERM, None)
+        except cli.Terminated as e:  # as the caller of a weakref callback does: reported, not raised
+            sys.unraisablehook(types.SimpleNamespace(exc_type=type(e), exc_value=e, exc_traceback=e.__traceback__,
+                                                     err_msg="Exception ignored in", object=None))
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Reconstructor, "reconstruct", swallowed)
+    out = tmp_path / "rec"
+    code, _, err = run(capfd, ["reconstruct", own_capture, "--out", out, "--resolution", "16"])
+    assert code == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines()[-1] == "voxel-carving reconstruct: terminated" and "Traceback" not in err
+    assert not out.exists() and not list(tmp_path.glob(".rec.partial-*"))
+    monkeypatch.setattr(Reconstructor, "reconstruct", real)
+    assert run(capfd, ["reconstruct", own_capture, "--out", out, "--resolution", "16"])[0] == 0  # the next run
 
 
 def test_what_a_killed_run_left_is_removed_by_the_next(own_capture, tmp_path, capfd):

@@ -20,6 +20,7 @@ from .carving.visual_hull import MAX_CAMERAS
 from .errors import InputError
 from .export import save_result, write_ply
 from .importers import MAX_PAD
+from . import outputs
 from .metrics import compare, outside_share, resample
 from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, output_path, prepare_folder
 from .params import METHODS, CarverParams, ParamError, load_yaml, unknown_parameters
@@ -1090,8 +1091,28 @@ class Terminated(KeyboardInterrupt):
     so that an interrupted command cleans up the same way: no partial output left behind."""
 
 
+_TERMINATED = [False]  # a SIGTERM came: set even where Python swallows the exception the handler raises
+
+
 def _on_sigterm(signum, frame):
+    _TERMINATED[0] = True
     raise Terminated()
+
+
+def _unraisable(hook):
+    """sys.unraisablehook that stays quiet about a swallowed Terminated (the flag raises it again; the
+    user sees one 'terminated' line, no traceback) and passes anything else to `hook`."""
+    def quiet(unraisable):
+        if not isinstance(unraisable.exc_value, Terminated):
+            hook(unraisable)
+    return quiet
+
+
+def _raise_if_terminated() -> None:
+    """A SIGTERM whose Terminated was swallowed (raised inside a weakref callback or a destructor, where
+    Python only prints "Exception ignored in ..."): raised again here, at a point where it is not."""
+    if _TERMINATED[0]:
+        raise Terminated()
 
 
 def main(argv=None) -> int:
@@ -1106,8 +1127,13 @@ def main(argv=None) -> int:
     if threading.current_thread() is threading.main_thread() and not rclpy_running \
             and signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
+        _TERMINATED[0] = False
+        outputs.COMMIT_CHECKS.append(_raise_if_terminated)  # no output replaces its target after a SIGTERM
+        hook, sys.unraisablehook = sys.unraisablehook, _unraisable(sys.unraisablehook)
     try:
         code = args.func(args)
+        if previous is not None:
+            _raise_if_terminated()
         sys.stdout.flush()  # a reader gone (`| head`) shows here when the output fit in the buffer
         return code
     except BrokenPipeError:
@@ -1124,6 +1150,8 @@ def main(argv=None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+            outputs.COMMIT_CHECKS.remove(_raise_if_terminated)
+            sys.unraisablehook = hook
 
 
 def _stdout_gone() -> int:

@@ -174,6 +174,12 @@ def remove_folders(made: list[Path]) -> None:
                 break
 
 
+# Run before an output replaces its target; one that raises leaves the output as it was. The CLI adds
+# one: a SIGTERM whose exception Python swallowed (raised inside a weakref callback or a destructor,
+# "Exception ignored in ...") must not end in a complete-looking output and exit 0.
+COMMIT_CHECKS: list = []
+
+
 @contextmanager
 def output_path(out, inputs=(), overwrite: bool = False, ours=None):
     """Yield a temporary path beside `out`; on success it replaces `out`, on any error it is removed
@@ -198,6 +204,8 @@ def output_path(out, inputs=(), overwrite: bool = False, ours=None):
     _remove_stale_partials(place)
     try:
         yield tmp
+        for check in COMMIT_CHECKS:
+            check()
     except OSError as e:  # the temporary beside the output cannot be written: name the output
         _remove(tmp)
         remove_folders(made)
