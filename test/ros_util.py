@@ -92,3 +92,16 @@ class CapturePublisher:
                     self.mask_pubs[c.name] = self.node.create_publisher(Image, c.mask_topic or f"/{c.name}/mask",
                                                                         self.qos)
                 self.mask_pubs[c.name].publish(mono_to_image_msg(self.cap.mask(c.name, frame), h))
+
+
+def pose_only_rig(cap_dir, tmp_path):
+    """The capture's rig without intrinsics: they are to come from CameraInfo."""
+    import yaml
+
+    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
+    for c in rig["cameras"]:
+        for k in ("K", "D", "width", "height"):
+            c.pop(k, None)
+    rig_file = tmp_path / "pose_only.yaml"
+    rig_file.write_text(yaml.safe_dump(rig))
+    return rig_file

@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from ros_util import RosEnv  # noqa: E402
+from ros_util import RosEnv, pose_only_rig  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2  # noqa: E402
@@ -459,16 +459,9 @@ def test_bag_to_capture_with_a_pose_only_rig_takes_the_intrinsics_from_camera_in
     """The rig file gives the poses only (the node and process take the rest from CameraInfo): the capture
     written has the intrinsics the bag's CameraInfo carried, so `reconstruct` reads it; without CameraInfo
     for a camera, no capture but one line naming it."""
-    import yaml
-
     from voxel_carving_ros.rig import Rig
 
-    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
-    for c in rig["cameras"]:
-        for k in ("K", "D", "width", "height"):
-            c.pop(k, None)
-    poses = tmp_path / "poses.yaml"
-    poses.write_text(yaml.safe_dump(rig))
+    poses = pose_only_rig(cap_dir, tmp_path)
     bag = tmp_path / "x.mcap"
     capture_to_bag(cap_dir, bag)
     st = bag_to_capture(bag, tmp_path / "back", rig_file=poses, report=print)

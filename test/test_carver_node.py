@@ -4,7 +4,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from ros_util import CapturePublisher, RosEnv, header  # noqa: E402
+from ros_util import CapturePublisher, RosEnv, header, pose_only_rig  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import PointCloud2  # noqa: E402
@@ -158,19 +158,6 @@ class Harness:
     def occupancy(self, k=-1):
         grid = self.node._reconstructor(tuple(self.cap.rig.names)).grid
         return occupancy_from_cloud(self.clouds[k], grid)
-
-
-def pose_only_rig(cap_dir, tmp_path):
-    """The capture's rig without intrinsics: they are to come from CameraInfo."""
-    import yaml
-
-    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
-    for c in rig["cameras"]:
-        for k in ("K", "D", "width", "height"):
-            c.pop(k, None)
-    rig_file = tmp_path / "pose_only.yaml"
-    rig_file.write_text(yaml.safe_dump(rig))
-    return rig_file
 
 
 @pytest.fixture

@@ -232,15 +232,19 @@ def test_consistency_kernel_matches_plain_and_is_monotone(outliers, test):
     assert differ > 10  # the trials do reach the limit
 
 
-def test_gvc_certificate(synth_capture):
-    cap_dir = synth_capture("bowl", n_cameras=6, size=(120, 90), layout="oblique", resolution=24)
-    cap = Capture(cap_dir)
+def small_bowl(synth_capture):
+    """The oblique bowl at 24^3, 6 cameras 120x90: its grid, projections, 0/1 masks, images and hull."""
+    cap = Capture(synth_capture("bowl", n_cameras=6, size=(120, 90), layout="oblique", resolution=24))
     frame = cap.frames[0]
-    truth, grid, _ = cap.truth(frame)
+    _, grid, _ = cap.truth(frame)
     P = cap.rig.projections()
     masks = [(cap.mask(c, frame) > 127).astype(np.uint8) for c in cap.rig.names]
     images = [cap.image(c, frame) for c in cap.rig.names]
-    hull, _ = visual_hull_octree(SilhouetteStack.build(P, masks), grid)
+    return grid, P, masks, images, visual_hull_octree(SilhouetteStack.build(P, masks), grid)[0]
+
+
+def test_gvc_certificate(synth_capture):
+    grid, P, masks, images, hull = small_bowl(synth_capture)
     tau = 8.0
     test = PhotoTest(test=0, tau2=tau * tau, noise2=4.0, fmax=16.0, outliers=0, r_pixels=0)
     r = gvc(PhotoViews.build(P, images, masks), grid, hull, test, keep_history=True)
@@ -283,13 +287,7 @@ def test_serial_twins_give_what_the_parallel_kernels_give(synth_capture, monkeyp
     from voxel_carving_ros import parallel
     from voxel_carving_ros.carving import photo_method
 
-    cap = Capture(synth_capture("bowl", n_cameras=6, size=(120, 90), layout="oblique", resolution=24))
-    frame = cap.frames[0]
-    _, grid, _ = cap.truth(frame)
-    P = cap.rig.projections()
-    masks = [(cap.mask(c, frame) > 127).astype(np.uint8) for c in cap.rig.names]
-    images = [cap.image(c, frame) for c in cap.rig.names]
-    hull, _ = visual_hull_octree(SilhouetteStack.build(P, masks), grid)
+    grid, P, masks, images, hull = small_bowl(synth_capture)
     test = PhotoTest(test=0, tau2=64.0, noise2=4.0, fmax=16.0, outliers=0, r_pixels=0)
     out = []
     for small in (parallel.SMALL, 0, 10**9):  # as shipped, every kernel parallel, every one serial
