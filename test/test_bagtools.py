@@ -219,6 +219,29 @@ def test_replay_loop_stops_when_a_pass_publishes_nothing(cap_dir, tmp_path):
     assert lines[-1] == f"{broken}: --loop: a pass over the bag published nothing (every message skipped); stopped"
 
 
+def test_replay_waits_while_subscribers_keep_coming():
+    """A recorder that subscribes every topic at once matched before the node did, and the replay started
+    then (every topic had a subscriber): the node got the bag's last messages only. The replay waits
+    until no subscriber was added for `settle`; a topic nobody subscribes to does not hold it up."""
+    from types import SimpleNamespace
+
+    from voxel_carving_ros.ros.replay import wait_for_subscribers
+
+    t0 = time.monotonic()
+
+    def pub(*steps):  # (seconds after t0, subscribers from then on)
+        return SimpleNamespace(get_subscription_count=lambda: max(n for t, n in steps if time.monotonic() - t0 >= t))
+
+    recorder_then_node = [pub((0, 1), (0.15, 2)), pub((0, 1), (0.3, 2))]  # the node's, each within settle
+    assert wait_for_subscribers(recorder_then_node, timeout=5, settle=0.2) == 2
+    assert 0.5 <= time.monotonic() - t0 < 3.0  # not at once: 0.2 s after the node's last match
+    t0 = time.monotonic()
+    assert wait_for_subscribers([pub((0, 1)), pub((0, 0))], timeout=5, settle=0.2) == 1  # CameraInfo nobody reads
+    assert time.monotonic() - t0 < 3.0
+    t0 = time.monotonic()
+    assert wait_for_subscribers([pub((0, 0))], timeout=0.3, settle=0.2) == 0 and time.monotonic() - t0 >= 0.3
+
+
 def test_replay_publishes_with_timing(cap_dir, tmp_path):
     bag = tmp_path / "r.mcap"
     capture_to_bag(cap_dir, bag, rate=20.0)

@@ -47,22 +47,21 @@ def parse_remaps(items) -> dict:
 
 
 def wait_for_subscribers(publishers, timeout: float, settle: float = 0.5) -> int:
-    """Spin until every publisher has a subscriber, or some have and none was added for `settle`
-    seconds, or `timeout` passed (a topic nobody subscribes to, e.g. CameraInfo for a rig with
-    intrinsics, must not hold the replay up). Returns how many topics have subscribers: messages sent
+    """Spin until some publisher has a subscriber and no subscriber was added for `settle` seconds, or
+    `timeout` passed: discovery goes on while the count grows (a recorder that subscribes every topic
+    at once matches before a node does), and a topic nobody subscribes to (CameraInfo for a rig with
+    intrinsics) must not hold the replay up. Returns how many topics have subscribers: messages sent
     before discovery matched them would be lost."""
     end = time.monotonic() + timeout
-    matched, since = -1, time.monotonic()
+    total, since = -1, time.monotonic()
     while time.monotonic() < end:
-        n = sum(p.get_subscription_count() > 0 for p in publishers)
-        if n == len(publishers):
-            return n
-        if n != matched:
-            matched, since = n, time.monotonic()
-        elif n > 0 and time.monotonic() - since >= settle:
-            return n
+        counts = [p.get_subscription_count() for p in publishers]
+        if sum(counts) != total:
+            total, since = sum(counts), time.monotonic()
+        elif total > 0 and time.monotonic() - since >= settle:
+            return sum(c > 0 for c in counts)
         time.sleep(0.05)  # the graph is updated by the middleware's threads: nothing to spin
-    return max(matched, 0)
+    return sum(p.get_subscription_count() > 0 for p in publishers)
 
 
 def replay(path, rate: float = 1.0, fast: bool = False, loop: bool = False, topics=None, remap=None,
