@@ -602,7 +602,7 @@ def cmd_demo(args) -> int:
 
     from .bag import read_bag
     from .ros.bagtools import bag_attachments, process_bag, resolve_silhouettes
-    from .ros.convert import compressed_to_rgb, image_to_rgb, read_pointcloud2
+    from .ros.convert import compressed_to_rgb, image_to_rgb, read_pointcloud2, stamp_ns
 
     bag = Path(args.bag) if args.bag else find_sample_bag()
     out_bag, out_dir = Path(f"{args.out}.mcap"), Path(args.out)
@@ -642,10 +642,10 @@ def cmd_demo(args) -> int:
     for bm in read_bag(bag, topics=[raw, raw + "/compressed"]):
         if bm.topic == raw:
             m = deserialize_message(bm.data, Image)
-            inputs[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = image_to_rgb(m, bm.topic)
+            inputs[stamp_ns(m.header)] = image_to_rgb(m, bm.topic)
         else:
             m = deserialize_message(bm.data, CompressedImage)
-            inputs[m.header.stamp.sec * 10**9 + m.header.stamp.nanosec] = compressed_to_rgb(m, bm.topic)
+            inputs[stamp_ns(m.header)] = compressed_to_rgb(m, bm.topic)
     names = {v: k for k, v in meta.frames.items()}
     from .grid import VoxelGrid, surface_voxels
     from .pipeline import grid_for
@@ -655,7 +655,7 @@ def cmd_demo(args) -> int:
     rows, pngs = [], []
     clouds = [deserialize_message(bm.data, PointCloud2) for bm in read_bag(out_bag, topics=["/voxel_carver/occupancy"])]
     for k, cloud in enumerate(clouds):
-        stamp = cloud.header.stamp.sec * 10**9 + cloud.header.stamp.nanosec
+        stamp = stamp_ns(cloud.header)
         xyz, rgb = read_pointcloud2(cloud)
         name = names.get(stamp, f"{k:06d}")
         occ = grid.occupancy_of(xyz)

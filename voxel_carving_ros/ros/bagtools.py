@@ -28,7 +28,7 @@ from ..params import PHOTO_METHODS, CarverParams
 from ..rig import Rig
 from ..sync import ApproxTimeSync
 from .convert import (ConversionError, camera_info_intrinsics, camera_info_msg, compressed_to_mono, compressed_to_rgb,
-                      image_to_mono, image_to_rgb, rgb_to_compressed_msg, rgb_to_image_msg)
+                      image_to_mono, image_to_rgb, rgb_to_compressed_msg, rgb_to_image_msg, stamp_ns)
 from .msgtypes import message_class
 
 FRAMES_ATTACHMENT = "frames.yaml"      # frame name -> stamp (ns): keeps names through a round trip
@@ -208,7 +208,7 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) ->
                 continue
             rig.camera(cam_name).set_intrinsics(info.K, info.D, info.width, info.height, info.distortion_model)
             continue
-        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        stamp = stamp_ns(msg.header)
         compressed = isinstance(msg, CompressedImage)
         try:
             if kind == "mask":

@@ -45,14 +45,11 @@ from .qos import NO_PUBLISHER, PUBLISHER_GONE, CameraLink, camera_qos
 from .spin import name_os_thread, run_node
 from .taker import Taker
 from .convert import (ConversionError, box_lines, camera_info_intrinsics, compressed_to_mono, compressed_to_rgb,
-                      cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg)
+                      cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg,
+                      stamp_ns)
 from .diagnostics import carver_diagnostics
 
 MASK = "/mask"  # channel suffix of a camera's mask topic in the synchroniser
-
-
-def stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
 
 
 AWAIT_LOG_S = 5.0     # a node with no input says what it awaits after this long, then every 30 s

@@ -522,3 +522,8 @@ def delete_all(frame_id: str, stamp, ns: str = "") -> MarkerSpec:
     """DELETEALL marker: clears every marker (of `ns` when given) on the receiving display."""
     sec, nsec = _stamp(stamp)
     return MarkerSpec(frame_id=frame_id, stamp_sec=sec, stamp_nanosec=nsec, ns=ns, action=DELETEALL)
+
+
+def stamp_ns(header) -> int:
+    """A std_msgs/Header's stamp in nanoseconds."""
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
