@@ -250,6 +250,7 @@ def killed_and_terminated(tmp_path_factory):
     child_env["PYTHONPATH"] = os.pathsep.join([str(REPO), child_env.get("PYTHONPATH", "")])
     # B's folder is made by record, through a '..' (resolved as written: 'gone' is never made)
     paths = {"A": tmp / "A.mcap", "B": tmp / "gone" / ".." / "new" / "folder" / "B.mcap"}
+    b_file = tmp / "new" / "folder" / "B.mcap"  # where B's bag lands
     logs = {k: open(tmp / f"{k}.log", "w+") for k in "AB"}
     procs = {k: subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.ros.recorder", "-o", str(paths[k]),
                                   "--topics", "/counter"], env=child_env, cwd=REPO, stdout=logs[k],
@@ -277,7 +278,14 @@ def killed_and_terminated(tmp_path_factory):
             sent.append((i, now))
             i += 1
             time.sleep(0.01)
-        time.sleep(0.5)  # let B receive everything
+        # B has received everything once its file holds every message sent (it finishes a chunk at
+        # least every second); only then is a message missing from B's bag one that SIGTERM lost
+        want, got, end = {i for i, _ in sent}, set(), time.monotonic() + 15
+        while not want <= got and procs["B"].poll() is None and time.monotonic() < end:
+            time.sleep(0.05)
+            got = set(_indices(b_file)[0]) if b_file.exists() else set()
+        assert want <= got, (f"B recorded {len(want & got)} of the {len(want)} messages sent within 15 s "
+                             f"(exit code {procs['B'].poll()}); missing {sorted(want - got)[:10]}")
         procs["B"].send_signal(signal.SIGTERM)
         rc = {k: p.wait(timeout=15) for k, p in procs.items()}
     finally:
@@ -293,7 +301,7 @@ def killed_and_terminated(tmp_path_factory):
         out[k] = f.read()
         f.close()
     assert not (tmp / "gone").exists()
-    paths["B"] = tmp / "new" / "folder" / "B.mcap"
+    paths["B"] = b_file
     return {"paths": paths, "rc": rc, "log": out, "sent": sent, "t_kill": t_kill}
 
 
