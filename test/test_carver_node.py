@@ -814,7 +814,9 @@ def test_params_file_errors_are_one_line_before_rcl(tmp_path, capsys, monkeypatc
 
     monkeypatch.setattr(spin, "use_large_image_profile", lambda: "transport: as the test process has it")
     cases = {"missing.yaml": (None, "No such file or directory"), "bad.yaml": ("[1, 2", "not valid YAML at line 1"),
-             "list.yaml": ("- 1\n", "expected node sections"), "binary.yaml": (b"\xff\xfe\x00\x81", "not a text file")}
+             "list.yaml": ("- 1\n", "expected node sections"), "binary.yaml": (b"\xff\xfe\x00\x81", "not a text file"),
+             "empty.yaml": ("# voxel_carver:\n", "expected node sections `<node>: {ros__parameters: ...}`, got an "
+                                                 "empty file")}
     for name, (content, expected) in cases.items():
         path = tmp_path / name
         if isinstance(content, bytes):

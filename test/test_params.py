@@ -148,6 +148,23 @@ def test_a_bad_value_in_a_params_file_names_the_file_and_the_parameter(tmp_path)
         CarverParams.from_yaml(f)
 
 
+@pytest.mark.parametrize("text", ["", "\n\n", "# resolution: 64\n", "null\n", "~\n", "---\n"])
+def test_an_empty_params_file_is_refused_naming_the_file(tmp_path, capsys, text):
+    """A file with no parameters in it (empty, only comments, `null`) ran with every default, silently:
+    most likely the wrong file, or one not saved yet. Refused in one line naming the file and the layout."""
+    from voxel_carving_ros.cli import main
+
+    f = tmp_path / "p.yaml"
+    f.write_text(text)
+    with pytest.raises(ParamError, match=rf"^{re.escape(str(f))}: holds no parameters .*; expected a ROS params "
+                                         rf"file `voxel_carver: {{ros__parameters: {{name: value, \.\.\.}}}}`"):
+        CarverParams.from_yaml(f)
+    assert main(["reconstruct", str(tmp_path), "--params", str(f), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"voxel-carving reconstruct: error: {f}: holds no parameters"), err
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--resolution", "64", "--set", "resolution=32"], "--set resolution=32 and --resolution 64 disagree"),
     (["--method", "gvc", "--set", "method=space_carving"], "--set method=space_carving and --method gvc disagree"),

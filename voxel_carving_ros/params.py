@@ -189,9 +189,13 @@ class CarverParams:
     def from_yaml(cls, path, node: str = "voxel_carver") -> "CarverParams":
         """A plain mapping, or a ROS params file whose sections are matched by node name as ROS does:
         `/**` (every node), then `node` or `/node`, the node's own values winning. Unknown keys, a file
-        that is not YAML or not a mapping, or no section for the node are errors naming the file."""
+        that is not YAML, empty or not a mapping, or no section for the node are errors naming the file."""
         path = Path(path)
-        data = {} if (data := load_yaml_file(path, ParamError, "params file")) is None else data
+        data = load_yaml_file(path, ParamError, "params file")
+        if data is None:  # it ran with every default, silently: most likely the wrong file
+            raise ParamError(f"{path}: holds no parameters (empty, only comments or null); expected a ROS params "
+                             f"file `{node}: {{ros__parameters: {{name: value, ...}}}}` or a mapping of parameter "
+                             f"names to values")
         if not isinstance(data, dict):
             kind = _KINDS.get(type(data), type(data).__name__)
             raise ParamError(f"{path}: expected a mapping of parameter names to values (or a ROS params file "

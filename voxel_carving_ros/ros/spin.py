@@ -52,8 +52,8 @@ def _params_file_problem(argv: list) -> str:
             where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
             return f"--params-file {path}: not valid YAML{where} ({getattr(e, 'problem', None) or e})"
         if not isinstance(data, dict):
-            return (f"--params-file {path}: expected node sections `<node>: {{ros__parameters: ...}}`, got "
-                    f"{type(data).__name__}")
+            got = "an empty file" if data is None else type(data).__name__  # (or only comments, or null)
+            return f"--params-file {path}: expected node sections `<node>: {{ros__parameters: ...}}`, got {got}"
     return ""
 
 
