@@ -20,6 +20,9 @@ that machine noise and cache warmth hit both alike; the ratio dynamic / scratch.
 a stream pauses seeding where it costs more than carving from scratch (`seeded` counts the frames
 that were); --always-seed seeds every frame set. Scenes at 128^3: `moving` with 40 frames (bodies move about
 4 voxels a frame) and `rolling` (about 3.5 voxels a frame); seed_radius as given (--seed-radius).
+A second table splits each photo method's frame set by stage, both modes: the work both share
+(silhouettes, visual hull, photo views) plus the calibration is the floor a seeded frame set cannot
+go below, printed as a share of scratch's frame set.
 """
 from __future__ import annotations
 
@@ -115,7 +118,7 @@ def part_speed(args, tmp: Path):
     res = args.speed_res
     print(f"## Speed ({res} voxels, 8 cameras 640x480, seed_radius {args.seed_radius} m; median of the frames "
           f"after the first, both modes interleaved)\n")
-    rows = []
+    rows, stage_rows = [], []
     for scene, kw in SPEED:
         cap = Capture(synthesize(scene, tmp / f"s_{scene}", size=(640, 480), resolution=128, **kw))
         frames = [load(cap, f) for f in cap.frames]
@@ -125,6 +128,7 @@ def part_speed(args, tmp: Path):
             seeded, scratch = pair(cap, method, res, seed_radius=args.seed_radius)
             seeded.warmup()
             ts, tf, tests_s, tests_f, diffs, truth_diffs = [], [], [], [], [], []
+            parts = {True: [], False: []}  # per frame set: stage -> seconds, seeded and from scratch
             seeded_frames = 0
             for n, (images, masks) in enumerate(frames):
                 if n % 2:
@@ -148,6 +152,8 @@ def part_speed(args, tmp: Path):
                 truth, tgrid, _ = cap.truth(cap.frames[n])
                 t = resample(truth, tgrid, a.grid)
                 truth_diffs.append(abs(compare(a.occupancy, t)["iou"] - compare(b.occupancy, t)["iou"]))
+                parts[True].append(stages(a))
+                parts[False].append(stages(b))
                 if a.photo is not None:
                     tests_s.append(a.photo.tested)
                     tests_f.append(b.photo.tested)
@@ -156,8 +162,32 @@ def part_speed(args, tmp: Path):
             tested = f"{sum(tests_s) / max(sum(tests_f), 1):.2f}" if tests_s else "-"
             rows.append([scene, method, len(ts), seeded_frames, f"{mf:.1f}", f"{ms:.1f}", f"{ms / mf:.2f}", tested,
                          f"{max(diffs):.4f}", f"{max(truth_diffs):.4f}"])
+            if method != "visual_hull":
+                for mode, label in ((False, "scratch"), (True, "dynamic")):
+                    med = {k: 1e3 * statistics.median(d[k] for d in parts[mode]) for k in STAGE_KEYS}
+                    # (from scratch the calibration is part of the method's time)
+                    floor = f"{(med['shared'] + med['calibrate']) / mf:.2f}" if mode else "-"
+                    stage_rows.append([scene, method, label] + [f"{med[k]:.1f}" for k in STAGE_KEYS] + [floor])
     table(["scene", "method", "frames", "seeded", "scratch ms", "dynamic ms", "dynamic / scratch",
            "tests dynamic/scratch", "max 1 - IoU(dynamic, scratch)", "max IoU diff vs truth"], rows)
+    if stage_rows:
+        print("Where the time goes (median ms per stage; shared: silhouettes, visual hull and the photo views, the "
+              "same work in both modes; floor: shared + calibration, which every seeded frame set pays, as a "
+              "share of scratch's whole frame set: seeding cannot go below it; from scratch the calibration is in "
+              "method)\n")
+        table(["scene", "method", "mode"] + list(STAGE_KEYS) + ["floor / scratch"], stage_rows)
+
+
+STAGE_KEYS = ("shared", "calibrate", "seed", "method")
+
+
+def stages(r) -> dict:
+    """A photo frame set's seconds by stage: shared (silhouettes, the hull, the views), calibrate, seed
+    (the seeded start), method (carving and colours)."""
+    t = r.timings
+    shared = t.get("silhouettes", 0.0) + t.get("carve", 0.0) + t.get("views", 0.0)
+    method = t.get("photo", 0.0) - t.get("views", 0.0) - t.get("calibrate", 0.0) - t.get("seed", 0.0)
+    return {"shared": shared, "calibrate": t.get("calibrate", 0.0), "seed": t.get("seed", 0.0), "method": method}
 
 
 def main():
