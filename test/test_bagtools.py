@@ -557,6 +557,79 @@ def test_demo_renders_from_raw_images_too(cap_dir, tmp_path, capsys, monkeypatch
     assert len(list((tmp_path / "d").glob("frame_*.png"))) == 3
 
 
+def test_an_interrupted_demo_leaves_all_of_its_outputs_or_none(tmp_path, capsys, monkeypatch):
+    """SIGTERM or Ctrl-C while demo renders (OUT.mcap carved, so far renamed into place first): exit 143
+    or 130 with one line, and neither OUT.mcap nor OUT/ nor a temporary beside them is left; over an
+    earlier run's outputs, those stay as they were. The input bag is never touched."""
+    import os
+    import shutil
+    import signal
+
+    from voxel_carving_ros import cli
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(cli.find_sample_bag().resolve(), tmp_path / "X.mcap")
+    original = (tmp_path / "X.mcap").read_bytes()
+    real, calls = cli.write_rgb, []
+
+    def interrupted_at_the_second_render(signum):
+        def write(path, image):
+            calls.append(path)
+            real(path, image)
+            if len(calls) == 2:
+                os.kill(os.getpid(), signum)
+        return write
+
+    def demo(resolution):
+        return main(["demo", "--bag", "X.mcap", "--out", "d", "--set", f"resolution={resolution}"])
+
+    monkeypatch.setattr(cli, "write_rgb", interrupted_at_the_second_render(signal.SIGTERM))
+    assert demo(1) == 128 + signal.SIGTERM
+    assert len(calls) == 2  # the signal came while rendering
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "voxel-carving demo: terminated"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["X.mcap"]
+    monkeypatch.setattr(cli, "write_rgb", real)
+    assert demo(2) == 0
+    capsys.readouterr()
+    before = _files(tmp_path)
+    assert len([p for p in before if p.parent.name == "d"]) == 3 and tmp_path / "d.mcap" in before
+    calls.clear()
+    monkeypatch.setattr(cli, "write_rgb", interrupted_at_the_second_render(signal.SIGINT))
+    assert demo(1) == 130 and len(calls) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "voxel-carving demo: interrupted"
+    assert _files(tmp_path) == before and sorted(p.name for p in tmp_path.iterdir()) == ["X.mcap", "d", "d.mcap"]
+    assert (tmp_path / "X.mcap").read_bytes() == original
+
+
+def test_sigterm_during_demo_leaves_nothing_behind(tmp_path):
+    """`kill` (SIGTERM) while demo carves: exit 143 with one line, and neither OUT.mcap nor OUT/ nor a
+    temporary beside them is left (as reconstruct)."""
+    import os
+    import shutil
+    import signal
+    import subprocess
+    import sys
+
+    from voxel_carving_ros.cli import find_sample_bag
+
+    shutil.copy(find_sample_bag().resolve(), tmp_path / "X.mcap")
+    proc = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.cli", "demo", "--bag", "X.mcap", "--out", "d",
+                             "--set", "resolution=1"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not list(tmp_path.glob(".d.mcap.partial-*")) and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert list(tmp_path.glob(".d.mcap.partial-*")), "demo never started writing"
+        os.kill(proc.pid, signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert err.strip().splitlines()[-1] == "voxel-carving demo: terminated" and "Traceback" not in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["X.mcap"]
+
+
 def test_bag_to_capture_reports_what_the_synchroniser_dropped(cap_dir, tmp_path, capsys):
     """Frames that share a stamp form one set, the others are stale: said by camera and cause, not
     '1 frame sets (0 messages skipped)'."""

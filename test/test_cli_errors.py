@@ -415,6 +415,35 @@ def test_a_sigterm_whose_exception_python_swallowed_still_ends_the_run(own_captu
     assert run(capfd, ["reconstruct", own_capture, "--out", out, "--resolution", "16"])[0] == 0  # the next run
 
 
+def test_outputs_committed_together_take_a_signal_only_once_all_are_in_place(tmp_path):
+    """committed_together (demo's OUT.mcap and OUT/): a Ctrl-C after `commit` waits until every output
+    has replaced its target, then raises; one before `commit` leaves every earlier output as it was."""
+    import os
+    import signal
+
+    from voxel_carving_ros.outputs import committed_together, output_path
+
+    def write(text, signal_after_commit: bool):
+        handler = signal.getsignal(signal.SIGINT)
+        with pytest.raises(KeyboardInterrupt):
+            with committed_together() as commit, output_path(tmp_path / "a.txt", overwrite=True) as a, \
+                    output_path(tmp_path / "b", overwrite=True, ours=("*.txt",)) as b:
+                a.write_text(text)
+                b.mkdir()
+                (b / "x.txt").write_text(text)
+                if signal_after_commit:
+                    commit()
+                os.kill(os.getpid(), signal.SIGINT)  # after commit: as if it came between the two renames
+                assert signal_after_commit and not (tmp_path / "a.txt").exists()  # held, not yet raised
+        assert signal.getsignal(signal.SIGINT) is handler
+
+    write("first", signal_after_commit=True)
+    assert (tmp_path / "a.txt").read_text() == "first" and (tmp_path / "b" / "x.txt").read_text() == "first"
+    write("second", signal_after_commit=False)
+    assert (tmp_path / "a.txt").read_text() == "first" and (tmp_path / "b" / "x.txt").read_text() == "first"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a.txt", "b", "x.txt"]
+
+
 def test_what_a_killed_run_left_is_removed_by_the_next(own_capture, tmp_path, capfd):
     """A run killed outright (SIGKILL) leaves its temporary `.<out>.partial-<pid>`; the next run of a
     command writing that output removes it once its process is gone, and leaves a live one's alone."""

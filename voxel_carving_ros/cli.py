@@ -22,7 +22,7 @@ from .export import save_result, write_ply
 from .importers import MAX_PAD
 from . import outputs
 from .metrics import compare, outside_share, resample
-from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, output_path, prepare_folder
+from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, output_path
 from .params import METHODS, CarverParams, ParamError, load_yaml, unknown_parameters
 from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
@@ -622,60 +622,67 @@ def cmd_demo(args) -> int:
     print(f"demo: {bag} ({bag.stat().st_size / 1e6:.1f} MB): {len(meta.rig.cameras)} cameras, "
           f"{len(meta.frames) or '?'} frame sets; carving with silhouettes from {params.silhouettes}")
     t = time.perf_counter()
-    with output_path(out_bag, sources, replace) as tmp:
-        st = process_bag(bag, tmp, params, report=lambda line: print(f"warning: {line}", file=sys.stderr),
+    # OUT.mcap and OUT/ are written beside their names and renamed into place together at the end: an
+    # interrupted or failed demo leaves both or neither (an earlier run's as they were)
+    with outputs.committed_together() as commit, output_path(out_bag, sources, replace) as tmp_bag, \
+            output_path(out_dir, sources, True, ours=DEMO_RENDERS) as tmp_dir:
+        st = process_bag(bag, tmp_bag, params, report=lambda line: print(f"warning: {line}", file=sys.stderr),
                          attachments={DEMO_MARK: yaml.safe_dump({"written_by": "voxel-carving demo",
                                                                  "input": str(bag)}).encode()})
         if not st["clouds"]:
             raise CaptureError(f"{bag}: no frame set carved from {st['sets']} formed; see the warnings above; "
                                f"{out_bag} not written")
-    _print_process_summary(st, out_bag, time.perf_counter() - t)
+        seconds = time.perf_counter() - t
+        # the results, read back from the output bag like any user would
+        first_cam = meta.rig.cameras[0]
+        raw = first_cam.image_topic or f"/{first_cam.name}/image_raw"
+        inputs = {}  # the first camera's images, raw or compressed, by stamp: the renders' input column
+        for bm in read_bag(bag, topics=[raw, raw + "/compressed"]):
+            if bm.topic == raw:
+                m = deserialize_message(bm.data, Image)
+                inputs[stamp_ns(m.header)] = image_to_rgb(m, bm.topic)
+            else:
+                m = deserialize_message(bm.data, CompressedImage)
+                inputs[stamp_ns(m.header)] = compressed_to_rgb(m, bm.topic)
+        names = {v: k for k, v in meta.frames.items()}
+        from .grid import VoxelGrid, surface_voxels
+        from .pipeline import grid_for
+
+        grid = grid_for(meta.rig, params)
+        tmp_dir.mkdir()
+        rows, pngs = [], []
+        clouds = [deserialize_message(bm.data, PointCloud2)
+                  for bm in read_bag(tmp_bag, topics=["/voxel_carver/occupancy"])]
+        for k, cloud in enumerate(clouds):
+            stamp = stamp_ns(cloud.header)
+            xyz, rgb = read_pointcloud2(cloud)
+            name = names.get(stamp, f"{k:06d}")
+            occ = grid.occupancy_of(xyz)
+            if name in meta.truth:
+                import io as _io
+
+                with np.load(_io.BytesIO(meta.truth[name])) as z:
+                    tgrid = VoxelGrid(tuple(z["origin"]), float(z["voxel_size"]), z["occupancy"].shape)
+                    scores = []
+                    for key in ("occupancy", "visual_hull"):  # the object itself, and its visual hull
+                        t = resample(z[key], tgrid, grid)
+                        scores.append(compare(occ, surface_voxels(t).astype(np.uint8)
+                                              if params.output_voxels == "surface" else t)["iou"])
+                rows.append((name, len(xyz), *scores))
+            if k in (0, len(clouds) // 2, len(clouds) - 1) and stamp in inputs:
+                png = f"frame_{name}.png"
+                ijk, inside = grid.index_of(xyz)
+                shell = surface_voxels(occ)[tuple(ijk.clip(0, np.array(grid.shape) - 1).T)] & inside  # the visible ones
+                write_rgb(tmp_dir / png, contact_sheet(xyz[shell], rgb[shell], grid, inputs[stamp],
+                                                       up=estimate_up(meta.rig.cameras)))
+                pngs.append(out_dir / png)
+        commit()  # from here until both are in place, Ctrl-C and SIGTERM wait
+    _print_process_summary(st, out_bag, seconds)
     if params.method == "visual_hull":
         print("visual_hull: every frame set from the octree, which is exact and cheaper than seeding (about 1 ms "
               "at 128^3); `--set method=gvc` compares seeded photo carving with carving from scratch")
     else:
         _compare_with_scratch(bag, out_bag, params, st)
-    # the results, read back from the output bag like any user would
-    first_cam = meta.rig.cameras[0]
-    raw = first_cam.image_topic or f"/{first_cam.name}/image_raw"
-    inputs = {}  # the first camera's images, raw or compressed, by stamp: the renders' input column
-    for bm in read_bag(bag, topics=[raw, raw + "/compressed"]):
-        if bm.topic == raw:
-            m = deserialize_message(bm.data, Image)
-            inputs[stamp_ns(m.header)] = image_to_rgb(m, bm.topic)
-        else:
-            m = deserialize_message(bm.data, CompressedImage)
-            inputs[stamp_ns(m.header)] = compressed_to_rgb(m, bm.topic)
-    names = {v: k for k, v in meta.frames.items()}
-    from .grid import VoxelGrid, surface_voxels
-    from .pipeline import grid_for
-
-    grid = grid_for(meta.rig, params)
-    prepare_folder(out_dir, DEMO_RENDERS, sources, overwrite=True)  # the renders of an earlier run go
-    rows, pngs = [], []
-    clouds = [deserialize_message(bm.data, PointCloud2) for bm in read_bag(out_bag, topics=["/voxel_carver/occupancy"])]
-    for k, cloud in enumerate(clouds):
-        stamp = stamp_ns(cloud.header)
-        xyz, rgb = read_pointcloud2(cloud)
-        name = names.get(stamp, f"{k:06d}")
-        occ = grid.occupancy_of(xyz)
-        if name in meta.truth:
-            import io as _io
-
-            with np.load(_io.BytesIO(meta.truth[name])) as z:
-                tgrid = VoxelGrid(tuple(z["origin"]), float(z["voxel_size"]), z["occupancy"].shape)
-                scores = []
-                for key in ("occupancy", "visual_hull"):  # the object itself, and its visual hull
-                    t = resample(z[key], tgrid, grid)
-                    scores.append(compare(occ, surface_voxels(t).astype(np.uint8)
-                                          if params.output_voxels == "surface" else t)["iou"])
-            rows.append((name, len(xyz), *scores))
-        if k in (0, len(clouds) // 2, len(clouds) - 1) and stamp in inputs:
-            png = out_dir / f"frame_{name}.png"
-            ijk, inside = grid.index_of(xyz)
-            shell = surface_voxels(occ)[tuple(ijk.clip(0, np.array(grid.shape) - 1).T)] & inside  # the visible ones
-            write_rgb(png, contact_sheet(xyz[shell], rgb[shell], grid, inputs[stamp], up=estimate_up(meta.rig.cameras)))
-            pngs.append(png)
     if rows:
         print(f"{'frame':>8} {'voxels':>8} {'IoU vs object':>13} {'IoU vs hull':>11}   (method {params.method})")
         for name, n, iou, iou_hull in rows:

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
+import threading
 from contextlib import contextmanager
 from fnmatch import fnmatchcase
 from pathlib import Path, PurePosixPath
@@ -222,6 +224,30 @@ def output_path(out, inputs=(), overwrite: bool = False, ours=None):
     if place.is_dir():
         shutil.rmtree(place)  # an earlier run's folder, checked above to hold nothing else
     os.replace(tmp, place)
+
+
+@contextmanager
+def committed_together():
+    """For a command with several outputs, each an output_path opened inside this block: yields
+    `commit`, to call as the block's last statement. From then until the block ends, SIGINT and
+    SIGTERM wait (their handlers run after it), so no interrupt falls between one output replacing its
+    target and the next: an interrupted command leaves all of its outputs, or none."""
+    held, pending = {}, []
+
+    def commit():
+        if threading.current_thread() is not threading.main_thread():
+            return  # (only the main thread can set handlers; signals interrupt only it)
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(signum) is not None:  # None: a handler set from C (rclpy's), left alone
+                held[signum] = signal.signal(signum, lambda n, _frame: pending.append(n))
+
+    try:
+        yield commit
+    finally:
+        for signum, handler in held.items():
+            signal.signal(signum, handler)
+        if pending:  # now to its own handler: KeyboardInterrupt, Terminated, or the default action
+            signal.raise_signal(pending[0])
 
 
 def _remove_stale_partials(place: Path) -> None:
