@@ -288,7 +288,8 @@ def test_camera_info_only_intrinsics(env, small_capture, tmp_path):
     cam2 = h.node.rig.camera("cam2")
     np.testing.assert_allclose(cam2.K, recal.K)
     assert cam2.distortion_model == "equidistant"
-    assert h.node.seeding["last_reset"] == "intrinsics of camera 'cam2' changed"
+    # (visual_hull seeds nothing, so no reset is counted: the rebuilt reconstructor carries the new K)
+    assert h.node.seeding["last_reset"] == "" and h.node._reset_reason == "intrinsics of camera 'cam2' changed"
     assert h.node._reconstructor(tuple(h.cap.rig.names)).rig.camera("cam2").K[0, 0] == recal.K[0, 0]
 
 

@@ -142,6 +142,42 @@ def test_reset_rules(synth_capture):
     assert [rep.reason for _, _, rep in out] == ["dynamic off"] * 2 and rec.stream.resets == 0
 
 
+def test_visual_hull_counts_no_resets_and_seed_time_is_only_the_seeded_sets(synth_capture):
+    """visual_hull never seeds, so a gap or stamps going back reset nothing (they were counted as
+    resets); the seeded start's time is reported for the frame sets that have one, not as ~0 for the
+    others (a median over both hid its cost)."""
+    cap = synth_capture("fast", **SCENES["fast"])
+    stamps = [0.0, 0.1, 5.0, 4.0]  # a gap, then a stamp that goes back
+    out, rec = run_stream(cap, frames=Capture(cap).frames[:4], stamps=stamps, method="visual_hull")
+    assert [rep.reset for _, _, rep in out] == [False] * 4 and rec.stream.resets == 0
+    assert all(rep.reason.startswith("visual_hull: the octree carves from scratch") for _, _, rep in out)
+    seen = []
+    c = Capture(cap)
+    rec = Reconstructor(c.rig, CarverParams(silhouettes="masks", resolution=40, method="gvc"))
+    for frame in c.frames[:3]:
+        r = rec.reconstruct({n: c.image(n, frame) for n in c.rig.names}, {n: c.mask(n, frame) for n in c.rig.names})
+        seen.append((r.seed.seeded, "seed" in r.timings))
+    assert seen == [(False, False), (True, True), (True, True)]
+
+
+def test_voxel_coloring_weighs_seeding_against_scratch(synth_capture):
+    """voxel_coloring sweeps all of its start, so seeding may cost it more than carving from scratch:
+    its stream weighs both costs and pauses seeding like the other photo methods (it never did, and
+    the default dynamic: true made it slower)."""
+    from voxel_carving_ros import temporal
+
+    cap = synth_capture("rolling", **SCENES["rolling"])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(temporal, "COST_MARGIN", 1.1)  # as the product runs
+        mp.setattr(temporal.StreamState, "timed", lambda self, seeded, seconds, orig=temporal.StreamState.timed: (
+            weighed.append(seeded), orig(self, seeded, seconds)))
+        weighed = []
+        out, rec = run_stream(cap, frames=Capture(cap).frames[:5], method="voxel_coloring")
+    # the first frame set is a reset (not weighed); then seeded, and a probe from scratch after the first
+    assert weighed[:2] == [True, False] and rec.stream.cost[True] is not None and rec.stream.cost[False] is not None
+    assert out[2][2].reason == "from scratch once, to weigh seeding's cost against"
+
+
 def test_a_frame_set_that_fails_half_way_resets_the_stream(synth_capture, monkeypatch):
     """A frame set that raises after seeding updated the carried buffers (here: the colours fail once)
     leaves nothing half done behind: the next one carves from scratch, says why, and gives what a
@@ -629,7 +665,7 @@ def test_node_reports_seeding_and_resets(env, synth_capture):
 
     v = values()
     assert v["dynamic"] == "True" and int(v["seed.seeded_frames"]) == 2 and int(v["seed.resets"]) == 0
-    assert 0 < float(v["seed.seeded_share"]) < 1
+    assert 0 < float(v["seed.carved_again_share"]) < 1
     from std_srvs.srv import Trigger
 
     h.node._srv_reset(Trigger.Request(), Trigger.Response())
@@ -640,6 +676,40 @@ def test_node_reports_seeding_and_resets(env, synth_capture):
     h.frame(4)
     assert h.wait(5)
     assert int(values()["seed.seeded_frames"]) == 3
+
+
+def test_node_parameter_changes_reset_streams_only_where_the_carving_changes(env, synth_capture):
+    """Any successful parameter set used to start every stream from scratch, even one of what is
+    published, or a value set to what it was (a dashboard re-sending its parameters kept the node from
+    ever seeding). Now: output and queue parameters and unchanged values keep the streams; the stream
+    rules (seed_*) apply in place; a carving parameter resets, naming itself."""
+    pytest.importorskip("rclpy")
+    from rclpy.parameter import Parameter
+    from test_carver_node import Harness
+
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, synth_capture("moving", **SCENES["moving"]), method="gvc", resolution=32)
+
+    def values():
+        return {kv.key: kv.value for kv in carver_diagnostics(h.node).status[1].values}
+
+    def step(f, *params):
+        for p in params:
+            assert h.node.set_parameters([p])[0].successful, p
+        h.frame(f)
+        assert h.wait(f + 1)
+        return values()
+
+    step(0)
+    v = step(1, Parameter("publish_markers", value=False), Parameter("method", value="gvc"),
+             Parameter("worker_queue", value=4), Parameter("seed_max_gap", value=5.0))
+    assert int(v["seed.resets"]) == 0 and int(v["seed.seeded_frames"]) == 1, v
+    rec = h.node._reconstructor(tuple(h.cap.rig.names))
+    assert rec.params.seed_max_gap == 5.0 and rec.stream.frames == 2  # the same stream, its rule changed
+    v = step(2, Parameter("photo_threshold", value=9.0))
+    assert int(v["seed.resets"]) == 1 and v["seed.last_reset"] == "parameters changed (photo_threshold)", v
+    assert int(v["seed.seeded_frames"]) == 1
 
 
 def _wave_hull(synth_capture):

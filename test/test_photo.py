@@ -397,9 +397,10 @@ def test_node_photo_method_live(env, synth_capture):
     values = {kv.key: kv.value for kv in carver_diagnostics(h.node).status[1].values}
     assert values["method"] == "gvc" and int(values["photo.tested"]) >= int(values["photo.carved"]) > 0
     assert float(values["photo_ms.median"]) > 0
-    # one frame set: its parts' medians are its parts; they lie within their stages (pipeline.PARTS)
-    parts = sum(float(values[f"{k}_ms.median"]) for k in ("views", "calibrate", "seed"))
-    assert 0 < parts <= float(values["photo_ms.median"])
+    # one frame set: its parts' medians are its parts; they lie within their stages (pipeline.PARTS);
+    # carved from scratch, it has no seeded start
+    parts = sum(float(values[f"{k}_ms.median"]) for k in ("views", "calibrate"))
+    assert 0 < parts <= float(values["photo_ms.median"]) and "seed_ms.median" not in values
     assert 0 < float(values["hull_ms.median"]) <= float(values["carve_ms.median"])
     r = h.node.set_parameters([Parameter("method", value="carving")])[0]
     assert not r.successful and "method" in r.reason

@@ -31,6 +31,15 @@ def _p(default, doc, *, lo=None, hi=None, choices=None, live=False, rebuild=Fals
     return field(default=default, metadata=meta)
 
 
+# Parameters a running node applies without touching the reconstruction (what it publishes, how it
+# queues and synchronises): changing one keeps every stream's temporal state. A change of any other
+# starts every stream from scratch, except STREAM_RULES: how far a stream's seed reaches and when it
+# resets, read every frame set and applied in place (any start between the photo hull and the hull
+# carves to the same result).
+NODE_ONLY = frozenset({"output_voxels", "publish_markers", "max_marker_voxels", "publish_silhouettes", "worker_queue",
+                       "background_frames", "sync_slop", "camera_timeout", "degraded_mode", "queue_size"})
+STREAM_RULES = frozenset({"seed_radius", "seed_max_gap", "seed_reset_share"})
+
 PHOTO_THRESHOLD, F_THRESHOLD = 8.0, 2.0  # defaults, chosen on the synthetic scenes and real sets (README)
 METHODS = ("visual_hull", "voxel_coloring", "space_carving", "gvc")
 PHOTO_METHODS = METHODS[1:]

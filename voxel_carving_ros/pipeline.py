@@ -373,7 +373,8 @@ class Reconstructor:
             t4 = time.perf_counter()
             timings["calibrate"] = t4 - t3
             seeded = None if why else SeededStart(self.stream, views, hull, self.grid, p, test, n_hull, rows)
-            timings["seed"] = time.perf_counter() - t4
+            if seeded is not None:  # (the seeded start's cost, on the frame sets that have one)
+                timings["seed"] = time.perf_counter() - t4
             seed = SeedReport(False, why, reset, start_voxels=n_hull) if seeded is None else seeded.report
             if not p.dynamic or p.method == "voxel_coloring":  # layered: no buffers or voxel lists to carry
                 carved = method(views, self.grid, hull if seeded is None else seeded.start, test, hull=hull)
@@ -386,15 +387,16 @@ class Reconstructor:
             timings["photo"] = time.perf_counter() - t2
             # (not a reset's time, nor that of a seeding given up for the unexplained share: neither is
             # what carving from scratch costs)
-            if p.dynamic and p.method != "voxel_coloring" and not seed.reset:
+            if p.dynamic and not seed.reset:
                 self.stream.timed(seed.seeded, timings["photo"])
             if not p.colour:
                 result.surface_rgb = None
         else:
             # the visual hull: the octree carves 128^3 in about a millisecond, less than any bookkeeping
             # of what changed would cost, and from scratch it is exact
-            seed = SeedReport(False, why or "visual_hull: the octree carves from scratch, cheaper than seeding",
-                              reset, start_voxels=n_hull)
+            # (so no rule resets it either: a gap or a ~/reset changes nothing here)
+            seed = SeedReport(False, "visual_hull: the octree carves from scratch, cheaper than seeding",
+                              start_voxels=n_hull)
             if p.colour and all(n in images for n in self.rig.names):
                 result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
                                                    undistorted.all(),

@@ -11,6 +11,7 @@ carries on.
 """
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import time
@@ -34,7 +35,7 @@ from visualization_msgs.msg import MarkerArray
 from ..background import BackgroundLearner
 from ..capture import CaptureError, read_rgb
 from ..errors import InputError
-from ..params import PHOTO_METHODS, CarverParams, ParamError
+from ..params import NODE_ONLY, PHOTO_METHODS, STREAM_RULES, CarverParams, ParamError
 from ..pipeline import PARTS, STAGES, FrameSetError, Reconstructor, grid_for, numba_threading_layer
 from ..progress import COMPILE_NOTICE, COMPILE_NOTICE_S, notice_if_slow
 from ..rig import Rig
@@ -107,7 +108,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.photo_last: dict = {}  # the last photo-method carve: rounds, voxels tested and carved, threshold scale
         # moving scenes: what seeding from the previous frame set did (the streams' state lives in the
         # reconstructors, one per camera subset; these counters outlive them)
-        self.seeding = {"seeded_frames": 0, "resets": 0, "detections": 0, "last_reset": "", "seeded_share": 1.0,
+        self.seeding = {"seeded_frames": 0, "resets": 0, "detections": 0, "last_reset": "", "carved_again_share": 1.0,
                         "unexplained_share": 0.0}
         # why the next stream starts from scratch, until each worker's next reconstructor has said so
         self._reset_reason: str | None = "first frame set"
@@ -636,7 +637,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
 
     def _count_seeding(self, seed) -> None:
         sd = self.seeding
-        sd["seeded_share"], sd["unexplained_share"] = seed.seed_share, seed.unexplained_share
+        sd["carved_again_share"], sd["unexplained_share"] = seed.seed_share, seed.unexplained_share
         sd["detections"] += seed.detections
         sd["seeded_frames"] += seed.seeded
         if seed.reset and self.processed > 1:
@@ -684,6 +685,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 self._pending.clear()
         response.success = True
         response.message = "synchroniser queues and temporal state cleared"
+        self.get_logger().info(f"~/reset: {response.message}")
         return response
 
     def _on_set_parameters(self, params):
@@ -711,10 +713,17 @@ class CarverNode(parameters.NamesUndeclared, Node):
             except InputError as e:
                 result.successful, result.reason = False, str(e)
         if result.successful:
+            changed = [f.name for f in dataclasses.fields(new) if getattr(new, f.name) != getattr(self.params, f.name)]
+            carving = [n for n in changed if n not in NODE_ONLY and n not in STREAM_RULES]
             with self._lock:
                 self.params = new
-                self._reconstructors.clear()
-                self._note_reset(f"parameters changed ({', '.join(sorted(p.name for p in params))})")
+                if carving:  # the reconstruction's inputs or rules changed: every stream from scratch
+                    self._reconstructors.clear()
+                    self._note_reset(f"parameters changed ({', '.join(carving)})")
+                else:  # what is published, queued or synchronised, or when a stream resets: streams go on
+                    rules = {n: getattr(new, n) for n in changed if n in STREAM_RULES}
+                    for rec in self._reconstructors.values():
+                        rec.params = rec.params.replace(**rules)
                 if "sync" in rebuild:
                     self._make_sync()
                 if "grid" in rebuild:
