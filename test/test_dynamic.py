@@ -595,6 +595,55 @@ def test_reconstruct_cli_dynamic(synth_capture, tmp_path):
         assert compare(a, b)["iou"] >= 1 - TOLERANCE
 
 
+def test_where_frames_break_names_the_names_that_break_the_run():
+    from voxel_carving_ros.cli import where_frames_break
+
+    assert where_frames_break(["000007", "000008", "000009"]) == where_frames_break(["3"]) == ""
+    assert where_frames_break(["000001", "000002", "000004"]) == "frame names do not count up by one (000002 -> 000004)"
+    assert where_frames_break(["0", "2", "4", "6", "7", "9"]) == \
+        "frame names do not count up by one (0 -> 2, 2 -> 4, 4 -> 6 and 1 more)"
+    assert where_frames_break(["000001", "left", "right"]) == "frame names are not numbers ('left', 'right')"
+
+
+def test_reconstruct_says_why_frames_that_skip_a_name_are_not_one_stream(synth_capture, tmp_path, capsys):
+    """Frame 000003 missing: reconstruct carves each frame from scratch on its own, and says so in one
+    line naming the gap, and in each frame's reason; given dynamic (a flag, --set or a params file), it
+    seeds 000004 from 000002 as asked, with a note naming the gap."""
+    import shutil
+
+    from voxel_carving_ros.cli import main
+
+    cap = tmp_path / "cap"
+    shutil.copytree(synth_capture("moving", **SCENES["moving"]), cap)
+    for f in cap.rglob("000003*"):
+        f.unlink()
+    gap = "frame names do not count up by one (000002 -> 000004)"
+    params = tmp_path / "params.yaml"
+    params.write_text("voxel_carver:\n  ros__parameters:\n    dynamic: true\n")
+
+    def run(*extra) -> tuple[list, list]:
+        out = tmp_path / f"out{len(list(tmp_path.glob('out*')))}"
+        assert main(["reconstruct", str(cap), "--out", str(out), "--method", "gvc", "--resolution", "32",
+                     "--frames", "1:5", *extra]) == 0
+        return (capsys.readouterr().err.splitlines(),
+                [(f["frame"], f["seed"]["seeded"], f["seed"]["reason"])
+                 for f in json.loads((out / "metrics.json").read_text())["frames"]])
+
+    err, frames = run()
+    assert [line for line in err if gap in line] == [
+        f"{gap}: each frame carved from scratch; --dynamic to carve them as one stream"]
+    assert frames == [(f, False, f"{gap}: dynamic turned off by reconstruct") for f in ("000001", "000002", "000004",
+                                                                                        "000005")]
+    for given in (["--dynamic"], ["--set", "dynamic=true"], ["--params", str(params)]):
+        err, frames = run(*given)
+        assert [line for line in err if gap in line] == [
+            f"note: {gap}: each frame seeded from the one before it all the same (dynamic given)"], given
+        assert [(f, seeded) for f, seeded, _ in frames] == [("000001", False), ("000002", True), ("000004", True),
+                                                            ("000005", True)], given
+    err, frames = run("--no-dynamic")
+    assert not [line for line in err if gap in line] and {reason for *_, reason in frames} == {"dynamic off"}
+
+
 def test_process_bundled_bag_matches_reconstruct_from_scratch(tmp_path):
     """The demo bag, processed by the node with seeding, against reconstruct --no-dynamic on the frames
     exported from the same bag (the same JPEG pixels)."""

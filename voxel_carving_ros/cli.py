@@ -23,7 +23,7 @@ from .importers import MAX_PAD
 from . import outputs
 from .metrics import compare, outside_share, resample
 from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, output_path
-from .params import METHODS, CarverParams, ParamError, load_yaml, unknown_parameters
+from .params import METHODS, PHOTO_METHODS, CarverParams, ParamError, load_yaml, load_yaml_file, unknown_parameters
 from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
 from .progress import COMPILE_NOTICE, COMPILE_NOTICE_S, Progress, notice_if_slow
@@ -248,9 +248,12 @@ def cmd_reconstruct(args) -> int:
         backgrounds = {n: cap.background(n) for n in cap.rig.names}
     if params.silhouettes == "mask_topic":
         raise ParamError("silhouettes: mask_topic is for the ROS node; offline use masks")
-    explicit = args.dynamic is not None or any(i.split("=", 1)[0].strip() == "dynamic" for i in args.set or [])
-    if not explicit and params.dynamic and not consecutive(frames):
-        params = params.replace(dynamic=False)  # one stream only when the frames follow each other
+    explicit = (args.dynamic is not None or any(i.split("=", 1)[0].strip() == "dynamic" for i in args.set or [])
+                or args.params is not None and _params_file_gives(args.params, "dynamic"))
+    gap = where_frames_break(frames)
+    off = ""  # why reconstruct turned dynamic off on its own
+    if gap and params.dynamic and not explicit:
+        params, off = params.replace(dynamic=False), gap  # one stream only when the frames follow each other
     rec = Reconstructor(cap.rig, params, backgrounds)
     _refuse_a_volume_no_camera_sees(cap.rig, rec.grid, params)
     # results are built beside --out and renamed into place at the end: no stale frames for eval, and a
@@ -262,6 +265,11 @@ def cmd_reconstruct(args) -> int:
               f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
               f"{'octree' if params.octree else 'dense'}, {'dynamic' if params.dynamic else 'each frame from scratch'}",
               file=sys.stderr)
+        if off and params.method in PHOTO_METHODS:  # (visual_hull carves every frame from scratch anyway)
+            print(f"{off}: each frame carved from scratch; --dynamic to carve them as one stream", file=sys.stderr)
+        elif gap and params.dynamic and params.method in PHOTO_METHODS:
+            print(f"note: {gap}: each frame seeded from the one before it all the same (dynamic given)",
+                  file=sys.stderr)
         with notice_if_slow(COMPILE_NOTICE_S, lambda: print(COMPILE_NOTICE, file=sys.stderr, flush=True)):
             warm = rec.warmup()
         print(f"numba start-up {warm:.2f} s (compile on first run, cache load after)", file=sys.stderr)
@@ -294,6 +302,8 @@ def cmd_reconstruct(args) -> int:
             if r.photo is not None:
                 record["photo"] = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved}
             record["seed"] = dataclasses.asdict(r.seed)
+            if off:
+                record["seed"]["reason"] = f"{off}: dynamic turned off by reconstruct"
             records.append(record)
             bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve'] + ms.get('photo', 0.0):.1f} ms")
         carve = [r["ms"]["carve"] + r["ms"].get("photo", 0.0) for r in records]  # hull + photo carving
@@ -336,13 +346,26 @@ def _param_files(args) -> list:
     return [args.params] if getattr(args, "params", None) else []
 
 
-def consecutive(frames: list[str]) -> bool:
-    """Frame names that are integers counting up by one (a sequence, not a set of stills)."""
-    try:
-        numbers = [int(f) for f in frames]
-    except ValueError:
-        return False
-    return all(b - a == 1 for a, b in zip(numbers, numbers[1:]))
+def where_frames_break(frames: list[str], shown: int = 3) -> str:
+    """'' when the frame names are integers counting up by one (a sequence, not a set of stills), else
+    which names break the run, for a user to find them."""
+    def listed(items: list) -> str:
+        return ", ".join(items[:shown]) + (f" and {len(items) - shown} more" if len(items) > shown else "")
+
+    numbers = [int(f) if f.isdecimal() else None for f in frames]
+    if None in numbers:
+        return f"frame names are not numbers ({listed([repr(f) for f, n in zip(frames, numbers) if n is None])})"
+    gaps = [f"{a} -> {b}" for a, b, i, j in zip(frames, frames[1:], numbers, numbers[1:]) if j - i != 1]
+    return f"frame names do not count up by one ({listed(gaps)})" if gaps else ""
+
+
+def _params_file_gives(path, name: str, node: str = "voxel_carver") -> bool:
+    """Whether a params file, read and checked by CarverParams.from_yaml before, gives parameter `name`
+    (in its plain mapping, or in a section for the node), rather than leaving it to its default."""
+    data = load_yaml_file(path, ParamError, "params file")
+    if any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
+        return any(name in data[k]["ros__parameters"] for k in ("/**", node, "/" + node) if k in data)
+    return name in data
 
 
 def cmd_eval(args) -> int:
@@ -894,7 +917,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--dense", action="store_true", help="dense kernel instead of the octree")
     r.add_argument("--dynamic", action=argparse.BooleanOptionalAction, default=None,
                    help="carve each frame from the previous one's result (default: when the frame names count "
-                        "up by one)")
+                        "up by one; it says when they do not)")
     r.add_argument("--preview", action="store_true", help="also write <frame>_preview.png renders")
     r.add_argument("--overwrite", action="store_true",
                    help="replace the results of an earlier run in OUT (refused if OUT holds other files)")
