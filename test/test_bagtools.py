@@ -294,6 +294,34 @@ def test_demo_on_bundled_bag(tmp_path, capsys, monkeypatch):
     assert (tmp_path / "demo_out.mcap").is_file() and len(list((tmp_path / "demo_out").glob("*.png"))) == 3
 
 
+def test_demo_compares_seeding_with_scratch_only_when_it_seeds(tmp_path, capsys, monkeypatch):
+    """demo with a photo method processes the bag a second time from scratch and compares the two; with
+    dynamic off nothing is seeded: one pass, and a line saying so (it compared scratch with scratch)."""
+    from voxel_carving_ros import temporal
+    from voxel_carving_ros.ros import bagtools
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(temporal, "COST_MARGIN", float("inf"))  # seed even where it costs more than scratch
+    passes = []
+
+    def counted(bag, out, params, **kw):
+        passes.append(params.dynamic)
+        return process_bag(bag, out, params, **kw)
+
+    monkeypatch.setattr(bagtools, "process_bag", counted)
+    args = ["demo", "--set", "method=gvc", "--set", "resolution=24"]
+    assert main(args) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("dynamic")]
+    assert passes == [True, False] and len(lines) == 1 and "IoU between the two on every frame set" in lines[0]
+    assert int(lines[0].split()[1]) >= 9, lines  # seeded frame sets of the 12
+    passes.clear()
+    assert main(args + ["--set", "dynamic=false"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("dynamic")]
+    assert passes == [False] and lines == [
+        "dynamic off: every frame set carved from scratch, so no comparison with seeding (without dynamic=false, a "
+        "photo method seeds each from the previous one and demo compares the two)"]
+
+
 def test_process_a_rosbag2_directory_written_by_another_implementation(cap_dir, tmp_path):
     """A rosbag2 bag (directory + metadata.yaml + .mcap) written by the independent `rosbags` writer,
     with no rig attachment, as `ros2 bag record -s mcap` leaves it: processed with --rig."""

@@ -701,7 +701,10 @@ def cmd_demo(args) -> int:
                 pngs.append(out_dir / png)
         commit()  # from here until both are in place, Ctrl-C and SIGTERM wait
     _print_process_summary(st, out_bag, seconds)
-    if params.method == "visual_hull":
+    if not params.dynamic:  # nothing seeded: a second pass would compare carving from scratch with itself
+        print("dynamic off: every frame set carved from scratch, so no comparison with seeding (without "
+              "dynamic=false, a photo method seeds each from the previous one and demo compares the two)")
+    elif params.method == "visual_hull":
         print("visual_hull: every frame set from the octree, which is exact and cheaper than seeding (about 1 ms "
               "at 128^3); `--set method=gvc` compares seeded photo carving with carving from scratch")
     else:
