@@ -502,6 +502,44 @@ def test_incremental_recast_equals_a_fresh_cast():
     assert occ.sum() < 500
 
 
+def test_item_buffers_on_recycled_arrays_cast_as_fresh_ones():
+    """A frame set's first cast takes over the arrays of buffers the stream let go (no 30 MB allocated
+    and faulted in): the owners and entry depths are a fresh cast's, whatever the arrays held, and the
+    shared depth buffer is left all inf for update."""
+    from voxel_carving_ros.camera import look_at
+    from voxel_carving_ros.carving.visibility import ItemBuffers
+    from voxel_carving_ros.grid import VoxelGrid, surface_indices
+
+    grid = VoxelGrid((-0.5, -0.5, -0.5), 0.0625, (16, 16, 16))
+    idx = np.indices(grid.shape)
+    ball = (((idx - 7.3) ** 2).sum(0) < 36).astype(np.uint8)
+    box = np.zeros(grid.shape, np.uint8)
+    box[2:9, 3:14, 5:12] = 1
+    # cameras of different sizes: the padding of the smaller ones must stay unowned
+    cams = [look_at(f"c{i}", (2.2 * np.cos(a), 2.2 * np.sin(a), 0.5), (0, 0, 0), (0, 0, 1), 40 + 4 * i, 30 + 3 * i,
+                    45) for i, a in enumerate(np.linspace(0, 2 * np.pi, 5, endpoint=False))]
+    P = np.array([c.P for c in cams])
+    sizes = np.array([[c.width, c.height] for c in cams])
+    gate = np.zeros((len(cams), sizes[:, 1].max(), sizes[:, 0].max()), np.uint8)
+    for c, cam in enumerate(cams):
+        gate[c, :cam.height, :cam.width] = 1
+    gate[:, ::7, ::5] = 0  # some ungated pixels inside the images
+    old = ItemBuffers(P, sizes, gate, grid.origin, grid.voxel_size)
+    old.cast(box, surface_indices(box))
+    old.update(ball, gate, np.array([[0, 0, w, h] for w, h in sizes]), surface_indices(ball),
+               np.zeros(grid.size, np.uint8), np.zeros(grid.size, np.uint8))
+    fresh = ItemBuffers(P, sizes, gate, grid.origin, grid.voxel_size)
+    fresh.cast(ball, surface_indices(ball))
+    arrays = old.owner, old.tent
+    recycled = ItemBuffers(P, sizes, gate, grid.origin, grid.voxel_size, reuse=old)
+    assert recycled.owner is arrays[0] and recycled.tent is arrays[1] and old.owner is None  # changed hands
+    recycled.cast(ball, surface_indices(ball))
+    assert np.array_equal(recycled.owner, fresh.owner) and (fresh.owner >= 0).sum() > 500
+    owned = fresh.owner >= 0
+    assert np.array_equal(recycled.tent[owned], fresh.tent[owned])
+    assert np.isinf(recycled._depth()).all() and np.isinf(fresh._depth()).all()
+
+
 def test_node_photo_method_carves_without_a_camera_whose_image_is_missing(env, synth_capture):
     """mask_topic + gvc, cam3's images stop (its masks keep coming): sets are carved with the cameras that
     brought both, not dropped as invalid because the photo method lacks cam3's colours."""

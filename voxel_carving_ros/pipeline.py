@@ -89,7 +89,8 @@ class Reconstruction:
     surface_rgb: np.ndarray | None = None  # uint8 (N, 3), the colours of surface() voxels
     timings: dict = field(default_factory=dict)  # seconds per stage (STAGES) and per part of one (PARTS)
     cells_tested: int = 0
-    photo: object = None  # CarveResult of a photo method (rounds, voxels tested, carved, timings)
+    photo: object = None  # CarveResult of a photo method (rounds, voxels tested, carved, timings); its item
+    #                       buffers (bufs) are the stream's, their arrays recycled once the stream lets them go
     seed: SeedReport | None = None  # what seeding from the previous frame set did
     findings: list = field(default_factory=list)  # degenerate inputs or result (health.py)
     occupied: int = -1  # occupied voxels (counted once, by the octree where it carved)
@@ -178,6 +179,7 @@ class Reconstructor:
         self._noise = None  # image noise sigma for ftest, estimated once
         self.stream = StreamState()  # one stream's temporal state (moving scenes)
         self._spare_views = None
+        self._spare_bufs = None  # item buffers the stream let go: the next cast's arrays
         self.backgrounds = {}  # camera -> undistorted empty-scene image
         self._bg_noise: dict = {}  # camera -> its background-subtraction threshold, kept across frame sets
         self._mask01: dict = {}    # camera -> its uint8 masks are 0/1 (not 0/255), from its first non-empty one
@@ -364,10 +366,13 @@ class Reconstructor:
             t3 = time.perf_counter()
             timings["views"] = t3 - t2
             bufs = ijk = None  # item buffers cast on the hull (and its surface), where carved from it
+            if p.method != "voxel_coloring" and (why or not p.dynamic):
+                # from scratch: the carving's first buffers, in the arrays of buffers nobody reads any more
+                # (they also say who sees which rim voxel)
+                ijk = surface_indices(hull, rows)
+                bufs = hull_buffers(views, self.grid, hull, ijk, reuse=self._spare_bufs)
+                self._spare_bufs = None
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
-                if why:  # from scratch: the carving's first buffers also say who sees which rim voxel
-                    ijk = surface_indices(hull, rows)
-                    bufs = hull_buffers(views, self.grid, hull, ijk)
                 test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows, bufs=bufs, ijk=ijk),
                                            calibrate=False)
             t4 = time.perf_counter()
@@ -377,7 +382,8 @@ class Reconstructor:
                 timings["seed"] = time.perf_counter() - t4
             seed = SeedReport(False, why, reset, start_voxels=n_hull) if seeded is None else seeded.report
             if not p.dynamic or p.method == "voxel_coloring":  # layered: no buffers or voxel lists to carry
-                carved = method(views, self.grid, hull if seeded is None else seeded.start, test, hull=hull)
+                carved = method(views, self.grid, hull if seeded is None else seeded.start, test, hull=hull,
+                                bufs=bufs)
             elif seed.seeded:
                 carved = method(views, self.grid, seeded.start, test, hull=hull, bufs=seeded.bufs, carry=seeded.carry)
             else:  # carried state is only kept for a frame set the next may seed from
@@ -409,5 +415,8 @@ class Reconstructor:
         result.findings = findings
         # the views of the frame set before this one are read by nobody now: the next frame set's go there
         self._spare_views = self.stream.views if self.stream.views is not views else None
+        before = self.stream.bufs
         self.stream.commit(result.occupancy, hull, views, result.photo.bufs if photo else None, stamp, seed)
+        if before is not None and before is not self.stream.bufs:  # so are the item buffers the stream let go
+            self._spare_bufs = before
         return result

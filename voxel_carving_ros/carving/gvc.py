@@ -338,9 +338,10 @@ def calibrated(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray, test: Photo
 
 
 def hull_buffers(views: PhotoViews, grid: VoxelGrid, hull: np.ndarray,
-                 ijk: np.ndarray | None = None) -> ItemBuffers:
-    """Item buffers cast on `hull` (uint8 occupancy); ijk: its surface voxels, where listed already."""
-    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
+                 ijk: np.ndarray | None = None, reuse: ItemBuffers | None = None) -> ItemBuffers:
+    """Item buffers cast on `hull` (uint8 occupancy); ijk: its surface voxels, where listed already;
+    reuse: buffers nobody reads any more, whose arrays these take over."""
+    bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size, reuse=reuse)
     bufs.cast(hull, surface_indices(hull) if ijk is None else ijk)
     return bufs
 

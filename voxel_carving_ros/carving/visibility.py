@@ -195,7 +195,10 @@ def _cast_kernel(centres, Minv, sizes, gate, zstart, origin, s, occ, owner, tent
         for col in range(sizes[c, 0]):
             owner[c, row, col] = NONE
             z0 = zstart[c, row, col]
-            if gate[c, row, col] == 0 or z0 == np.inf:
+            if z0 == np.inf:
+                continue
+            zstart[c, row, col] = np.inf  # left all inf for the next user (ItemBuffers' scratch depth buffer)
+            if gate[c, row, col] == 0:
                 continue
             dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
             dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
@@ -413,7 +416,10 @@ NO_TENT = np.zeros((0, 0, 0), np.float32)
 class ItemBuffers:
     """owner/tent buffers (C, Hmax, Wmax) of one frame set, kept exact while voxels are carved."""
 
-    def __init__(self, P: np.ndarray, sizes: np.ndarray, gate: np.ndarray, origin: np.ndarray, voxel_size: float):
+    def __init__(self, P: np.ndarray, sizes: np.ndarray, gate: np.ndarray, origin: np.ndarray, voxel_size: float,
+                 reuse: "ItemBuffers | None" = None):
+        """reuse: buffers nobody reads any more, whose arrays (of the same shape) these take over: a frame
+        set would otherwise allocate and fault in 30 MB (owner, tent, the depth buffer) for its first cast."""
         self.P = np.ascontiguousarray(P, dtype=np.float64)
         self.sizes = sizes
         self.gate = gate
@@ -422,14 +428,27 @@ class ItemBuffers:
         self.centres, self.Minv = ray_frames(self.P)
         C, H, W = gate.shape
         self.shape = None  # the grid's, set by cast
-        self.owner = np.full((C, H, W), NONE, np.int32)
-        self.tent = np.zeros((C, H, W), np.float32)
-        self._zadd = None  # update's scratch depth buffer, kept all inf between calls
+        if reuse is not None and reuse.owner.shape == (C, H, W):
+            # as they are: cast writes every pixel of each image (and no one writes the padding of a
+            # smaller one, NONE since they were made), tent is read only where owner is not NONE, and
+            # the depth buffer is kept all inf
+            self.owner, self.tent, self._zadd = reuse.owner, reuse.tent, reuse._zadd
+            reuse.owner = reuse.tent = reuse._zadd = None
+        else:
+            self.owner = np.full((C, H, W), NONE, np.int32)
+            self.tent = np.zeros((C, H, W), np.float32)
+            self._zadd = None  # the scratch depth buffer of cast and update, kept all inf between calls
+
+    def _depth(self) -> np.ndarray:
+        """The scratch depth buffer (all inf; its users leave it so)."""
+        if self._zadd is None:
+            self._zadd = np.full(self.owner.shape, np.inf, np.float32)
+        return self._zadd
 
     def cast(self, occ: np.ndarray, surface_ijk: np.ndarray) -> None:
         """Cast every gated pixel against the occupancy `occ` (uint8 [nx, ny, nz])."""
         self.shape = occ.shape
-        zstart = np.full(self.owner.shape, np.inf, np.float32)
+        zstart = self._depth()
         if len(surface_ijk):
             _near_kernel(np.ascontiguousarray(surface_ijk, np.int64), self.P, self.sizes, self.origin, self.s, zstart)
         _cast_kernel(self.centres, self.Minv, self.sizes, self.gate, zstart, self.origin, self.s, occ,
@@ -445,8 +464,7 @@ class ItemBuffers:
         pixel. Returns the box (C, 4) x, y, w, h of the pixels re-cast: `box` grown by the added voxels'
         covers. keep: (owner, tent) arrays of the buffers' shape that get the buffers as they were before,
         inside that box (what the views saw, for temporal.Shadows), in the same pass."""
-        if self._zadd is None:
-            self._zadd = np.full(self.owner.shape, np.inf, np.float32)
+        self._depth()
         roi = np.stack([box[:, 1], box[:, 1] + box[:, 3], box[:, 0], box[:, 0] + box[:, 2]], axis=1).astype(np.int64)
         roi[box[:, 3] == 0] = (self.owner.shape[1], 0, self.owner.shape[2], 0)  # empty: grown by the covers
         if len(added_ijk):
