@@ -419,7 +419,7 @@ class ItemBuffers:
     def __init__(self, P: np.ndarray, sizes: np.ndarray, gate: np.ndarray, origin: np.ndarray, voxel_size: float,
                  reuse: "ItemBuffers | None" = None):
         """reuse: buffers nobody reads any more, whose arrays (of the same shape) these take over: a frame
-        set would otherwise allocate and fault in 30 MB (owner, tent, the depth buffer) for its first cast."""
+        set would otherwise allocate and fill 30 MB (owner, tent, the depth buffer) for its first cast."""
         self.P = np.ascontiguousarray(P, dtype=np.float64)
         self.sizes = sizes
         self.gate = gate
