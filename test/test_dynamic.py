@@ -412,6 +412,15 @@ def test_grid_scans_against_numpy():
     for n, share in ((1003, 0.05), (64 * 256 * 3 + 77, 0.001), (64 * 256 * 2, 0.5), (63, 0.2), (0, 0)):
         flags = (rng.random(n) < share).astype(np.uint8) * rng.integers(1, 256, n).astype(np.uint8)
         assert np.array_equal(seeding.marked_ids(flags), np.flatnonzero(flags)), n  # chunks, a tail, lines only
+        if n > 200:  # read only within a span that holds every flag (its start not on a cache line)
+            lo, hi = 130, n - 70
+            flags[:lo] = flags[hi:] = 0
+            assert np.array_equal(seeding.marked_ids(flags, (lo, hi)), np.flatnonzero(flags)), n
+    rows = np.zeros(now.shape[:2], np.uint8)  # the x-slabs holding the hull: 2 and 4
+    rows[2, 1] = rows[4, 0] = 1
+    slab = now.shape[1] * now.shape[2]
+    assert seeding.hull_span(now.shape, rows) == (2 * slab, 5 * slab)
+    assert seeding.hull_span(now.shape, np.zeros_like(rows)) == (0, 0)
     hull, grown = now, rng.integers(0, 3, now.shape).astype(np.uint8)
     cand = np.zeros(seeding.block_shape(now.shape), np.uint8)
     counts = np.zeros((now.shape[0], 2), np.int64)

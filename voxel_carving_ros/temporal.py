@@ -322,6 +322,7 @@ class SeededStart:
         candidates = np.zeros(seeding.block_shape(grid.shape), np.uint8)
         counts = np.zeros((grid.shape[0], 2), np.int64)
         rows = occupied_rows(hull) if rows is None else rows  # the octree's, where it carved the hull
+        span = seeding.hull_span(grid.shape, rows)  # where the voxels flagged below can be: all in the hull
         seeding.seed_blocks(hull, state.hull, state.previous, grown, seeding.BLOCK, candidates, counts, rows)
         if state.bufs is not None:
             blocks = seeding.changed_blocks(near, state.bufs, views.P, views.sizes, grid, candidates)
@@ -371,10 +372,10 @@ class SeededStart:
         # test the voxels that gained a pixel, those whose footprint holds a changed pixel, and the slab
         seeding.mark_owners(bufs.owner, near, box, start, state.phase, REFRESH, seeding.BLOCK, state.ratios,
                             KEPT_DOUBT * scale, gained)
-        todo = seeding.marked_ids(gained)
+        todo = seeding.marked_ids(gained, span)
         state.flagged("gained", todo)
         dirty[todo] = 1
-        more = Shadows(state, before.gate, box, hull, dirty, scale) if updated else None
+        more = Shadows(state, before.gate, box, hull, dirty, scale, span) if updated else None
         self.carry = Carry(todo, dirty, state.colours, state.ratios, state.spare, more)
         self.start, self.bufs = start, bufs
         carved_again = min(float(np.count_nonzero(blocks & candidates)) * seeding.BLOCK ** 3 / grid.size, 1.0)
@@ -392,9 +393,10 @@ class Shadows:
     where carving from scratch keeps it. Each voxel joins once a frame set, for SHADOW_ROUNDS rounds."""
 
     def __init__(self, state: StreamState, gate_before: np.ndarray, box: np.ndarray, hull: np.ndarray,
-                 dirty: np.ndarray, scale: float):
+                 dirty: np.ndarray, scale: float, span: tuple[int, int] | None = None):
         self.state, self.gate_before, self.box, self.hull, self.dirty = state, gate_before, box, hull, dirty
         self.scale = scale
+        self.span = span  # where the voxels it flags can be (the hull's slabs)
         self.rounds = SHADOW_ROUNDS
         self.done: np.ndarray | None = None
         self.taken: np.ndarray | None = None  # (C, 4) the box of the pixels the last round's voxels took
@@ -414,7 +416,7 @@ class Shadows:
         # added: joined again, it would be carved again (the test is monotone)
         bufs.shadows(self.state.owner_before, self.state.tent_before, self.gate_before,
                      self.box if self.taken is None else self.taken, self.hull, occ, self.shadow)
-        ids = seeding.marked_ids(self.shadow)
+        ids = seeding.marked_ids(self.shadow, self.span)
         self.shadow[ids] = 0
         self.state.flagged("shadow", ids[:0])
         # once each, and only those that one view fewer could make consistent (the rest stay carved)
@@ -427,7 +429,7 @@ class Shadows:
         occ.reshape(-1)[ids] = 1
         ijk = np.stack(np.unravel_index(ids, occ.shape), axis=1)
         self.taken = bufs.update(occ, bufs.gate, np.zeros_like(self.box), ijk, self.gained, self.dirty)  # lost: dirty
-        ids = seeding.marked_ids(self.gained)
+        ids = seeding.marked_ids(self.gained, self.span)
         self.gained[ids] = 0
         self.state.flagged("shadow_gained", ids[:0])
         return ids

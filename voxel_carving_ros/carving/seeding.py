@@ -336,10 +336,26 @@ def _added_kernel(now, before, rows):
     return out
 
 
-def marked_ids(flags: np.ndarray) -> np.ndarray:
+def marked_ids(flags: np.ndarray, span: tuple[int, int] | None = None) -> np.ndarray:
     """Linear indices of the nonzero entries of uint8 `flags` (1-D), ascending (np.flatnonzero reads
-    every byte: 5 ms on 128^3; this skips zero 8-byte words)."""
-    return flagged_ids(flags)
+    every byte: 5 ms on 128^3; this skips zero 8-byte words); span (lo, hi): where they can be (the
+    hull's slabs: hull_span), the only part read."""
+    if span is None:
+        return flagged_ids(flags)
+    lo = span[0] - span[0] % 64  # whole cache lines, aligned as the array is
+    ids = flagged_ids(flags[lo:span[1]])
+    ids += lo
+    return ids
+
+
+def hull_span(shape: tuple, rows: np.ndarray) -> tuple[int, int]:
+    """The linear index range [lo, hi) of the x-slabs that hold a voxel of the occupancy whose
+    occupied_rows are `rows` (an empty range when none does)."""
+    slabs = np.flatnonzero(rows.any(axis=1))
+    if not len(slabs):
+        return 0, 0
+    slab = shape[1] * shape[2]
+    return int(slabs[0]) * slab, (int(slabs[-1]) + 1) * slab
 
 
 def mark_owners(owner, pixels, box, occ, phase, period, B, ratios, doubt, out):
