@@ -20,9 +20,9 @@ that machine noise and cache warmth hit both alike; the ratio dynamic / scratch.
 a stream pauses seeding where it costs more than carving from scratch (`seeded` counts the frames
 that were); --always-seed seeds every frame set. Scenes at 128^3: `moving` with 40 frames (bodies move about
 4 voxels a frame) and `rolling` (about 3.5 voxels a frame); seed_radius as given (--seed-radius).
-A second table splits each photo method's frame set by stage, both modes: the work both share
-(silhouettes, visual hull, photo views) plus the calibration is the floor a seeded frame set cannot
-go below, printed as a share of scratch's frame set.
+A second table splits each photo method's frame set by stage, from scratch and (dynamic) the seeded
+frame sets: the work both share (silhouettes, visual hull, photo views) plus the calibration is the
+floor a seeded frame set cannot go below, printed as a share of scratch's frame set.
 """
 from __future__ import annotations
 
@@ -163,31 +163,37 @@ def part_speed(args, tmp: Path):
             rows.append([scene, method, len(ts), seeded_frames, f"{mf:.1f}", f"{ms:.1f}", f"{ms / mf:.2f}", tested,
                          f"{max(diffs):.4f}", f"{max(truth_diffs):.4f}"])
             if method != "visual_hull":
-                for mode, label in ((False, "scratch"), (True, "dynamic")):
-                    med = {k: 1e3 * statistics.median(d[k] for d in parts[mode]) for k in STAGE_KEYS}
-                    # (from scratch the calibration is part of the method's time)
+                for mode, label in ((False, "scratch"), (True, "seeded")):
+                    sets = [d for d in parts[mode] if d["seeded"] == mode]  # dynamic: its seeded frame sets
+                    if not sets:
+                        continue
+                    med = {k: 1e3 * statistics.median(d[k] for d in sets) for k in STAGE_KEYS}
+                    # (from scratch with dynamic off the calibration is part of the method's time)
                     floor = f"{(med['shared'] + med['calibrate']) / mf:.2f}" if mode else "-"
-                    stage_rows.append([scene, method, label] + [f"{med[k]:.1f}" for k in STAGE_KEYS] + [floor])
+                    stage_rows.append([scene, method, f"{label} ({len(sets)})"] + [f"{med[k]:.1f}" for k in STAGE_KEYS]
+                                      + [floor])
     table(["scene", "method", "frames", "seeded", "scratch ms", "dynamic ms", "dynamic / scratch",
            "tests dynamic/scratch", "max 1 - IoU(dynamic, scratch)", "max IoU diff vs truth"], rows)
     if stage_rows:
         print("Where the time goes (median ms per stage; shared: silhouettes, visual hull and the photo views, the "
               "same work in both modes; floor: shared + calibration, which every seeded frame set pays, as a "
-              "share of scratch's whole frame set: seeding cannot go below it; from scratch the calibration is in "
-              "method)\n")
+              "share of scratch's whole frame set: seeding cannot go below it; with dynamic off the calibration is "
+              "in method; in brackets the frame sets)\n")
         table(["scene", "method", "mode"] + list(STAGE_KEYS) + ["floor / scratch"], stage_rows)
 
 
-STAGE_KEYS = ("shared", "calibrate", "seed", "method")
+STAGE_KEYS = ("shared", "cast", "calibrate", "seed", "method")
 
 
 def stages(r) -> dict:
-    """A photo frame set's seconds by stage: shared (silhouettes, the hull, the views), calibrate, seed
-    (the seeded start), method (carving and colours)."""
+    """A photo frame set's seconds by stage: shared (silhouettes, the hull, the views), cast (the hull's
+    item buffers, from scratch), calibrate, seed (the seeded start), method (carving and colours)."""
     t = r.timings
     shared = t.get("silhouettes", 0.0) + t.get("carve", 0.0) + t.get("views", 0.0)
-    method = t.get("photo", 0.0) - t.get("views", 0.0) - t.get("calibrate", 0.0) - t.get("seed", 0.0)
-    return {"shared": shared, "calibrate": t.get("calibrate", 0.0), "seed": t.get("seed", 0.0), "method": method}
+    out = {k: t.get(k, 0.0) for k in ("cast", "calibrate", "seed")}
+    out.update(shared=shared, method=t.get("photo", 0.0) - t.get("views", 0.0) - sum(out.values()),
+               seeded=bool(r.seed.seeded))
+    return out
 
 
 def main():

@@ -399,7 +399,7 @@ def test_node_photo_method_live(env, synth_capture):
     assert float(values["photo_ms.median"]) > 0
     # one frame set: its parts' medians are its parts; they lie within their stages (pipeline.PARTS);
     # carved from scratch, it has no seeded start
-    parts = sum(float(values[f"{k}_ms.median"]) for k in ("views", "calibrate"))
+    parts = sum(float(values[f"{k}_ms.median"]) for k in ("views", "cast", "calibrate"))
     assert 0 < parts <= float(values["photo_ms.median"]) and "seed_ms.median" not in values
     assert 0 < float(values["hull_ms.median"]) <= float(values["carve_ms.median"])
     r = h.node.set_parameters([Parameter("method", value="carving")])[0]

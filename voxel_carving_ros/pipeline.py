@@ -76,9 +76,10 @@ def grid_for(rig: Rig, p: CarverParams) -> VoxelGrid:
 
 # The stages of Reconstruction.timings that follow each other and add up to the frame set: photo (a
 # photo method, its colours included) or colour (the visual hull's); the other keys are parts of one of
-# them: hull (the octree, in carve, without packing the masks), views, calibrate and seed (in photo)
+# them: hull (the octree, in carve, without packing the masks), views, cast (the hull's item buffers,
+# from scratch), calibrate and seed (the seeded start) in photo
 STAGES = ("silhouettes", "carve", "photo", "colour")
-PARTS = {"hull": "carve", "views": "photo", "calibrate": "photo", "seed": "photo"}
+PARTS = {"hull": "carve", "views": "photo", "cast": "photo", "calibrate": "photo", "seed": "photo"}
 
 
 @dataclass
@@ -372,6 +373,8 @@ class Reconstructor:
                 ijk = surface_indices(hull, rows)
                 bufs = hull_buffers(views, self.grid, hull, ijk, reuse=self._spare_bufs)
                 self._spare_bufs = None
+                timings["cast"] = time.perf_counter() - t3
+            t3 += timings.get("cast", 0.0)
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
                 test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows, bufs=bufs, ijk=ijk),
                                            calibrate=False)
