@@ -41,3 +41,30 @@ def synth_capture(tmp_path_factory):
         return cache[key]
 
     return make
+
+
+@pytest.fixture
+def terminate_while_writing():
+    """Factory: run(args, partial, cwd) runs `voxel-carving ARGS` in a process of its own, sends it SIGTERM
+    once a file matching the glob `partial` (in cwd) appears (its output being written), and returns
+    (exit code, stderr)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    def run(args: list, partial: str, cwd: Path) -> tuple[int, str]:
+        proc = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.cli", *args], cwd=cwd,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 60
+            while not list(cwd.glob(partial)) and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+            assert list(cwd.glob(partial)), f"{args[0]} never started writing"
+            os.kill(proc.pid, signal.SIGTERM)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            proc.kill()
+        return proc.returncode, err
+
+    return run

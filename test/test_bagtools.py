@@ -629,31 +629,18 @@ def test_an_interrupted_demo_leaves_all_of_its_outputs_or_none(tmp_path, capsys,
     assert (tmp_path / "X.mcap").read_bytes() == original
 
 
-def test_sigterm_during_demo_leaves_nothing_behind(tmp_path):
+def test_sigterm_during_demo_leaves_nothing_behind(tmp_path, terminate_while_writing):
     """`kill` (SIGTERM) while demo carves: exit 143 with one line, and neither OUT.mcap nor OUT/ nor a
     temporary beside them is left (as reconstruct)."""
-    import os
     import shutil
     import signal
-    import subprocess
-    import sys
 
     from voxel_carving_ros.cli import find_sample_bag
 
     shutil.copy(find_sample_bag().resolve(), tmp_path / "X.mcap")
-    proc = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.cli", "demo", "--bag", "X.mcap", "--out", "d",
-                             "--set", "resolution=1"], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while not list(tmp_path.glob(".d.mcap.partial-*")) and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert list(tmp_path.glob(".d.mcap.partial-*")), "demo never started writing"
-        os.kill(proc.pid, signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-    assert proc.returncode == 128 + signal.SIGTERM, err
+    rc, err = terminate_while_writing(["demo", "--bag", "X.mcap", "--out", "d", "--set", "resolution=1"],
+                                      ".d.mcap.partial-*", tmp_path)
+    assert rc == 128 + signal.SIGTERM, err
     assert err.strip().splitlines()[-1] == "voxel-carving demo: terminated" and "Traceback" not in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["X.mcap"]
 

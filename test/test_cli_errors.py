@@ -360,28 +360,16 @@ def test_a_failed_overwrite_leaves_the_earlier_results(tmp_path, capsys):
     assert (imported / "rig.yaml").read_text() == "cameras: []\n" and (imported / "images" / "c0" / "0000.png").exists()
 
 
-def test_sigterm_during_reconstruct_leaves_nothing_behind(synth_capture, tmp_path):
+def test_sigterm_during_reconstruct_leaves_nothing_behind(synth_capture, tmp_path, terminate_while_writing):
     """`kill` (SIGTERM) while reconstruct runs: exit 143 with one line, and neither the output nor its
     temporary beside it is left (as after Ctrl-C)."""
-    import os
     import signal
-    import time
 
     cap = synth_capture("moving", n_cameras=4, frames=6)
     out = tmp_path / "rec"
-    proc = subprocess.Popen([sys.executable, "-m", "voxel_carving_ros.cli", "reconstruct", str(cap), "--out",
-                             str(out), "--resolution", "320", "--no-dynamic"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 60
-        while not list(tmp_path.glob(".rec.partial-*")) and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert list(tmp_path.glob(".rec.partial-*")), "reconstruct never started writing"
-        os.kill(proc.pid, signal.SIGTERM)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-    assert proc.returncode == 128 + signal.SIGTERM, err
+    rc, err = terminate_while_writing(["reconstruct", str(cap), "--out", str(out), "--resolution", "320",
+                                       "--no-dynamic"], ".rec.partial-*", tmp_path)
+    assert rc == 128 + signal.SIGTERM, err
     assert err.strip().splitlines()[-1] == "voxel-carving reconstruct: terminated" and "Traceback" not in err
     assert not out.exists() and not list(tmp_path.glob(".rec.partial-*"))
 
