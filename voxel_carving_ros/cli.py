@@ -23,7 +23,8 @@ from .importers import MAX_PAD
 from . import outputs
 from .metrics import compare, outside_share, resample
 from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, output_path
-from .params import METHODS, PHOTO_METHODS, CarverParams, ParamError, load_yaml, load_yaml_file, unknown_parameters
+from .params import (METHODS, PHOTO_METHODS, CarverParams, ParamError, load_yaml, params_file_values,
+                     unknown_parameters)
 from .pipeline import Reconstruction, Reconstructor
 from .preview import contact_sheet, estimate_up
 from .progress import COMPILE_NOTICE, COMPILE_NOTICE_S, Progress, notice_if_slow
@@ -359,13 +360,10 @@ def where_frames_break(frames: list[str], shown: int = 3) -> str:
     return f"frame names do not count up by one ({listed(gaps)})" if gaps else ""
 
 
-def _params_file_gives(path, name: str, node: str = "voxel_carver") -> bool:
-    """Whether a params file, read and checked by CarverParams.from_yaml before, gives parameter `name`
-    (in its plain mapping, or in a section for the node), rather than leaving it to its default."""
-    data = load_yaml_file(path, ParamError, "params file")
-    if any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
-        return any(name in data[k]["ros__parameters"] for k in ("/**", node, "/" + node) if k in data)
-    return name in data
+def _params_file_gives(path, name: str) -> bool:
+    """Whether a params file (read and checked by CarverParams.from_yaml before) gives parameter `name`,
+    rather than leaving it to its default."""
+    return name in params_file_values(path)
 
 
 def cmd_eval(args) -> int:

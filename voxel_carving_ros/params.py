@@ -196,31 +196,10 @@ class CarverParams:
 
     @classmethod
     def from_yaml(cls, path, node: str = "voxel_carver") -> "CarverParams":
-        """A plain mapping, or a ROS params file whose sections are matched by node name as ROS does:
-        `/**` (every node), then `node` or `/node`, the node's own values winning. Unknown keys, a file
-        that is not YAML, empty or not a mapping, or no section for the node are errors naming the file."""
+        """A plain mapping, or a ROS params file whose sections are matched by node name as ROS does
+        (params_file_values). Unknown keys and bad values are errors naming the file too."""
         path = Path(path)
-        data = load_yaml_file(path, ParamError, "params file")
-        if data is None:  # it ran with every default, silently: most likely the wrong file
-            raise ParamError(f"{path}: holds no parameters (empty, only comments or null); expected a ROS params "
-                             f"file `{node}: {{ros__parameters: {{name: value, ...}}}}` or a mapping of parameter "
-                             f"names to values")
-        if not isinstance(data, dict):
-            kind = _KINDS.get(type(data), type(data).__name__)
-            raise ParamError(f"{path}: expected a mapping of parameter names to values (or a ROS params file "
-                             f"`{node}: {{ros__parameters: ...}}`), got a {kind}")
-        if any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
-            sections = [k for k in ("/**", node, "/" + node) if k in data]
-            if not sections:
-                raise ParamError(
-                    f"{path}: no section for node '{node}' or '/**' (sections: {', '.join(map(str, data))})")
-            merged = {}
-            for k in sections:
-                params = (data[k] or {}).get("ros__parameters") if isinstance(data[k], dict) else None
-                if not isinstance(params, dict):
-                    raise ParamError(f"{path}: section '{k}': expected ros__parameters: {{name: value, ...}}")
-                merged.update(params)
-            data = merged
+        data = params_file_values(path, node)
         try:
             return cls.from_dict(data, source=str(path))
         except ParamError as e:  # a bad value names its parameter; say which file it came from too
@@ -233,6 +212,35 @@ class CarverParams:
 
 
 _KINDS = {int: "number", float: "number", str: "string", list: "list", bool: "boolean"}
+
+
+def params_file_values(path, node: str = "voxel_carver") -> dict:
+    """The parameter values a params file gives node `node`: a plain mapping, or a ROS params file whose
+    sections are matched by node name as ROS does: `/**` (every node), then `node` or `/node`, the
+    node's own values winning. A file that is not YAML, empty or not a mapping, or has no section for
+    the node is an error naming the file."""
+    path = Path(path)
+    data = load_yaml_file(path, ParamError, "params file")
+    if data is None:  # it ran with every default, silently: most likely the wrong file
+        raise ParamError(f"{path}: holds no parameters (empty, only comments or null); expected a ROS params "
+                         f"file `{node}: {{ros__parameters: {{name: value, ...}}}}` or a mapping of parameter "
+                         f"names to values")
+    if not isinstance(data, dict):
+        kind = _KINDS.get(type(data), type(data).__name__)
+        raise ParamError(f"{path}: expected a mapping of parameter names to values (or a ROS params file "
+                         f"`{node}: {{ros__parameters: ...}}`), got a {kind}")
+    if not any(isinstance(v, dict) and "ros__parameters" in v for v in data.values()):
+        return data
+    sections = [k for k in ("/**", node, "/" + node) if k in data]
+    if not sections:
+        raise ParamError(f"{path}: no section for node '{node}' or '/**' (sections: {', '.join(map(str, data))})")
+    merged = {}
+    for k in sections:
+        params = (data[k] or {}).get("ros__parameters") if isinstance(data[k], dict) else None
+        if not isinstance(params, dict):
+            raise ParamError(f"{path}: section '{k}': expected ros__parameters: {{name: value, ...}}")
+        merged.update(params)
+    return merged
 
 
 class _Loader(yaml.SafeLoader):
