@@ -211,6 +211,42 @@ def test_a_frame_set_that_fails_half_way_resets_the_stream(synth_capture, monkey
     assert rec.reconstruct(*load[3]).seed.seeded
 
 
+@pytest.mark.parametrize("dynamic", [False, True])
+def test_a_cast_that_fails_leaves_the_recycled_buffers_usable(synth_capture, monkeypatch, dynamic):
+    """A cast from scratch takes over the arrays of the buffers the stream let go; one that raises half
+    way (here: once, on purpose) must not leave the reconstructor pointing at buffers whose arrays it
+    gave away (every later frame set failed with an AttributeError): the next ones carve as a
+    reconstructor that never failed does."""
+    from voxel_carving_ros.carving.visibility import ItemBuffers
+
+    cap = Capture(synth_capture("fast", **SCENES["fast"]))
+    load = [({c: cap.image(c, f) for c in cap.rig.names}, {c: cap.mask(c, f) for c in cap.rig.names})
+            for f in cap.frames[:6]]
+    params = CarverParams(silhouettes="masks", resolution=40, method="gvc", dynamic=dynamic)
+    rec, clean = Reconstructor(cap.rig, params), Reconstructor(cap.rig, dataclasses.replace(params, dynamic=False))
+    for n, (images, masks) in enumerate(load[:3]):
+        if n == 2 and dynamic:  # carved from scratch after a seeded one: the stream lets its buffers go
+            rec.stream.pause = 1
+        rec.reconstruct(images, masks)
+    assert rec._spare_bufs is not None
+    cast = ItemBuffers.cast
+
+    def broken(self, *args):
+        raise MemoryError("the cast ran out of memory")
+
+    monkeypatch.setattr(ItemBuffers, "cast", broken)
+    rec.stream.pause = 1  # (with dynamic: this one from scratch too)
+    with pytest.raises(MemoryError):
+        rec.reconstruct(*load[3])
+    monkeypatch.setattr(ItemBuffers, "cast", cast)
+    for n, (images, masks) in enumerate(load[4:]):
+        r, want = rec.reconstruct(images, masks), clean.reconstruct(images, masks).occupancy
+        if n == 0 or not dynamic:  # from scratch (with dynamic: the failure reset the stream)
+            assert not r.seed.seeded and np.array_equal(r.occupancy, want)
+        else:
+            assert r.seed.seeded and compare(r.occupancy, want)["iou"] >= 1 - TOLERANCE
+
+
 def test_a_stream_that_pauses_seeding_and_resumes_matches_scratch(synth_capture, monkeypatch):
     """Seeding paused after every seeded frame set (the cost rule made to fire each time): the frame
     sets the stream carves from scratch are scratch's voxels exactly, and the seeded ones that follow
@@ -897,3 +933,30 @@ def test_mark_owners_against_the_plain_rule():
                         if v >= 0 and (pixels[c, row, col] or (plane // B) % period == phase or ratios[v] > 0.9):
                             want[v] = 1
             assert np.array_equal(out, want), (shape, phase)
+
+
+def test_node_only_parameters_change_nothing_the_reconstructor_gives(synth_capture):
+    """The node keeps its streams when a params.NODE_ONLY parameter changes: so none may change what a
+    Reconstructor gives (occupancy, colours, seeding), or a running node would keep the old behaviour.
+    Each changed alone against the defaults, over a seeded stream."""
+    from voxel_carving_ros.params import NODE_ONLY
+
+    cap = Capture(synth_capture("moving", n_cameras=4, frames=2))
+    frames = [({c: cap.image(c, f) for c in cap.rig.names}, {c: cap.mask(c, f) for c in cap.rig.names})
+              for f in cap.frames + cap.frames[:1]]
+    other = {"output_voxels": "all", "publish_markers": False, "max_marker_voxels": 5, "publish_silhouettes": True,
+             "worker_queue": 7, "background_frames": 3, "sync_slop": 0.5, "camera_timeout": 9.0,
+             "degraded_mode": "wait", "queue_size": 3}
+    assert set(other) == NODE_ONLY
+
+    def run(**change):
+        rec = Reconstructor(cap.rig, CarverParams(silhouettes="masks", resolution=24, method="gvc", **change))
+        return [(r.occupancy.copy(), r.surface_rgb.copy(), r.seed.seeded)
+                for r in (rec.reconstruct(*f) for f in frames)]
+
+    want = run()
+    assert [s for _, _, s in want] == [False, True, True]
+    for name, value in other.items():
+        got = run(**{name: value})
+        assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
+                   for a, b in zip(got, want)), name

@@ -148,7 +148,7 @@ def test_a_bad_value_in_a_params_file_names_the_file_and_the_parameter(tmp_path)
         CarverParams.from_yaml(f)
 
 
-@pytest.mark.parametrize("text", ["", "\n\n", "# resolution: 64\n", "null\n", "~\n", "---\n"])
+@pytest.mark.parametrize("text", ["", "\n\n", "# resolution: 64\n", "null\n", "~\n", "---\n", "{}\n"])
 def test_an_empty_params_file_is_refused_naming_the_file(tmp_path, capsys, text):
     """A file with no parameters in it (empty, only comments, `null`) ran with every default, silently:
     most likely the wrong file, or one not saved yet. Refused in one line naming the file and the layout."""

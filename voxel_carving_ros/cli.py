@@ -303,7 +303,7 @@ def cmd_reconstruct(args) -> int:
             if r.photo is not None:
                 record["photo"] = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved}
             record["seed"] = dataclasses.asdict(r.seed)
-            if off:
+            if off and params.method in PHOTO_METHODS:  # (visual_hull's own reason says why it never seeds)
                 record["seed"]["reason"] = f"{off}: dynamic turned off by reconstruct"
             records.append(record)
             bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve'] + ms.get('photo', 0.0):.1f} ms")

@@ -231,7 +231,8 @@ def committed_together():
     """For a command with several outputs, each an output_path opened inside this block: yields
     `commit`, to call as the block's last statement. From then until the block ends, SIGINT and
     SIGTERM wait (their handlers run after it), so no interrupt falls between one output replacing its
-    target and the next: an interrupted command leaves all of its outputs, or none."""
+    target and the next: an interrupted command leaves all of its outputs, or none. (An OS error in a
+    later rename, after the checks up front, would still leave the earlier ones replaced.)"""
     held, pending = {}, []
 
     def commit():

@@ -221,8 +221,8 @@ def params_file_values(path, node: str = "voxel_carver") -> dict:
     the node is an error naming the file."""
     path = Path(path)
     data = load_yaml_file(path, ParamError, "params file")
-    if data is None:  # it ran with every default, silently: most likely the wrong file
-        raise ParamError(f"{path}: holds no parameters (empty, only comments or null); expected a ROS params "
+    if data is None or data == {}:  # it ran with every default, silently: most likely the wrong file
+        raise ParamError(f"{path}: holds no parameters (empty, only comments, null or {{}}); expected a ROS params "
                          f"file `{node}: {{ros__parameters: {{name: value, ...}}}}` or a mapping of parameter "
                          f"names to values")
     if not isinstance(data, dict):

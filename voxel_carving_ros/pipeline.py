@@ -371,8 +371,8 @@ class Reconstructor:
                 # from scratch: the carving's first buffers, in the arrays of buffers nobody reads any more
                 # (they also say who sees which rim voxel)
                 ijk = surface_indices(hull, rows)
-                bufs = hull_buffers(views, self.grid, hull, ijk, reuse=self._spare_bufs)
-                self._spare_bufs = None
+                spare, self._spare_bufs = self._spare_bufs, None  # (taken over even if the cast fails)
+                bufs = hull_buffers(views, self.grid, hull, ijk, reuse=spare)
                 timings["cast"] = time.perf_counter() - t3
             t3 += timings.get("cast", 0.0)
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it

@@ -124,7 +124,8 @@ class CarveResult:
     history: list = field(default_factory=list)  # GVC: linear indices carved per iteration
     test: PhotoTest | None = None  # the test as applied (after calibration)
     bufs: object = None            # GVC, space carving: the item buffers, exact for occupancy (a stream
-    #                                updates them in place for its next frame set)
+    #                                updates them in place for its next frame set, and recycles their
+    #                                arrays once it has let them go: read them before the next frame sets)
 
 
 class SurfaceColours:

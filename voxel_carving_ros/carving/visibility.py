@@ -428,7 +428,7 @@ class ItemBuffers:
         self.centres, self.Minv = ray_frames(self.P)
         C, H, W = gate.shape
         self.shape = None  # the grid's, set by cast
-        if reuse is not None and reuse.owner.shape == (C, H, W):
+        if reuse is not None and reuse.owner is not None and reuse.owner.shape == (C, H, W):
             # as they are: cast writes every pixel of each image (and no one writes the padding of a
             # smaller one, NONE since they were made), tent is read only where owner is not NONE, and
             # the depth buffer is kept all inf
