@@ -1037,3 +1037,32 @@ def test_a_link_says_when_its_publisher_left():
     link.reliability = "reliable"  # what follow() subscribed with
     pubs.clear()
     assert link.wanted(node, "auto") == ("reliable", "auto: no publisher now, reliable kept")
+
+
+def test_a_full_worker_queue_drops_the_oldest_sets_and_says_why(env, small_capture, monkeypatch):
+    """The worker queue is bounded (worker_queue): when it is full the oldest set goes. While the worker
+    carves, that is `busy`; when sets come at once while it is free (held for a camera that never
+    publishes, released when it is declared dead), `burst`: not the node being slow."""
+    import threading
+
+    gate = threading.Event()
+    _patch_reconstruct(monkeypatch, lambda k: k == 1 and gate.wait(20))  # the first carve waits for the test
+    h = Harness(env, small_capture, threaded=True, worker_queue=2)
+    submitted = lambda: h.node.set_rate.count  # noqa: E731 (sets the synchroniser formed)
+    h.frame(0)
+    assert env.spin_until(lambda: h.node._carving == 1, timeout=10)
+    for i in range(1, 7):
+        h.frame(i)
+        assert env.spin_until(lambda: submitted() >= i, timeout=10), f"frame set {i} not formed"
+    # frame set 6 may wait for a better match: 1..5 came while the worker carved 0; the queue keeps 2
+    assert h.node.drops["busy"] == submitted() - 1 - 2 >= 3 and not h.node.drops["burst"], dict(h.node.drops)
+    gate.set()
+    assert h.wait(3, timeout=20)
+    # a camera that never publishes: the sets held for it come at once when it is declared dead
+    h2 = Harness(env, small_capture, threaded=True, worker_queue=2, camera_timeout=0.3)
+    live = h2.cap.rig.names[:3]
+    for i in range(6):
+        h2.pub.publish(h2.cap.frames[i % 2], 10**9 + i * 33_000_000, cameras=live)
+    assert h2.wait(2, timeout=10), f"{len(h2.clouds)} clouds"
+    assert env.spin_until(lambda: sum(h2.node.drops.values()) >= 3, timeout=5), dict(h2.node.drops)
+    assert h2.node.drops["burst"] >= 3 and not h2.node.drops["busy"], dict(h2.node.drops)

@@ -143,8 +143,8 @@ class CarverParams:
                             choices=("continue", "wait"), rebuild=True)
     queue_size: int = _p(10, "per-camera synchroniser queue (messages)", lo=1, hi=1000, rebuild=True)
     worker_queue: int = _p(3, "frame sets waiting for the carving worker; when full the oldest is dropped "
-                              "(busy): absorbs bursts from the transport, bounds the latency", lo=1, hi=100,
-                           live=True)
+                              "(busy, or burst while a worker is free): absorbs bursts from the transport, "
+                              "bounds the latency", lo=1, hi=100, live=True)
     workers: int = _p(1, "frame sets carved side by side, each on a thread of its own with its share of the "
                          "numba threads, published in stamp order: more sets a second where one set's stages "
                          "do not keep the cores busy, at some latency; a photo method with dynamic carves "

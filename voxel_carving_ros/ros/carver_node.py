@@ -3,11 +3,11 @@
 Data flow: camera callbacks take the serialized bytes (raw subscriptions: no deserialisation in the
 executor), read the stamp and queue them in the synchroniser; complete frame sets go to a worker
 thread through a short queue (worker_queue sets; when it is full the oldest is dropped and counted as
-`busy`), so subscriptions keep flowing while the numba kernels (nogil) carve. The worker parses the
-images (zero-copy, ros/cdr.py), segments, carves and publishes. With `workers` > 1 several workers
-carve sets side by side, each with its own reconstructors; a ticket per set taken keeps conversion
-and publication in stamp order. One bad message is logged with its topic and dropped; the node
-carries on.
+`busy`, or `burst` when a worker was free but more sets came at once), so subscriptions keep flowing
+while the numba kernels (nogil) carve. The worker parses the images (zero-copy, ros/cdr.py),
+segments, carves and publishes. With `workers` > 1 several workers carve sets side by side, each with
+its own reconstructors; a ticket per set taken keeps conversion and publication in stamp order. One
+bad message is logged with its topic and dropped; the node carries on.
 """
 from __future__ import annotations
 
@@ -167,6 +167,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         # with several workers, each set taken gets a ticket; its preparation (conversion, background
         # learning) and its publication wait for their turn, so both happen in stamp order
         self._tickets = 0
+        self._carving = 0  # workers carving a set now (the rest wait for one)
         self._turn = {"prepare": 0, "publish": 0}
         self._passed = {"prepare": set(), "publish": set()}  # tickets through a stage ahead of their turn
         self._workers: list = []
@@ -332,8 +333,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
             return
         with self._cond:
             while len(self._pending) >= self.params.worker_queue:
-                self._pending.popleft()  # the worker is behind: the newest sets matter most live
-                self.drops["busy"] += 1
+                self._pending.popleft()  # the newest sets matter most live
+                # busy: every worker is carving, and sets come faster than they carve; burst: a worker
+                # waits, but more sets came at once than the queue holds (messages that arrived late
+                # together, or held for a camera until it was declared dead)
+                self.drops["busy" if self._carving >= len(self._workers) else "burst"] += 1
             self._pending.append(fs)
             self._cond.notify_all()  # not notify(): it could wake a worker waiting for its turn, not an idle one
 
@@ -351,7 +355,12 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 fs = self._pending.popleft()
                 ticket = self._tickets if workers > 1 else None
                 self._tickets += 1
-            self._process_safely(fs, worker, ticket)
+                self._carving += 1
+            try:
+                self._process_safely(fs, worker, ticket)
+            finally:
+                with self._cond:
+                    self._carving -= 1
 
     @contextmanager
     def _turn_of(self, stage: str, ticket: int | None):
