@@ -398,10 +398,16 @@ def test_update_gives_the_buffers_a_cast_gives():
     gained, lost = np.zeros(grid.size, np.uint8), np.zeros(grid.size, np.uint8)
     owner_before = bufs.owner.copy()
     box = np.tile(np.array([0, 0, 80, 60], np.int64), (4, 1))
+    bounded = ItemBuffers(P, sizes, gate_before, grid.origin, grid.voxel_size)  # the same, rays from a box
+    bounded.cast(before, surface_indices(before))
     bufs.update(now, gate, box, seeding.added_indices(now, before), gained, lost)
+    ijk = np.argwhere(now)
+    corners = (grid.origin + ijk.min(0) * grid.voxel_size, grid.origin + (ijk.max(0) + 1) * grid.voxel_size)
+    bounded.update(now, gate, box, seeding.added_indices(now, before), gained.copy() * 0, lost.copy() * 0,
+                   bounds=corners)
     cast = ItemBuffers(P, sizes, gate, grid.origin, grid.voxel_size)
     cast.cast(now, surface_indices(now))
-    assert np.array_equal(bufs.owner, cast.owner)
+    assert np.array_equal(bufs.owner, cast.owner) and np.array_equal(bounded.owner, cast.owner)
     seen = cast.owner >= 0
     assert np.array_equal(cast.owners(), np.unique(cast.owner[seen]))
     assert np.allclose(bufs.tent[seen], cast.tent[seen], rtol=1e-5)

@@ -35,7 +35,7 @@ import numpy as np
 from .carving import seeding
 from .carving.photo import Carry, PhotoTest, PhotoViews, SurfaceColours
 from .carving.visibility import ItemBuffers
-from .grid import VoxelGrid, box_corners, occupied_rows, surface_indices
+from .grid import VoxelGrid, box_corners, occupied_box, occupied_rows, surface_indices
 
 
 @dataclass
@@ -323,6 +323,8 @@ class SeededStart:
         counts = np.zeros((grid.shape[0], 2), np.int64)
         rows = occupied_rows(hull) if rows is None else rows  # the octree's, where it carved the hull
         span = seeding.hull_span(grid.shape, rows)  # where the voxels flagged below can be: all in the hull
+        i0, i1 = occupied_box(hull, rows)  # and the box holding the start (in the hull): rays start there
+        bounds = (grid.origin + i0 * grid.voxel_size, grid.origin + np.maximum(i1, i0) * grid.voxel_size)
         seeding.seed_blocks(hull, state.hull, state.previous, grown, seeding.BLOCK, candidates, counts, rows)
         if state.bufs is not None:
             blocks = seeding.changed_blocks(near, state.bufs, views.P, views.sizes, grid, candidates)
@@ -346,7 +348,7 @@ class SeededStart:
             bufs.cast(start, surface_indices(start))
         else:
             bufs.update(start, views.gate, box, seeding.added_indices(start, state.previous, rows), gained, dirty,
-                        keep=state.keep_before(bufs))
+                        keep=state.keep_before(bufs), bounds=bounds)
         written = np.zeros((len(box), 4), np.int64)
         bad, n_bad, total = seeding.unexplained(foreground, bufs.owner, box, state.pixels("bad", foreground.shape),
                                                 written)
@@ -366,7 +368,8 @@ class SeededStart:
             more = int(seeding.add_detections(start, hull, found, seeding.BLOCK, views.has_silhouettes,
                                               seeding.NO_VOXELS))
             if more:
-                bufs.update(start, views.gate, box, seeding.added_indices(start, before_found, rows), gained, dirty)
+                bufs.update(start, views.gate, box, seeding.added_indices(start, before_found, rows), gained, dirty,
+                            bounds=bounds)
             added += more
             n_start += more
         # test the voxels that gained a pixel, those whose footprint holds a changed pixel, and the slab

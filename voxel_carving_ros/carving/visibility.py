@@ -243,7 +243,7 @@ _recast_kernel_serial = serial_twin(_recast_kernel)  # most rounds re-cast a few
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, flat, owner, tent, gained, lost,
-                   keep_owner, keep_tent):
+                   keep_owner, keep_tent, lo, hi):
     # The cast occupancy became occ by removing voxels (now empty in occ) and adding voxels (zadd: the
     # nearest corner depth of the added voxels covering each pixel, inf where none does). A ray's first
     # occupied voxel is then its old owner, if still there and no added voxel starts before it; a voxel
@@ -276,7 +276,12 @@ def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, fla
                 told = tent[c, row, col]
                 t0 = -1.0
                 if gate_old[c, row, col] == 0:
-                    t0 = 0.0  # newly gated: a whole cast
+                    t0 = 0.0  # newly gated: a whole cast, from where the ray enters the box around occ
+                    if lo.shape[0] == 3:
+                        dx = Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2]
+                        dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
+                        dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
+                        t0 = box_entry(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, lo, hi) * (1 - 1e-7)
                 elif old >= 0:
                     if flat[old] == 0:
                         t0 = min(told, za * (1 - 1e-7))
@@ -410,6 +415,7 @@ def flagged_ids(flags):
 
 
 NO_OWNER = np.zeros((0, 0, 0), np.int32)  # update without keeping the old buffers
+NO_BOUNDS = np.zeros(0)  # update without a box around the occupancy
 NO_TENT = np.zeros((0, 0, 0), np.float32)
 
 
@@ -455,7 +461,7 @@ class ItemBuffers:
                      self.owner, self.tent)
 
     def update(self, occ: np.ndarray, gate: np.ndarray, box: np.ndarray, added_ijk: np.ndarray, gained: np.ndarray,
-               lost: np.ndarray, keep: tuple | None = None) -> np.ndarray:
+               lost: np.ndarray, keep: tuple | None = None, bounds: tuple | None = None) -> np.ndarray:
         """Make the buffers those of a cast of `occ` under `gate`, from buffers cast (and kept) for an
         occupancy that differs from occ by the voxels `added_ijk` (N, 3; its surface voxels suffice: a
         ray meets a surface voxel first) and by voxels removed, and from another gate: only the pixels
@@ -463,7 +469,9 @@ class ItemBuffers:
         camera. gained/lost (uint8 over the grid, modified): 1 for the voxels that gained or lost a
         pixel. Returns the box (C, 4) x, y, w, h of the pixels re-cast: `box` grown by the added voxels'
         covers. keep: (owner, tent) arrays of the buffers' shape that get the buffers as they were before,
-        inside that box (what the views saw, for temporal.Shadows), in the same pass."""
+        inside that box (what the views saw, for temporal.Shadows), in the same pass. bounds: (lo, hi)
+        world corners of a box holding every voxel of occ, where a newly gated pixel's ray starts (no
+        voxel lies before it; from the grid's edge, 92 steps a ray on `wave`)."""
         self._depth()
         roi = np.stack([box[:, 1], box[:, 1] + box[:, 3], box[:, 0], box[:, 0] + box[:, 2]], axis=1).astype(np.int64)
         roi[box[:, 3] == 0] = (self.owner.shape[1], 0, self.owner.shape[2], 0)  # empty: grown by the covers
@@ -472,8 +480,9 @@ class ItemBuffers:
                              self._zadd, roi)
         roi[:, 1] = np.maximum(roi[:, 1], roi[:, 0])
         keep_owner, keep_tent = (NO_OWNER, NO_TENT) if keep is None else keep
+        lo, hi = (NO_BOUNDS, NO_BOUNDS) if bounds is None else (np.asarray(b, np.float64) for b in bounds)
         _update_kernel(self.centres, self.Minv, roi, self.gate, gate, self._zadd, self.origin, self.s, occ,
-                       occ.reshape(-1), self.owner, self.tent, gained, lost, keep_owner, keep_tent)
+                       occ.reshape(-1), self.owner, self.tent, gained, lost, keep_owner, keep_tent, lo, hi)
         self.gate = gate
         return np.stack([roi[:, 2], roi[:, 0], np.maximum(roi[:, 3] - roi[:, 2], 0), roi[:, 1] - roi[:, 0]], axis=1)
 
