@@ -73,6 +73,41 @@ def test_background_and_threshold_silhouettes(synth_capture, tmp_path):
     assert json.loads((tmp_path / "m.json").read_text())["mean"]["iou"] > 0.9
 
 
+def test_a_capture_without_masks_falls_back_to_its_backgrounds(synth_capture, tmp_path, capsys):
+    """A capture with background/ and no masks/ (what bag-to-capture writes) was refused by reconstruct's
+    default silhouettes (masks), though process and demo fall back on the same data: now it says so in
+    one line and subtracts the backgrounds, with the result of asking for that; asked for masks, it
+    still refuses, naming them."""
+    cap = tmp_path / "cap"
+    shutil.copytree(synth_capture("thin", n_cameras=6), cap)
+    shutil.rmtree(cap / "masks")
+    assert main(["reconstruct", str(cap), "--out", str(tmp_path / "auto"), "--resolution", "32"]) == 0
+    err = capsys.readouterr().err
+    assert f"{cap} has no masks/: silhouettes from background subtraction of its background/" in err
+    assert main(["reconstruct", str(cap), "--out", str(tmp_path / "bg"), "--resolution", "32", "--silhouettes",
+                 "background"]) == 0
+    for a, b in zip(sorted((tmp_path / "auto").glob("*.npz")), sorted((tmp_path / "bg").glob("*.npz"))):
+        assert np.array_equal(load_truth(a)[0], load_truth(b)[0]), a.name
+    assert json.loads((tmp_path / "auto" / "metrics.json").read_text())["params"]["silhouettes"] == "background"
+    capsys.readouterr()
+    assert main(["reconstruct", str(cap), "--out", str(tmp_path / "m"), "--silhouettes", "masks"]) == 2
+    assert "no mask for frame" in capsys.readouterr().err
+    # visual_hull never seeds: no seeding figures in its summary
+    assert main(["reconstruct", str(cap), "--out", str(tmp_path / "vh"), "--resolution", "32"]) == 0
+    out, err = capsys.readouterr()
+    assert "seeded" not in out and "each frame from scratch" in err
+
+
+def test_preview_of_a_results_folder_asks_for_one_of_its_files(synth_capture, tmp_path, capsys):
+    cap = synth_capture("thin", n_cameras=6)
+    assert main(["reconstruct", str(cap), "--out", str(tmp_path / "r"), "--resolution", "24"]) == 0
+    capsys.readouterr()
+    assert main(["preview", str(tmp_path / "r"), "-o", str(tmp_path / "p.png")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"{tmp_path / 'r'}: a folder; expected a result or truth <frame>.npz" in err[0], err
+    assert not (tmp_path / "p.png").exists()
+
+
 def test_options_reach_the_grid(synth_capture, tmp_path):
     cap = synth_capture("thin", n_cameras=4)
     out = tmp_path / "o"
@@ -134,8 +169,9 @@ def test_bad_captures_give_one_line_errors(synth_capture, tmp_path, capsys):
     msg = _bad(capsys, ["reconstruct", str(good), "--out", out, "--frames", "5:9"])
     assert "selects no frame" in msg
 
-    no_masks = copy("no_masks")
+    no_masks = copy("no_masks")  # (nor backgrounds, which the default would fall back to)
     shutil.rmtree(no_masks / "masks")
+    shutil.rmtree(no_masks / "background", ignore_errors=True)
     msg = _bad(capsys, ["reconstruct", str(no_masks), "--out", out])
     assert "no mask" in msg and "cam0" in msg
     msg = _bad(capsys, ["eval", str(tmp_path / "empty_dir"), "--truth", str(good)])

@@ -186,6 +186,9 @@ def save_truth(path: Path, occupancy: np.ndarray, grid: VoxelGrid, **extra) -> N
 def load_truth(path: Path) -> tuple[np.ndarray, VoxelGrid, dict]:
     """Occupancy, its grid, and any extra arrays of a truth (or result) npz."""
     expected = "expected a result or truth <frame>.npz (occupancy, origin, voxel_size)"
+    if Path(path).is_dir():  # (a results folder: reconstruct's --out)
+        raise CaptureError(f"{path}: a folder; {expected}, such as one of the {len(list(Path(path).glob('*.npz')))} "
+                           f".npz files in it")
     try:
         z = np.load(path)  # (without allow_pickle, any other file is refused as pickled data)
     except ValueError as e:

@@ -25,7 +25,7 @@ from .metrics import compare, outside_share, resample
 from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, output_path
 from .params import (METHODS, PHOTO_METHODS, CarverParams, ParamError, load_yaml, params_file_values,
                      unknown_parameters)
-from .pipeline import Reconstruction, Reconstructor
+from .pipeline import Reconstruction, Reconstructor, grid_for
 from .preview import contact_sheet, estimate_up
 from .progress import COMPILE_NOTICE, COMPILE_NOTICE_S, Progress, notice_if_slow
 from .video import END as VIDEO_END, import_video
@@ -245,12 +245,18 @@ def cmd_reconstruct(args) -> int:
     if not frames:
         raise CaptureError(f"--frames {args.frames}: selects no frame of {len(cap.frames)}")
     backgrounds = None
+    fallback = ""  # why the default silhouettes: masks became background subtraction
+    if params.silhouettes == "masks" and not _given(args, "silhouettes", args.silhouettes) \
+            and not (cap.root / "masks").is_dir() and (cap.root / "background").is_dir():
+        # (as process and demo do on a bag without mask topics: bag-to-capture writes such a folder)
+        params = params.replace(silhouettes="background")
+        fallback = (f"{cap.root} has no masks/: silhouettes from background subtraction of its background/ "
+                    f"(--silhouettes threshold for a dark backdrop)")
     if params.silhouettes == "background":
         backgrounds = {n: cap.background(n) for n in cap.rig.names}
     if params.silhouettes == "mask_topic":
         raise ParamError("silhouettes: mask_topic is for the ROS node; offline use masks")
-    explicit = (args.dynamic is not None or any(i.split("=", 1)[0].strip() == "dynamic" for i in args.set or [])
-                or args.params is not None and _params_file_gives(args.params, "dynamic"))
+    explicit = _given(args, "dynamic", args.dynamic)
     gap = where_frames_break(frames)
     off = ""  # why reconstruct turned dynamic off on its own
     if gap and params.dynamic and not explicit:
@@ -264,8 +270,11 @@ def cmd_reconstruct(args) -> int:
         g = rec.grid
         print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
               f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
-              f"{'octree' if params.octree else 'dense'}, {'dynamic' if params.dynamic else 'each frame from scratch'}",
+              f"{'octree' if params.octree else 'dense'}, "
+              f"{'dynamic' if params.dynamic and params.method in PHOTO_METHODS else 'each frame from scratch'}",
               file=sys.stderr)
+        if fallback:
+            print(fallback, file=sys.stderr)
         if off and params.method in PHOTO_METHODS:  # (visual_hull carves every frame from scratch anyway)
             print(f"{off}: each frame carved from scratch; --dynamic to carve them as one stream", file=sys.stderr)
         elif gap and params.dynamic and params.method in PHOTO_METHODS:
@@ -317,7 +326,8 @@ def cmd_reconstruct(args) -> int:
     print(f"wrote {len(records)} frame(s) to {out}: occupied voxels median "
           f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms"
           + (f"; seeded {st.seeded_frames}/{st.frames} frame(s), {st.resets} reset(s), {st.detections} voxel(s) "
-             f"new in the silhouettes or unexplained" if params.dynamic and len(records) > 1 else ""))
+             f"new in the silhouettes or unexplained"
+             if params.dynamic and params.method in PHOTO_METHODS and len(records) > 1 else ""))
     return 0
 
 
@@ -358,6 +368,13 @@ def where_frames_break(frames: list[str], shown: int = 3) -> str:
         return f"frame names are not numbers ({listed([repr(f) for f, n in zip(frames, numbers) if n is None])})"
     gaps = [f"{a} -> {b}" for a, b, i, j in zip(frames, frames[1:], numbers, numbers[1:]) if j - i != 1]
     return f"frame names do not count up by one ({listed(gaps)})" if gaps else ""
+
+
+def _given(args, name: str, flag) -> bool:
+    """Whether the user gave parameter `name` (its dedicated flag's value `flag`, --set or a --params file),
+    rather than leaving it to its default."""
+    return (flag is not None or any(i.split("=", 1)[0].strip() == name for i in args.set or [])
+            or args.params is not None and _params_file_gives(args.params, name))
 
 
 def _params_file_gives(path, name: str) -> bool:
@@ -640,8 +657,11 @@ def cmd_demo(args) -> int:
     meta = bag_attachments(bag)
     # every occupied voxel, not just the surface, so the table below scores volumes against the truth
     params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96), print)
+    g = grid_for(meta.rig, params)  # (its own defaults: 96 voxels, every occupied voxel in the clouds)
     print(f"demo: {bag} ({bag.stat().st_size / 1e6:.1f} MB): {len(meta.rig.cameras)} cameras, "
-          f"{len(meta.frames) or '?'} frame sets; carving with silhouettes from {params.silhouettes}")
+          f"{len(meta.frames) or '?'} frame sets; carving {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels "
+          f"(clouds of {'every occupied' if params.output_voxels == 'all' else 'the surface'} voxel) with silhouettes "
+          f"from {params.silhouettes}")
     t = time.perf_counter()
     # OUT.mcap and OUT/ are written beside their names and renamed into place together at the end: an
     # interrupted or failed demo leaves both or neither (an earlier run's as they were)
@@ -667,9 +687,8 @@ def cmd_demo(args) -> int:
                 inputs[stamp_ns(m.header)] = compressed_to_rgb(m, bm.topic)
         names = {v: k for k, v in meta.frames.items()}
         from .grid import VoxelGrid, surface_voxels
-        from .pipeline import grid_for
 
-        grid = grid_for(meta.rig, params)
+        grid = g
         tmp_dir.mkdir()
         rows, pngs = [], []
         clouds = [deserialize_message(bm.data, PointCloud2)
@@ -746,7 +765,6 @@ def _compare_with_scratch(bag: Path, out_bag: Path, params, st: dict) -> None:
 
     from .bag import read_bag
     from .metrics import compare
-    from .pipeline import grid_for
     from .ros.bagtools import bag_attachments, process_bag
     from .ros.convert import read_pointcloud2
 
