@@ -1066,3 +1066,23 @@ def test_a_full_worker_queue_drops_the_oldest_sets_and_says_why(env, small_captu
     assert h2.wait(2, timeout=10), f"{len(h2.clouds)} clouds"
     assert env.spin_until(lambda: sum(h2.node.drops.values()) >= 3, timeout=5), dict(h2.node.drops)
     assert h2.node.drops["burst"] >= 3 and not h2.node.drops["busy"], dict(h2.node.drops)
+
+
+def test_images_without_their_masks_are_named_in_the_log_with_the_likely_cause(env, small_capture, monkeypatch):
+    """The node's default silhouettes (masks) read mask topics: started without a params file and fed a
+    recording with images only, it carved nothing and its log had said only, before the stream began,
+    that no topic had a message yet. Once the images arrive it names the mask topics still silent and
+    the likely cause."""
+    h = Harness(env, small_capture, silhouettes="masks", background_dir="")
+    said = []
+    monkeypatch.setattr(h.node, "_warn_once", lambda key, text, **kw: said.append((key, text)))
+    h.node._say_what_is_awaited()
+    assert said[-1][0] == "awaited" and "no message yet on /cam0/image_raw" in said[-1][1]
+    h.frame(0)  # images only
+    images = list(h.cap.rig.names)
+    assert env.spin_until(lambda: all(h.node.sync.stats[n].received for n in images), timeout=5)
+    h.node._say_what_is_awaited()
+    key, text = said[-1]
+    masks = ", ".join(f"/{n}/mask" for n in images)
+    assert key == "awaited_some" and text.startswith(f"messages arrive on 4 of 8 camera topics, none yet on {masks}")
+    assert "silhouettes: mask_topic carves from masks published there" in text and h.clouds == []

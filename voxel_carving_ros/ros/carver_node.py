@@ -268,11 +268,23 @@ class CarverNode(parameters.NamesUndeclared, Node):
                                 period=30.0)
 
     def _say_what_is_awaited(self) -> None:
-        """Cameras that never published are logged (and WARNed in /diagnostics), by topic."""
-        never = [link.topic for link in self.links.values() if self.sync.stats[link.channel].received == 0]
-        if never:
-            self._warn_once("awaited", f"no message yet on {', '.join(never)}: is each camera driver publishing "
-                                       f"there? (ros2 topic info <topic>; the rig file sets the topics)", period=30.0)
+        """Cameras that never published are logged (and WARNed in /diagnostics), by topic: at once again
+        when the other topics start delivering (a stream that starts after the node, without some topic)."""
+        never = [link for link in self.links.values() if self.sync.stats[link.channel].received == 0]
+        if not never:
+            return
+        topics = ", ".join(link.topic for link in never)
+        if len(never) == len(self.links):
+            self._warn_once("awaited", f"no message yet on {topics}: is each camera driver publishing there? (ros2 "
+                                       f"topic info <topic>; the rig file sets the topics)", period=30.0)
+            return
+        hint = "is each camera driver publishing there? (ros2 topic info <topic>; the rig file sets the topics)"
+        if self.params.silhouettes == "mask_topic" and all(link.channel.endswith(MASK) for link in never):
+            hint = ("silhouettes: mask_topic carves from masks published there (the node's default, masks, means "
+                    "mask_topic); for background subtraction set silhouettes: background (config/carver.yaml does), "
+                    "with background_dir or ~/capture_background")
+        self._warn_once("awaited_some", f"messages arrive on {len(self.links) - len(never)} of {len(self.links)} "
+                                        f"camera topics, none yet on {topics}: {hint}", period=30.0)
 
     def _lost_cb(self, link: CameraLink):
         def cb(info):
