@@ -374,7 +374,7 @@ class Reconstructor:
                 spare, self._spare_bufs = self._spare_bufs, None  # (taken over even if the cast fails)
                 bufs = hull_buffers(views, self.grid, hull, ijk, reuse=spare)
                 timings["cast"] = time.perf_counter() - t3
-            t3 += timings.get("cast", 0.0)
+                t3 += timings["cast"]  # (calibrate's clock starts after the cast)
             if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
                 test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows, bufs=bufs, ijk=ijk),
                                            calibrate=False)
