@@ -216,3 +216,18 @@ def test_a_long_warm_up_says_the_kernels_are_compiling(synth_capture, tmp_path, 
     monkeypatch.setattr(cli, "COMPILE_NOTICE_S", 30.0)
     assert main(["reconstruct", str(cap), "--out", str(tmp_path / "b"), "--resolution", "16"]) == 0
     assert progress.COMPILE_NOTICE not in capsys.readouterr().err
+
+
+def test_eval_warns_when_the_results_were_carved_from_another_capture(synth_capture, tmp_path, capsys):
+    """Results of one capture scored against another's truth on an identical grid gave plausible numbers
+    and no word: eval now reads where reconstruct carved them from (metrics.json) and warns."""
+    a = synth_capture("thin", n_cameras=6)
+    b = tmp_path / "b"
+    shutil.copytree(a, b)
+    assert main(["reconstruct", str(a), "--out", str(tmp_path / "r"), "--resolution", "24"]) == 0
+    capsys.readouterr()
+    assert main(["eval", str(tmp_path / "r"), "--truth", str(a)]) == 0
+    assert "carved from" not in capsys.readouterr().err
+    assert main(["eval", str(tmp_path / "r"), "--truth", str(b)]) == 0
+    err = capsys.readouterr().err
+    assert f"warning: {tmp_path / 'r'} was carved from {a} (its metrics.json), not from {b}" in err

@@ -370,6 +370,15 @@ def where_frames_break(frames: list[str], shown: int = 3) -> str:
     return f"frame names do not count up by one ({listed(gaps)})" if gaps else ""
 
 
+def _carved_from(result_dir: Path) -> Path | None:
+    """The capture reconstruct carved a results folder from, as its metrics.json records it (None: no
+    readable record)."""
+    try:
+        return Path(json.loads((result_dir / "metrics.json").read_text())["capture"])
+    except (OSError, ValueError, KeyError, TypeError):  # no record (results of another tool): nothing to check
+        return None
+
+
 def _given(args, name: str, flag) -> bool:
     """Whether the user gave parameter `name` (its dedicated flag's value `flag`, --set or a --params file),
     rather than leaving it to its default."""
@@ -394,6 +403,11 @@ def cmd_eval(args) -> int:
     if not (cap_dir / "truth").is_dir():
         raise CaptureError(f"{cap_dir}/truth: not found (expected the capture's truth/<frame>.npz, as `synth` "
                            f"writes them)")
+    carved_from = _carved_from(result_dir)
+    # (a relative record is the cwd reconstruct ran in: only a capture found there is compared)
+    if carved_from is not None and (carved_from / "rig.yaml").is_file() and carved_from.resolve() != cap_dir.resolve():
+        print(f"warning: {result_dir} was carved from {carved_from} (its metrics.json), not from {cap_dir}: the "
+              f"scores compare another capture's results with this truth", file=sys.stderr)
     rows = []
     for f in files:
         truth_path = cap_dir / "truth" / f.name
