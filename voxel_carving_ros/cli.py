@@ -257,6 +257,7 @@ def cmd_reconstruct(args) -> int:
     if params.silhouettes == "mask_topic":
         raise ParamError("silhouettes: mask_topic is for the ROS node; offline use masks")
     explicit = _given(args, "dynamic", args.dynamic)
+    photo = params.method in PHOTO_METHODS  # (visual_hull carves every frame from scratch: it never seeds)
     gap = where_frames_break(frames)
     off = ""  # why reconstruct turned dynamic off on its own
     if gap and params.dynamic and not explicit:
@@ -271,13 +272,13 @@ def cmd_reconstruct(args) -> int:
         print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
               f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
               f"{'octree' if params.octree else 'dense'}, "
-              f"{'dynamic' if params.dynamic and params.method in PHOTO_METHODS else 'each frame from scratch'}",
+              f"{'dynamic' if params.dynamic and photo else 'each frame from scratch'}",
               file=sys.stderr)
         if fallback:
             print(fallback, file=sys.stderr)
-        if off and params.method in PHOTO_METHODS:  # (visual_hull carves every frame from scratch anyway)
+        if off and photo:
             print(f"{off}: each frame carved from scratch; --dynamic to carve them as one stream", file=sys.stderr)
-        elif gap and params.dynamic and params.method in PHOTO_METHODS:
+        elif gap and params.dynamic and photo:
             print(f"note: {gap}: each frame seeded from the one before it all the same (dynamic given)",
                   file=sys.stderr)
         with notice_if_slow(COMPILE_NOTICE_S, lambda: print(COMPILE_NOTICE, file=sys.stderr, flush=True)):
@@ -312,7 +313,7 @@ def cmd_reconstruct(args) -> int:
             if r.photo is not None:
                 record["photo"] = {"rounds": r.photo.rounds, "tested": r.photo.tested, "carved": r.photo.carved}
             record["seed"] = dataclasses.asdict(r.seed)
-            if off and params.method in PHOTO_METHODS:  # (visual_hull's own reason says why it never seeds)
+            if off and photo:  # (visual_hull's own reason says why it never seeds)
                 record["seed"]["reason"] = f"{off}: dynamic turned off by reconstruct"
             records.append(record)
             bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve'] + ms.get('photo', 0.0):.1f} ms")
@@ -327,7 +328,7 @@ def cmd_reconstruct(args) -> int:
           f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms"
           + (f"; seeded {st.seeded_frames}/{st.frames} frame(s), {st.resets} reset(s), {st.detections} voxel(s) "
              f"new in the silhouettes or unexplained"
-             if params.dynamic and params.method in PHOTO_METHODS and len(records) > 1 else ""))
+             if params.dynamic and photo and len(records) > 1 else ""))
     return 0
 
 
@@ -671,9 +672,9 @@ def cmd_demo(args) -> int:
     meta = bag_attachments(bag)
     # every occupied voxel, not just the surface, so the table below scores volumes against the truth
     params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96), print)
-    g = grid_for(meta.rig, params)  # (its own defaults: 96 voxels, every occupied voxel in the clouds)
+    grid = grid_for(meta.rig, params)  # (its own defaults: 96 voxels, every occupied voxel in the clouds)
     print(f"demo: {bag} ({bag.stat().st_size / 1e6:.1f} MB): {len(meta.rig.cameras)} cameras, "
-          f"{len(meta.frames) or '?'} frame sets; carving {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels "
+          f"{len(meta.frames) or '?'} frame sets; carving {'x'.join(map(str, grid.shape))} voxels "
           f"(clouds of {'every occupied' if params.output_voxels == 'all' else 'the surface'} voxel) with silhouettes "
           f"from {params.silhouettes}")
     t = time.perf_counter()
@@ -702,7 +703,6 @@ def cmd_demo(args) -> int:
         names = {v: k for k, v in meta.frames.items()}
         from .grid import VoxelGrid, surface_voxels
 
-        grid = g
         tmp_dir.mkdir()
         rows, pngs = [], []
         clouds = [deserialize_message(bm.data, PointCloud2)
