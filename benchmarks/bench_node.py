@@ -352,6 +352,10 @@ def main():
                 print(f"per minute ({q}): " + "; ".join(f"min {m['minute']}: {m['clouds']} clouds, latency median "
                                                         f"{m['median_ms']:.0f} max {m['max_ms']:.0f} ms"
                                                         for m in r["minutes"]))
+            if r.get("missing_s"):  # startup, or spread over the run
+                m = r["missing_s"]
+                print(f"sets without a cloud ({q}): {len(m)}, sent at s " + ", ".join(f"{t:g}" for t in m[:40])
+                      + (" ..." if len(m) > 40 else ""))
             if r.get("rss_mb"):
                 pts = r["rss_mb"][1::6] if len(r["rss_mb"]) > 12 else r["rss_mb"]
                 print(f"node RSS ({q}), MB at t s: " + ", ".join(f"{t:.0f}: {mb:.0f}" for t, mb in pts))

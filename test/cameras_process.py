@@ -124,11 +124,13 @@ def main() -> int:
         if s in sent:
             by_minute.setdefault(int((s - t_first) // 60_000_000_000), []).append((a - s) / 1e6)
     latency = sorted((a - s) / 1e6 for s, a in arrivals if s in sent)
+    got = {s for s, _ in arrivals}
+    missing_s = [round((s - t_first) / 1e9, 2) for s in stamps if s not in got]  # when the lost sets were sent
     diag = latest
     minutes = [{"minute": m, "clouds": len(v), "median_ms": sorted(v)[len(v) // 2], "max_ms": max(v)}
                for m, v in sorted(by_minute.items())]
     print(json.dumps({"published": len(stamps), "clouds": len(latency), "latency_ms": latency, "minutes": minutes,
-                      "wall": time.monotonic() - t0, "diagnostics": diag}))
+                      "missing_s": missing_s, "wall": time.monotonic() - t0, "diagnostics": diag}))
     node.destroy_node()
     rclpy.shutdown()
     return 0
