@@ -82,6 +82,23 @@ def test_seeded_matches_scratch(synth_capture, scene, method):
     assert rec.stream.resets == 0
 
 
+def test_a_seeded_stream_is_the_same_with_serial_or_parallel_scans(synth_capture, monkeypatch):
+    """The scans of the seeded start and of the carving (surface lists, flag lists, the start) run a
+    serial twin on small grids (parallel.pick_scan): the same code, so the same stream either way."""
+    from voxel_carving_ros import parallel
+
+    cap = synth_capture("moving", **SCENES["moving"])
+    runs = []
+    for scan in (0, 10**12):  # every scan parallel, every scan serial
+        monkeypatch.setattr(parallel, "_scan_small", scan)
+        out, rec = run_stream(cap, method="gvc", dynamic=True, seed_reset_share=1.0)
+        assert rec.stream.seeded_frames == len(out) - 1
+        runs.append(out)
+    for n, ((occ_a, _, _), (occ_b, _, _)) in enumerate(zip(*runs)):
+        assert np.array_equal(occ_a, occ_b), n
+    assert runs[0][-1][0].any()
+
+
 def test_the_start_count_is_the_start(synth_capture, monkeypatch):
     """SeedReport.start_voxels (counted by the kernel that writes the start, plus what the detections add)
     is the number of voxels of the start the carving is handed, on every seeded frame set, detections

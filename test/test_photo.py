@@ -290,8 +290,10 @@ def test_serial_twins_give_what_the_parallel_kernels_give(synth_capture, monkeyp
     grid, P, masks, images, hull = small_bowl(synth_capture)
     test = PhotoTest(test=0, tau2=64.0, noise2=4.0, fmax=16.0, outliers=0, r_pixels=0)
     out = []
-    for small in (parallel.SMALL, 0, 10**9):  # as shipped, every kernel parallel, every one serial
+    for small, scan in ((parallel.SMALL, parallel.SCAN_SMALL), (0, 0), (10**9, 10**12)):
+        # as shipped, every kernel parallel, every one serial (scans included)
         monkeypatch.setattr(parallel, "_small", small)
+        monkeypatch.setattr(parallel, "_scan_small", scan)
         r = photo_method(method)(PhotoViews.build(P, images, masks), grid, hull, test)
         out.append((r.occupancy, r.surface_rgb))
     assert 0 < out[0][0].sum() < hull.sum()

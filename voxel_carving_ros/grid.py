@@ -12,6 +12,7 @@ import numba as nb
 import numpy as np
 
 from .errors import InputError
+from .parallel import pick_scan, serial_twin
 
 MAX_VOXELS = 2**31 - 1  # int32 indexing in the kernels; 2 GiB of uint8 occupancy
 # Peak memory per voxel while a frame is carved: occupancy and the kernels' scratch flags (1 + 1 byte),
@@ -314,8 +315,12 @@ def surface_indices(occ: np.ndarray, rows: np.ndarray | None = None) -> np.ndarr
     occ = _as_occupancy(occ, "surface_indices")
     rows = occupied_rows(occ) if rows is None else rows
     if occ.shape[2] % 8 == 0:
-        return _surface_words_kernel(occ, rows)
-    return _surface_index_kernel(occ, rows)
+        return pick_scan(_surface_words_kernel, _surface_words_serial, occ.size)(occ, rows)
+    return pick_scan(_surface_index_kernel, _surface_index_serial, occ.size)(occ, rows)
+
+
+_surface_words_serial = serial_twin(_surface_words_kernel)  # a scan: serial where it is faster (parallel.py)
+_surface_index_serial = serial_twin(_surface_index_kernel)
 
 
 def _as_occupancy(occ: np.ndarray, what: str) -> np.ndarray:

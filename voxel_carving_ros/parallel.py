@@ -14,6 +14,12 @@ import types
 import numba as nb
 
 SMALL = 64  # items (voxels) below which a kernel with a serial twin runs on the calling thread
+# Bytes below which a scan (a pass over a flag or occupancy array doing little a byte) runs serial:
+# with the threads waiting passively (package __init__), each parallel region pays the wake-up of
+# the sleeping thread, about 75 us here, while one thread reads 2 MB in about 200 us and two threads
+# share the memory bus; measured on 128^3 (2 MB) frame sets, the serial twins of the scans were
+# 1.4-2.2x faster (README, speed). Beyond it the parallel kernel runs.
+SCAN_SMALL = 1 << 23
 
 
 def serial_twin(kernel):
@@ -31,16 +37,22 @@ def pick(kernel, twin, n: int):
     return twin if n < _small else kernel
 
 
+def pick_scan(kernel, twin, nbytes: int):
+    """The scan kernel to run over `nbytes` bytes: its serial twin below SCAN_SMALL."""
+    return twin if nbytes < _scan_small else kernel
+
+
 _small = SMALL
+_scan_small = SCAN_SMALL
 
 
 @contextlib.contextmanager
 def parallel_always():
     """Within it every kernel runs parallel, whatever its input: for warm-ups on tiny inputs, which
     must compile (or load) the parallel kernels as well as their twins."""
-    global _small
-    _small, before = 0, _small
+    global _small, _scan_small
+    (_small, _scan_small), before = (0, 0), (_small, _scan_small)
     try:
         yield
     finally:
-        _small = before
+        _small, _scan_small = before

@@ -201,7 +201,9 @@ class Reconstructor:
         colour_voxels(tiny, np.zeros((1, 3), np.int64), stack.P, [np.zeros((c.height, c.width, 3), np.uint8)
                                                                   for c in cams])
         surface_voxels(occ)
-        surface_indices(occ)
+        for twins in (False, True):  # the scans' serial twins (small grids), then the parallel kernels
+            with parallel_always() if twins else contextlib.nullcontext():
+                surface_indices(occ)
         if self.params.silhouettes == "background":  # its kernels, compiled before the first frame set
             tiny_rgb = np.zeros((4, 4, 3), np.uint8)
             silhouette.from_background(tiny_rgb, tiny_rgb, self.params)
@@ -216,7 +218,9 @@ class Reconstructor:
                     photo_method(self.params.method)(views, tiny, occ, test)
                     visibility.warmup(views.P, views.sizes, views.gate, tiny.origin, tiny.voxel_size)
             if self.params.dynamic:
-                seeding.warmup(stack.P, stack.sizes, tiny)
+                for twins in (False, True):
+                    with parallel_always() if twins else contextlib.nullcontext():
+                        seeding.warmup(stack.P, stack.sizes, tiny)
         return time.perf_counter() - t
 
     def set_background(self, camera: str, image: np.ndarray) -> None:

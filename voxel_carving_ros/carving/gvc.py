@@ -17,7 +17,7 @@ import numba as nb
 import numpy as np
 
 from ..grid import VoxelGrid, occupied_box, surface_indices
-from ..parallel import pick, serial_twin
+from ..parallel import pick, pick_scan, serial_twin
 from .consistency import inconsistency, inconsistency_into, sample_view
 from .photo import CarveResult, Carry, PhotoTest, PhotoViews, SurfaceColours
 from .projection import pixel_of, ray_frames, unravel, voxel_centre
@@ -148,7 +148,7 @@ def surface_colours(views: PhotoViews, grid: VoxelGrid, bufs: ItemBuffers, occ: 
     the voxels marked in `dirty` (uint8 over the grid) or not valid (updated)."""
     ijk = surface_indices(occ)
     if keep is not None:
-        _drop_left(keep.valid, occ.reshape(-1))  # left the shape: stale
+        pick_scan(_drop_left, _drop_left_serial, occ.size)(keep.valid, occ.reshape(-1))  # left the shape: stale
         lin = (ijk[:, 0] * grid.shape[1] + ijk[:, 1]) * grid.shape[2] + ijk[:, 2]
         need = (keep.valid[lin] == 0) | (dirty[lin] != 0) if dirty is not None else keep.valid[lin] == 0
         redo = lin[need]
@@ -172,6 +172,9 @@ def _drop_left(valid, occ):
     for v in range(8 * n8, valid.shape[0]):
         if valid[v] and not occ[v]:
             valid[v] = 0
+
+
+_drop_left_serial = serial_twin(_drop_left)  # a scan: serial where it is faster (parallel.pick_scan)
 
 
 def _colours_of(views, grid, bufs, test, ijk):

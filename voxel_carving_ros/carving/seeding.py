@@ -19,9 +19,10 @@ import numba as nb
 import numpy as np
 
 from ..grid import VoxelGrid, occupied_rows
+from ..parallel import pick_scan, serial_twin
 from .projection import cover, voxel_centre
 from .sweep import is_surface
-from .visibility import flagged_ids
+from .visibility import flagged
 
 BLOCK = 4  # voxels per block edge of the detection regions
 NO_BLOCKS = np.zeros((1, 1, 1), np.uint8)  # add_detections without blocks or voxels
@@ -244,8 +245,8 @@ def seed_blocks(hull, hull_before, previous, grown, B, candidates, counts, rows=
     = 1 where the block holds a hull voxel of the seed outside previous (the only blocks where
     start_kernel's choice matters); counts[i] = (hull voxels outside grown: beyond the motion bound,
     hull voxels not in hull_before: new in the silhouettes) in plane i. rows: occupied_rows(hull)."""
-    _seed_blocks_kernel(hull, hull_before, previous, grown, B, candidates, counts,
-                        occupied_rows(hull) if rows is None else rows)
+    kernel = pick_scan(_seed_blocks_kernel, _seed_blocks_serial, hull.size)
+    kernel(hull, hull_before, previous, grown, B, candidates, counts, occupied_rows(hull) if rows is None else rows)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -274,8 +275,8 @@ def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows=No
     previous with a last inconsistency (ratios, over the grid) in (0, doubt]: noise may keep them now.
     rows: occupied_rows(hull). Returns the number of voxels of start."""
     counts = np.zeros(hull.shape[0], np.int64)
-    _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, occupied_rows(hull) if rows is None else rows,
-                  counts)
+    pick_scan(_start_kernel, _start_serial, hull.size)(hull, previous, grown, blocks, B, ratios, doubt, start,
+                                                       occupied_rows(hull) if rows is None else rows, counts)
     return int(counts.sum())
 
 
@@ -305,7 +306,7 @@ def _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows, 
 def added_indices(now, before, rows=None):
     """(N, 3) indices of the surface voxels of `now` (sweep.is_surface) that are not in `before`. rows:
     (nx, ny) nonzero at least where a row of `now` holds a voxel (default: occupied_rows(now))."""
-    return _added_kernel(now, before, occupied_rows(now) if rows is None else rows)
+    return pick_scan(_added_kernel, _added_serial, now.size)(now, before, occupied_rows(now) if rows is None else rows)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
@@ -336,14 +337,20 @@ def _added_kernel(now, before, rows):
     return out
 
 
+# scans: serial where they are faster (parallel.pick_scan)
+_seed_blocks_serial = serial_twin(_seed_blocks_kernel)
+_start_serial = serial_twin(_start_kernel)
+_added_serial = serial_twin(_added_kernel)
+
+
 def marked_ids(flags: np.ndarray, span: tuple[int, int] | None = None) -> np.ndarray:
     """Linear indices of the nonzero entries of uint8 `flags` (1-D), ascending (np.flatnonzero reads
     every byte: 5 ms on 128^3; this skips zero 8-byte words); span (lo, hi): where they can be (the
     hull's slabs: hull_span), the only part read."""
     if span is None:
-        return flagged_ids(flags)
+        return flagged(flags)
     lo = span[0] - span[0] % 64  # whole cache lines, aligned as the array is
-    ids = flagged_ids(flags[lo:span[1]])
+    ids = flagged(flags[lo:span[1]])
     ids += lo
     return ids
 

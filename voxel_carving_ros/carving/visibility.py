@@ -20,7 +20,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from ..parallel import pick, serial_twin
+from ..parallel import pick, pick_scan, serial_twin
 from .projection import cover, ray_frames, unravel, voxel_centre
 
 NONE = -1
@@ -414,6 +414,14 @@ def flagged_ids(flags):
     return out
 
 
+_flagged_ids_serial = serial_twin(flagged_ids)  # a scan: serial where it is faster (parallel.py)
+
+
+def flagged(flags: np.ndarray) -> np.ndarray:
+    """flagged_ids(flags), on the calling thread where the flags are few megabytes (parallel.pick_scan)."""
+    return pick_scan(flagged_ids, _flagged_ids_serial, flags.shape[0])(flags)
+
+
 NO_OWNER = np.zeros((0, 0, 0), np.int32)  # update without keeping the old buffers
 NO_BOUNDS = np.zeros(0)  # update without a box around the occupancy
 NO_TENT = np.zeros((0, 0, 0), np.float32)
@@ -514,7 +522,7 @@ class ItemBuffers:
         """Linear indices of the voxels that own at least one pixel (sorted)."""
         flags = np.zeros(int(np.prod(self.shape)), np.uint8)
         _flag_owners(self.owner, flags)
-        return flagged_ids(flags)
+        return flagged(flags)
 
 
 def warmup(P: np.ndarray, sizes: np.ndarray, gate: np.ndarray, origin: np.ndarray, voxel_size: float) -> None:
