@@ -275,8 +275,8 @@ def start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, rows=No
     previous with a last inconsistency (ratios, over the grid) in (0, doubt]: noise may keep them now.
     rows: occupied_rows(hull). Returns the number of voxels of start."""
     counts = np.zeros(hull.shape[0], np.int64)
-    pick_scan(_start_kernel, _start_serial, hull.size)(hull, previous, grown, blocks, B, ratios, doubt, start,
-                                                       occupied_rows(hull) if rows is None else rows, counts)
+    _start_kernel(hull, previous, grown, blocks, B, ratios, doubt, start, occupied_rows(hull) if rows is None else rows,
+                  counts)
     return int(counts.sum())
 
 
@@ -339,7 +339,6 @@ def _added_kernel(now, before, rows):
 
 # scans: serial where they are faster (parallel.pick_scan)
 _seed_blocks_serial = serial_twin(_seed_blocks_kernel)
-_start_serial = serial_twin(_start_kernel)
 _added_serial = serial_twin(_added_kernel)
 
 
