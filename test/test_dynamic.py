@@ -99,6 +99,43 @@ def test_a_seeded_stream_is_the_same_with_serial_or_parallel_scans(synth_capture
     assert runs[0][-1][0].any()
 
 
+@pytest.mark.parametrize("scene", ["moving", "rolling"])
+def test_the_first_shadow_round_reads_only_where_rays_stop_nearer(synth_capture, monkeypatch, scene):
+    """Only a ray that now stops nearer than the previous result's can hide what that result saw
+    (ItemBuffers.update records those pixels; the carving only moves owners back): the first shadow
+    round reads only them, and finds what reading every pixel of the gates' boxes finds."""
+    from voxel_carving_ros import temporal
+
+    cap = synth_capture(scene, **SCENES[scene])
+    original, call = temporal.Shadows.__init__, temporal.Shadows.__call__
+    runs = {}
+    for masked in (True, False):
+        found = []
+
+        def init(self, *a, **k):
+            original(self, *a, **k)
+            assert self.nearer is not None and self.nearer[0].shape == self.state.views.gate.shape
+            if not masked:
+                self.nearer = None  # every pixel of the box
+
+        def record(self, occ, bufs):
+            ids = call(self, occ, bufs)
+            found.append(ids.copy())
+            return ids
+
+        monkeypatch.setattr(temporal.Shadows, "__init__", init)
+        monkeypatch.setattr(temporal.Shadows, "__call__", record)
+        out, rec = run_stream(cap, method="gvc", dynamic=True, seed_reset_share=1.0)
+        assert rec.stream.seeded_frames == len(out) - 1
+        runs[masked] = ([occ for occ, _, _ in out], found)
+    assert sum(len(ids) for ids in runs[False][1]) > 0  # the scenes hide voxels anew
+    assert len(runs[True][1]) == len(runs[False][1])
+    for a, b in zip(runs[True][1], runs[False][1]):
+        assert np.array_equal(a, b)
+    for n, (a, b) in enumerate(zip(runs[True][0], runs[False][0])):
+        assert np.array_equal(a, b), n
+
+
 def test_the_start_count_is_the_start(synth_capture, monkeypatch):
     """SeedReport.start_voxels (counted by the kernel that writes the start, plus what the detections add)
     is the number of voxels of the start the carving is handed, on every seeded frame set, detections
@@ -413,11 +450,13 @@ def test_update_gives_the_buffers_a_cast_gives():
     bufs = ItemBuffers(P, sizes, gate_before, grid.origin, grid.voxel_size)
     bufs.cast(before, surface_indices(before))
     gained, lost = np.zeros(grid.size, np.uint8), np.zeros(grid.size, np.uint8)
-    owner_before = bufs.owner.copy()
+    owner_before, tent_before = bufs.owner.copy(), bufs.tent.copy()
     box = np.tile(np.array([0, 0, 80, 60], np.int64), (4, 1))
     bounded = ItemBuffers(P, sizes, gate_before, grid.origin, grid.voxel_size)  # the same, rays from a box
     bounded.cast(before, surface_indices(before))
-    bufs.update(now, gate, box, seeding.added_indices(now, before), gained, lost)
+    nearer = np.zeros(gate.shape, np.uint8), np.zeros((4, 60, 2), np.int64)
+    nearer[1][:, :, 0] = 80
+    bufs.update(now, gate, box, seeding.added_indices(now, before), gained, lost, nearer=nearer)
     ijk = np.argwhere(now)
     corners = (grid.origin + ijk.min(0) * grid.voxel_size, grid.origin + (ijk.max(0) + 1) * grid.voxel_size)
     bounded.update(now, gate, box, seeding.added_indices(now, before), gained.copy() * 0, lost.copy() * 0,
@@ -451,6 +490,13 @@ def test_update_gives_the_buffers_a_cast_gives():
     assert moved.sum() > 100
     assert np.array_equal(np.flatnonzero(gained), np.unique(cast.owner[moved & seen]))
     assert np.array_equal(np.flatnonzero(lost), np.unique(owner_before[moved & (owner_before >= 0)]))
+    # where a ray now stops nearer (a new owner where none was, or a smaller entry), and the row spans
+    stops = (bufs.owner >= 0) & ((owner_before < 0) | (bufs.tent < tent_before))
+    assert stops.sum() > 50 and np.array_equal(nearer[0].astype(bool), stops)
+    for c, row in zip(*np.nonzero(stops.any(axis=2))):
+        cols = np.flatnonzero(stops[c, row])
+        assert tuple(nearer[1][c, row]) == (cols[0], cols[-1] + 1)
+    assert np.all(nearer[1][~stops.any(axis=2)] == (80, 0))
 
 
 def test_grid_scans_against_numpy():

@@ -346,9 +346,10 @@ class SeededStart:
         if bufs is None:  # a method without item buffers of its own (voxel coloring): cast them
             bufs = ItemBuffers(views.P, views.sizes, views.gate, grid.origin, grid.voxel_size)
             bufs.cast(start, surface_indices(start))
-        else:
+        else:  # (and where a ray now stops nearer: only there can the result hide what the previous saw)
+            nearer = (state.pixels("nearer", views.gate.shape), _empty_spans(views.gate.shape))
             bufs.update(start, views.gate, box, seeding.added_indices(start, state.previous, rows), gained, dirty,
-                        keep=state.keep_before(bufs), bounds=bounds)
+                        keep=state.keep_before(bufs), bounds=bounds, nearer=nearer)
         written = np.zeros((len(box), 4), np.int64)
         bad, n_bad, total = seeding.unexplained(foreground, bufs.owner, box, state.pixels("bad", foreground.shape),
                                                 written)
@@ -369,7 +370,7 @@ class SeededStart:
                                               seeding.NO_VOXELS))
             if more:
                 bufs.update(start, views.gate, box, seeding.added_indices(start, before_found, rows), gained, dirty,
-                            bounds=bounds)
+                            bounds=bounds, nearer=nearer if updated else None)
             added += more
             n_start += more
         # test the voxels that gained a pixel, those whose footprint holds a changed pixel, and the slab
@@ -378,11 +379,34 @@ class SeededStart:
         todo = seeding.marked_ids(gained, span)
         state.flagged("gained", todo)
         dirty[todo] = 1
-        more = Shadows(state, before.gate, box, hull, dirty, scale, span) if updated else None
+        more = None
+        if updated:
+            nearer_box = _span_boxes(nearer[1])
+            state.pixels_written("nearer", nearer_box)
+            more = Shadows(state, before.gate, box, hull, dirty, scale, span, (nearer[0], nearer_box))
         self.carry = Carry(todo, dirty, state.colours, state.ratios, state.spare, more)
         self.start, self.bufs = start, bufs
         carved_again = min(float(np.count_nonzero(blocks & candidates)) * seeding.BLOCK ** 3 / grid.size, 1.0)
         self.report = SeedReport(True, "", False, carved_again, share, added + int(counts[:, 1].sum()), n_start)
+
+
+def _empty_spans(shape: tuple) -> np.ndarray:
+    """(C, H, 2) int64 column spans [lo, hi) per image row, all empty (W, 0): ItemBuffers.update's."""
+    C, H, W = shape
+    spans = np.empty((C, H, 2), np.int64)
+    spans[:, :, 0], spans[:, :, 1] = W, 0
+    return spans
+
+
+def _span_boxes(spans: np.ndarray) -> np.ndarray:
+    """(C, 4) x, y, w, h boxes holding each camera's row spans (0 0 0 0: none)."""
+    boxes = np.zeros((len(spans), 4), np.int64)
+    for c in range(len(spans)):
+        rows = np.flatnonzero(spans[c, :, 1])
+        if len(rows):
+            x0, x1 = int(spans[c, rows, 0].min()), int(spans[c, rows, 1].max())
+            boxes[c] = (x0, rows[0], x1 - x0, rows[-1] + 1 - rows[0])
+    return boxes
 
 
 class Shadows:
@@ -396,8 +420,14 @@ class Shadows:
     where carving from scratch keeps it. Each voxel joins once a frame set, for SHADOW_ROUNDS rounds."""
 
     def __init__(self, state: StreamState, gate_before: np.ndarray, box: np.ndarray, hull: np.ndarray,
-                 dirty: np.ndarray, scale: float, span: tuple[int, int] | None = None):
+                 dirty: np.ndarray, scale: float, span: tuple[int, int] | None = None,
+                 nearer: tuple[np.ndarray, np.ndarray] | None = None):
+        """nearer: (mask, box): the pixels where the seeded start's buffers stop nearer than the previous
+        result's (ItemBuffers.update), and the (C, 4) box holding them: the first round reads only those
+        (elsewhere an owner is the old one or behind it, and the carving only moves owners back); None:
+        every pixel of `box`."""
         self.state, self.gate_before, self.box, self.hull, self.dirty = state, gate_before, box, hull, dirty
+        self.nearer = nearer
         self.scale = scale
         self.span = span  # where the voxels it flags can be (the hull's slabs)
         self.rounds = SHADOW_ROUNDS
@@ -417,8 +447,14 @@ class Shadows:
         # between rounds the carving only removes voxels, so an owner moves back (hiding less), and a
         # voxel it empties was refuted with this frame set's views, which only grow while nothing is
         # added: joined again, it would be carved again (the test is monotone)
-        bufs.shadows(self.state.owner_before, self.state.tent_before, self.gate_before,
-                     self.box if self.taken is None else self.taken, self.hull, occ, self.shadow)
+        if self.taken is not None:
+            box, only = self.taken, None
+        elif self.nearer is not None:
+            only, box = self.nearer
+        else:
+            box, only = self.box, None
+        bufs.shadows(self.state.owner_before, self.state.tent_before, self.gate_before, box, self.hull, occ,
+                     self.shadow, only)
         ids = seeding.marked_ids(self.shadow, self.span)
         self.shadow[ids] = 0
         self.state.flagged("shadow", ids[:0])

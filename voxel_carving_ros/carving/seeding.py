@@ -547,6 +547,10 @@ def warmup(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> None:
     changed_blocks(changed, bufs, P, sizes, grid, found)
     flags = np.zeros(grid.size, np.uint8)
     bufs.update(occ, bad, box, added_indices(occ, np.zeros_like(occ)), flags, flags.copy())
+    spans = np.zeros((len(P),) + bad.shape[1:2] + (2,), np.int64)
+    bufs.update(occ, bad, box, added_indices(occ, np.zeros_like(occ)), flags, flags.copy(),
+                nearer=(np.zeros_like(bad), spans))
     mark_owners(bufs.owner, bad, box, occ, 0, 16, BLOCK, np.zeros(grid.size, np.float32), 0.8, flags)
     marked_ids(flags)
     bufs.shadows(bufs.owner.copy(), bufs.tent.copy(), bad, box, occ, occ, flags)
+    bufs.shadows(bufs.owner.copy(), bufs.tent.copy(), bad, box, occ, occ, flags, np.zeros_like(bad))

@@ -243,7 +243,7 @@ _recast_kernel_serial = serial_twin(_recast_kernel)  # most rounds re-cast a few
 
 @nb.njit(cache=True, nogil=True, parallel=True)
 def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, flat, owner, tent, gained, lost,
-                   keep_owner, keep_tent, lo, hi):
+                   keep_owner, keep_tent, lo, hi, nearer, span):
     # The cast occupancy became occ by removing voxels (now empty in occ) and adding voxels (zadd: the
     # nearest corner depth of the added voxels covering each pixel, inf where none does). A ray's first
     # occupied voxel is then its old owner, if still there and no added voxel starts before it; a voxel
@@ -251,9 +251,13 @@ def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, fla
     # cast of occ. Outside roi (per camera) no pixel is gated, was, or is covered by an added voxel.
     # gained/lost[v] = 1 for the voxels that gained or lost a pixel; zadd is left all inf. keep_owner and
     # keep_tent (unless empty) get the buffers as they were, inside roi. flat: occ raveled, read at the old
-    # owner's linear index (unravelling it took three 64-bit divisions a pixel).
+    # owner's linear index (unravelling it took three 64-bit divisions a pixel). nearer (unless empty):
+    # 1 where the ray now stops nearer than before (a new owner where there was none, or an entry t below
+    # the old one), span[c, row] grown to hold those columns (only there can an owner hide what it did
+    # not: temporal.Shadows).
     C = owner.shape[0]
     keep = keep_owner.shape == owner.shape
+    near_out = nearer.shape == owner.shape
     rows = roi[:, 1] - roi[:, 0]
     starts = np.zeros(C + 1, np.int64)
     for c in range(C):
@@ -263,6 +267,7 @@ def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, fla
         while starts[c + 1] <= q:
             c += 1
         row = roi[c, 0] + q - starts[c]
+        n_lo, n_hi = owner.shape[2], 0  # the columns of this row that stop nearer
         for col in range(roi[c, 2], roi[c, 3]):
             old = owner[c, row, col]
             if keep:
@@ -295,6 +300,9 @@ def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, fla
                 dy = Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2]
                 dz = Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2]
                 w, t = march(centres[c, 0], centres[c, 1], centres[c, 2], dx, dy, dz, max(t0, 0.0), origin, s, occ)
+            if near_out and w >= 0 and (old < 0 or t < tent[c, row, col]):
+                nearer[c, row, col] = 1
+                n_lo, n_hi = min(n_lo, col), col + 1
             if w != old:
                 owner[c, row, col] = w
                 tent[c, row, col] = t
@@ -304,16 +312,21 @@ def _update_kernel(centres, Minv, roi, gate_old, gate, zadd, origin, s, occ, fla
                     lost[old] = 1
             elif w >= 0:
                 tent[c, row, col] = t
+        if near_out and n_hi > 0:
+            span[c, row, 0], span[c, row, 1] = min(span[c, row, 0], n_lo), max(span[c, row, 1], n_hi)
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _shadow_kernel(centres, Minv, box, gate_old, owner_old, tent_old, owner, tent, origin, s, hull, occ, shadow):
+def _shadow_kernel(centres, Minv, box, gate_old, owner_old, tent_old, owner, tent, origin, s, hull, occ, shadow, only):
     C, H = owner.shape[0], owner.shape[1]
+    masked = only.shape == owner.shape
     for q in nb.prange(C * H):
         c, row = q // H, q % H
         if row < box[c, 1] or row >= box[c, 1] + box[c, 3]:
             continue
         for col in range(box[c, 0], box[c, 0] + box[c, 2]):
+            if masked and not only[c, row, col]:
+                continue
             w, old = owner[c, row, col], owner_old[c, row, col]
             if w < 0 or not gate_old[c, row, col] or (old >= 0 and tent[c, row, col] >= tent_old[c, row, col]):
                 continue
@@ -425,6 +438,8 @@ def flagged(flags: np.ndarray) -> np.ndarray:
 NO_OWNER = np.zeros((0, 0, 0), np.int32)  # update without keeping the old buffers
 NO_BOUNDS = np.zeros(0)  # update without a box around the occupancy
 NO_TENT = np.zeros((0, 0, 0), np.float32)
+NO_MASK = np.zeros((0, 0, 0), np.uint8)  # update without recording where rays stop nearer; shadows over all of box
+NO_SPAN = np.zeros((0, 0, 2), np.int64)
 
 
 class ItemBuffers:
@@ -469,7 +484,8 @@ class ItemBuffers:
                      self.owner, self.tent)
 
     def update(self, occ: np.ndarray, gate: np.ndarray, box: np.ndarray, added_ijk: np.ndarray, gained: np.ndarray,
-               lost: np.ndarray, keep: tuple | None = None, bounds: tuple | None = None) -> np.ndarray:
+               lost: np.ndarray, keep: tuple | None = None, bounds: tuple | None = None,
+               nearer: tuple | None = None) -> np.ndarray:
         """Make the buffers those of a cast of `occ` under `gate`, from buffers cast (and kept) for an
         occupancy that differs from occ by the voxels `added_ijk` (N, 3; its surface voxels suffice: a
         ray meets a surface voxel first) and by voxels removed, and from another gate: only the pixels
@@ -479,7 +495,10 @@ class ItemBuffers:
         covers. keep: (owner, tent) arrays of the buffers' shape that get the buffers as they were before,
         inside that box (what the views saw, for temporal.Shadows), in the same pass. bounds: (lo, hi)
         world corners of a box holding every voxel of occ, where a newly gated pixel's ray starts (no
-        voxel lies before it; from the grid's edge, 92 steps a ray on `wave`)."""
+        voxel lies before it; from the grid's edge, 92 steps a ray on `wave`). nearer: (mask, span): the
+        (C, H, W) uint8 mask gets 1 where a ray now stops nearer than before (a new owner where there was
+        none, or a smaller entry t), and span (C, H, 2) int64 each row's columns [lo, hi) grown to hold
+        them (start it at (W, 0)): only there can these buffers hide what the old ones saw."""
         self._depth()
         roi = np.stack([box[:, 1], box[:, 1] + box[:, 3], box[:, 0], box[:, 0] + box[:, 2]], axis=1).astype(np.int64)
         roi[box[:, 3] == 0] = (self.owner.shape[1], 0, self.owner.shape[2], 0)  # empty: grown by the covers
@@ -489,19 +508,21 @@ class ItemBuffers:
         roi[:, 1] = np.maximum(roi[:, 1], roi[:, 0])
         keep_owner, keep_tent = (NO_OWNER, NO_TENT) if keep is None else keep
         lo, hi = (NO_BOUNDS, NO_BOUNDS) if bounds is None else (np.asarray(b, np.float64) for b in bounds)
+        mask, span = (NO_MASK, NO_SPAN) if nearer is None else nearer
         _update_kernel(self.centres, self.Minv, roi, self.gate, gate, self._zadd, self.origin, self.s, occ,
-                       occ.reshape(-1), self.owner, self.tent, gained, lost, keep_owner, keep_tent, lo, hi)
+                       occ.reshape(-1), self.owner, self.tent, gained, lost, keep_owner, keep_tent, lo, hi, mask, span)
         self.gate = gate
         return np.stack([roi[:, 2], roi[:, 0], np.maximum(roi[:, 3] - roi[:, 2], 0), roi[:, 1] - roi[:, 0]], axis=1)
 
     def shadows(self, owner_old: np.ndarray, tent_old: np.ndarray, gate_old: np.ndarray, box: np.ndarray,
-                hull: np.ndarray, occ: np.ndarray, out: np.ndarray) -> None:
+                hull: np.ndarray, occ: np.ndarray, out: np.ndarray, only: np.ndarray | None = None) -> None:
         """out[v] = 1 (uint8 over the grid) for the hull voxels empty in occ that these buffers hide from a
         view the old buffers (owner_old, tent_old under gate_old) did not: behind a nearer owner, up to
         the old one. Such a voxel lost a view, so it may be consistent now. box: (C, 4) x, y, w, h
-        holding the gates."""
+        holding the gates; only: a (C, H, W) uint8 mask, the pixels to read (update's `nearer`: no other
+        pixel stops nearer than before), or None: all in box."""
         _shadow_kernel(self.centres, self.Minv, np.asarray(box, np.int64), gate_old, owner_old, tent_old, self.owner,
-                       self.tent, self.origin, self.s, hull, occ, out)
+                       self.tent, self.origin, self.s, hull, occ, out, NO_MASK if only is None else only)
 
     def recast(self, occ: np.ndarray, carved: np.ndarray, flags: np.ndarray) -> np.ndarray:
         """After `carved` (linear indices) were emptied in `occ`: re-cast the pixels they owned (all in
