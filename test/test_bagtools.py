@@ -572,6 +572,15 @@ def test_demo_refuses_its_input_and_foreign_files_but_reruns(tmp_path, capsys, m
     (tmp_path / "d" / "notes.txt").write_text("mine")
     _refused(capsys, args + ["--overwrite"], "notes.txt", "not written by this command")
     assert (tmp_path / "d" / "notes.txt").read_text() == "mine"
+    # a render-named file in OUT/ without a demo's OUT.mcap beside it is the user's: refused, kept
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "frame_000000.png").write_bytes(b"mine")
+    _refused(capsys, ["demo", "--bag", "X.mcap", "--out", "r", "--set", "resolution=24"], "r: exists", "--overwrite")
+    assert (tmp_path / "r" / "frame_000000.png").read_bytes() == b"mine" and not (tmp_path / "r.mcap").exists()
+    # --out OUT.mcap names OUT.mcap and OUT/, not OUT.mcap.mcap
+    assert main(["demo", "--bag", "X.mcap", "--out", "e.mcap", "--set", "resolution=24"]) == 0
+    assert "renders: e/frame_" in capsys.readouterr().out.replace(str(tmp_path) + "/", "")
+    assert (tmp_path / "e.mcap").is_file() and (tmp_path / "e").is_dir() and not (tmp_path / "e.mcap.mcap").exists()
 
 
 def test_demo_renders_from_raw_images_too(cap_dir, tmp_path, capsys, monkeypatch):

@@ -181,6 +181,20 @@ def test_eval_reports_truth_outside_the_box(capfd, synth_capture, tmp_path):
         assert (max(shares) > 0.01) == outside and ("outside the reconstructed box" in err) == outside, err
 
 
+def test_eval_scores_no_frame_whose_truth_lies_all_outside_the_box(capfd, synth_capture, tmp_path):
+    """A box that holds none of the truth: an empty result against an empty truth would score 1.0; eval
+    says it has nothing to score (exit 2, naming the results), and writes no scores."""
+    cap = synth_capture("moving", n_cameras=3, frames=2)
+    empty = tmp_path / "empty"
+    assert run(capfd, ["reconstruct", cap, "--out", empty, "--resolution", "16",
+                       "--bounds", "0.4", "0.4", "0.9", "0.5", "0.5", "1.0"])[0] == 0
+    capfd.readouterr()
+    code, printed, err = run(capfd, ["eval", empty, "--truth", cap, "--json", tmp_path / "m.json"])
+    assert code == 2 and "1.0000" not in printed, (printed, err)
+    assert "not scored" in err and f"{empty}: the truth of every frame lies outside the reconstructed box" in err
+    assert not (tmp_path / "m.json").exists()
+
+
 def test_outside_share():
     truth = VoxelGrid.auto([0, 0, 0], [1, 1, 1], 4)
     occ = np.ones(truth.shape, np.uint8)

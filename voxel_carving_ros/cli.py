@@ -410,6 +410,7 @@ def cmd_eval(args) -> int:
         print(f"warning: {result_dir} was carved from {carved_from} (its metrics.json), not from {cap_dir}: the "
               f"scores compare another capture's results with this truth", file=sys.stderr)
     rows = []
+    skipped_outside = 0
     for f in files:
         truth_path = cap_dir / "truth" / f.name
         if not truth_path.is_file():
@@ -422,8 +423,18 @@ def cmd_eval(args) -> int:
                 raise CaptureError(f"{truth_path}: no array '{args.key}' (has occupancy"
                                    f"{''.join(', ' + k for k in extra if extra[k].ndim == 3)})")
             t_occ = extra[args.key]
-        m = compare(occ, resample(t_occ, t_grid, grid))
+        inside = resample(t_occ, t_grid, grid)
+        if not inside.any() and np.any(t_occ):
+            # an empty box against an empty box would score 1.0: nothing of the truth is looked at
+            print(f"warning: {f}: none of the truth of frame '{f.stem}' lies inside the reconstructed box "
+                  f"{tuple(np.round(grid.min, 3))} .. {tuple(np.round(grid.max, 3))}; not scored", file=sys.stderr)
+            skipped_outside += 1
+            continue
+        m = compare(occ, inside)
         rows.append({"frame": f.stem, **m, "truth_outside": outside_share(t_occ, t_grid, grid)})
+    if not rows and skipped_outside:
+        raise CaptureError(f"{result_dir}: the truth of every frame lies outside the reconstructed box: nothing to "
+                           f"score (reconstruct with --bounds around the object)")
     if not rows:
         raise CaptureError(f"{cap_dir}/truth: no truth matches any result in {result_dir}")
     print(f"{'frame':>12} {'IoU':>7} {'precision':>9} {'recall':>7} {'outside':>7}   (against truth '{args.key}'; "
@@ -658,13 +669,14 @@ def cmd_demo(args) -> int:
     from .ros.convert import compressed_to_rgb, image_to_rgb, read_pointcloud2, stamp_ns
 
     bag = Path(args.bag) if args.bag else find_sample_bag()
-    out_bag, out_dir = Path(f"{args.out}.mcap"), Path(args.out)
+    out = str(args.out)[:-len(".mcap")] if str(args.out).endswith(".mcap") else str(args.out)  # OUT.mcap given
+    out_bag, out_dir = Path(f"{out}.mcap"), Path(out)
     sources = [bag] + _param_files(args)
     # decided before any work: OUT.mcap and OUT/ are never an input, in one or holding one; OUT/ holds
-    # nothing but demo's renders; an existing OUT.mcap is replaced when an earlier demo wrote it
-    check_output(out_dir, sources, overwrite=True)
-    check_folder(out_dir, DEMO_RENDERS, overwrite=True)
+    # nothing but demo's renders; both are replaced when an earlier demo wrote OUT.mcap (or --overwrite)
     replace = args.overwrite or _written_by_demo(out_bag)
+    check_output(out_dir, sources, overwrite=True)
+    check_folder(out_dir, DEMO_RENDERS, overwrite=replace)
     check_output(out_bag, sources, overwrite=True)
     if out_bag.exists() and not replace:
         raise OutputError(f"{out_bag}: exists and was not written by demo (no {DEMO_MARK} attachment); choose "
@@ -1044,9 +1056,11 @@ def build_parser() -> argparse.ArgumentParser:
     d = sub.add_parser("demo", help="process the bundled sample bag; write demo_out.mcap and PNG renders")
     d.add_argument("--bag", help="another bag (default: bags/sample.mcap)")
     d.add_argument("--out", default="demo_out",
-                   help="writes OUT.mcap and OUT/frame_*.png; a rerun replaces them (an OUT.mcap that demo did not "
-                        "write needs --overwrite; an input, or other files in OUT, are never replaced)")
-    d.add_argument("--overwrite", action="store_true", help="also replace an OUT.mcap that demo did not write")
+                   help="writes OUT.mcap and OUT/frame_*.png (--out OUT.mcap: the same); a rerun replaces them (an "
+                        "OUT.mcap that demo did not write, or renders in OUT without it, need --overwrite; an input, "
+                        "or other files in OUT, are never replaced)")
+    d.add_argument("--overwrite", action="store_true",
+                   help="also replace an OUT.mcap, and OUT/frame_*.png, that demo did not write")
     carve_options(d)
     d.set_defaults(func=cmd_demo)
 
