@@ -195,6 +195,32 @@ def test_eval_scores_no_frame_whose_truth_lies_all_outside_the_box(capfd, synth_
     assert not (tmp_path / "m.json").exists()
 
 
+def test_preview_of_an_empty_result_says_so(capfd, tmp_path):
+    """An empty result previews as an empty box: written (it is what was carved), with a warning that
+    names the file rather than a silent blank image."""
+    grid = VoxelGrid.auto([0, 0, 0], [1, 1, 1], 8)
+    save_result(tmp_path / "000000", np.zeros(grid.shape, np.uint8), grid, None)
+    code, printed, err = run(capfd, ["preview", tmp_path / "000000.npz", "-o", tmp_path / "p.png"])
+    assert code == 0 and (tmp_path / "p.png").is_file() and "wrote" in printed
+    assert f"{tmp_path / '000000.npz'}: 0 occupied voxels" in err
+
+
+def test_frames_by_name_index_or_slice():
+    """--frames: a frame's name selects it; a leading-zero number that names no frame is refused (it is
+    not the index it would parse as); indices and slices as in Python."""
+    from voxel_carving_ros.capture import CaptureError, select_frames
+
+    frames = ["000000", "000001", "000002", "000004", "000005"]  # frame 000003 is missing
+    assert select_frames(frames, "000004") == ["000004"]
+    assert select_frames(frames, "3") == ["000004"] and select_frames(frames, "-1") == ["000005"]
+    assert select_frames(frames, "1:3") == ["000001", "000002"] and select_frames(frames, "-2:") == frames[-2:]
+    assert select_frames(frames, "0") == ["000000"]
+    with pytest.raises(CaptureError, match="--frames 000003: no frame named '000003'"):
+        select_frames(frames, "000003")
+    with pytest.raises(CaptureError, match="--frames x"):
+        select_frames(frames, "x")
+
+
 def test_outside_share():
     truth = VoxelGrid.auto([0, 0, 0], [1, 1, 1], 4)
     occ = np.ones(truth.shape, np.uint8)

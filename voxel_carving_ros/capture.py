@@ -165,16 +165,25 @@ class Capture:
 
 
 def select_frames(frames: list[str], spec: str | None) -> list[str]:
-    """Python-style slice `A:B` (indices into the sorted frame list) or a single index."""
+    """Python-style slice `A:B` (indices into the sorted frame list), a frame's name, or a single index. A
+    number with a leading zero that names no frame is refused: frame names are such numbers, and taking
+    000003 for the fourth frame of a capture without a frame 000003 would carve another frame."""
     if not spec:
         return frames
+    if spec in frames:
+        return [spec]
+    if ":" not in spec and spec.lstrip("-").startswith("0") and spec.lstrip("-") != "0":
+        shown = ", ".join(frames[:5]) + (", ..." if len(frames) > 5 else "")
+        raise CaptureError(f"--frames {spec}: no frame named '{spec}' (frames: {shown}); an index into the sorted "
+                           f"frames has no leading zero")
     try:
         if ":" in spec:
             a, b = spec.split(":", 1)
             return frames[slice(int(a) if a else None, int(b) if b else None)]
         return [frames[int(spec)]]
     except (ValueError, IndexError):
-        raise CaptureError(f"--frames: expected A:B or an index into {len(frames)} frames, got {spec!r}") from None
+        raise CaptureError(f"--frames {spec}: expected A:B, an index into {len(frames)} frames, or a frame's "
+                           f"name") from None
 
 
 def save_truth(path: Path, occupancy: np.ndarray, grid: VoxelGrid, **extra) -> None:

@@ -480,6 +480,8 @@ def cmd_preview(args) -> int:
     inputs = [args.result] + ([args.capture] if args.capture else [])
     check_output(args.out, inputs, args.overwrite)  # refused before anything is read
     occ, grid, extra = load_truth(Path(args.result))
+    if not occ.any():
+        print(f"warning: {args.result}: 0 occupied voxels; the views show an empty box", file=sys.stderr)
     r = Reconstruction(occ, grid)
     if "colours" in extra:
         ijk = r.surface()
@@ -952,7 +954,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"voxels along the longest edge when auto (default: {CarverParams().resolution})")
     r.add_argument("--bounds", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
                    help="working volume in the rig frame, metres (default: the rig's volume)")
-    r.add_argument("--frames", default=None, help="A:B slice of the sorted frames (default: all)")
+    r.add_argument("--frames", default=None,
+                   help="A:B slice of the sorted frames (indices, as in Python; a negative start as --frames=-2:), "
+                        "one index, or one frame's name (default: all)")
     r.add_argument("--silhouettes", choices=("masks", "background", "threshold", "none"), default=None,
                    help="silhouette source (default: masks)")
     r.add_argument("--outside", choices=("carve", "keep"), default=None,
