@@ -116,6 +116,26 @@ def test_process_says_it_falls_back_to_background_silhouettes(tmp_path, capsys):
     assert "warning" not in err and "[INFO]" not in err
 
 
+def test_process_refuses_masks_the_user_asked_for_where_the_bag_has_none(tmp_path, capsys):
+    """silhouettes: masks given by the user (--set, a params file) on a bag without mask topics is
+    refused, naming the bag and where it was asked, as reconstruct refuses a capture without masks; a
+    later --set for another source wins."""
+    pytest.importorskip("rclpy")
+    bag = ROOT / "bags" / "sample.mcap"
+    pfile = tmp_path / "p.yaml"
+    pfile.write_text("voxel_carver:\n  ros__parameters:\n    silhouettes: masks\n")
+    asks = ((["--set", "silhouettes=masks"], "--set silhouettes=masks"),
+            (["--params", str(pfile)], f"--params {pfile}"))
+    for extra, where in asks:
+        code = main(["process", str(bag), "-o", str(tmp_path / "o.mcap")] + extra)
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.strip().splitlines()) == 1, err
+        assert f"{bag}: no mask topics for the rig's cameras, and {where} asks for silhouettes: masks" in err
+        assert not (tmp_path / "o.mcap").exists()
+    assert main(["process", str(bag), "-o", str(tmp_path / "o.mcap"), "--params", str(pfile),
+                 "--set", "silhouettes=background", "--set", "resolution=24"]) == 0
+
+
 def test_node_executables_without_ros_say_what_to_install(monkeypatch, capsys):
     """`carver_node` from a core-only install (`pip install .`): one line, not a ModuleNotFoundError."""
     import importlib.util

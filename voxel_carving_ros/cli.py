@@ -387,6 +387,17 @@ def _given(args, name: str, flag) -> bool:
             or args.params is not None and _params_file_gives(args.params, name))
 
 
+def _masks_asked(args) -> str | None:
+    """Where the user asked for silhouettes: masks themselves (--set, a --params file), or None."""
+    for item in reversed(args.set or []):  # the last --set of it decides, over a params file
+        name, _, value = item.partition("=")
+        if name.strip() == "silhouettes":
+            return f"--set {item}" if value.strip() == "masks" else None
+    if args.params is not None and params_file_values(args.params).get("silhouettes") == "masks":
+        return f"--params {args.params}"
+    return None
+
+
 def _params_file_gives(path, name: str) -> bool:
     """Whether a params file (read and checked by CarverParams.from_yaml before) gives parameter `name`,
     rather than leaving it to its default."""
@@ -589,7 +600,7 @@ def cmd_process(args) -> int:
                      args.overwrite) as tmp:
         st = process_bag(args.bag, tmp, params, rig_file=args.rig, copy_inputs=args.copy_inputs,
                          report=lambda line: print(f"warning: {line}", file=sys.stderr),
-                         info=lambda line: print(line, file=sys.stderr))
+                         info=lambda line: print(line, file=sys.stderr), masks_asked=_masks_asked(args))
         if not st["clouds"]:  # nothing carved: no output, and say why (the bag is kept as it was)
             why = "; ".join(f"{label}: {_counts(st[key])}" for key, label in _SUMMARY if st.get(key))
             raise CaptureError(f"{args.bag}: no frame set carved from {st['sets']} formed"
@@ -685,7 +696,8 @@ def cmd_demo(args) -> int:
                           f"another --out or give --overwrite to replace it")
     meta = bag_attachments(bag)
     # every occupied voxel, not just the surface, so the table below scores volumes against the truth
-    params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96), print)
+    params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96), print,
+                                 _masks_asked(args))
     grid = grid_for(meta.rig, params)  # (its own defaults: 96 voxels, every occupied voxel in the clouds)
     print(f"demo: {bag} ({bag.stat().st_size / 1e6:.1f} MB): {len(meta.rig.cameras)} cameras, "
           f"{len(meta.frames) or '?'} frame sets; carving {'x'.join(map(str, grid.shape))} voxels "

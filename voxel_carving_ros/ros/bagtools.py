@@ -277,13 +277,18 @@ def absent_cameras(path, rig: Rig, p: CarverParams) -> tuple[dict, dict]:
     return absent, uncoloured
 
 
-def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None) -> CarverParams:
+def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None, asked: str | None = None) -> CarverParams:
     """The offline default `masks` means, in a bag: its mask topics if it has them, else background
-    subtraction (said through `report`: the user asked for masks)."""
+    subtraction (said through `report`). asked: where the user gave `silhouettes: masks` themselves
+    (a --set, a params file): then a bag without mask topics is refused, as `reconstruct` refuses a
+    capture without masks, instead of carving something else than was asked for."""
     p = p.validate()
     if p.silhouettes == "masks":
         if _has_mask_topics(path, meta.rig):
             return p.replace(silhouettes="mask_topic")
+        if asked:
+            raise BagError(f"{path}: no mask topics for the rig's cameras, and {asked} asks for silhouettes: masks "
+                           f"(leave it out for background subtraction, or set silhouettes: background or threshold)")
         p = p.replace(silhouettes="background")
         if report is not None:
             source = (f"the images in background_dir {p.background_dir}" if p.background_dir
@@ -294,15 +299,17 @@ def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None) -> Car
 
 
 def process_bag(path, out, params: CarverParams | None = None, rig_file=None, copy_inputs: bool = False,
-                compression: str = "zstd", report=print, progress=None, info=None, attachments=None) -> dict:
+                compression: str = "zstd", report=print, progress=None, info=None, attachments=None,
+                masks_asked: str | None = None) -> dict:
     """Run the carver on every frame set of a bag; write occupancy, markers and diagnostics. `report`
     gets what went wrong, `info` what was decided for the user (silhouettes from background);
-    `attachments` (name -> bytes) go into the output beside the rig."""
+    `attachments` (name -> bytes) go into the output beside the rig; masks_asked: as
+    resolve_silhouettes' `asked`."""
     from .carver_node import CarverNode
     from .diagnostics import carver_diagnostics
 
     meta = bag_attachments(path, rig_file)
-    p = resolve_silhouettes(path, meta, params or CarverParams(), info)
+    p = resolve_silhouettes(path, meta, params or CarverParams(), info, masks_asked)
     absent, uncoloured = absent_cameras(path, meta.rig, p)
     for why in uncoloured.values():  # carved from its masks; colours need every camera's image
         report(f"{path}: {why}: the clouds are not coloured")
