@@ -325,7 +325,8 @@ def cmd_reconstruct(args) -> int:
             "carve_ms_median": statistics.median(carve)}, indent=1))
     st, out = rec.stream, Path(args.out)
     print(f"wrote {len(records)} frame(s) to {out}: occupied voxels median "
-          f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms"
+          f"{int(statistics.median(r['occupied'] for r in records))}, carve median {statistics.median(carve):.1f} ms "
+          f"(visual hull{' + ' + params.method if params.method != 'visual_hull' else ''})"
           + (f"; seeded {st.seeded_frames}/{st.frames} frame(s), {st.resets} reset(s), {st.detections} voxel(s) "
              f"new in the silhouettes or unexplained"
              if params.dynamic and photo and len(records) > 1 else ""))
@@ -699,10 +700,10 @@ def cmd_demo(args) -> int:
     params = resolve_silhouettes(bag, meta, _params_from(args, output_voxels="all", resolution=96), print,
                                  _masks_asked(args))
     grid = grid_for(meta.rig, params)  # (its own defaults: 96 voxels, every occupied voxel in the clouds)
+    which = "every occupied voxel" if params.output_voxels == "all" else "the surface voxels"
     print(f"demo: {bag} ({bag.stat().st_size / 1e6:.1f} MB): {len(meta.rig.cameras)} cameras, "
           f"{len(meta.frames) or '?'} frame sets; carving {'x'.join(map(str, grid.shape))} voxels "
-          f"(clouds of {'every occupied' if params.output_voxels == 'all' else 'the surface'} voxel) with silhouettes "
-          f"from {params.silhouettes}")
+          f"(clouds of {which}) with silhouettes from {params.silhouettes}")
     t = time.perf_counter()
     # OUT.mcap and OUT/ are written beside their names and renamed into place together at the end: an
     # interrupted or failed demo leaves both or neither (an earlier run's as they were)

@@ -289,10 +289,14 @@ def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None, asked:
         if asked:
             raise BagError(f"{path}: no mask topics for the rig's cameras, and {asked} asks for silhouettes: masks "
                            f"(leave it out for background subtraction, or set silhouettes: background or threshold)")
+        if not p.background_dir and not meta.backgrounds:
+            damage = f"{meta.problems[0]}; and it has" if meta.problems else f"{path}:"  # (the damage first)
+            raise BagError(f"{damage} no mask topics for the rig's cameras and no background images (attachments) "
+                           f"to subtract: set background_dir, or silhouettes: threshold for a dark backdrop")
         p = p.replace(silhouettes="background")
         if report is not None:
             source = (f"the images in background_dir {p.background_dir}" if p.background_dir
-                      else "the bag's background images" if meta.backgrounds else "background images")
+                      else "the bag's background images")
             report(f"{path} has no mask topics for the rig's cameras: silhouettes from background subtraction "
                    f"of {source} (--set silhouettes=threshold for a dark backdrop)")
     return p

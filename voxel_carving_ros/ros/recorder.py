@@ -413,7 +413,7 @@ def _record(args, out: Path) -> int:
         ex = SingleThreadedExecutor(context=ctx)
         ex.add_node(rec)
         what = "all topics" if args.all else ", ".join(rec.topics)
-        print(f"recording {what} into {args.output} ({args.compression}); Ctrl-C to stop", file=sys.stderr)
+        print(f"recording {what} into {args.output} (compression: {args.compression}); Ctrl-C to stop", file=sys.stderr)
         deadline = None if args.duration is None else time.monotonic() + args.duration
         try:
             while not stop.is_set() and ctx.ok() and (deadline is None or time.monotonic() < deadline):
