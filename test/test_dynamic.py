@@ -812,7 +812,7 @@ def test_node_restarts_a_stream_when_its_cameras_come_back(env, synth_capture):
     assert len(h.clouds) > n
 
 
-def test_node_reports_seeding_and_resets(env, synth_capture):
+def test_node_reports_seeding_and_resets(env, synth_capture, monkeypatch):
     pytest.importorskip("rclpy")
     from test_carver_node import Harness
 
@@ -835,10 +835,20 @@ def test_node_reports_seeding_and_resets(env, synth_capture):
     h.frame(3)
     assert h.wait(4)
     v = values()
-    assert int(v["seed.resets"]) == 1 and v["seed.last_reset"] == "~/reset"
+    assert int(v["seed.resets"]) == 1 and v["seed.last_reset"] == "~/reset" and v["seed.last_reason"] == "~/reset"
     h.frame(4)
     assert h.wait(5)
-    assert int(values()["seed.seeded_frames"]) == 3
+    assert int(values()["seed.seeded_frames"]) == 3 and values()["seed.last_reason"] == ""
+    # where seeding costs more than scratch the stream carves from scratch for a while: the reason shows
+    from voxel_carving_ros import temporal
+
+    monkeypatch.setattr(temporal, "COST_MARGIN", 0.0)
+    for f in (5, 6):
+        h.frame(f)
+        assert h.wait(f + 1)
+    v = values()
+    assert v["seed.last_reason"].startswith("from scratch once, to weigh seeding's cost"), v["seed.last_reason"]
+    assert int(v["seed.seeded_frames"]) == 4 and int(v["seed.resets"]) == 1
 
 
 def test_node_parameter_changes_reset_streams_only_where_the_carving_changes(env, synth_capture):

@@ -433,3 +433,28 @@ def test_pending_set_survives_a_queue_of_one_and_a_pause():
     clock.t += 0.6  # both silent: paused, nothing is coming that could do better
     assert pairs(sync.poll()) == [(("a", 33), ("b", 35))]
     assert not any(st.drops for st in sync.stats.values())
+
+
+def test_rate_meter_reads_the_rate_and_falls_when_the_source_stops():
+    """RateMeter (the per-camera and output rate_hz of /diagnostics): a steady 10 Hz source reads 10 Hz
+    to one interval in the window; once it stops, the rate falls and reaches 0, never holding the old
+    rate; a burst after a stall reads no more than its ticks over the time since they began."""
+    from voxel_carving_ros.stats import RateMeter
+
+    now = [0.0]
+    meter = RateMeter(window=2.0, clock=lambda: now[0])
+    for n in range(50):  # 5 s at 10 Hz
+        now[0] = n * 0.1
+        meter.tick()
+    assert 9.5 <= meter.rate() <= 10.0 + 1e-9
+    rates = []
+    for dt in (0.5, 1.0, 1.5, 1.95, 2.5):  # stopped at t = 4.9
+        now[0] = 4.9 + dt
+        rates.append(meter.rate())
+    assert all(a > b for a, b in zip(rates, rates[1:-1])) and rates[0] < 9.0, rates
+    assert rates[-1] == 0.0
+    now[0] = 20.0
+    for _ in range(20):  # 20 messages at once after the stall, then 0.5 s of nothing
+        meter.tick()
+    now[0] = 20.5
+    assert meter.rate() <= 19 / 0.5 + 1e-9

@@ -26,11 +26,15 @@ class RateMeter:
             self._trim(now)
 
     def rate(self) -> float:
+        """Ticks per second: the intervals in the window over the time from its first tick to now (not to
+        the last tick), so that a source that stopped falls towards 0 instead of holding its rate until
+        its ticks leave the window; a steady one reads at most one interval in (ticks - 1) low."""
         with self._lock:
-            self._trim(self.clock())
+            now = self.clock()
+            self._trim(now)
             if len(self._t) < 2:
                 return 0.0
-            return (len(self._t) - 1) / max(self._t[-1] - self._t[0], 1e-9)
+            return (len(self._t) - 1) / max(now - self._t[0], 1e-9)
 
     def since_last(self) -> float:
         """Seconds since the last event (inf: none yet)."""

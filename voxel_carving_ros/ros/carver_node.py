@@ -109,7 +109,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         # moving scenes: what seeding from the previous frame set did (the streams' state lives in the
         # reconstructors, one per camera subset; these counters outlive them)
         self.seeding = {"seeded_frames": 0, "resets": 0, "detections": 0, "last_reset": "", "carved_again_share": 1.0,
-                        "unexplained_share": 0.0}
+                        "unexplained_share": 0.0, "last_reason": ""}
         # why the next stream starts from scratch, until each worker's next reconstructor has said so
         self._reset_reason: str | None = "first frame set"
         self._reason_told: set = set()
@@ -661,6 +661,9 @@ class CarverNode(parameters.NamesUndeclared, Node):
         sd["carved_again_share"], sd["unexplained_share"] = seed.seed_share, seed.unexplained_share
         sd["detections"] += seed.detections
         sd["seeded_frames"] += seed.seeded
+        # why the last frame set was carved from scratch ('' when seeded): a pause because seeding cost
+        # more than scratch, dynamic off, visual_hull, a reset
+        sd["last_reason"] = seed.reason
         if seed.reset and self.processed > 1:
             sd["resets"] += 1
             sd["last_reset"] = seed.reason
