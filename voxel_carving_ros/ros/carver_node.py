@@ -289,10 +289,13 @@ class CarverNode(parameters.NamesUndeclared, Node):
     def _lost_cb(self, link: CameraLink):
         def cb(info):
             link.lost = int(info.total_count)
+            # on a reliable link, publishing reliable is what it does already: only the profile helps
+            other = "" if link.reliability == "reliable" else ", or to publish reliable"
             self._warn_once(("lost", link.topic),
                             f"{link.topic}: the transport lost {link.lost} messages so far on this {link.reliability} "
-                            f"link; large images between processes on one host need the publisher to run with "
-                            f"FASTRTPS_DEFAULT_PROFILES_FILE=$(voxel-carving fastdds-profile), or to publish reliable "
+                            f"link; images between processes on one host (large ones, or several moderate ones a "
+                            f"frame set: Fast DDS's shared memory segment is 512 KB) need the publisher to run with "
+                            f"FASTRTPS_DEFAULT_PROFILES_FILE=$(voxel-carving fastdds-profile){other} "
                             f"(README: Large images between processes)", period=30.0)
         return cb
 
