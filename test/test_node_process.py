@@ -330,3 +330,35 @@ def test_replay_ended_by_ctrl_c(tmp_path, monkeypatch):
         executor.shutdown()
         node.destroy_node()
         rclpy.shutdown(context=ctx)
+
+
+@pytest.mark.parametrize("sig,when", [("SIGINT", "compiling the numba kernels"), ("SIGTERM", "compiling the numba"),
+                                      ("SIGINT", "subscribed")])
+def test_a_signal_during_the_first_compile_stops_the_node_at_once(synth_capture, tmp_path, sig, when):
+    """A first run compiles the kernels in the node's constructor (minutes with the photo methods):
+    Ctrl-C or SIGTERM then stopped it only when the compile was done, and it went on to start. Now it
+    exits within seconds, rc 0, without a traceback, during the compile (its notice logged) or while
+    the topics are subscribed before it (an empty numba cache: a compile of minutes if not heeded)."""
+    import signal
+
+    cap = synth_capture("moving", n_cameras=3, frames=2)
+    env = dict(_node_env(7 + (sig == "SIGTERM") + 2 * (when == "subscribed")),
+               NUMBA_CACHE_DIR=str(tmp_path / "empty_numba_cache"))
+    node = _start_node({"rig_file": str(cap / "rig.yaml"), "method": "gvc", "resolution": 24}, tmp_path, env)
+    lines = []
+    deadline = time.monotonic() + 120
+    for line in node.stdout:
+        lines.append(line)
+        if when in line or time.monotonic() > deadline:
+            break
+    assert any(when in ln for ln in lines), "".join(lines)
+    t = time.monotonic()
+    node.send_signal(getattr(signal, sig))
+    try:
+        out = node.communicate(timeout=20)[0]
+    except subprocess.TimeoutExpired:
+        node.kill()
+        pytest.fail(f"carver_node still compiling 20 s after {sig}")
+    out = "".join(lines) + out
+    assert node.returncode == 0 and time.monotonic() - t < 20, out
+    assert "Traceback" not in out and "numba kernels ready" not in out and "carving 3 cameras" not in out, out

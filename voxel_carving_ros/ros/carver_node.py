@@ -43,7 +43,7 @@ from ..stats import RateMeter, Samples
 from ..sync import ApproxTimeSync, FrameSet
 from . import cdr, parameters
 from .qos import NO_PUBLISHER, PUBLISHER_GONE, CameraLink, camera_qos
-from .spin import name_os_thread, run_node
+from .spin import name_os_thread, run_node, run_until_shutdown
 from .taker import Taker
 from .convert import (ConversionError, box_lines, camera_info_intrinsics, compressed_to_mono, compressed_to_rgb,
                       cube_list, image_to_mono, image_to_rgb, marker_array_cdr, mono_to_image_msg, pointcloud2_msg,
@@ -173,7 +173,8 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self._workers: list = []
         if self.rig.has_intrinsics:
             with notice_if_slow(COMPILE_NOTICE_S, lambda: self.get_logger().info(COMPILE_NOTICE)):
-                t = Reconstructor(self.rig, self.params).warmup()
+                # (Ctrl-C and SIGTERM end a first run's compile at once, not minutes later)
+                t = run_until_shutdown(Reconstructor(self.rig, self.params).warmup, self.context)
             self.get_logger().info(f"numba kernels ready in {t:.2f} s")
         if threaded:
             n = self.params.workers

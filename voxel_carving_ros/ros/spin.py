@@ -21,6 +21,37 @@ from .transport import use_large_image_profile
 CONFIG_ERRORS = (InputError, OSError, ParameterException, InvalidTopicNameException)
 
 
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C or SIGTERM shut the context down while the node was being built (run_until_shutdown)."""
+
+
+def run_until_shutdown(fn, context, poll_s: float = 0.1):
+    """fn() on a thread of its own while this one watches `context`: its result (or its exception), or
+    Interrupted as soon as a signal shuts the context down. rclpy's handlers only shut the context down,
+    so a node that compiles its kernels in its constructor (minutes on a first run) would otherwise
+    ignore Ctrl-C and SIGTERM until it is done, then start as if nothing happened. The thread is a
+    daemon: left behind, it ends with the process."""
+    import threading
+
+    out: dict = {}
+
+    def target():
+        try:
+            out["value"] = fn()
+        except BaseException as e:  # handed to the caller, raised there
+            out["error"] = e
+
+    thread = threading.Thread(target=target, name="vc_warmup", daemon=True)
+    thread.start()
+    while thread.is_alive():
+        thread.join(poll_s)
+        if thread.is_alive() and not context.ok():
+            raise Interrupted()
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
 def name_os_thread(name: str) -> None:
     """Give the calling thread an OS name (Linux; `top -H` and profilers show it). A no-op elsewhere."""
     try:
@@ -92,9 +123,10 @@ def run_node(make_node, program: str, args=None, usage: str | None = None) -> in
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except RCLError:
-        # a callback that was publishing when SIGTERM/Ctrl-C shut the context down (rcl: "context is
-        # invalid") is the shutdown, not a bug; with the context still up it is one, and keeps its traceback
-        if node is None or node.context.ok():
+        # a callback that was publishing, or the node's constructor subscribing, when SIGTERM/Ctrl-C shut
+        # the context down (rcl: "context is invalid") is the shutdown, not a bug; with the context still
+        # up it is one, and keeps its traceback
+        if rclpy.ok() if node is None else node.context.ok():
             raise
     finally:
         if node is not None:
