@@ -1039,3 +1039,45 @@ def test_node_only_parameters_change_nothing_the_reconstructor_gives(synth_captu
         got = run(**{name: value})
         assert all(np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1]) and a[2] == b[2]
                    for a, b in zip(got, want)), name
+
+
+WARM_CHECK = """
+import json, sys
+from numba.core.registry import CPUDispatcher
+from voxel_carving_ros.capture import Capture
+from voxel_carving_ros.params import CarverParams
+from voxel_carving_ros.pipeline import Reconstructor
+
+cap, params = Capture(sys.argv[1]), json.loads(sys.argv[2])
+bg = {c: cap.background(c) for c in cap.rig.names} if params.get("silhouettes") == "background" else None
+rec = Reconstructor(cap.rig, CarverParams(**params), backgrounds=bg)
+
+def signatures():
+    return {f"{n}.{k}": len(v.signatures) for n, m in list(sys.modules.items()) if n.startswith("voxel_carving_ros")
+            for k, v in vars(m).items() if isinstance(v, CPUDispatcher)}
+
+rec.warmup()
+before = signatures()
+for frame in cap.frames:
+    masks = {c: cap.mask(c, frame) for c in cap.rig.names} if params.get("silhouettes") == "masks" else None
+    rec.reconstruct({c: cap.image(c, frame) for c in cap.rig.names}, masks)
+print(json.dumps(sorted(k for k, n in signatures().items() if n > before.get(k, 0))))
+"""
+
+
+@pytest.mark.parametrize("params", [{"method": "gvc", "silhouettes": "masks"},
+                                    {"method": "visual_hull", "silhouettes": "background"}])
+def test_after_warmup_the_frame_sets_compile_nothing(synth_capture, params):
+    """Reconstructor.warmup runs every kernel a stream's frame sets reach, so a node's first frame sets
+    do not stall on a compile (a kernel it missed took 2 s on a first run, with 20 sets dropped): in a
+    process of its own (numba's signatures are per process), the frame sets after warm-up add none.
+    Misses found: the surface list of rows of whole words (the warm-up grid is 2^3), kept colours."""
+    import json
+    import subprocess
+    import sys
+
+    cap = synth_capture("moving", n_cameras=4, frames=3)
+    run = subprocess.run([sys.executable, "-c", WARM_CHECK, str(cap), json.dumps({"resolution": 40, **params})],
+                         capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert json.loads(run.stdout.strip().splitlines()[-1]) == [], run.stdout

@@ -25,7 +25,7 @@ from .params import CarverParams, ParamError
 from .rig import Rig
 from .carving import photo_method, seeding, visibility
 from .carving.consistency import estimate_noise
-from .carving.gvc import calibrated, hull_buffers
+from .carving.gvc import calibrated, hull_buffers, warmup_stream
 from .carving.photo import PhotoTest, PhotoViews
 from .carving.projection import focal_lengths
 from .carving.voxel_coloring import check_ordinal_visibility
@@ -204,6 +204,7 @@ class Reconstructor:
         for twins in (False, True):  # the scans' serial twins (small grids), then the parallel kernels
             with parallel_always() if twins else contextlib.nullcontext():
                 surface_indices(occ)
+                surface_indices(np.zeros((2, 2, 8), np.uint8))  # rows of whole words: the other kernel
         if self.params.silhouettes == "background":  # its kernels, compiled before the first frame set
             tiny_rgb = np.zeros((4, 4, 3), np.uint8)
             silhouette.from_background(tiny_rgb, tiny_rgb, self.params)
@@ -221,6 +222,7 @@ class Reconstructor:
                 for twins in (False, True):
                     with parallel_always() if twins else contextlib.nullcontext():
                         seeding.warmup(stack.P, stack.sizes, tiny)
+                warmup_stream()  # (kept colours)
         return time.perf_counter() - t
 
     def set_background(self, camera: str, image: np.ndarray) -> None:

@@ -177,6 +177,14 @@ def _drop_left(valid, occ):
 _drop_left_serial = serial_twin(_drop_left)  # a scan: serial where it is faster (parallel.pick_scan)
 
 
+def warmup_stream() -> None:
+    """Run the kernels that only a stream's frame sets reach (dropping kept colours), both variants, on
+    tiny inputs: a carving from scratch, which the warm-up runs, never calls them."""
+    valid, occ = np.zeros(16, np.uint8), np.zeros(16, np.uint8)
+    _drop_left(valid, occ)
+    _drop_left_serial(valid, occ)
+
+
 def _colours_of(views, grid, bufs, test, ijk):
     """(RGB (N, 3), seen (N,) uint8: some view sees the voxel) of the voxels ijk."""
     out = np.zeros((len(ijk), 3), np.uint8)
