@@ -318,10 +318,22 @@ def test_jittered_out_of_order_lagging(env, small_capture):
     assert all(sum(st[c].drops.values()) == 0 for c in names)
 
 
+class _Log:
+    """A stand-in for a node's logger that keeps what it is told, by level."""
+
+    def __init__(self):
+        self.lines = []
+
+    def __getattr__(self, level):
+        return lambda msg, *a, **k: self.lines.append((level, msg))
+
+
 def test_dead_camera_continue_and_wait(env, small_capture):
     from voxel_carving_ros.ros.diagnostics import carver_diagnostics
 
     h = Harness(env, small_capture, camera_timeout=0.3)
+    log = _Log()
+    h.node.get_logger = lambda: log
     h.frame(0)
     assert h.wait(1)
     alive = h.cap.rig.names[:3]
@@ -342,6 +354,11 @@ def test_dead_camera_continue_and_wait(env, small_capture):
     assert env.spin_until(lambda: st["cam3"].drops["missing"] == len(h.clouds) - 1, timeout=3)
     assert while_dead and all(s.level == b"\x01" and "cam3" in s.message and "carving without it" in s.message
                               for s in while_dead)
+    # and the log says so once, naming the topic (then once more when it comes back)
+    went = [m for lv, m in log.lines if lv == "warning" and "no message for over" in m]
+    assert went == ["/cam3/image_raw: no message for over 0.3 s while the other cameras publish: carving without it"]
+    h.frame(25)
+    assert env.spin_until(lambda: any(m == "/cam3/image_raw: messages again" for _, m in log.lines), timeout=3)
 
     env2 = RosEnv()
     try:

@@ -161,6 +161,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
+        self._dead_logged: set = set()  # the synchroniser's dead channels, as last logged
         self._pending: deque = deque()  # frame sets waiting for the workers (at most worker_queue)
         self._cond = threading.Condition()
         self._stop = False
@@ -335,6 +336,19 @@ class CarverNode(parameters.NamesUndeclared, Node):
         with self._lock:  # in order with the taker's (a set formed on either thread goes out in stamp order)
             for s in self.sync.poll():
                 self._submit(s)
+            dead = set(self.sync.dead())
+        if dead != self._dead_logged:  # a camera going silent, or back: in the log too, not only /diagnostics
+            mode = "carving without it" if self.params.degraded_mode == "continue" else "waiting for it"
+            for ch in sorted(dead - self._dead_logged):
+                self.get_logger().warning(f"{self._channel_topic(ch)}: no message for over "
+                                          f"{self.params.camera_timeout:g} s while the other cameras publish: {mode}")
+            for ch in sorted(self._dead_logged - dead):
+                self.get_logger().info(f"{self._channel_topic(ch)}: messages again")
+            self._dead_logged = dead
+
+    def _channel_topic(self, channel: str) -> str:
+        """The topic a synchroniser channel listens on (the channel's name where none is linked)."""
+        return next((link.topic for link in self.links.values() if link.channel == channel), channel)
 
     def flush_sync(self) -> None:
         """End of input (a bag): the synchroniser emits what it holds for a better match."""
