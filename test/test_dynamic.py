@@ -719,10 +719,10 @@ def test_where_frames_break_names_the_names_that_break_the_run():
     assert where_frames_break(["000001", "left", "right"]) == "frame names are not numbers ('left', 'right')"
 
 
-def test_reconstruct_says_why_frames_that_skip_a_name_are_not_one_stream(synth_capture, tmp_path, capsys):
-    """Frame 000003 missing: reconstruct carves each frame from scratch on its own, and says so in one
-    line naming the gap, and in each frame's reason; given dynamic (a flag, --set or a params file), it
-    seeds 000004 from 000002 as asked, with a note naming the gap."""
+def test_reconstruct_restarts_the_stream_where_frames_skip_a_name(synth_capture, tmp_path, capsys):
+    """Frame 000003 missing: reconstruct starts a new stream at 000004 (carved from scratch, then seeded
+    again), and says so in one line naming the gap, and in 000004's reason; given dynamic (a flag, --set
+    or a params file), it seeds 000004 from 000002 as asked, with a note naming the gap."""
     import shutil
 
     from voxel_carving_ros.cli import main
@@ -745,9 +745,10 @@ def test_reconstruct_says_why_frames_that_skip_a_name_are_not_one_stream(synth_c
 
     err, frames = run()
     assert [line for line in err if gap in line] == [
-        f"{gap}: each frame carved from scratch; --dynamic to carve them as one stream"]
-    assert frames == [(f, False, f"{gap}: dynamic turned off by reconstruct") for f in ("000001", "000002", "000004",
-                                                                                        "000005")]
+        f"{gap}: a new stream at each break (its first frame carved from scratch); --dynamic to carve them as one "
+        f"stream"]
+    assert frames == [("000001", False, "first frame set"), ("000002", True, ""),
+                      ("000004", False, "frame 000004 does not follow 000002"), ("000005", True, "")]
     for given in (["--dynamic"], ["--set", "dynamic=true"], ["--params", str(params)]):
         err, frames = run(*given)
         assert [line for line in err if gap in line] == [

@@ -260,8 +260,11 @@ def cmd_reconstruct(args) -> int:
     photo = params.method in PHOTO_METHODS  # (visual_hull carves every frame from scratch: it never seeds)
     gap = where_frames_break(frames)
     off = ""  # why reconstruct turned dynamic off on its own
+    restarts = {}  # frame -> why the stream restarts there (numbered frames that skip some)
     if gap and params.dynamic and not explicit:
-        params, off = params.replace(dynamic=False), gap  # one stream only when the frames follow each other
+        restarts = stream_restarts(frames)
+        if not restarts:  # names that are not numbers: stills, not a sequence
+            params, off = params.replace(dynamic=False), gap
     rec = Reconstructor(cap.rig, params, backgrounds)
     _refuse_a_volume_no_camera_sees(cap.rig, rec.grid, params)
     # results are built beside --out and renamed into place at the end: no stale frames for eval, and a
@@ -278,6 +281,9 @@ def cmd_reconstruct(args) -> int:
             print(fallback, file=sys.stderr)
         if off and photo:
             print(f"{off}: each frame carved from scratch; --dynamic to carve them as one stream", file=sys.stderr)
+        elif restarts and photo:
+            print(f"{gap}: a new stream at each break (its first frame carved from scratch); --dynamic to carve "
+                  f"them as one stream", file=sys.stderr)
         elif gap and params.dynamic and photo:
             print(f"note: {gap}: each frame seeded from the one before it all the same (dynamic given)",
                   file=sys.stderr)
@@ -292,6 +298,8 @@ def cmd_reconstruct(args) -> int:
             images = {c: cap.image(c, frame) for c in cap.rig.names}
             masks = {c: cap.mask(c, frame) for c in cap.rig.names} if params.silhouettes == "masks" else None
             t_load = time.perf_counter() - t0
+            if frame in restarts:
+                rec.stream.reset(restarts[frame])
             r = rec.reconstruct(images, masks)
             for finding in r.findings:
                 if finding.key not in warned:
@@ -357,6 +365,14 @@ def _refuse_a_volume_no_camera_sees(rig, grid, params) -> None:
 def _param_files(args) -> list:
     """--params FILE, an input like any other (never written over)."""
     return [args.params] if getattr(args, "params", None) else []
+
+
+def stream_restarts(frames: list[str]) -> dict:
+    """For frame names that are integers: frame -> why a stream restarts there (its number does not follow
+    the one before by one); {} when a name is not a number, or none breaks the run."""
+    if not all(f.isdecimal() for f in frames):
+        return {}
+    return {b: f"frame {b} does not follow {a}" for a, b in zip(frames, frames[1:]) if int(b) - int(a) != 1}
 
 
 def where_frames_break(frames: list[str], shown: int = 3) -> str:
