@@ -684,6 +684,20 @@ def test_a_background_of_another_size_is_refused_when_the_node_is_built(env, syn
             Parameter("background_dir", value=str(bg))])
 
 
+def test_a_background_dir_that_does_not_exist_is_named_as_such(env, synth_capture, tmp_path):
+    """A background_dir that is missing (a typo) or a file: said so, not `has no cam0.png`."""
+    from voxel_carving_ros.errors import InputError
+
+    cap_dir = synth_capture("moving", n_cameras=3, frames=2)
+    (tmp_path / "afile").write_text("")
+    for folder, what in ((tmp_path / "nowhere", "does not exist"), (tmp_path / "afile", "is a file")):
+        with pytest.raises(InputError, match=rf"background_dir: {folder} {what} \(expected a folder of "
+                                             rf"<camera>\.png images: cam0\.png"):
+            CarverNode(context=env.context, parameter_overrides=[
+                Parameter("rig_file", value=str(cap_dir / "rig.yaml")), Parameter("silhouettes", value="background"),
+                Parameter("background_dir", value=str(folder))])
+
+
 def test_a_background_dir_the_silhouette_source_does_not_use_is_said(env, synth_capture, capfd):
     """background_dir with silhouettes from mask topics (the node's default): the backgrounds would be
     ignored without a word; the node says so when it starts."""

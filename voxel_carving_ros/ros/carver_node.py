@@ -202,6 +202,9 @@ class CarverNode(parameters.NamesUndeclared, Node):
         return Rig.load(path, require_intrinsics=False)
 
     def _load_backgrounds(self, folder: Path) -> None:
+        if not folder.is_dir():
+            raise CaptureError(f"background_dir: {folder} " + ("is a file" if folder.exists() else "does not exist")
+                               + f" (expected a folder of <camera>.png images: {self.rig.names[0]}.png, ...)")
         for cam in self.rig.cameras:
             for ext in (".png", ".jpg", ".jpeg"):
                 f = folder / f"{cam.name}{ext}"
