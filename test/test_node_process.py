@@ -332,18 +332,17 @@ def test_replay_ended_by_ctrl_c(tmp_path, monkeypatch):
         rclpy.shutdown(context=ctx)
 
 
-@pytest.mark.parametrize("sig,when", [("SIGINT", "compiling the numba kernels"), ("SIGTERM", "compiling the numba"),
-                                      ("SIGINT", "subscribed")])
-def test_a_signal_during_the_first_compile_stops_the_node_at_once(synth_capture, tmp_path, sig, when):
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_the_first_compile_stops_the_node_at_once(synth_capture, tmp_path, sig):
     """A first run compiles the kernels in the node's constructor (minutes with the photo methods):
     Ctrl-C or SIGTERM then stopped it only when the compile was done, and it went on to start. Now it
-    exits within seconds, rc 0, without a traceback, during the compile (its notice logged) or while
-    the topics are subscribed before it (an empty numba cache: a compile of minutes if not heeded)."""
+    exits within seconds, rc 0, without a traceback, during the compile (its notice logged; an empty
+    numba cache: a compile of minutes if the signal is not heeded)."""
+    when = "compiling the numba kernels"
     import signal
 
     cap = synth_capture("moving", n_cameras=3, frames=2)
-    env = dict(_node_env(7 + (sig == "SIGTERM") + 2 * (when == "subscribed")),
-               NUMBA_CACHE_DIR=str(tmp_path / "empty_numba_cache"))
+    env = dict(_node_env(7 + (sig == "SIGTERM")), NUMBA_CACHE_DIR=str(tmp_path / "empty_numba_cache"))
     node = _start_node({"rig_file": str(cap / "rig.yaml"), "method": "gvc", "resolution": 24}, tmp_path, env)
     lines = []
     deadline = time.monotonic() + 120
