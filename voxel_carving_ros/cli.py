@@ -367,12 +367,17 @@ def _param_files(args) -> list:
     return [args.params] if getattr(args, "params", None) else []
 
 
+def _breaks(frames: list[str]) -> list[tuple[str, str]]:
+    """The pairs (a, b) of neighbouring frame names, all integers, where b's number is not a's plus one."""
+    return [(a, b) for a, b in zip(frames, frames[1:]) if int(b) - int(a) != 1]
+
+
 def stream_restarts(frames: list[str]) -> dict:
     """For frame names that are integers: frame -> why a stream restarts there (its number does not follow
     the one before by one); {} when a name is not a number, or none breaks the run."""
     if not all(f.isdecimal() for f in frames):
         return {}
-    return {b: f"frame {b} does not follow {a}" for a, b in zip(frames, frames[1:]) if int(b) - int(a) != 1}
+    return {b: f"frame {b} does not follow {a}" for a, b in _breaks(frames)}
 
 
 def where_frames_break(frames: list[str], shown: int = 3) -> str:
@@ -384,7 +389,7 @@ def where_frames_break(frames: list[str], shown: int = 3) -> str:
     numbers = [int(f) if f.isdecimal() else None for f in frames]
     if None in numbers:
         return f"frame names are not numbers ({listed([repr(f) for f, n in zip(frames, numbers) if n is None])})"
-    gaps = [f"{a} -> {b}" for a, b, i, j in zip(frames, frames[1:], numbers, numbers[1:]) if j - i != 1]
+    gaps = [f"{a} -> {b}" for a, b in _breaks(frames)]
     return f"frame names do not count up by one ({listed(gaps)})" if gaps else ""
 
 
