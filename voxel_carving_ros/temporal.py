@@ -381,7 +381,7 @@ class SeededStart:
         dirty[todo] = 1
         more = None
         if updated:
-            nearer_box = _span_boxes(nearer[1])
+            nearer_box = seeding.span_boxes(nearer[1])
             state.pixels_written("nearer", nearer_box)
             more = Shadows(state, before.gate, box, hull, dirty, scale, span, (nearer[0], nearer_box))
         self.carry = Carry(todo, dirty, state.colours, state.ratios, state.spare, more)
@@ -396,17 +396,6 @@ def _empty_spans(shape: tuple) -> np.ndarray:
     spans = np.empty((C, H, 2), np.int64)
     spans[:, :, 0], spans[:, :, 1] = W, 0
     return spans
-
-
-def _span_boxes(spans: np.ndarray) -> np.ndarray:
-    """(C, 4) x, y, w, h boxes holding each camera's row spans (0 0 0 0: none)."""
-    boxes = np.zeros((len(spans), 4), np.int64)
-    for c in range(len(spans)):
-        rows = np.flatnonzero(spans[c, :, 1])
-        if len(rows):
-            x0, x1 = int(spans[c, rows, 0].min()), int(spans[c, rows, 1].max())
-            boxes[c] = (x0, rows[0], x1 - x0, rows[-1] + 1 - rows[0])
-    return boxes
 
 
 class Shadows:

@@ -177,13 +177,20 @@ def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gat
     span = np.zeros((C, H, 2), np.int64)
     _changed_kernel(images, gate, before, gate_before, int(threshold), np.asarray(box, np.int64), out, span)
     if bounds is not None:
-        bounds[:] = 0
-        for c in range(C):
-            rows = np.flatnonzero(span[c, :, 1])
-            if len(rows):
-                x0, x1 = int(span[c, rows, 0].min()), int(span[c, rows, 1].max())
-                bounds[c] = (x0, rows[0], x1 - x0, rows[-1] + 1 - rows[0])
+        bounds[:] = span_boxes(span)
     return out
+
+
+def span_boxes(spans: np.ndarray) -> np.ndarray:
+    """(C, 4) x, y, w, h boxes holding each camera's row spans ((C, H, 2) columns [lo, hi) per image row,
+    hi 0 for a row with none); 0 0 0 0 for a camera with none."""
+    boxes = np.zeros((len(spans), 4), np.int64)
+    for c in range(len(spans)):
+        rows = np.flatnonzero(spans[c, :, 1])
+        if len(rows):
+            x0, x1 = int(spans[c, rows, 0].min()), int(spans[c, rows, 1].max())
+            boxes[c] = (x0, rows[0], x1 - x0, rows[-1] + 1 - rows[0])
+    return boxes
 
 
 @nb.njit(cache=True, nogil=True)
