@@ -425,6 +425,19 @@ def test_seeding_pauses_where_it_costs_more(monkeypatch):
     assert kinds[:2] == ["seeded", "probe"] and runs[:4] == [2, 4, 8, 8], kinds
     st.reset("~/reset")
     assert st.pause == 0 and st.seeded_run == 0 and not st.probe and st.reprobe == 2
+    # a new stream's first seeded frame set pays for first use (its scratch arrays): 10x the next ones
+    # here. The second seeded cost replaces it: without that, the average (0.146 after one more) stays
+    # above scratch's 0.04 and the stream pauses a seeding that pays (paused at the fourth)
+    st = temporal.StreamState()
+    st.previous = np.zeros((2, 2, 2), np.uint8)
+    costs = iter([0.2, 0.04] + [0.02] * 4)
+    kinds = []
+    for _ in range(6):
+        why, _ = st.begin(True, None, 1.0)
+        st.timed(not why, next(costs))
+        kinds.append("seeded" if not why else ("probe" if "once" in why else "paused"))
+    assert kinds == ["seeded", "probe", "seeded", "seeded", "probe", "seeded"], kinds  # (REPROBE_FIRST 2)
+    assert st.cost[True] == pytest.approx(0.02)
 
 
 def test_update_gives_the_buffers_a_cast_gives():

@@ -72,6 +72,7 @@ class StreamState:
         self.probe = False  # the next of them only weighs scratch's cost again
         self.probing = False  # this frame set is such a probe
         self.seeded_run = 0  # seeded frame sets since the last one carved from scratch
+        self.seeded_costs = 0  # seeded frame sets timed (the first is first use: see timed)
         self.reprobe = REPROBE_FIRST  # seeded frame sets in a row after which scratch is weighed again
         self.stamp: float | None = None
         self.frames = self.seeded_frames = self.resets = self.detections = 0
@@ -81,7 +82,7 @@ class StreamState:
     def reset(self, reason: str) -> None:
         """Carve the next frame set from scratch (and say why)."""
         self.previous = self.hull = self.views = self.bufs = self.stamp = self.colours = self.ratios = self.spare = None
-        self.pause = self.seeded_run = 0
+        self.pause = self.seeded_run = self.seeded_costs = 0  # (its flag arrays are new again: first use)
         self.reprobe = REPROBE_FIRST
         self.probe = self.probing = False
         self._flags = {}  # a frame set that failed may have left flags set
@@ -114,12 +115,17 @@ class StreamState:
         stream carves from scratch for PAUSE frame sets, then seeds again and weighs again; after
         REPROBE_FIRST seeded frame sets in a row it carves one from scratch to weigh that cost again,
         then after twice as many, up to REPROBE: a slow first probe (the first frame sets of a stream
-        run slower) is outweighed within a few frame sets. The answer is the same either way."""
+        run slower) is outweighed within a few frame sets. The stream's first seeded frame set allocates
+        and first touches its scratch arrays (25 ms more than the next on `wave` at 128^3): the second
+        replaces its cost instead of being averaged with it. The answer is the same either way."""
         if not math.isfinite(COST_MARGIN):  # never pause (the tests of the seeded answer)
             return
         old = self.cost[seeded]
-        # a probe, rare, is the new measure of scratch's cost; the rest are averaged
-        weight = 1.0 if self.probing and not seeded else COST_WEIGHT
+        # a probe, rare, is the new measure of scratch's cost, and the second seeded cost the first measure
+        # of seeding's; the rest are averaged
+        first_use = seeded and self.seeded_costs == 1
+        weight = 1.0 if (self.probing and not seeded) or first_use else COST_WEIGHT
+        self.seeded_costs += seeded
         self.probing = False
         self.cost[seeded] = seconds if old is None else old + weight * (seconds - old)
         self.seeded_run = self.seeded_run + 1 if seeded else 0
