@@ -221,6 +221,17 @@ def test_frames_by_name_index_or_slice():
         select_frames(frames, "x")
 
 
+def test_reconstruct_says_which_set_parameters_only_the_node_reads(capfd, synth_capture, tmp_path):
+    """--set workers=2 or sync_slop on reconstruct changes nothing there: one note names them."""
+    cap = synth_capture("moving", n_cameras=3, frames=1)
+    code, _, err = run(capfd, ["reconstruct", cap, "--out", tmp_path / "r", "--resolution", "16", "--set", "workers=2",
+                               "--set", "sync_slop=0.01", "--set", "photo_threshold=9"])
+    assert code == 0, err
+    assert "note: --set sync_slop, workers: the live node's, not used by reconstruct" in err
+    code, _, err = run(capfd, ["reconstruct", cap, "--out", tmp_path / "r2", "--resolution", "16"])
+    assert code == 0 and "not used by reconstruct" not in err
+
+
 def test_outside_share():
     truth = VoxelGrid.auto([0, 0, 0], [1, 1, 1], 4)
     occ = np.ones(truth.shape, np.uint8)

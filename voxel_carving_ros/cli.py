@@ -43,6 +43,11 @@ MAX_VIEWS = 64  # preview --views: a contact sheet of more tiles than this is no
 # capture-to-bag --rate: stamps are integer nanoseconds from 2026; a frame at least every 1000 s and at most
 # every microsecond (no camera is faster; the rounding of a stamp stays under 0.1 % of a period) keeps them exact
 # and, for any number of frames a capture holds, within int64
+# parameters only the live node reads (topics, transport, synchroniser, workers, outputs on topics)
+LIVE_ONLY = frozenset({"rig_file", "sync_slop", "camera_timeout", "degraded_mode", "queue_size", "worker_queue",
+                       "workers", "image_transport", "mask_transport", "image_reliability", "image_qos_depth",
+                       "background_frames", "publish_markers", "max_marker_voxels", "publish_silhouettes",
+                       "diagnostics_period", "seed_max_gap"})
 DEMO_RENDERS = ("frame_*.png",)  # what demo writes in OUT/ (and replaces there on a rerun)
 DEMO_MARK = "voxel-carving-demo.yaml"  # attachment that marks OUT.mcap as demo's own (a rerun may replace it)
 
@@ -279,6 +284,9 @@ def cmd_reconstruct(args) -> int:
               file=sys.stderr)
         if fallback:
             print(fallback, file=sys.stderr)
+        unused = sorted({i.split("=", 1)[0].strip() for i in args.set or []} & LIVE_ONLY)
+        if unused:  # (a params file shared with the node may hold them: said only for --set)
+            print(f"note: --set {', '.join(unused)}: the live node's, not used by reconstruct", file=sys.stderr)
         if off and photo:
             print(f"{off}: each frame carved from scratch; --dynamic to carve them as one stream", file=sys.stderr)
         elif restarts and photo:
