@@ -232,6 +232,17 @@ def test_reconstruct_says_which_set_parameters_only_the_node_reads(capfd, synth_
     assert code == 0 and "not used by reconstruct" not in err
 
 
+def test_voxel_size_and_resolution_together_are_refused(capfd, synth_capture, tmp_path):
+    """--voxel-size with --resolution: resolution counts only when voxel_size is 0, so one would be
+    ignored without a word; refused in one line naming both."""
+    cap = synth_capture("moving", n_cameras=3, frames=1)
+    one_error(capfd, ["reconstruct", cap, "--out", tmp_path / "r", "--voxel-size", "0.05", "--resolution", "32"],
+              "voxel_size 0.05 and resolution 32 both given", "give one of them")
+    one_error(capfd, ["reconstruct", cap, "--out", tmp_path / "r", "--set", "voxel_size=0.05", "--set",
+                      "resolution=32"], "both given")
+    assert not (tmp_path / "r").exists()
+
+
 def test_outside_share():
     truth = VoxelGrid.auto([0, 0, 0], [1, 1, 1], 4)
     occ = np.ones(truth.shape, np.uint8)

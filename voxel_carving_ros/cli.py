@@ -219,6 +219,10 @@ def _params_from(args, **defaults) -> CarverParams:
         if name in changes and changes[name] != value:
             raise ParamError(f"--set {name}={changes[name]} and {given} disagree: give {name} once")
         changes[name] = value
+    if changes.get("voxel_size") and "resolution" in changes:  # one of them would be ignored without a word
+        raise ParamError(f"voxel_size {changes['voxel_size']} and resolution {changes['resolution']} both given: "
+                         f"resolution counts voxels along the volume's longest edge only when voxel_size is 0; "
+                         f"give one of them")
     unknown_parameters(changes, "--set")
     if "rig_file" in changes:  # (in a params file it is the node's, shared with it, and left alone)
         raise ParamError("--set rig_file: the node's parameter; the commands take the rig from the capture's rig.yaml, "
