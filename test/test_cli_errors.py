@@ -243,6 +243,16 @@ def test_voxel_size_and_resolution_together_are_refused(capfd, synth_capture, tm
     assert not (tmp_path / "r").exists()
 
 
+def test_two_set_values_for_one_parameter_are_refused(capfd, synth_capture, tmp_path):
+    """--set resolution=16 --set resolution=24: which one was meant is not ours to guess (the same value
+    twice is fine)."""
+    cap = synth_capture("moving", n_cameras=3, frames=1)
+    one_error(capfd, ["reconstruct", cap, "--out", tmp_path / "r", "--set", "resolution=16", "--set",
+                      "resolution=24"], "--set resolution=16 and --set resolution=24 disagree: give resolution once")
+    assert run(capfd, ["reconstruct", cap, "--out", tmp_path / "r", "--set", "resolution=16", "--set",
+                       "resolution=16"])[0] == 0
+
+
 def test_outside_share():
     truth = VoxelGrid.auto([0, 0, 0], [1, 1, 1], 4)
     occ = np.ones(truth.shape, np.uint8)

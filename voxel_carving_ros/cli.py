@@ -202,7 +202,11 @@ def _params_from(args, **defaults) -> CarverParams:
         if "=" not in item:
             raise ParamError(f"--set: expected NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
-        changes[k.strip()] = load_yaml(v)  # numbers read as a ROS params file reads them (1e-2 is a float)
+        value = load_yaml(v)  # numbers read as a ROS params file reads them (1e-2 is a float)
+        if k.strip() in changes and changes[k.strip()] != value:  # which one was meant is not ours to guess
+            raise ParamError(f"--set {k.strip()}={changes[k.strip()]} and --set {item.strip()} disagree: give "
+                             f"{k.strip()} once")
+        changes[k.strip()] = value
     flags = {}
     for flag, name in (("method", "method"), ("voxel_size", "voxel_size"), ("resolution", "resolution"),
                        ("silhouettes", "silhouettes"), ("outside", "outside"), ("ply", "output_voxels")):
