@@ -131,6 +131,9 @@ def run_node(make_node, program: str, args=None, usage: str | None = None) -> in
     finally:
         if node is not None:
             node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
+        try:
+            rclpy.try_shutdown()
+        except RCLError:  # a signal's handler shut it down between the check and the call: done
+            if rclpy.ok():
+                raise
     return 0
