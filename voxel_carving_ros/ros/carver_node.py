@@ -341,13 +341,17 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 self._submit(s)
             dead = set(self.sync.dead())
         if dead != self._dead_logged:  # a camera going silent, or back: in the log too, not only /diagnostics
-            mode = "carving without it" if self.params.degraded_mode == "continue" else "waiting for it"
             for ch in sorted(dead - self._dead_logged):
                 self.get_logger().warning(f"{self._channel_topic(ch)}: no message for over "
-                                          f"{self.params.camera_timeout:g} s while the other cameras publish: {mode}")
+                                          f"{self.params.camera_timeout:g} s while the other cameras publish: "
+                                          f"{self.without_a_camera()}")
             for ch in sorted(self._dead_logged - dead):
                 self.get_logger().info(f"{self._channel_topic(ch)}: messages again")
             self._dead_logged = dead
+
+    def without_a_camera(self) -> str:
+        """What the node does while a camera is dead (degraded_mode), in the words of its log and status."""
+        return "carving without it" if self.params.degraded_mode == "continue" else "waiting for it"
 
     def _channel_topic(self, channel: str) -> str:
         """The topic a synchroniser channel listens on (the channel's name where none is linked)."""

@@ -80,8 +80,8 @@ def carver_diagnostics(node) -> DiagnosticArray:
             f" and {len(never) - 4} more" if len(never) > 4 else "")
     elif dead:
         s.level = WARN
-        mode = "carving without it" if node.params.degraded_mode == "continue" else "waiting for it"
-        s.message = f"no messages from {', '.join(dead)} for over {node.params.camera_timeout} s: {mode}"
+        s.message = (f"no messages from {', '.join(dead)} for over {node.params.camera_timeout} s: "
+                     f"{node.without_a_camera()}")
     elif bad:
         s.level, s.message = WARN, f"rejected messages from {', '.join(bad)} in the last {window:g} s"
     elif lost:
