@@ -439,6 +439,21 @@ def test_cameras_that_come_and_go_keep_two_reconstructors_a_worker(env, small_ca
     assert node._reconstructor(names) is whole
 
 
+def test_integers_given_for_float_parameters_are_stored_as_doubles(env, small_capture):
+    """`-p photo_threshold:=12` (YAML reads an integer): the node runs with 12.0 and `ros2 param get`
+    (any reader of the parameter) sees a double, as the field's type is, at start-up and when set."""
+    node = make_node(env, small_capture, photo_threshold=12, volume_min=[-1, -1, 0], resolution=24)
+    assert node.params.photo_threshold == 12.0 and isinstance(node.params.photo_threshold, float)
+    p = node.get_parameter("photo_threshold")
+    assert p.type_ == Parameter.Type.DOUBLE and p.value == 12.0
+    v = node.get_parameter("volume_min")
+    assert v.type_ == Parameter.Type.DOUBLE_ARRAY and list(v.value) == [-1.0, -1.0, 0.0]
+    assert node.get_parameter("resolution").type_ == Parameter.Type.INTEGER  # an int field stays int
+    r = node.set_parameters([Parameter("photo_threshold", value=20)])[0]
+    assert r.successful, r.reason
+    assert node.get_parameter("photo_threshold").type_ == Parameter.Type.DOUBLE and node.params.photo_threshold == 20.0
+
+
 def test_parameters_live_rebuild_and_rejection(env, small_capture):
     h = Harness(env, small_capture)
     node = h.node
@@ -450,6 +465,7 @@ def test_parameters_live_rebuild_and_rejection(env, small_capture):
     assert not r.successful and "rig_file" in r.reason and "restart" in r.reason
     r = node.set_parameters([Parameter("bg_threshold", value=45)])[0]  # an int for a float is fine
     assert r.successful and node.params.bg_threshold == 45.0
+    assert node.get_parameter("bg_threshold").type_ == Parameter.Type.DOUBLE  # and stored as the double it means
     h.frame(0)
     assert h.wait(1)
     n_before = len(read_pointcloud2(h.clouds[-1])[0])

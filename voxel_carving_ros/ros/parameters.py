@@ -2,7 +2,8 @@
 
 Every field is declared with dynamic typing so that a YAML `voxel_size: 1` (an integer) is accepted
 for a float, and every value is checked by CarverParams itself: a rejection always names the
-parameter and the expected type, range or choices.
+parameter and the expected type, range or choices. Such an integer is stored as the double it means
+(at start-up and on every set), so `ros2 param get` and other nodes read the field's type.
 """
 from __future__ import annotations
 
@@ -49,9 +50,26 @@ def coerce(name: str, value):
     return value
 
 
+def as_field_type(params: list[Parameter]) -> list[Parameter]:
+    """A pre-set callback: an integer (or integer array) given for a float field becomes the double (array)
+    it means, so the stored parameter has the field's type; anything else is passed on unchanged."""
+    out = []
+    for p in params:
+        f = FIELDS.get(p.name)
+        if f is not None and p.type_ in (Parameter.Type.INTEGER, Parameter.Type.INTEGER_ARRAY):
+            value = coerce(p.name, p.value)
+            if isinstance(value, float) or (isinstance(value, list) and value
+                                            and all(isinstance(v, float) for v in value)):
+                p = Parameter(p.name, value=value)
+        out.append(p)
+    return out
+
+
 def declare(node) -> CarverParams:
-    """Declare every CarverParams field on `node`; return the validated start-up values."""
-    values = {}
+    """Declare every CarverParams field on `node`; return the validated start-up values. Integers given
+    for float fields are stored as doubles (as_field_type, also registered for every later set)."""
+    node.add_pre_set_parameters_callback(as_field_type)
+    values, retyped = {}, []
     overrides = getattr(node, "_parameter_overrides", {})  # --ros-args -p / --params-file values
     for name, f in FIELDS.items():
         default = _default(f)
@@ -62,7 +80,12 @@ def declare(node) -> CarverParams:
         p = node.declare_parameter(name, None if isinstance(default, list) else default, descriptor(f))
         values[name] = coerce(name, p.value if p.type_ != Parameter.Type.NOT_SET else default)
         check_value(f, values[name])
-    return CarverParams(**values).validate()
+        if as_field_type([p])[0] is not p:
+            retyped.append(p)
+    params = CarverParams(**values).validate()
+    if retyped:  # (before the node's own set callbacks exist: nothing but the type changes)
+        node.set_parameters(retyped)
+    return params
 
 
 def check_change(current: CarverParams, params: list[Parameter]) -> tuple[SetParametersResult, CarverParams, set]:
