@@ -772,6 +772,50 @@ def test_reconstruct_restarts_the_stream_where_frames_skip_a_name(synth_capture,
     assert not [line for line in err if gap in line] and {reason for *_, reason in frames} == {"dynamic off"}
 
 
+def test_reconstruct_keep_going_skips_an_unreadable_frame_and_keeps_the_rest(synth_capture, tmp_path, capsys):
+    """One camera's image of frame 000002 is corrupt: without --keep-going the run stops at it in one line
+    naming the file, the frame and the flag, and writes nothing; with it the other frames are written,
+    each the occupancy a run without that frame gives (the stream starts again after the gap), the
+    skipped frame is named on stderr and in metrics.json, the exit status is 1, and eval says what it
+    cannot score."""
+    import shutil
+
+    from voxel_carving_ros.capture import Capture, load_truth
+    from voxel_carving_ros.cli import main
+
+    cap = tmp_path / "cap"
+    shutil.copytree(synth_capture("moving", **SCENES["moving"]), cap)
+    bad = sorted((cap / "images").glob("*/000002.png"))[1]
+    bad.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 64)  # a PNG signature and nothing readable after it
+    args = ["reconstruct", str(cap), "--method", "gvc", "--resolution", "32", "--frames", "0:5"]
+    out = tmp_path / "out"
+    assert main(args + ["--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith(f"voxel-carving reconstruct: error: frame 000002: {bad}: unreadable image") and \
+        err.endswith("; nothing written (--keep-going skips such frames and keeps the rest)"), err
+    assert not out.exists()
+    assert main(args + ["--out", str(out), "--keep-going"]) == 1
+    err = capsys.readouterr().err
+    assert f"error: frame 000002: {bad}: unreadable" in err and "1 of 5 frame(s) skipped" in err, err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert [f["frame"] for f in metrics["frames"]] == ["000000", "000001", "000003", "000004"]
+    assert [s["frame"] for s in metrics["skipped"]] == ["000002"] and str(bad) in metrics["skipped"][0]["error"]
+    assert [f["seed"]["seeded"] for f in metrics["frames"]] == [False, True, False, True]
+    # the control: the same frames as two streams of their own, the good capture without frame 000002
+    for f in (cap / "images").glob("*/000002.png"):
+        f.unlink()
+    for f in cap.rglob("masks/*/000002.png"):
+        f.unlink()
+    ref = tmp_path / "ref"
+    assert main(["reconstruct", str(cap), "--method", "gvc", "--resolution", "32", "--out", str(ref)]) == 0
+    for frame in ("000000", "000001", "000003", "000004"):
+        assert np.array_equal(load_truth(out / f"{frame}.npz")[0], load_truth(ref / f"{frame}.npz")[0]), frame
+    assert Capture(cap).frames[:4] == ["000000", "000001", "000003", "000004"]
+    capsys.readouterr()
+    assert main(["eval", str(out), "--truth", str(cap)]) == 0
+    assert "reconstruct skipped 1 frame(s) for unusable input (000002): not scored" in capsys.readouterr().err
+
+
 def test_process_bundled_bag_matches_reconstruct_from_scratch(tmp_path):
     """The demo bag, processed by the node with seeding, against reconstruct --no-dynamic on the frames
     exported from the same bag (the same JPEG pixels)."""

@@ -309,14 +309,25 @@ def cmd_reconstruct(args) -> int:
         bar = Progress(len(frames), "reconstruct")
         records = []
         warned: set = set()  # degenerate inputs and results, warned once per cause and camera
+        skipped = []  # (frame, why): with --keep-going, the frames whose input could not be used
         for n, frame in enumerate(frames, 1):
             t0 = time.perf_counter()
-            images = {c: cap.image(c, frame) for c in cap.rig.names}
-            masks = {c: cap.mask(c, frame) for c in cap.rig.names} if params.silhouettes == "masks" else None
-            t_load = time.perf_counter() - t0
             if frame in restarts:
                 rec.stream.reset(restarts[frame])
-            r = rec.reconstruct(images, masks)
+            try:
+                images = {c: cap.image(c, frame) for c in cap.rig.names}
+                masks = {c: cap.mask(c, frame) for c in cap.rig.names} if params.silhouettes == "masks" else None
+                t_load = time.perf_counter() - t0
+                r = rec.reconstruct(images, masks)
+            except InputError as e:  # this frame's files or images (a bug's error is not caught)
+                if not args.keep_going:
+                    raise InputError(f"frame {frame}: {e}; nothing written (--keep-going skips such frames and "
+                                     f"keeps the rest)") from None
+                skipped.append((frame, str(e)))
+                print(f"error: frame {frame}: {e}: skipped (--keep-going)", file=sys.stderr)
+                rec.stream.reset(f"the frame before, {frame}, was skipped (unusable input)")
+                bar.update(n, f"{frame}: skipped")
+                continue
             for finding in r.findings:
                 if finding.key not in warned:
                     warned.add(finding.key)
@@ -341,11 +352,15 @@ def cmd_reconstruct(args) -> int:
                 record["seed"]["reason"] = f"{off}: dynamic turned off by reconstruct"
             records.append(record)
             bar.update(n, f"{frame}: {occupied} voxels, carve {ms['carve'] + ms.get('photo', 0.0):.1f} ms")
+        if not records:  # nothing written: the folder is not made (never a success with nothing)
+            raise InputError(f"{cap.root}: no frame could be reconstructed; the first skipped, {skipped[0][0]}: "
+                             f"{skipped[0][1]}")
         carve = [r["ms"]["carve"] + r["ms"].get("photo", 0.0) for r in records]  # hull + photo carving
         (out / "metrics.json").write_text(json.dumps({
             "capture": str(cap.root), "grid": {"origin": list(g.origin), "voxel_size": g.voxel_size,
                                                "shape": list(g.shape)},
             "params": params.to_dict(), "frames": records,
+            "skipped": [{"frame": f, "error": why} for f, why in skipped],
             "carve_ms_median": statistics.median(carve)}, indent=1))
     st, out = rec.stream, Path(args.out)
     print(f"wrote {len(records)} frame(s) to {out}: occupied voxels median "
@@ -354,6 +369,11 @@ def cmd_reconstruct(args) -> int:
           + (f"; seeded {st.seeded_frames}/{st.frames} frame(s), {st.resets} reset(s), {st.detections} voxel(s) "
              f"new in the silhouettes or unexplained"
              if params.dynamic and photo and len(records) > 1 else ""))
+    if skipped:  # a partial result: kept, and not a success
+        shown = ", ".join(f for f, _ in skipped[:5]) + (f" and {len(skipped) - 5} more" if len(skipped) > 5 else "")
+        print(f"error: {len(skipped)} of {len(frames)} frame(s) skipped for unusable input ({shown}): "
+              f"metrics.json lists them with their errors", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -409,13 +429,21 @@ def where_frames_break(frames: list[str], shown: int = 3) -> str:
     return f"frame names do not count up by one ({listed(gaps)})" if gaps else ""
 
 
+def _record(result_dir: Path) -> dict:
+    """A results folder's metrics.json as reconstruct wrote it ({}: no readable record, results of another
+    tool)."""
+    try:
+        record = json.loads((result_dir / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
 def _carved_from(result_dir: Path) -> Path | None:
     """The capture reconstruct carved a results folder from, as its metrics.json records it (None: no
     readable record)."""
-    try:
-        return Path(json.loads((result_dir / "metrics.json").read_text())["capture"])
-    except (OSError, ValueError, KeyError, TypeError):  # no record (results of another tool): nothing to check
-        return None
+    capture = _record(result_dir).get("capture")
+    return Path(capture) if isinstance(capture, str) else None
 
 
 def _given(args, name: str, flag) -> bool:
@@ -458,6 +486,11 @@ def cmd_eval(args) -> int:
     if carved_from is not None and (carved_from / "rig.yaml").is_file() and carved_from.resolve() != cap_dir.resolve():
         print(f"warning: {result_dir} was carved from {carved_from} (its metrics.json), not from {cap_dir}: the "
               f"scores compare another capture's results with this truth", file=sys.stderr)
+    skipped = _record(result_dir).get("skipped")
+    if isinstance(skipped, list) and skipped:  # reconstruct --keep-going: frames with no result to score
+        names = [str(s.get("frame")) if isinstance(s, dict) else str(s) for s in skipped]
+        print(f"warning: {result_dir}: reconstruct skipped {len(names)} frame(s) for unusable input "
+              f"({', '.join(names[:5])}{' ...' if len(names) > 5 else ''}): not scored", file=sys.stderr)
     rows = []
     skipped_outside = 0
     for f in files:
@@ -1018,6 +1051,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="carve each frame from the previous one's result (default: when the frame names count "
                         "up by one; it says when they do not)")
     r.add_argument("--preview", action="store_true", help="also write <frame>_preview.png renders")
+    r.add_argument("--keep-going", action="store_true",
+                   help="skip a frame whose images or masks cannot be read or used (each named on stderr and in "
+                        "metrics.json), keep the others, exit 1; without it the first such frame stops the run "
+                        "and nothing is written")
     r.add_argument("--overwrite", action="store_true",
                    help="replace the results of an earlier run in OUT (refused if OUT holds other files)")
     r.add_argument("--params", help="YAML parameter file (plain or ROS params file)")
