@@ -650,6 +650,39 @@ def test_a_camera_facing_away_does_not_make_every_pixel_near_a_change():
     assert reach([front, inside]) == 240 + 320
 
 
+def test_a_slow_exposure_drift_is_carved_as_scratch_carves_it():
+    """One camera's exposure drifts 1 % a frame set for 12 frame sets (auto-exposure), never past the change
+    threshold between two frame sets: a static scene, every frame within 0.01 IoU of scratch against the
+    truth. Compared with the previous frame set's colours, no pixel ever changed and the verdicts made on
+    the first colours stood (up to 0.014 behind scratch); each pixel is compared with its colour when it
+    last changed, so the drift is found once it adds up."""
+    from voxel_carving_ros import synth
+
+    prims = np.stack([synth.prim(synth.BOX, (0.3, 0.45, 0.85), (0.15, -0.1, 0.12), (0.1, 0.1, 0.12), r=0.01),
+                      synth.prim(synth.SPHERE, (0.85, 0.3, 0.3), (-0.15, 0.1, 0.4), r=0.13),
+                      synth.prim(synth.CAPSULE, (0.35, 0.8, 0.4), (0.0, -0.25, 0.5), (0.1, -0.15, 0.8), r=0.05)])
+    rig = synth.rig_for(((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 8, 320, 240)
+    rng = np.random.default_rng(0)
+    views = [synth.render(prims, cam) for cam in rig.cameras]
+    params = dict(silhouettes="masks", resolution=48, method="gvc")
+    seeded = Reconstructor(rig, CarverParams(**params, dynamic=True))
+    scratch = Reconstructor(rig, CarverParams(**params, dynamic=False))
+    truth = synth.occupancy(prims, seeded.grid)
+    worst, seeded_frames = 0.0, 0
+    for f in range(24):
+        images = {}
+        for c, (cam, (rgb, _)) in enumerate(zip(rig.cameras, views)):
+            img = synth.to_uint8(rgb, 2.0, rng)
+            if c == 0:  # the drift: 1 % brighter a frame set, 12 % in all
+                img = np.clip(np.rint(img * (1.0 + 0.01 * min(f, 12))), 0, 255).astype(np.uint8)
+            images[cam.name] = img
+        masks = {cam.name: mask for cam, (_, mask) in zip(rig.cameras, views)}
+        a, b = seeded.reconstruct(images, masks), scratch.reconstruct(images, masks)
+        seeded_frames += a.seed.seeded
+        worst = max(worst, abs(compare(a.occupancy, truth)["iou"] - compare(b.occupancy, truth)["iou"]))
+    assert seeded_frames == 23 and worst <= TOLERANCE, (seeded_frames, worst)
+
+
 def test_changed_pixels_against_plain_numpy():
     rng = np.random.default_rng(1)
     before = rng.integers(0, 256, (3, 20, 30, 3), dtype=np.uint8)
@@ -674,6 +707,11 @@ def test_changed_pixels_against_plain_numpy():
         want_box = (cols.min(), rows.min(), cols.max() + 1 - cols.min(), rows.max() + 1 - rows.min()) if len(rows) \
             else (0, 0, 0, 0)
         assert tuple(bounds[c]) == want_box, (c, bounds[c], want_box)
+    # follow: `before` is a reference that takes the colours of the pixels that changed, and only theirs
+    reference = before.copy()
+    got = seeding.changed_pixels(now, gate, reference, gate_before, 20.0, follow=True)
+    assert np.array_equal(got.astype(bool), want)
+    assert np.array_equal(reference[want], now[want]) and np.array_equal(reference[~want], before[~want])
 
 
 # --- the pieces, against plain code ---------------------------------------------------------------------

@@ -66,6 +66,8 @@ class StreamState:
         self.spare: np.ndarray | None = None       # and with one view fewer (Shadows)
         self.everywhere: np.ndarray | None = None  # a seed of the whole grid (seed_radius 0), kept
         self.owner_before = self.tent_before = None  # the buffers as the previous frame set left them
+        self.reference: np.ndarray | None = None  # (C, H, W, 3): each pixel's colour when it last changed
+        self.reference_valid = False               # (inside the gates' boxes; see changes)
         self._flags: dict = {}                     # scratch flag arrays over the grid (flags())
         self.cost: dict = {True: None, False: None}  # photo carving seconds a frame set, seeded or not (EMA)
         self.pause = 0  # frame sets left carved from scratch because seeding cost more
@@ -86,6 +88,7 @@ class StreamState:
         self.reprobe = REPROBE_FIRST
         self.probe = self.probing = False
         self._flags = {}  # a frame set that failed may have left flags set
+        self.reference_valid = False
         self._reason = reason
 
     def begin(self, dynamic: bool, stamp: float | None, max_gap: float) -> tuple[str, bool]:
@@ -151,15 +154,33 @@ class StreamState:
         measured = seeding.difference_sigma(views.images, views.gate, before.images, before.gate, box)
         threshold = CHANGE_SIGMAS * (sigma if measured is None else min(sigma, measured)) + CHANGE_MARGIN
         bounds = np.zeros_like(box)
-        # into the stream's scratch arrays, cleared next time over the boxes written (not 2 x 2.5 MB zeroed)
-        changed = seeding.changed_pixels(views.images, views.gate, before.images, before.gate, threshold, box, bounds,
-                                         self.pixels("changed", views.gate.shape))
+        # Colours are compared with each pixel's colour when it last changed (the reference), not with the
+        # previous frame set's: the verdicts carried over were made on the reference's colours (a pixel that
+        # changes has every voxel that reads it tested again), so a slow drift (auto-exposure, a dimming
+        # light) that never passes the threshold between two frame sets still does once it adds up.
+        # Into the stream's scratch arrays, cleared next time over the boxes written (not 2 x 2.5 MB zeroed).
+        changed = seeding.changed_pixels(views.images, views.gate, self._reference(before, box), before.gate,
+                                         threshold, box, bounds, self.pixels("changed", views.gate.shape),
+                                         follow=True)
         self.pixels_written("changed", bounds)
         reach = np.zeros_like(bounds)
         near = seeding.dilate_pixels(changed, bounds, footprint_reach(views, grid, test.r_pixels),
                                      self.pixels("near", views.gate.shape), reach)
         self.pixels_written("near", reach)
         return Changes(box, changed, near)
+
+    def _reference(self, before: PhotoViews, box: np.ndarray) -> np.ndarray:
+        """The reference colours (changes): after a frame set carved from scratch, the previous frame set's
+        images inside `box` (its pixels' verdicts were all made on them). Outside the boxes the reference is
+        never read while it stands: a pixel ungated in both frame sets is not compared, and one that comes
+        into a gate changes (its gate did), which writes its colour."""
+        if self.reference is None or self.reference.shape != before.images.shape:
+            self.reference, self.reference_valid = np.empty_like(before.images), False
+        if not self.reference_valid:
+            for c, (x, y, w, h) in enumerate(box):
+                self.reference[c, y:y + h, x:x + w] = before.images[c, y:y + h, x:x + w]
+            self.reference_valid = True
+        return self.reference
 
     def flags(self, name: str, size: int) -> np.ndarray:
         """A zeroed uint8 scratch array of `size`, the stream's own, reused frame set after frame set (one
@@ -219,6 +240,7 @@ class StreamState:
                stamp: float | None, report: SeedReport) -> None:
         """Keep what the next frame set starts from."""
         self.previous, self.hull, self.views, self.bufs, self.stamp = occupancy, hull, views, bufs, stamp
+        self.reference_valid = self.reference_valid and report.seeded  # carved from scratch: its images next
         self.resets += report.reset and self.frames > 0
         self.frames += 1
         self.seeded_frames += report.seeded

@@ -140,7 +140,7 @@ def within_reach(bad: np.ndarray, surface_ijk: np.ndarray, P: np.ndarray, sizes:
 
 
 @nb.njit(cache=True, nogil=True, parallel=True)
-def _changed_kernel(images, gate, before, gate_before, t, box, out, span):
+def _changed_kernel(images, gate, before, gate_before, t, box, out, span, follow):
     C, H, W = gate.shape
     for q in nb.prange(C * H):
         c, row = q // H, q % H
@@ -159,23 +159,28 @@ def _changed_kernel(images, gate, before, gate_before, t, box, out, span):
             if moved:  # only the changed pixels are written: the rest of out stays untouched zero pages
                 out[c, row, col] = 1
                 lo, hi = min(lo, col), col + 1
+                if follow:
+                    for ch in range(3):
+                        before[c, row, col, ch] = images[c, row, col, ch]
         span[c, row, 0], span[c, row, 1] = lo, hi
 
 
 def changed_pixels(images: np.ndarray, gate: np.ndarray, before: np.ndarray, gate_before: np.ndarray,
                    threshold: float, box: np.ndarray | None = None, bounds: np.ndarray | None = None,
-                   out: np.ndarray | None = None) -> np.ndarray:
+                   out: np.ndarray | None = None, follow: bool = False) -> np.ndarray:
     """(C, H, W) uint8: 1 where the gate changed, or inside the gate the colour changed by more than
     `threshold` in some channel (images (C, H, W, 3) as PhotoViews packs them). box: (C, 4) x, y, w, h
     holding both gates of each camera (default: the whole image); bounds ((C, 4), written): the
     bounding box x, y, w, h of each camera's changed pixels (0 0 0 0: none); out: a zeroed (C, H, W)
-    uint8 array to write them in (default: a new one)."""
+    uint8 array to write them in (default: a new one); follow: `before` is a reference (each pixel's
+    colour when it last changed), and the changed pixels' colours are written into it."""
     C, H, W = gate.shape
     if box is None:
         box = np.tile(np.array([0, 0, W, H], np.int64), (C, 1))
     out = np.zeros(gate.shape, np.uint8) if out is None else out
     span = np.zeros((C, H, 2), np.int64)
-    _changed_kernel(images, gate, before, gate_before, int(threshold), np.asarray(box, np.int64), out, span)
+    _changed_kernel(images, gate, before, gate_before, int(threshold), np.asarray(box, np.int64), out, span,
+                    bool(follow))
     if bounds is not None:
         bounds[:] = span_boxes(span)
     return out
