@@ -12,6 +12,7 @@ import pytest
 
 from voxel_carving_ros.capture import Capture
 from voxel_carving_ros.carving import seeding
+from voxel_carving_ros.errors import InputError
 from voxel_carving_ros.metrics import compare, resample
 from voxel_carving_ros.params import CarverParams
 from voxel_carving_ros.pipeline import Reconstructor
@@ -40,6 +41,11 @@ def run_stream(cap_dir, frames=None, stamps=None, **params):
         truth, tgrid, _ = cap.truth(frame)
         out.append((r.occupancy, compare(r.occupancy, resample(truth, tgrid, r.grid))["iou"], r.seed))
     return out, rec
+
+
+def load(cap: Capture, frame: str) -> tuple[dict, dict]:
+    """One frame's images and masks, camera by camera."""
+    return ({c: cap.image(c, frame) for c in cap.rig.names}, {c: cap.mask(c, frame) for c in cap.rig.names})
 
 
 SCENES = {  # scene -> synth arguments
@@ -176,6 +182,16 @@ def test_reset_rules(synth_capture):
     assert reasons[0] == "first frame set" and reasons[1] == reasons[2] == reasons[4] == ""
     assert reasons[3].startswith("gap 4.800 s > seed_max_gap 0.5") and reasons[5].startswith("stamp went back")
     assert rec.stream.resets == 2 and rec.stream.seeded_frames == 3
+    # a frame set without a time does not erase the last time: the gap after it is still measured from it
+    out, rec = run_stream(cap, frames=Capture(cap).frames[:4], stamps=[0.0, 0.1, None, 5.0], method="gvc",
+                          seed_max_gap=0.5, seed_reset_share=1.0)
+    assert [rep.reset for _, _, rep in out] == [True, False, False, True]
+    assert out[3][2].reason.startswith("gap 4.900 s > seed_max_gap 0.5")
+    # and a time that is not one is refused, naming it, before anything of the stream changes
+    for bad in (float("nan"), float("inf"), "5.0", True):
+        with pytest.raises(InputError, match=r"^stamp: expected a finite time in seconds or None, got "):
+            rec.reconstruct(*load(Capture(cap), Capture(cap).frames[0]), stamp=bad)
+    assert rec.stream.stamp == 5.0 and rec.stream.frames == 4
     # the share rule: the ball jumps, so some silhouette is unexplained every frame
     out, rec = run_stream(cap, frames=Capture(cap).frames[:3], method="gvc", seed_reset_share=0.0)
     assert [rep.seeded for _, _, rep in out] == [False, False, False]

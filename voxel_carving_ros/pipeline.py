@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -298,7 +299,11 @@ class Reconstructor:
     def reconstruct(self, images: dict, masks: dict | None = None, stamp: float | None = None) -> Reconstruction:
         """One frame set; `images` and `masks` map camera name -> array (RGB / mono). Consecutive calls are
         one stream: with `dynamic`, each is carved from the previous result (temporal.py); `stamp`
-        (seconds) lets a gap in the stream restart from scratch."""
+        (seconds) lets a gap in the stream restart from scratch (None: this frame set has no time; the gap
+        rules then measure from the last one that had)."""
+        number = isinstance(stamp, (int, float, np.integer, np.floating)) and not isinstance(stamp, bool)
+        if stamp is not None and not (number and math.isfinite(stamp)):
+            raise InputError(f"stamp: expected a finite time in seconds or None, got {stamp!r}")
         self._streaming = False
         try:
             return self._reconstruct(images, masks, stamp)

@@ -239,7 +239,9 @@ class StreamState:
     def commit(self, occupancy: np.ndarray, hull: np.ndarray, views: PhotoViews | None, bufs: ItemBuffers | None,
                stamp: float | None, report: SeedReport) -> None:
         """Keep what the next frame set starts from."""
-        self.previous, self.hull, self.views, self.bufs, self.stamp = occupancy, hull, views, bufs, stamp
+        self.previous, self.hull, self.views, self.bufs = occupancy, hull, views, bufs
+        # a frame set without a time leaves the last one: a gap is then measured from the last stamped one
+        self.stamp = self.stamp if stamp is None else stamp
         self.reference_valid = self.reference_valid and report.seeded  # carved from scratch: its images next
         self.resets += report.reset and self.frames > 0
         self.frames += 1
