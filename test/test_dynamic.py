@@ -64,8 +64,8 @@ def test_seeded_matches_scratch(synth_capture, scene, method):
     seeded, rec = run_stream(cap, method=method, dynamic=True, seed_reset_share=1.0)
     scratch, _ = run_stream(cap, method=method, dynamic=False)
     for n, ((occ_s, iou_s, rep), (occ_f, iou_f, _)) in enumerate(zip(seeded, scratch)):
-        if method == "visual_hull":  # from scratch, every frame: the octree is cheaper than any seeding
-            assert not rep.seeded and (n == 0 or rep.reason.startswith("visual_hull")), rep
+        if method in ("visual_hull", "voxel_coloring"):  # from scratch, every frame (pipeline.py says why)
+            assert not rep.seeded and (n == 0 or rep.reason.startswith(method)) and not rep.reset, rep
         else:
             assert rep.seeded == (n > 0), (n, rep)
         assert abs(iou_s - iou_f) <= TOLERANCE, (scene, method, n, iou_s, iou_f)
@@ -79,12 +79,12 @@ def test_seeded_matches_scratch(synth_capture, scene, method):
             extra = np.count_nonzero(occ_s & ~occ_f) / max(np.count_nonzero(occ_f), 1)
             assert extra <= 0.005, (scene, method, n, extra)
         assert iou_f > 0.3, (n, iou_f)  # the scene is reconstructed at all
-    if method != "visual_hull":
+    if method in ("gvc", "space_carving"):
         assert all(rep.seed_share < 0.6 for _, _, rep in seeded[1:])  # the seed is a part of the volume
     if scene == "fast":
         # the jumping ball is outside every seed: found by its unexplained pixels, every frame
         assert all(rep.detections > 0 for _, _, rep in seeded[1:])
-    assert rec.stream.seeded_frames == (0 if method == "visual_hull" else len(seeded) - 1)
+    assert rec.stream.seeded_frames == (0 if method in ("visual_hull", "voxel_coloring") else len(seeded) - 1)
     assert rec.stream.resets == 0
 
 
@@ -230,22 +230,20 @@ def test_visual_hull_counts_no_resets_and_seed_time_is_only_the_seeded_sets(synt
     assert seen == [(False, False), (True, True), (True, True)]
 
 
-def test_voxel_coloring_weighs_seeding_against_scratch(synth_capture):
-    """voxel_coloring sweeps all of its start, so seeding may cost it more than carving from scratch:
-    its stream weighs both costs and pauses seeding like the other photo methods (it never did, and
-    the default dynamic: true made it slower)."""
-    from voxel_carving_ros import temporal
-
+def test_voxel_coloring_carves_every_frame_set_from_scratch(synth_capture):
+    """voxel_coloring sweeps all of its start, so a seeded start saved it little (slower on `moving`), and
+    its layers carry no verdicts: a ball that vanished left the seeded result 0.07 IoU from scratch's. With
+    dynamic on it carves every frame set from scratch, saying so, counting no reset and weighing no cost:
+    the same voxels as with dynamic off."""
     cap = synth_capture("rolling", **SCENES["rolling"])
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(temporal, "COST_MARGIN", 1.1)  # as the product runs
-        mp.setattr(temporal.StreamState, "timed", lambda self, seeded, seconds, orig=temporal.StreamState.timed: (
-            weighed.append(seeded), orig(self, seeded, seconds)))
-        weighed = []
-        out, rec = run_stream(cap, frames=Capture(cap).frames[:5], method="voxel_coloring")
-    # the first frame set is a reset (not weighed); then seeded, and a probe from scratch after the first
-    assert weighed[:2] == [True, False] and rec.stream.cost[True] is not None and rec.stream.cost[False] is not None
-    assert out[2][2].reason == "from scratch once, to weigh seeding's cost against"
+    frames = Capture(cap).frames[:4]
+    out, rec = run_stream(cap, frames=frames, method="voxel_coloring", stamps=[0.0, 0.1, 5.0, 1.0])
+    off, _ = run_stream(cap, frames=frames, method="voxel_coloring", dynamic=False)
+    assert [rep.reason for _, _, rep in out] == ["voxel_coloring: every frame set from scratch (its sweep visits "
+                                                 "all of its start: seeding saves it little and drifts)"] * 4
+    assert not any(rep.seeded or rep.reset for _, _, rep in out)
+    assert rec.stream.resets == rec.stream.seeded_frames == 0 and rec.stream.cost == {True: None, False: None}
+    assert all(np.array_equal(a, b) for (a, _, _), (b, _, _) in zip(out, off))
 
 
 def test_a_frame_set_that_fails_half_way_resets_the_stream(synth_capture, monkeypatch):

@@ -23,7 +23,7 @@ from .importers import MAX_PAD
 from . import outputs
 from .metrics import compare, outside_share, resample
 from .outputs import CAPTURE_FILES, OutputError, check_folder, check_output, output_path
-from .params import (METHODS, PHOTO_METHODS, CarverParams, ParamError, load_yaml, params_file_values,
+from .params import (METHODS, SEEDED_METHODS, CarverParams, ParamError, load_yaml, params_file_values,
                      unknown_parameters)
 from .pipeline import Reconstruction, Reconstructor, grid_for
 from .preview import contact_sheet, estimate_up
@@ -270,7 +270,7 @@ def cmd_reconstruct(args) -> int:
     if params.silhouettes == "mask_topic":
         raise ParamError("silhouettes: mask_topic is for the ROS node; offline use masks")
     explicit = _given(args, "dynamic", args.dynamic)
-    photo = params.method in PHOTO_METHODS  # (visual_hull carves every frame from scratch: it never seeds)
+    photo = params.method in SEEDED_METHODS  # (visual_hull and voxel_coloring carve every frame from scratch)
     gap = where_frames_break(frames)
     off = ""  # why reconstruct turned dynamic off on its own
     restarts = {}  # frame -> why the stream restarts there (numbered frames that skip some)
@@ -835,6 +835,9 @@ def cmd_demo(args) -> int:
     elif params.method == "visual_hull":
         print("visual_hull: every frame set from the octree, which is exact and cheaper than seeding (about 1 ms "
               "at 128^3); `--set method=gvc` compares seeded photo carving with carving from scratch")
+    elif params.method not in SEEDED_METHODS:
+        print(f"{params.method}: every frame set from scratch (its one sweep visits all of its start, so seeding "
+              f"saves it little); `--set method=gvc` compares seeded photo carving with carving from scratch")
     else:
         _compare_with_scratch(bag, out_bag, params, st)
     if rows:

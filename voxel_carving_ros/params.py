@@ -43,6 +43,9 @@ STREAM_RULES = frozenset({"seed_radius", "seed_max_gap", "seed_reset_share"})
 PHOTO_THRESHOLD, F_THRESHOLD = 8.0, 2.0  # defaults, chosen on the synthetic scenes and real sets (README)
 METHODS = ("visual_hull", "voxel_coloring", "space_carving", "gvc")
 PHOTO_METHODS = METHODS[1:]
+# the methods a stream seeds (dynamic); visual_hull and voxel_coloring carve every frame set from scratch
+# (pipeline.py says why)
+SEEDED_METHODS = ("space_carving", "gvc")
 CONSISTENCY_TESTS = ("stddev", "ftest", "r_consistent")
 SILHOUETTE_SOURCES = ("masks", "background", "threshold", "mask_topic", "none")
 
@@ -85,7 +88,7 @@ class CarverParams:
                                 "highlights, segmentation or calibration errors); refuting a voxel then takes "
                                 "photo_outliers + 2 views that see it", lo=0, hi=3, live=True)
     # --- moving scenes -------------------------------------------------------------------------
-    dynamic: bool = _p(True, "photo methods carve each frame set of a stream from the previous result: only "
+    dynamic: bool = _p(True, "gvc and space_carving carve each frame set of a stream from the previous result: only "
                              "where a view changed, and what a change now hides, is carved again (an "
                              "acceleration: scored against the truth, within 0.01 IoU of carving from "
                              "scratch, tested)", live=True)
@@ -176,7 +179,7 @@ class CarverParams:
         if self.silhouettes == "none" and self.method not in PHOTO_METHODS:
             raise ParamError(f"silhouettes: none needs a photo method (method: {', '.join(PHOTO_METHODS)}); "
                              f"visual_hull carves by silhouettes only")
-        if self.workers > 1 and self.dynamic and self.method in PHOTO_METHODS:
+        if self.workers > 1 and self.dynamic and self.method in SEEDED_METHODS:
             raise ParamError(f"workers: {self.workers} carves frame sets side by side, but method {self.method} with "
                              f"dynamic: true carves each from the one before: set workers: 1 or dynamic: false")
         # one corner alone replaces that corner of the rig's volume (grid_for checks the box it makes): one

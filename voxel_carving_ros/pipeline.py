@@ -22,7 +22,7 @@ from .colour import ColourBuffers, colour_voxels
 from .errors import InputError
 from .grid import VoxelGrid, surface_indices, surface_voxels
 from .parallel import parallel_always
-from .params import CarverParams, ParamError
+from .params import SEEDED_METHODS, CarverParams, ParamError
 from .rig import Rig
 from .carving import photo_method, seeding, visibility
 from .carving.consistency import estimate_noise
@@ -32,6 +32,14 @@ from .carving.projection import focal_lengths
 from .carving.voxel_coloring import check_ordinal_visibility
 from .carving.visual_hull import MAX_CAMERAS, SilhouetteStack, in_stack, visual_hull_dense, visual_hull_octree
 from .temporal import SeedReport, SeededStart, StreamState
+
+
+# voxel_coloring's one sweep visits every voxel of its start in depth order, so a seeded start saves it
+# little (8 x 640x480 at 128^3: rolling 347 against 354 ms from scratch, moving 87 against 68), and its
+# layers carry no verdicts to re-test the doubtful carves by: a ball vanishing or leaving the volume left the
+# seeded result 0.05-0.08 IoU from scratch's for many frame sets. It carves every frame set from scratch.
+VOXEL_COLORING_SCRATCH = ("voxel_coloring: every frame set from scratch (its sweep visits all of its start: "
+                          "seeding saves it little and drifts)")
 
 
 class FrameSetError(InputError):
@@ -352,6 +360,8 @@ class Reconstructor:
         timings["carve"] = t2 - t1
         self._streaming = True  # from here on the stream's state may change
         why, reset = self.stream.begin(p.dynamic, stamp, p.seed_max_gap)
+        if p.dynamic and photo and p.method not in SEEDED_METHODS:  # never seeded: no reset applies (visual hull)
+            why, reset = VOXEL_COLORING_SCRATCH, False
         result = Reconstruction(hull, self.grid, None, timings, cells, silhouettes=sils,
                                 _rows=None if rows is None else (hull, rows))
         findings = list(self._geometry)
@@ -386,7 +396,7 @@ class Reconstructor:
                 bufs = hull_buffers(views, self.grid, hull, ijk, reuse=spare)
                 timings["cast"] = time.perf_counter() - t3
                 t3 += timings["cast"]  # (calibrate's clock starts after the cast)
-            if p.dynamic and p.method != "voxel_coloring":  # the threshold first: carried verdicts are read by it
+            if p.dynamic and p.method in SEEDED_METHODS:  # the threshold first: carried verdicts are read by it
                 test = dataclasses.replace(calibrated(views, self.grid, hull, test, rows=rows, bufs=bufs, ijk=ijk),
                                            calibrate=False)
             t4 = time.perf_counter()
@@ -395,7 +405,7 @@ class Reconstructor:
             if seeded is not None:  # (the seeded start's cost, on the frame sets that have one)
                 timings["seed"] = time.perf_counter() - t4
             seed = SeedReport(False, why, reset, start_voxels=n_hull) if seeded is None else seeded.report
-            if not p.dynamic or p.method == "voxel_coloring":  # layered: no buffers or voxel lists to carry
+            if not p.dynamic or p.method not in SEEDED_METHODS:  # (voxel_coloring: layered, nothing to carry)
                 carved = method(views, self.grid, hull if seeded is None else seeded.start, test, hull=hull,
                                 bufs=bufs)
             elif seed.seeded:
@@ -407,7 +417,7 @@ class Reconstructor:
             timings["photo"] = time.perf_counter() - t2
             # (not a reset's time, nor that of a seeding given up for the unexplained share: neither is
             # what carving from scratch costs)
-            if p.dynamic and not seed.reset:
+            if p.dynamic and not seed.reset and p.method in SEEDED_METHODS:
                 self.stream.timed(seed.seeded, timings["photo"])
             if not p.colour:
                 result.surface_rgb = None
