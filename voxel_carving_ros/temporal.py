@@ -477,8 +477,13 @@ class Shadows:
         ids = seeding.marked_ids(self.shadow, self.span)
         self.shadow[ids] = 0
         self.state.flagged("shadow", ids[:0])
-        # once each, and only those that one view fewer could make consistent (the rest stay carved)
-        ids = ids[(self.done[ids] == 0) & (self.state.spare[ids] <= self.scale)]
+        # once each, and only those that one view fewer could make consistent, or that no view sees now
+        # (they are kept: a pocket of the hull whose occluders came back in every view); the rest stay carved
+        ids = ids[self.done[ids] == 0]
+        join = self.state.spare[ids] <= self.scale
+        if not join.all():
+            join[~join] = bufs.unseen(ids[~join], occ.shape)
+        ids = ids[join]
         if not len(ids):
             return ids
         self.done[ids] = 1

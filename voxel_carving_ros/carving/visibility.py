@@ -21,7 +21,7 @@ import numba as nb
 import numpy as np
 
 from ..parallel import pick, pick_scan, serial_twin
-from .projection import cover, ray_frames, unravel, voxel_centre
+from .projection import cover, pixel_of, ray_frames, unravel, voxel_centre
 
 NONE = -1
 
@@ -338,6 +338,39 @@ def _shadow_kernel(centres, Minv, box, gate_old, owner_old, tent_old, owner, ten
 
 
 @nb.njit(cache=True, nogil=True)
+def _unseen_kernel(ids, P, sizes, centres, Minv, gate, owner, tent, origin, s, ny, nz, out):
+    # out[n] = 1 when voxel ids[n] (empty), were it occupied, would own the pixel of its centre in no view:
+    # where the pixel is gated, its ray enters the voxel's cube (slab by slab) and meets no owner before
+    for n in range(ids.shape[0]):
+        i, j, k = unravel(ids[n], ny, nz)
+        x, y, z = voxel_centre(origin, s, i, j, k)
+        seen = False
+        for c in range(P.shape[0]):
+            col, row, inside = pixel_of(P, sizes, c, x, y, z)
+            if not inside or not gate[c, row, col]:
+                continue
+            d3 = (Minv[c, 0, 0] * col + Minv[c, 0, 1] * row + Minv[c, 0, 2],
+                  Minv[c, 1, 0] * col + Minv[c, 1, 1] * row + Minv[c, 1, 2],
+                  Minv[c, 2, 0] * col + Minv[c, 2, 1] * row + Minv[c, 2, 2])
+            ijk = (i, j, k)
+            t0, t1 = 0.0, 1e300
+            for a in range(3):
+                lo, hi = origin[a] + ijk[a] * s, origin[a] + (ijk[a] + 1) * s
+                if abs(d3[a]) < 1e-300:
+                    if centres[c, a] < lo or centres[c, a] > hi:
+                        t0 = t1 = 0.0
+                    continue
+                ta, tb = (lo - centres[c, a]) / d3[a], (hi - centres[c, a]) / d3[a]
+                t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+            if t0 >= t1:  # the ray misses the cube: the voxel could not own this pixel
+                continue
+            if owner[c, row, col] < 0 or tent[c, row, col] > t0:
+                seen = True
+                break
+        out[n] = not seen
+
+
+@nb.njit(cache=True, nogil=True)
 def _cover_areas(carved, P, sizes, origin, s, shape, areas):
     # on the calling thread: a few rectangles a voxel, cheaper than a parallel region's start and barrier
     nx, ny, nz = shape
@@ -523,6 +556,17 @@ class ItemBuffers:
         pixel stops nearer than before), or None: all in box."""
         _shadow_kernel(self.centres, self.Minv, np.asarray(box, np.int64), gate_old, owner_old, tent_old, self.owner,
                        self.tent, self.origin, self.s, hull, occ, out, NO_MASK if only is None else only)
+
+    def unseen(self, ids: np.ndarray, shape: tuple) -> np.ndarray:
+        """bool per voxel of `ids` (linear indices of empty voxels of a grid of `shape`): whether no view
+        would see it, were it occupied (the pixel of its centre is ungated, outside the image, or its ray
+        meets an owner before the voxel, in every camera). Such a voxel is kept by a carving (unseen
+        space belongs to the photo hull), whatever its colours."""
+        out = np.zeros(len(ids), np.uint8)
+        if len(ids):
+            _unseen_kernel(np.ascontiguousarray(ids, np.int64), self.P, self.sizes, self.centres, self.Minv, self.gate,
+                           self.owner, self.tent, self.origin, self.s, shape[1], shape[2], out)
+        return out.astype(bool)
 
     def recast(self, occ: np.ndarray, carved: np.ndarray, flags: np.ndarray) -> np.ndarray:
         """After `carved` (linear indices) were emptied in `occ`: re-cast the pixels they owned (all in
