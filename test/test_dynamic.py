@@ -898,6 +898,29 @@ def test_process_bundled_bag_matches_reconstruct_from_scratch(tmp_path):
         assert compare(seeded, scratch)["iou"] >= 1 - TOLERANCE, frame
 
 
+def test_offline_commands_seed_every_frame_set_whatever_it_costs(synth_capture, tmp_path, monkeypatch):
+    """The live node pauses seeding while it costs more than carving from scratch, which the machine's
+    speed decides (two `process` runs of one bag seeded 7 and 8 frame sets, IoU 0.988 apart); reconstruct,
+    process and demo seed every frame set of a stream, so their clouds depend on the input alone. Here
+    seeding always looks dearer: the live rule pauses, the offline commands do not."""
+    pytest.importorskip("rclpy")
+    from voxel_carving_ros import temporal
+    from voxel_carving_ros.cli import find_sample_bag, main
+    from voxel_carving_ros.ros.bagtools import process_bag
+
+    monkeypatch.setattr(temporal, "COST_MARGIN", 1e-9)
+    cap = synth_capture("moving", **SCENES["moving"])
+    live, rec = run_stream(cap, method="gvc")
+    assert rec.stream.seeded_frames < len(live) - 2  # the live rule paused seeding
+    out = tmp_path / "rec"
+    assert main(["reconstruct", str(cap), "--out", str(out), "--method", "gvc", "--resolution", "40"]) == 0
+    frames = json.loads((out / "metrics.json").read_text())["frames"]
+    assert [f["seed"]["seeded"] for f in frames] == [False] + [True] * (len(frames) - 1)
+    p = CarverParams(method="gvc", resolution=32, silhouettes="background")
+    st = process_bag(find_sample_bag(), tmp_path / "out.mcap", p, report=lambda line: None)
+    assert st["clouds"] == 12 and st["seeding"]["seeded_frames"] == 11, st["seeding"]
+
+
 def test_node_restarts_a_stream_when_its_cameras_come_back(env, synth_capture):
     """A camera dies (the others are carved as another stream) and comes back: the full set's stream
     last carved frame sets ago, so it starts from scratch."""

@@ -169,7 +169,11 @@ class Undistorted:
 class Reconstructor:
     """Carves frame sets of one rig with one parameter set."""
 
-    def __init__(self, rig: Rig, params: CarverParams | None = None, backgrounds: dict | None = None):
+    def __init__(self, rig: Rig, params: CarverParams | None = None, backgrounds: dict | None = None,
+                 weigh_cost: bool = True):
+        """weigh_cost: a stream pauses seeding while it costs more than carving from scratch (the live node);
+        off, every frame set of a stream is seeded, so that the result depends on the input alone, not on
+        the machine's speed (reconstruct, process, demo)."""
         self.rig = rig
         self.params = (params or CarverParams()).validate()
         self.grid = grid_for(rig, self.params)
@@ -187,7 +191,7 @@ class Reconstructor:
         self._stack = None
         self._colour_buffers = ColourBuffers()
         self._noise = None  # image noise sigma for ftest, estimated once
-        self.stream = StreamState()  # one stream's temporal state (moving scenes)
+        self.stream = StreamState(weigh_cost)  # one stream's temporal state (moving scenes)
         self._spare_views = None
         self._spare_bufs = None  # item buffers the stream let go: the next cast's arrays
         self.backgrounds = {}  # camera -> undistorted empty-scene image

@@ -55,7 +55,8 @@ class StreamState:
     """The temporal state of one stream: its previous result, hull, views and item buffers (exact for
     that result), stamp, the surface colours and last inconsistencies, and counters."""
 
-    def __init__(self):
+    def __init__(self, weigh_cost: bool = True):
+        self.weigh_cost = weigh_cost  # pause seeding while it costs more (timed); off: the input alone decides
         self.previous: np.ndarray | None = None  # the method's result
         self.hull: np.ndarray | None = None      # and the visual hull it was carved from
         self.views: PhotoViews | None = None     # what the previous frame set saw (its arrays are recycled
@@ -121,7 +122,7 @@ class StreamState:
         run slower) is outweighed within a few frame sets. The stream's first seeded frame set allocates
         and first touches its scratch arrays (25 ms more than the next on `wave` at 128^3): the second
         replaces its cost instead of being averaged with it. The answer is the same either way."""
-        if not math.isfinite(COST_MARGIN):  # never pause (the tests of the seeded answer)
+        if not self.weigh_cost or not math.isfinite(COST_MARGIN):  # never pause (offline; the tests)
             return
         old = self.cost[seeded]
         # a probe, rare, is the new measure of scratch's cost, and the second seeded cost the first measure
