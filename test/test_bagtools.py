@@ -59,7 +59,13 @@ def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
         np.testing.assert_array_equal(back.image(cam, "000002"), cap.image(cam, "000002"))  # lossless
         np.testing.assert_array_equal(back.mask(cam, "000002"), cap.mask(cam, "000002"))
         np.testing.assert_array_equal(back.background(cam), cap.background(cam))
-    np.testing.assert_allclose(back.rig.camera("cam3").P, cap.rig.camera("cam3").P)
+    # the rig bit for bit, through the bag's attachment and back (a rig re-orthonormalised at each read moved
+    # in its last bits, and the photo methods' verdicts near the threshold with it)
+    from voxel_carving_ros.ros.bagtools import bag_attachments
+
+    for rig in (bag_attachments(bag).rig, back.rig):
+        for a, b in zip(rig.cameras, cap.rig.cameras):
+            assert np.array_equal(a.P, b.P) and np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t), a.name
     assert (out / "truth" / "000003.npz").is_file()
 
 
@@ -363,7 +369,6 @@ def test_process_with_a_photo_method_gives_what_the_core_gives(cap_dir, tmp_path
     """process --set method=gvc: every frame set's cloud equals the core's gvc result on the capture
     (the bag carries the images lossless and the rig, so the two must agree voxel for voxel)."""
     from voxel_carving_ros.pipeline import Reconstructor
-    from voxel_carving_ros.ros.bagtools import bag_attachments
 
     bag = tmp_path / "in.mcap"
     capture_to_bag(cap_dir, bag, compressed="png", masks=True)
@@ -371,7 +376,7 @@ def test_process_with_a_photo_method_gives_what_the_core_gives(cap_dir, tmp_path
     st = process_bag(bag, tmp_path / "out.mcap", p, report=lambda line: None)
     assert st["clouds"] == 4 and not st.get("drops")
     cap = Capture(cap_dir)
-    rec = Reconstructor(bag_attachments(bag).rig, p.replace(silhouettes="masks"))  # the rig as the bag has it
+    rec = Reconstructor(cap.rig, p.replace(silhouettes="masks"))  # the capture's own rig: the bag's is the same
     clouds = [deserialize_message(m.data, PointCloud2) for m in read_bag(tmp_path / "out.mcap",
                                                                          topics=["/voxel_carver/occupancy"])]
     for cloud, frame in zip(clouds, cap.frames):

@@ -115,6 +115,22 @@ def test_rotation_tolerance_accepts_rounded_decimals():
     assert np.abs(R @ R.T - np.eye(3)).max() < 1e-12  # re-orthonormalised
 
 
+def test_a_rig_written_and_read_again_is_the_same_bit_for_bit():
+    """An exact rotation (BASE's axis permutation) and a computed one (look_at) survive to_dict/from_dict
+    unchanged, however often: re-orthonormalising them at every read moved their last bits."""
+    cam = look_at("c", [2.0, -1.0, 1.5], [0, 0, 0.5], [0, 0, 1], 64, 48, 60)
+    computed = {"cameras": [{"name": "c", "width": 64, "height": 48, "K": cam.K.ravel().tolist(),
+                             "R": cam.R.ravel().tolist(), "t": cam.t.tolist()}]}
+    for data in (BASE, computed):
+        rig = Rig.from_dict(copy.deepcopy(data))
+        given = np.array(data["cameras"][0]["R"], float).reshape(3, 3)
+        assert np.array_equal(rig.cameras[0].R, given)
+        again = rig
+        for _ in range(3):
+            again = Rig.from_dict(yaml.safe_load(yaml.safe_dump(again.to_dict())))
+        assert np.array_equal(again.cameras[0].P, rig.cameras[0].P) and not again.rotation_corrections
+
+
 def test_distortion_model_round_trip(tmp_path):
     fisheye = _cam(D=[0.02, -0.01, 0.003, -0.001], distortion_model="equidistant")
     rig = Rig.from_dict(fisheye)

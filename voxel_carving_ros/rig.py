@@ -20,7 +20,8 @@ refused for the one-camera formats. The pose beside the reference wins; without 
 used (Kalibr: cam0's frame is the world; opencv: its R and T; colmap: images.txt), and a camera-info
 file, which has none, is refused. K, D, P, width, height and distortion_model beside it are refused.
 Rotations (R, T_world_camera, and those the sources hold) within ROTATION_TOL of orthonormal are
-re-orthonormalised (rounded decimals) and the change is kept in Rig.rotation_corrections.
+re-orthonormalised (rounded decimals) and the change is kept in Rig.rotation_corrections; those
+orthonormal to float precision are kept as given, so that reading a rig written again changes nothing.
 """
 from __future__ import annotations
 
@@ -39,6 +40,7 @@ from .errors import InputError
 # about 1e-6; a matrix beyond 1e-3 is not a rounded rotation but a different matrix.
 ROTATION_TOL = 1e-3
 REPORT_TOL = 1e-10  # a re-orthonormalisation changing an entry by more than this is reported (not float noise)
+FLOAT_ORTHONORMAL = 1e-12  # max |R R^T - I| of a rotation taken as it is (float rounding, not decimals)
 _TOP_KEYS = {"frame_id", "volume", "cameras"}
 _CAMERA_KEYS = {
     "name", "width", "height", "K", "D", "distortion_model", "R", "t", "T_world_camera", "P",
@@ -212,6 +214,11 @@ def orthonormalise(R: np.ndarray, where: str, key: str) -> tuple[np.ndarray, flo
             f"{where}: field '{key}' is not a rotation (max |R R^T - I| = {err:.2e}, det = {det:.6f}; "
             f"expected orthonormal with det +1 within {ROTATION_TOL:g})"
         )
+    if err <= FLOAT_ORTHONORMAL:
+        # orthonormal to float precision: kept bit for bit. The SVD would change only its last bits, and
+        # every read of a rig written again (a bag's rig attachment, bag-to-capture) would move it: the
+        # photo methods' verdicts near the threshold then differed between a capture and its own bag
+        return R, 0.0
     u, _, vt = np.linalg.svd(R)
     snapped = u @ vt
     return snapped, float(np.abs(snapped - R).max())
