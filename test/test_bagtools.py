@@ -41,7 +41,7 @@ def cap_dir(tmp_path_factory):
 def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
     bag = tmp_path / "c.mcap"
     r = capture_to_bag(cap_dir, bag, rate=15.0, compressed=compressed, masks=True)
-    assert r == {"frames": 4, "messages": 4 * 4 * 3}
+    assert r == {"frames": 4, "messages": 4 * 4 * 3, "gaps": []}
     contents = BagContents()
     msgs = list(read_bag(bag, contents=contents))
     assert contents.complete and not contents.problems and "rig.yaml" in contents.attachments
@@ -67,6 +67,34 @@ def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
         for a, b in zip(rig.cameras, cap.rig.cameras):
             assert np.array_equal(a.P, b.P) and np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t), a.name
     assert (out / "truth" / "000003.npz").is_file()
+
+
+def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_dir, tmp_path, capsys):
+    """Frames 000000, 000001, 000003 (000002 missing): stamped by number, 0.1 s apart at 10 Hz and 0.2 s
+    across the gap, and said once; process then restarts the stream there (gap over seed_max_gap), as
+    reconstruct does at a break in the names. Names that are not numbers are stamped by order."""
+    import shutil
+
+    gapped = tmp_path / "gapped"
+    shutil.copytree(cap_dir, gapped)
+    for f in list(gapped.rglob("000002*")):
+        f.unlink()
+    bag = tmp_path / "g.mcap"
+    assert main(["capture-to-bag", str(gapped), "-o", str(bag), "--rate", "10"]) == 0
+    err = capsys.readouterr().err
+    assert "note: frame names skip numbers (000001 -> 000003): stamped by number (10 a second)" in err, err
+    stamps = [m.log_time for m in read_bag(bag, topics=["/cam0/image_raw"])]
+    assert np.allclose(np.diff(stamps) / 1e9, [0.1, 0.2]), stamps
+    p = CarverParams(resolution=32, method="gvc", silhouettes="background", seed_max_gap=0.15)
+    st = process_bag(bag, tmp_path / "out.mcap", p, report=lambda line: None)
+    assert st["clouds"] == 3 and st["seeding"]["resets"] == 1 and st["seeding"]["seeded_frames"] == 1, st["seeding"]
+    stills = tmp_path / "stills"
+    shutil.copytree(gapped, stills)
+    for f in sorted(stills.rglob("0000*.png")):
+        f.rename(f.with_name({"000000": "front", "000001": "side", "000003": "top"}[f.stem] + f.suffix))
+    r = capture_to_bag(stills, tmp_path / "s.mcap", rate=10.0)
+    assert r["gaps"] == [] and np.allclose(np.diff([m.log_time for m in read_bag(
+        tmp_path / "s.mcap", topics=["/cam0/image_raw"])]) / 1e9, [0.1, 0.1])
 
 
 def test_process_is_deterministic_and_matches_truth(cap_dir, tmp_path):

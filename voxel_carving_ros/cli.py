@@ -638,6 +638,10 @@ def cmd_capture_to_bag(args) -> int:
     size = Path(args.out).stat().st_size
     print(f"wrote {args.out}: {r['frames']} frame sets, {r['messages']} messages, {size / 1e6:.2f} MB, "
           f"rig attached")
+    if r["gaps"]:
+        shown = ", ".join(r["gaps"][:3]) + (f" and {len(r['gaps']) - 3} more" if len(r["gaps"]) > 3 else "")
+        print(f"note: frame names skip numbers ({shown}): stamped by number ({args.rate:g} a second), so the "
+              f"stamps keep the gaps and a stream restarts there, as reconstruct's does", file=sys.stderr)
     return 0
 
 

@@ -58,13 +58,21 @@ def _png(rgb: np.ndarray) -> bytes:
 
 def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = None, masks: bool = False,
                    compression: str = "zstd", start_ns: int = DEFAULT_START_NS, progress=None) -> dict:
-    """Write a capture folder as a bag; returns counts. `compressed` is None, 'jpeg' or 'png'."""
+    """Write a capture folder as a bag; returns counts, and `gaps`: the neighbouring frame names ('a -> b')
+    whose numbers skip some. `compressed` is None, 'jpeg' or 'png'. Frames named by increasing numbers
+    are stamped by number (frame n at n / rate after the first), so a gap in the names is a gap in time
+    and a stream restarts there as reconstruct's does; other names are stamped by their order."""
     cap = capture if isinstance(capture, Capture) else Capture(capture)
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
         raise InputError(f"--rate: expected a frame rate from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:,.0f} Hz, got {rate!r}")
     if compressed not in (None, "jpeg", "png"):
         raise InputError(f"--compressed: expected jpeg or png, got {compressed!r}")
     frames = {}
+    numbers = [int(f) for f in cap.frames] if all(f.isdecimal() for f in cap.frames) else None
+    if numbers is not None and any(b <= a for a, b in zip(numbers, numbers[1:])):
+        numbers = None  # (names that sort otherwise than their numbers: by order)
+    gaps = [f"{a} -> {b}" for a, b, na, nb in zip(cap.frames, cap.frames[1:], numbers or [], (numbers or [])[1:])
+            if nb - na != 1]
     with BagWriter(out, compression=compression) as w:
         w.attach(RIG_ATTACHMENT, yaml.safe_dump(cap.rig.to_dict(), sort_keys=False).encode(), start_ns)
         for cam in cap.rig.cameras:
@@ -73,7 +81,7 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
             except CaptureError:
                 pass
         for i, frame in enumerate(cap.frames):
-            stamp = start_ns + int(round(i * 1e9 / rate))
+            stamp = start_ns + int(round((numbers[i] - numbers[0] if numbers else i) * 1e9 / rate))
             frames[frame] = stamp
             for cam in cap.rig.cameras:
                 img_topic, info_topic, mask_topic = _topics(cam)
@@ -99,7 +107,7 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
                 progress(i + 1, len(cap.frames))
         w.attach(FRAMES_ATTACHMENT, yaml.safe_dump(frames).encode(), start_ns)
         count = w.count
-    return {"frames": len(frames), "messages": count}
+    return {"frames": len(frames), "messages": count, "gaps": gaps}
 
 
 @dataclass
