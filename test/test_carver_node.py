@@ -357,6 +357,11 @@ def test_dead_camera_continue_and_wait(env, small_capture):
     # and the log says so once, naming the topic (then once more when it comes back)
     went = [m for lv, m in log.lines if lv == "warning" and "no message for over" in m]
     assert went == ["/cam3/image_raw: no message for over 0.3 s while the other cameras publish: carving without it"]
+    # every camera silent: the stream pauses (no camera is dead then), and cam3, which sent nothing, is not
+    # "back" (it was said of cameras that never published)
+    assert env.spin_until(lambda: not h.node.sync.dead(), timeout=3)
+    h.node._poll()
+    assert not any("messages again" in m for _, m in log.lines), log.lines
     h.frame(25)
     assert env.spin_until(lambda: any(m == "/cam3/image_raw: messages again" for _, m in log.lines), timeout=3)
 

@@ -164,7 +164,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._dead_logged: set = set()  # the synchroniser's dead channels, as last logged
+        self._dead_logged: dict = {}  # dead channels as logged -> their messages received when logged
         self._pending: deque = deque()  # frame sets waiting for the workers (at most worker_queue)
         self._cond = threading.Condition()
         self._stop = False
@@ -343,14 +343,20 @@ class CarverNode(parameters.NamesUndeclared, Node):
             for s in self.sync.poll():
                 self._submit(s)
             dead = set(self.sync.dead())
-        if dead != self._dead_logged:  # a camera going silent, or back: in the log too, not only /diagnostics
-            for ch in sorted(dead - self._dead_logged):
+            received = {ch: st.received for ch, st in self.sync.stats.items()}
+        # a camera logged silent stays so until it sends again: the whole stream pausing (every camera
+        # silent: no camera is dead then) brings none back (it logged "messages again" for cameras that
+        # never published)
+        dead |= {ch for ch, n in self._dead_logged.items() if received.get(ch) == n}
+        if dead != set(self._dead_logged):  # a camera going silent, or back: in the log, not only /diagnostics
+            for ch in sorted(dead - set(self._dead_logged)):
                 self.get_logger().warning(f"{self._channel_topic(ch)}: no message for over "
                                           f"{self.params.camera_timeout:g} s while the other cameras publish: "
                                           f"{self.without_a_camera()}")
-            for ch in sorted(self._dead_logged - dead):
-                self.get_logger().info(f"{self._channel_topic(ch)}: messages again")
-            self._dead_logged = dead
+            for ch in sorted(set(self._dead_logged) - dead):
+                if ch in received:
+                    self.get_logger().info(f"{self._channel_topic(ch)}: messages again")
+            self._dead_logged = {ch: self._dead_logged.get(ch, received.get(ch)) for ch in dead}
 
     def without_a_camera(self) -> str:
         """What the node does while a camera is dead (degraded_mode), in the words of its log and status."""
