@@ -1120,6 +1120,21 @@ def test_a_full_worker_queue_drops_the_oldest_sets_and_says_why(env, small_captu
     assert h2.node.drops["burst"] >= 3 and not h2.node.drops["busy"], dict(h2.node.drops)
 
 
+def test_a_camera_published_on_the_other_transport_is_named_with_the_parameter(env, small_capture, monkeypatch):
+    """The node reads /camN/image_raw/compressed (image_transport: compressed) while the cameras publish raw
+    Images on /camN/image_raw: its log names the topic that is published and the parameter to set (it only
+    asked whether each driver publishes)."""
+    h = Harness(env, small_capture, image_transport="compressed")
+    said = []
+    monkeypatch.setattr(h.node, "_warn_once", lambda key, text, **kw: said.append((key, text)))
+    assert env.spin_until(lambda: h.node.count_publishers("/cam0/image_raw") > 0, timeout=5)
+    h.node._say_what_is_awaited()
+    key, text = said[-1]
+    assert key == "awaited" and text == ("no message yet on " + ", ".join(
+        f"/{n}/image_raw/compressed" for n in h.cap.rig.names) + ": /cam0/image_raw is published: image_transport: "
+        "raw?"), text
+
+
 def test_images_without_their_masks_are_named_in_the_log_with_the_likely_cause(env, small_capture, monkeypatch):
     """The node's default silhouettes (masks) read mask topics: started without a params file and fed a
     recording with images only, it carved nothing and its log had said only, before the stream began,

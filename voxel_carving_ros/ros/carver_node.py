@@ -282,17 +282,31 @@ class CarverNode(parameters.NamesUndeclared, Node):
         if not never:
             return
         topics = ", ".join(link.topic for link in never)
+        wrong = self._other_transport(never)
         if len(never) == len(self.links):
-            self._warn_once("awaited", f"no message yet on {topics}: is each camera driver publishing there? (ros2 "
-                                       f"topic info <topic>; the rig file sets the topics)", period=30.0)
+            self._warn_once("awaited", f"no message yet on {topics}: "
+                                       + (wrong or "is each camera driver publishing there? (ros2 topic info "
+                                                   "<topic>; the rig file sets the topics)"), period=30.0)
             return
-        hint = "is each camera driver publishing there? (ros2 topic info <topic>; the rig file sets the topics)"
+        hint = wrong or ("is each camera driver publishing there? (ros2 topic info <topic>; the rig file sets the "
+                         "topics)")
         if self.params.silhouettes == "mask_topic" and all(link.channel.endswith(MASK) for link in never):
             hint = ("silhouettes: mask_topic carves from masks published there (the node's default, masks, means "
                     "mask_topic); for background subtraction set silhouettes: background (config/carver.yaml does), "
                     "with background_dir or ~/capture_background")
         self._warn_once("awaited_some", f"messages arrive on {len(self.links) - len(never)} of {len(self.links)} "
                                         f"camera topics, none yet on {topics}: {hint}", period=30.0)
+
+    def _other_transport(self, links: list) -> str:
+        """For silent topics whose other transport has publishers (`/cam0/image_raw/compressed` where the
+        node reads `/cam0/image_raw`, or the reverse): which parameter to set; '' where none has."""
+        said = {}
+        for link in links:
+            found = link.other_transport(self)
+            if found:
+                name = "mask_transport" if link.channel.endswith(MASK) else "image_transport"
+                said.setdefault((name, found[1]), found[0])
+        return "; ".join(f"{other} is published: {name}: {value}?" for (name, value), other in said.items())
 
     def _lost_cb(self, link: CameraLink):
         def cb(info):

@@ -7,6 +7,8 @@ that changes; carver_node and silhouette_node share this.
 """
 from __future__ import annotations
 
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.exceptions import InvalidHandle
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..params import CarverParams
@@ -77,3 +79,15 @@ class CameraLink:
             return 0
         return sum(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
                    for p in node.get_publishers_info_by_topic(self.topic))
+
+    def other_transport(self, node) -> tuple[str, str] | None:
+        """(topic, transport) of this topic's other transport (`/cam0/image_raw/compressed` for
+        `/cam0/image_raw`, or the reverse) where it has publishers: a silent subscription's likely cause
+        (image_transport or mask_transport set to the other one); None where it has none."""
+        raw = self.topic[:-len("/compressed")] if self.topic.endswith("/compressed") else None
+        other = raw if raw is not None else self.topic + "/compressed"
+        try:
+            published = node.count_publishers(other) > 0
+        except (InvalidHandle, RCLError):  # a graph query while the node shuts down: no hint
+            return None
+        return (other, "raw" if raw is not None else "compressed") if published else None

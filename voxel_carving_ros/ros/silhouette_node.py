@@ -117,8 +117,10 @@ class SilhouetteNode(parameters.NamesUndeclared, Node):
         what = self._awaited()
         if what and time.monotonic() - self._last_warn > 30:
             self._last_warn = time.monotonic()
-            self.get_logger().warning(f"{what} ({time.monotonic() - self._started:.0f} s since start; is the camera "
-                                      f"driver publishing there? ros2 topic info {self.link.topic})")
+            found = self.link.other_transport(self)
+            ask = (f"{found[0]} is published: image_transport: {found[1]}?" if found else
+                   f"is the camera driver publishing there? ros2 topic info {self.link.topic}")
+            self.get_logger().warning(f"{what} ({time.monotonic() - self._started:.0f} s since start; {ask})")
 
     def _on_image(self, msg) -> None:
         self.rate.tick()
