@@ -229,6 +229,14 @@ def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):
                 process_bag(bare, tmp_path / "out4.mcap", params, report=lambda line: None)
         else:
             assert process_bag(bare, tmp_path / "out3.mcap", params, report=lambda line: None)["clouds"] == clouds
+    # no camera's image topic at all (CameraInfo only): refused in one line before anything is decided for
+    # the user (it said "silhouettes from background subtraction ..." first, then failed)
+    infos = rewrite_bag(src, tmp_path / "infos.mcap", lambda m: m.data if m.topic.endswith("camera_info") else None)
+    said = []
+    with pytest.raises(BagError, match=r"no image or mask topics for the rig's cameras \(/cam0/image_raw or "
+                                       r"/cam0/image_raw/compressed, /cam0/mask, \.\.\.\): nothing to carve"):
+        process_bag(infos, tmp_path / "out5.mcap", CarverParams(resolution=32), report=said.append, info=said.append)
+    assert said == []
 
 
 def test_replay_loop_stops_when_a_pass_publishes_nothing(cap_dir, tmp_path):

@@ -297,6 +297,12 @@ def resolve_silhouettes(path, meta: BagRig, p: CarverParams, report=None, asked:
         if asked:
             raise BagError(f"{path}: no mask topics for the rig's cameras, and {asked} asks for silhouettes: masks "
                            f"(leave it out for background subtraction, or set silhouettes: background or threshold)")
+        have = _bag_topics(path)
+        images = [_topics(cam)[0] for cam in meta.rig.cameras]
+        if not any({t, t + "/compressed"} & have for t in images):  # said before a fallback it cannot carve with
+            damage = f"{meta.problems[0]}; and it has" if meta.problems else f"{path}:"  # (the damage first)
+            raise BagError(f"{damage} no image or mask topics for the rig's cameras ({images[0]} or "
+                           f"{images[0]}/compressed, {_topics(meta.rig.cameras[0])[2]}, ...): nothing to carve")
         if not p.background_dir and not meta.backgrounds:
             damage = f"{meta.problems[0]}; and it has" if meta.problems else f"{path}:"  # (the damage first)
             raise BagError(f"{damage} no mask topics for the rig's cameras and no background images (attachments) "
