@@ -131,6 +131,19 @@ def test_a_rig_written_and_read_again_is_the_same_bit_for_bit():
         assert np.array_equal(again.cameras[0].P, rig.cameras[0].P) and not again.rotation_corrections
 
 
+def test_a_camera_with_a_size_but_no_K_is_told_how_to_take_its_intrinsics_from_camera_info():
+    """A pose-only camera (no K, D, width, height) takes its intrinsics from CameraInfo (the node); one with
+    its size but no K is refused, saying both ways out where CameraInfo may give them."""
+    pose_only = {"cameras": [{"name": "cam0", "R": BASE["cameras"][0]["R"], "t": [0.1, 1.0, 3.0]}]}
+    assert not Rig.from_dict(pose_only, require_intrinsics=False).cameras[0].has_intrinsics
+    sized = {"cameras": [dict(pose_only["cameras"][0], width=640, height=480)]}
+    with pytest.raises(RigError, match=r"^<rig>: camera 'cam0': missing field 'K' \(or give 'P'; or none of K, D, "
+                                       r"width and height, to take them from the camera's CameraInfo topic\)$"):
+        Rig.from_dict(sized, require_intrinsics=False)
+    with pytest.raises(RigError, match=r"^<rig>: camera 'cam0': missing field 'K' \(or give 'P'\)$"):
+        Rig.from_dict(sized)
+
+
 def test_distortion_model_round_trip(tmp_path):
     fisheye = _cam(D=[0.02, -0.01, 0.003, -0.001], distortion_model="equidistant")
     rig = Rig.from_dict(fisheye)

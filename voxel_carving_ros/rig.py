@@ -279,7 +279,9 @@ def _parse_camera(c, index: int, source: str, require_intrinsics: bool = True, s
         K, R, t = decompose_projection(P)
     else:
         if "K" not in c:
-            raise RigError(f"{where}: missing field 'K' (or give 'P')")
+            also = ("; or none of K, D, width and height, to take them from the camera's CameraInfo topic"
+                    if not require_intrinsics else "")
+            raise RigError(f"{where}: missing field 'K' (or give 'P'{also})")
         K = _numbers(c["K"], 9, where, "K").reshape(3, 3)
         R, t = _pose(c, where, name, corrections)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
