@@ -12,7 +12,8 @@ that jumps across the volume every frame, a box that slides in through the side)
 rolling inside a bowl, cameras above at 45 degrees; the photo hull is much smaller than the hull).
 
 `wave` (a person standing still, waving a forearm: a scene whose most part does not move) is in both
-parts.
+parts; `bowl` (the bowl and its ball, still, 16 frames: only the image noise changes) in the quality
+part, with scratch's own largest change of IoU from one frame to the next.
 
 Speed: median ms per frame set (Reconstructor.reconstruct: silhouettes, hull, photo carving, colours)
 over the frames after the first, both modes interleaved frame by frame, in alternating order, so
@@ -49,7 +50,9 @@ from voxel_carving_ros.synth import synthesize  # noqa: E402
 QUALITY = [("moving", dict(n_cameras=8, frames=8), ("visual_hull", "gvc", "space_carving")),
            ("fast", dict(n_cameras=8, frames=6), ("visual_hull", "gvc", "space_carving")),
            ("rolling", dict(n_cameras=8, frames=8, layout="oblique"), ("gvc", "space_carving", "voxel_coloring")),
-           ("wave", dict(n_cameras=8, frames=8), ("gvc", "space_carving"))]
+           ("wave", dict(n_cameras=8, frames=8), ("gvc", "space_carving")),
+           # a still scene: only the image noise changes from frame to frame
+           ("bowl", dict(n_cameras=8, frames=16, layout="oblique"), ("gvc", "space_carving"))]
 SPEED = [("moving", dict(n_cameras=8, frames=40)), ("wave", dict(n_cameras=8, frames=16)),
          ("rolling", dict(n_cameras=8, frames=8, layout="oblique"))]
 
@@ -86,7 +89,7 @@ def part_quality(args, tmp: Path):
         cap = Capture(synthesize(scene, tmp / f"q_{scene}", size=(320, 240), resolution=128, **kw))
         for method in methods:
             seeded, scratch = pair(cap, method, args.quality_res, seed_radius=args.seed_radius)
-            rows, worst = [], 0.0
+            rows, worst, ious = [], 0.0, []
             for frame in cap.frames:
                 images, masks = load(cap, frame)
                 truth, tgrid, _ = cap.truth(frame)
@@ -95,6 +98,7 @@ def part_quality(args, tmp: Path):
                 t = resample(truth, tgrid, a.grid)
                 ia, ib = compare(a.occupancy, t)["iou"], compare(b.occupancy, t)["iou"]
                 worst = max(worst, abs(ia - ib))
+                ious.append(ib)
                 s = a.seed
                 tested = (f"{a.photo.tested / max(b.photo.tested, 1):.2f}" if a.photo is not None else "-")
                 rows.append([frame, f"{ib:.4f}", f"{ia:.4f}", f"{abs(ia - ib):.4f}",
@@ -104,9 +108,12 @@ def part_quality(args, tmp: Path):
             print(f"### {scene}, {method}\n")
             table(["frame", "IoU scratch", "IoU seeded", "diff", "seeded vs scratch IoU", "mode", "carved again",
                    "unexplained", "voxels added", "tests seeded/scratch"], rows)
-            summary.append([scene, method, f"{worst:.4f}", "yes" if worst <= 0.01 else "NO"])
+            # scratch's own change of IoU from one frame to the next: on a still scene, what the image noise
+            # alone does to the photo hull (a bound on how closely any other carving can follow it)
+            jump = max((abs(b - a) for a, b in zip(ious, ious[1:])), default=0.0)
+            summary.append([scene, method, f"{worst:.4f}", "yes" if worst <= 0.01 else "NO", f"{jump:.4f}"])
     print("### Largest per-frame IoU difference (seeded vs scratch, against truth)\n")
-    table(["scene", "method", "max diff", "within 0.01"], summary)
+    table(["scene", "method", "max diff", "within 0.01", "scratch's largest frame-to-frame change"], summary)
     temporal.COST_MARGIN = margin
 
 
