@@ -439,13 +439,6 @@ def _record(result_dir: Path) -> dict:
     return record if isinstance(record, dict) else {}
 
 
-def _carved_from(result_dir: Path) -> Path | None:
-    """The capture reconstruct carved a results folder from, as its metrics.json records it (None: no
-    readable record)."""
-    capture = _record(result_dir).get("capture")
-    return Path(capture) if isinstance(capture, str) else None
-
-
 def _given(args, name: str, flag) -> bool:
     """Whether the user gave parameter `name` (its dedicated flag's value `flag`, --set or a --params file),
     rather than leaving it to its default."""
@@ -481,12 +474,14 @@ def cmd_eval(args) -> int:
     if not (cap_dir / "truth").is_dir():
         raise CaptureError(f"{cap_dir}/truth: not found (expected the capture's truth/<frame>.npz, as `synth` "
                            f"writes them)")
-    carved_from = _carved_from(result_dir)
+    record = _record(result_dir)
+    capture = record.get("capture")  # the capture reconstruct carved them from (None: no readable record)
+    carved_from = Path(capture) if isinstance(capture, str) else None
     # (a relative record is the cwd reconstruct ran in: only a capture found there is compared)
     if carved_from is not None and (carved_from / "rig.yaml").is_file() and carved_from.resolve() != cap_dir.resolve():
         print(f"warning: {result_dir} was carved from {carved_from} (its metrics.json), not from {cap_dir}: the "
               f"scores compare another capture's results with this truth", file=sys.stderr)
-    skipped = _record(result_dir).get("skipped")
+    skipped = record.get("skipped")
     if isinstance(skipped, list) and skipped:  # reconstruct --keep-going: frames with no result to score
         names = [str(s.get("frame")) if isinstance(s, dict) else str(s) for s in skipped]
         print(f"warning: {result_dir}: reconstruct skipped {len(names)} frame(s) for unusable input "
