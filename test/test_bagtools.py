@@ -71,8 +71,8 @@ def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
 
 def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_dir, tmp_path, capsys):
     """Frames 000000, 000001, 000003 (000002 missing): stamped by number, 0.1 s apart at 10 Hz and 0.2 s
-    across the gap, and said once; process then restarts the stream there (gap over seed_max_gap), as
-    reconstruct does at a break in the names. Names that are not numbers are stamped by order."""
+    across the gap, and said once; process then applies seed_max_gap to the gap as to a live stream's (here
+    0.15 s: it restarts there). Names that are not numbers are stamped by order."""
     import shutil
 
     gapped = tmp_path / "gapped"
@@ -82,7 +82,8 @@ def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_di
     bag = tmp_path / "g.mcap"
     assert main(["capture-to-bag", str(gapped), "-o", str(bag), "--rate", "10"]) == 0
     err = capsys.readouterr().err
-    assert "note: frame names skip numbers (000001 -> 000003): stamped by number (10 a second)" in err, err
+    assert ("note: frame names skip numbers (000001 -> 000003): stamped by number (10 a second), so the stamps "
+            "keep the gaps (process and the node restart a stream where one is longer than seed_max_gap)") in err, err
     stamps = [m.log_time for m in read_bag(bag, topics=["/cam0/image_raw"])]
     assert np.allclose(np.diff(stamps) / 1e9, [0.1, 0.2]), stamps
     p = CarverParams(resolution=32, method="gvc", silhouettes="background", seed_max_gap=0.15)
@@ -95,6 +96,27 @@ def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_di
     r = capture_to_bag(stills, tmp_path / "s.mcap", rate=10.0)
     assert r["gaps"] == [] and np.allclose(np.diff([m.log_time for m in read_bag(
         tmp_path / "s.mcap", topics=["/cam0/image_raw"])]) / 1e9, [0.1, 0.1])
+
+
+def test_unpadded_frame_numbers_keep_their_order(cap_dir, tmp_path):
+    """Frames named 8, 9, 10, 11 (unpadded): the capture lists them in their numbers' order, not as text (10,
+    11, 8, 9: a sequence out of order, which reconstruct restarted at 8 and capture-to-bag stamped by that
+    order); the bag stamps them by number, 1 / rate apart, with no gap to note."""
+    import shutil
+
+    names = {"000000": "8", "000001": "9", "000002": "10", "000003": "11"}
+    cap = tmp_path / "unpadded"
+    shutil.copytree(cap_dir, cap)
+    for f in sorted(cap.rglob("0000*.png")) + sorted(cap.rglob("0000*.npz")):
+        f.rename(f.with_name(names[f.stem] + f.suffix))
+    assert Capture(cap).frames == ["8", "9", "10", "11"]
+    r = capture_to_bag(cap, tmp_path / "u.mcap", rate=10.0)
+    assert r["gaps"] == []
+    stamps = [m.log_time for m in read_bag(tmp_path / "u.mcap", topics=["/cam0/image_raw"])]
+    assert np.allclose(np.diff(stamps) / 1e9, [0.1, 0.1, 0.1])
+    from voxel_carving_ros.cli import stream_restarts
+
+    assert stream_restarts(Capture(cap).frames) == {}
 
 
 def test_process_is_deterministic_and_matches_truth(cap_dir, tmp_path):

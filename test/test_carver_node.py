@@ -1133,6 +1133,15 @@ def test_a_camera_published_on_the_other_transport_is_named_with_the_parameter(e
     assert key == "awaited" and text == ("no message yet on " + ", ".join(
         f"/{n}/image_raw/compressed" for n in h.cap.rig.names) + ": /cam0/image_raw is published: image_transport: "
         "raw?"), text
+    # a driver that publishes both (image_transport's way) and has sent nothing yet: no transport advice
+    from sensor_msgs.msg import CompressedImage
+
+    both = [h.tester.create_publisher(CompressedImage, f"/{n}/image_raw/compressed", 1) for n in h.cap.rig.names]
+    assert env.spin_until(lambda: h.node.count_publishers("/cam0/image_raw/compressed") > 0, timeout=5)
+    h.node._say_what_is_awaited()
+    assert said[-1][1].endswith("is each camera driver publishing there? (ros2 topic info <topic>; the rig file "
+                                "sets the topics)"), said[-1]
+    assert both
 
 
 def test_images_without_their_masks_are_named_in_the_log_with_the_likely_cause(env, small_capture, monkeypatch):

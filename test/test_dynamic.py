@@ -188,7 +188,7 @@ def test_reset_rules(synth_capture):
     assert [rep.reset for _, _, rep in out] == [True, False, False, True]
     assert out[3][2].reason.startswith("gap 4.900 s > seed_max_gap 0.5")
     # and a time that is not one is refused, naming it, before anything of the stream changes
-    for bad in (float("nan"), float("inf"), "5.0", True):
+    for bad in (float("nan"), float("inf"), "5.0", True, 10 ** 400):
         with pytest.raises(InputError, match=r"^stamp: expected a finite time in seconds or None, got "):
             rec.reconstruct(*load(Capture(cap), Capture(cap).frames[0]), stamp=bad)
     assert rec.stream.stamp == 5.0 and rec.stream.frames == 4

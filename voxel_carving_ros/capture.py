@@ -117,7 +117,10 @@ class Capture:
             warn(f"{images}: frame '{f}' has no image for camera(s) {', '.join(lacking)}; skipped")
         if not common:
             raise CaptureError(f"{images}: no frame name is present for every camera")
-        self.frames = sorted(common)
+        # names that are all numbers in their numbers' order (8, 9, 10, not 10, 8, 9: unpadded names sorted
+        # as text put a sequence out of order), others as text
+        numbered = all(f.isdecimal() for f in common)
+        self.frames = sorted(common, key=(lambda f: (int(f), f)) if numbered else None)
 
     def image(self, camera: str, frame: str) -> np.ndarray:
         path = self.image_paths[camera][frame]

@@ -636,7 +636,8 @@ def cmd_capture_to_bag(args) -> int:
     if r["gaps"]:
         shown = ", ".join(r["gaps"][:3]) + (f" and {len(r['gaps']) - 3} more" if len(r["gaps"]) > 3 else "")
         print(f"note: frame names skip numbers ({shown}): stamped by number ({args.rate:g} a second), so the "
-              f"stamps keep the gaps and a stream restarts there, as reconstruct's does", file=sys.stderr)
+              f"stamps keep the gaps (process and the node restart a stream where one is longer than "
+              f"seed_max_gap)", file=sys.stderr)
     return 0
 
 

@@ -42,6 +42,16 @@ VOXEL_COLORING_SCRATCH = ("voxel_coloring: every frame set from scratch (its swe
                           "seeding saves it little and drifts)")
 
 
+def _finite_number(x) -> bool:
+    """A real number (not a bool) that is finite as a float (an int past 1e308 is not)."""
+    if isinstance(x, bool) or not isinstance(x, (int, float, np.integer, np.floating)):
+        return False
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
+
+
 class FrameSetError(InputError):
     """A frame set that does not fit the rig (missing camera, wrong image size, no silhouette source)."""
 
@@ -313,8 +323,7 @@ class Reconstructor:
         one stream: with `dynamic`, each is carved from the previous result (temporal.py); `stamp`
         (seconds) lets a gap in the stream restart from scratch (None: this frame set has no time; the gap
         rules then measure from the last one that had)."""
-        number = isinstance(stamp, (int, float, np.integer, np.floating)) and not isinstance(stamp, bool)
-        if stamp is not None and not (number and math.isfinite(stamp)):
+        if stamp is not None and not _finite_number(stamp):
             raise InputError(f"stamp: expected a finite time in seconds or None, got {stamp!r}")
         self._streaming = False
         try:

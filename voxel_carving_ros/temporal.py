@@ -156,9 +156,10 @@ class StreamState:
         threshold = CHANGE_SIGMAS * (sigma if measured is None else min(sigma, measured)) + CHANGE_MARGIN
         bounds = np.zeros_like(box)
         # Colours are compared with each pixel's colour when it last changed (the reference), not with the
-        # previous frame set's: the verdicts carried over were made on the reference's colours (a pixel that
-        # changes has every voxel that reads it tested again), so a slow drift (auto-exposure, a dimming
-        # light) that never passes the threshold between two frame sets still does once it adds up.
+        # previous frame set's: a pixel that changes has every voxel that reads it tested again, and until
+        # it changes it stays within the threshold of its reference, so a verdict carried over was made on
+        # colours within twice the threshold of today's, however slowly they drifted (auto-exposure, a
+        # dimming light: compared frame to frame, a drift that never passes the threshold was never found).
         # Into the stream's scratch arrays, cleared next time over the boxes written (not 2 x 2.5 MB zeroed).
         changed = seeding.changed_pixels(views.images, views.gate, self._reference(before, box), before.gate,
                                          threshold, box, bounds, self.pixels("changed", views.gate.shape),

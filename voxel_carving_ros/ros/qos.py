@@ -82,12 +82,13 @@ class CameraLink:
 
     def other_transport(self, node) -> tuple[str, str] | None:
         """(topic, transport) of this topic's other transport (`/cam0/image_raw/compressed` for
-        `/cam0/image_raw`, or the reverse) where it has publishers: a silent subscription's likely cause
-        (image_transport or mask_transport set to the other one); None where it has none."""
+        `/cam0/image_raw`, or the reverse) where it has publishers and this topic none: a silent
+        subscription's likely cause (image_transport or mask_transport set to the other one); None
+        otherwise (a driver publishing both, image_transport's way, that has sent nothing yet)."""
         raw = self.topic[:-len("/compressed")] if self.topic.endswith("/compressed") else None
         other = raw if raw is not None else self.topic + "/compressed"
         try:
-            published = node.count_publishers(other) > 0
+            published = node.count_publishers(other) > 0 and node.count_publishers(self.topic) == 0
         except (InvalidHandle, RCLError):  # a graph query while the node shuts down: no hint
             return None
         return (other, "raw" if raw is not None else "compressed") if published else None
