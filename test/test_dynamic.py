@@ -526,6 +526,40 @@ def test_update_gives_the_buffers_a_cast_gives():
     assert np.all(nearer[1][~stops.any(axis=2)] == (80, 0))
 
 
+def test_unseen_is_whether_the_voxel_would_own_its_centre_pixel_in_no_view():
+    """ItemBuffers.unseen (the shadows' join of voxels no view would see) against doing it: occupy the voxel
+    alone, cast again, and look whether it owns the pixel of its centre in some camera (the views a test
+    reads). Empty voxels inside, in front of, behind and beside a hollow ball, under a random gate."""
+    from voxel_carving_ros.carving.projection import pixel_of
+    from voxel_carving_ros.carving.visibility import ItemBuffers
+    from voxel_carving_ros.grid import VoxelGrid, surface_indices
+    from voxel_carving_ros.synth import rig_for
+
+    rig = rig_for(((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)), 4, 80, 60)
+    P = rig.projections()
+    sizes = np.array([(c.width, c.height) for c in rig.cameras])
+    grid = VoxelGrid.auto((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0), resolution=16)
+    i, j, k = np.indices(grid.shape)
+    r2 = (i - 8) ** 2 + (j - 8) ** 2 + (k - 7) ** 2
+    ball = ((r2 < 20) & (r2 >= 6)).astype(np.uint8)  # a hollow ball: what is inside no view sees
+    gate = (np.random.default_rng(5).random((4, 60, 80)) < 0.9).astype(np.uint8)
+    bufs = ItemBuffers(P, sizes, gate, grid.origin, grid.voxel_size)
+    bufs.cast(ball, surface_indices(ball))
+    empty = np.flatnonzero(ball.reshape(-1) == 0)
+    got = bufs.unseen(empty, grid.shape)
+    want = np.zeros(len(empty), bool)
+    for n, v in enumerate(empty):
+        occ = ball.copy()
+        occ.reshape(-1)[v] = 1
+        one = ItemBuffers(P, sizes, gate, grid.origin, grid.voxel_size)
+        one.cast(occ, surface_indices(occ))
+        x, y, z = grid.origin + (np.array(np.unravel_index(v, grid.shape)) + 0.5) * grid.voxel_size
+        want[n] = not any(inside and one.owner[c, row, col] == v
+                          for c in range(4) for col, row, inside in [pixel_of(P, sizes, c, x, y, z)])
+    assert 20 < want.sum() < len(want) - 20  # both kinds present
+    assert np.array_equal(got, want), np.flatnonzero(got != want)
+
+
 def test_grid_scans_against_numpy():
     rng = np.random.default_rng(5)
     now = (rng.random((13, 9, 11)) < 0.5).astype(np.uint8)
