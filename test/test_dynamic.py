@@ -932,27 +932,50 @@ def test_process_bundled_bag_matches_reconstruct_from_scratch(tmp_path):
         assert compare(seeded, scratch)["iou"] >= 1 - TOLERANCE, frame
 
 
-def test_offline_commands_seed_every_frame_set_whatever_it_costs(synth_capture, tmp_path, monkeypatch):
-    """The live node pauses seeding while it costs more than carving from scratch, which the machine's
-    speed decides (two `process` runs of one bag seeded 7 and 8 frame sets, IoU 0.988 apart); reconstruct,
-    process and demo seed every frame set of a stream, so their clouds depend on the input alone. Here
-    seeding always looks dearer: the live rule pauses, the offline commands do not."""
+def test_offline_commands_weigh_seeding_by_work_not_by_time(synth_capture, tmp_path, monkeypatch):
+    """The live node pauses seeding while it takes longer than carving from scratch, which the machine's
+    speed decides (two `process` runs of one bag seeded 7 and 8 frame sets, IoU 0.988 apart). reconstruct
+    and process weigh the carving's work instead (voxels tested, and re-casts): with the clock made
+    erratic, run after run seeds the same frame sets and gives the same voxels and clouds."""
+    import random
+    import types
+
     pytest.importorskip("rclpy")
-    from voxel_carving_ros import temporal
+    from voxel_carving_ros import pipeline, temporal
+    from voxel_carving_ros.bag import read_bag
+    from voxel_carving_ros.capture import load_truth
     from voxel_carving_ros.cli import find_sample_bag, main
     from voxel_carving_ros.ros.bagtools import process_bag
+    from voxel_carving_ros.ros.convert import read_pointcloud2
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
 
-    monkeypatch.setattr(temporal, "COST_MARGIN", 1e-9)
+    monkeypatch.setattr(temporal, "COST_MARGIN", 1.1)  # the product's rule (the fixture turns it off)
     cap = synth_capture("moving", **SCENES["moving"])
-    live, rec = run_stream(cap, method="gvc")
-    assert rec.stream.seeded_frames < len(live) - 2  # the live rule paused seeding
-    out = tmp_path / "rec"
-    assert main(["reconstruct", str(cap), "--out", str(out), "--method", "gvc", "--resolution", "40"]) == 0
-    frames = json.loads((out / "metrics.json").read_text())["frames"]
-    assert [f["seed"]["seeded"] for f in frames] == [False] + [True] * (len(frames) - 1)
-    p = CarverParams(method="gvc", resolution=32, silhouettes="background")
-    st = process_bag(find_sample_bag(), tmp_path / "out.mcap", p, report=lambda line: None)
-    assert st["clouds"] == 12 and st["seeding"]["seeded_frames"] == 11, st["seeding"]
+    runs = []
+    for n in range(2):
+        rng, now = random.Random(n), [0.0]
+
+        def erratic() -> float:
+            now[0] += rng.expovariate(50.0)
+            return now[0]
+
+        monkeypatch.setattr(pipeline, "time", types.SimpleNamespace(perf_counter=erratic))
+        out = tmp_path / f"rec{n}"
+        assert main(["reconstruct", str(cap), "--out", str(out), "--method", "gvc", "--resolution", "40"]) == 0
+        frames = json.loads((out / "metrics.json").read_text())["frames"]
+        occupancy = [load_truth(out / f"{f['frame']}.npz")[0] for f in frames]
+        p = CarverParams(method="gvc", resolution=32, silhouettes="background")
+        st = process_bag(find_sample_bag(), tmp_path / f"out{n}.mcap", p, report=lambda line: None)
+        # (decoded: the serializer leaves the CDR padding between fields as it finds the memory)
+        clouds = [np.concatenate([a.view(np.uint8).ravel() for a in read_pointcloud2(
+            deserialize_message(m.data, PointCloud2))])
+            for m in read_bag(tmp_path / f"out{n}.mcap", topics=["/voxel_carver/occupancy"])]
+        runs.append(([f["seed"]["seeded"] for f in frames], occupancy, st["seeding"]["seeded_frames"], clouds))
+    (seeded_a, occ_a, bag_a, clouds_a), (seeded_b, occ_b, bag_b, clouds_b) = runs
+    assert seeded_a == seeded_b and all(np.array_equal(a, b) for a, b in zip(occ_a, occ_b))
+    assert bag_a == bag_b and len(clouds_a) == 12 and all(np.array_equal(a, b) for a, b in zip(clouds_a, clouds_b))
+    assert 0 < sum(seeded_a) < len(seeded_a) - 1  # it seeded some and paused some: the rule did decide
 
 
 def test_node_restarts_a_stream_when_its_cameras_come_back(env, synth_capture):

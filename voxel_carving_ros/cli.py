@@ -278,7 +278,7 @@ def cmd_reconstruct(args) -> int:
         restarts = stream_restarts(frames)
         if not restarts:  # names that are not numbers: stills, not a sequence
             params, off = params.replace(dynamic=False), gap
-    rec = Reconstructor(cap.rig, params, backgrounds, weigh_cost=False)  # the capture alone decides the result
+    rec = Reconstructor(cap.rig, params, backgrounds, cost_by_work=True)  # the capture alone decides the result
     _refuse_a_volume_no_camera_sees(cap.rig, rec.grid, params)
     # results are built beside --out and renamed into place at the end: no stale frames for eval, and a
     # failed run leaves an earlier run's results as they were

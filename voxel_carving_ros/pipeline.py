@@ -31,7 +31,7 @@ from .carving.photo import PhotoTest, PhotoViews
 from .carving.projection import focal_lengths
 from .carving.voxel_coloring import check_ordinal_visibility
 from .carving.visual_hull import MAX_CAMERAS, SilhouetteStack, in_stack, visual_hull_dense, visual_hull_octree
-from .temporal import SeedReport, SeededStart, StreamState
+from .temporal import WORK_PER_CARVE, SeedReport, SeededStart, StreamState
 
 
 # voxel_coloring's one sweep visits every voxel of its start in depth order, so a seeded start saves it
@@ -180,10 +180,10 @@ class Reconstructor:
     """Carves frame sets of one rig with one parameter set."""
 
     def __init__(self, rig: Rig, params: CarverParams | None = None, backgrounds: dict | None = None,
-                 weigh_cost: bool = True):
-        """weigh_cost: a stream pauses seeding while it costs more than carving from scratch (the live node);
-        off, every frame set of a stream is seeded, so that the result depends on the input alone, not on
-        the machine's speed (reconstruct, process, demo)."""
+                 cost_by_work: bool = False):
+        """A stream pauses seeding while it costs more than carving from scratch, by the carving's time (the
+        live node), or with cost_by_work by its work (temporal.WORK_PER_CARVE), which the input alone
+        decides: the same input, the same result, whatever the machine's speed (reconstruct, process)."""
         self.rig = rig
         self.params = (params or CarverParams()).validate()
         self.grid = grid_for(rig, self.params)
@@ -201,7 +201,7 @@ class Reconstructor:
         self._stack = None
         self._colour_buffers = ColourBuffers()
         self._noise = None  # image noise sigma for ftest, estimated once
-        self.stream = StreamState(weigh_cost)  # one stream's temporal state (moving scenes)
+        self.stream = StreamState(cost_by_work)  # one stream's temporal state (moving scenes)
         self._spare_views = None
         self._spare_bufs = None  # item buffers the stream let go: the next cast's arrays
         self.backgrounds = {}  # camera -> undistorted empty-scene image
@@ -431,7 +431,8 @@ class Reconstructor:
             # (not a reset's time, nor that of a seeding given up for the unexplained share: neither is
             # what carving from scratch costs)
             if p.dynamic and not seed.reset and p.method in SEEDED_METHODS:
-                self.stream.timed(seed.seeded, timings["photo"])
+                work = carved.tested + WORK_PER_CARVE * carved.carved
+                self.stream.timed(seed.seeded, work if self.stream.by_work else timings["photo"])
             if not p.colour:
                 result.surface_rgb = None
         else:

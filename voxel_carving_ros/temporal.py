@@ -55,8 +55,10 @@ class StreamState:
     """The temporal state of one stream: its previous result, hull, views and item buffers (exact for
     that result), stamp, the surface colours and last inconsistencies, and counters."""
 
-    def __init__(self, weigh_cost: bool = True):
-        self.weigh_cost = weigh_cost  # pause seeding while it costs more (timed); off: the input alone decides
+    def __init__(self, by_work: bool = False):
+        # the cost that decides whether seeding pauses (timed): seconds, or with by_work the carving's work
+        # (voxels tested, and re-casts), which the input alone decides: the same run, the same result
+        self.by_work = by_work
         self.previous: np.ndarray | None = None  # the method's result
         self.hull: np.ndarray | None = None      # and the visual hull it was carved from
         self.views: PhotoViews | None = None     # what the previous frame set saw (its arrays are recycled
@@ -109,12 +111,17 @@ class StreamState:
             if self.cost[False] is None or self.probe:
                 self.probe, self.probing = False, True
                 return "from scratch once, to weigh seeding's cost against", False
+            if self.by_work:
+                return (f"seeding paused ({self.pause} more frame sets): its carving did {self.cost[True]:.0f} units "
+                        f"of work a frame set (voxel tests, {WORK_PER_CARVE} a re-cast), from scratch "
+                        f"{self.cost[False]:.0f}"), False
             return (f"seeding paused ({self.pause} more frame sets): it took {1e3 * self.cost[True]:.1f} ms a frame "
                     f"set, from scratch {1e3 * self.cost[False]:.1f}"), False
         return "", False
 
     def timed(self, seeded: bool, seconds: float) -> None:
-        """The photo carving's time for this frame set (not a reset's: first use costs more). Where
+        """The photo carving's time for this frame set (not a reset's: first use costs more), or its work
+        with by_work (StreamState). Where
         seeding costs more than carving from scratch (most of the surface moves every frame set), the
         stream carves from scratch for PAUSE frame sets, then seeds again and weighs again; after
         REPROBE_FIRST seeded frame sets in a row it carves one from scratch to weigh that cost again,
@@ -122,7 +129,7 @@ class StreamState:
         run slower) is outweighed within a few frame sets. The stream's first seeded frame set allocates
         and first touches its scratch arrays (25 ms more than the next on `wave` at 128^3): the second
         replaces its cost instead of being averaged with it. The answer is the same either way."""
-        if not self.weigh_cost or not math.isfinite(COST_MARGIN):  # never pause (offline; the tests)
+        if not math.isfinite(COST_MARGIN):  # never pause (the tests of the seeded answer)
             return
         old = self.cost[seeded]
         # a probe, rare, is the new measure of scratch's cost, and the second seeded cost the first measure
@@ -279,6 +286,9 @@ PAUSE = 16
 COST_WEIGHT = 0.3
 COST_MARGIN = 1.1
 REPROBE = 32  # seeded frame sets in a row after which one is carved from scratch to weigh again
+# Offline (by_work) a frame set's cost is its carving's work: voxels tested, and WORK_PER_CARVE for each
+# voxel carved (its pixels re-cast: about 2.5 us against 0.5 us a test on `wave` at 128^3)
+WORK_PER_CARVE = 5
 REPROBE_FIRST = 4  # the first such run of a stream (then doubled, up to REPROBE)
 
 # A verdict is carried over only when it is clear: a voxel kept with an inconsistency above KEPT_DOUBT

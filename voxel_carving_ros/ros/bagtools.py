@@ -364,7 +364,7 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         node = CarverNode(context=ctx, threaded=False, rig=meta.rig, sync_clock=lambda: bag_now[0],
                           now_ns=lambda: int(round(bag_now[0] * 1e9)),
                           backgrounds={c: bg for c, bg in meta.backgrounds.items() if c in meta.rig.names},
-                          parameter_overrides=overrides, weigh_cost=False)  # same bag in, same clouds out
+                          parameter_overrides=overrides, cost_by_work=True)  # same bag in, same clouds out
         rig_yaml = yaml.safe_dump(meta.rig.to_dict(), sort_keys=False).encode()
         writer.attach(RIG_ATTACHMENT, rig_yaml)
         for name, data in (attachments or {}).items():

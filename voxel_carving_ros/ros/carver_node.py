@@ -65,15 +65,15 @@ class CarverNode(parameters.NamesUndeclared, Node):
     """The live carver. `threaded=False` processes every set inline (deterministic, for bag processing)."""
 
     def __init__(self, node_name: str = "voxel_carver", *, threaded: bool = True, rig: Rig | None = None,
-                 sync_clock=None, now_ns=None, backgrounds: dict | None = None, weigh_cost: bool = True,
+                 sync_clock=None, now_ns=None, backgrounds: dict | None = None, cost_by_work: bool = False,
                  **node_kwargs):
         """`rig` replaces rig_file; `sync_clock` (seconds) replaces the wall clock of the camera
         timeouts, and `now_ns` (nanoseconds) the node's clock for latency and /diagnostics stamps, e.g.
         with bag time when processing a recording; `backgrounds` (camera -> RGB) are empty-scene images
-        from elsewhere (a bag's attachments); background_dir overrides them; weigh_cost: Reconstructor's
-        (off for a recording: its clouds then depend on the bag alone, not on the machine's speed)."""
+        from elsewhere (a bag's attachments); background_dir overrides them; cost_by_work: Reconstructor's
+        (for a recording: its clouds then depend on the bag alone, not on the machine's speed)."""
         super().__init__(node_name, **node_kwargs)
-        self._weigh_cost = weigh_cost
+        self._cost_by_work = cost_by_work
         self._sync_clock = sync_clock or time.monotonic
         self.now_ns = now_ns or (lambda: self.get_clock().now().nanoseconds)
         self.on_output = None  # called with (frame set, outputs) after each publication
@@ -578,7 +578,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 # carve_votes is bounded by the cameras live (degraded mode carves with fewer)
                 p = self.params.replace(carve_votes=min(self.params.carve_votes, len(names)))
                 rec = Reconstructor(self.rig.subset(names), p, bgs if self.params.silhouettes == "background" else None,
-                                    weigh_cost=self._weigh_cost)
+                                    cost_by_work=self._cost_by_work)
                 # why this stream starts from scratch: the node's first frame set, a reset or parameter
                 # change (which cleared the reconstructors), or another set of live cameras
                 told = worker in self._reason_told
