@@ -72,7 +72,7 @@ class StreamState:
         self.reference: np.ndarray | None = None  # (C, H, W, 3): each pixel's colour when it last changed
         self.reference_valid = False               # (inside the gates' boxes; see changes)
         self._flags: dict = {}                     # scratch flag arrays over the grid (flags())
-        self.cost: dict = {True: None, False: None}  # photo carving seconds a frame set, seeded or not (EMA)
+        self.cost: dict = {True: None, False: None}  # photo carving cost a frame set (seconds or work; EMA)
         self.pause = 0  # frame sets left carved from scratch because seeding cost more
         self.probe = False  # the next of them only weighs scratch's cost again
         self.probing = False  # this frame set is such a probe
@@ -119,7 +119,7 @@ class StreamState:
                     f"set, from scratch {1e3 * self.cost[False]:.1f}"), False
         return "", False
 
-    def timed(self, seeded: bool, seconds: float) -> None:
+    def timed(self, seeded: bool, cost: float) -> None:
         """The photo carving's time for this frame set (not a reset's: first use costs more), or its work
         with by_work (StreamState). Where
         seeding costs more than carving from scratch (most of the surface moves every frame set), the
@@ -138,7 +138,7 @@ class StreamState:
         weight = 1.0 if (self.probing and not seeded) or first_use else COST_WEIGHT
         self.seeded_costs += seeded
         self.probing = False
-        self.cost[seeded] = seconds if old is None else old + weight * (seconds - old)
+        self.cost[seeded] = cost if old is None else old + weight * (cost - old)
         self.seeded_run = self.seeded_run + 1 if seeded else 0
         if seeded and self.cost[False] is None:
             self.pause = 1
