@@ -204,9 +204,12 @@ def targets(args, med: dict, rec, frames, cap) -> None:
         r = Reconstructor(hd.rig, params, {c: hd.background(c) for c in hd.rig.names})
         r.warmup()
         hd_frames = [{c: hd.image(c, f) for c in hd.rig.names} for f in hd.frames]
+        cpu0 = time.process_time()  # every thread's CPU: what the frame sets take of the machine's cores
         ms = _median_ms(lambda: [r.reconstruct(f, stamp=None) for f in hd_frames], 5) / len(hd_frames)
+        cores = (time.process_time() - cpu0) / (5 * len(hd_frames)) * 30.0
         rows.append(("16 x 1280x720, one process", f"{args.resolution}^3, background, colour, in process",
-                     f"{ms:.1f} ms", "< 33.3 ms (30 Hz)", ms < 1e3 / 30))
+                     f"{ms:.1f} ms ({cores:.2f} cores at 30 Hz; moving the images between processes comes on top: "
+                     "bench_transport.py)", "< 33.3 ms (30 Hz)", ms < 1e3 / 30))
     print("| target | configuration | measured | target | met |\n|---|---|---:|---|---|")
     for name, conf, got, want, met in rows:
         print(f"| {name} | {conf} | {got} | {want} | {'yes' if met else 'no'} |")
