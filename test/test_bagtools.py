@@ -41,7 +41,7 @@ def cap_dir(tmp_path_factory):
 def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
     bag = tmp_path / "c.mcap"
     r = capture_to_bag(cap_dir, bag, rate=15.0, compressed=compressed, masks=True)
-    assert r == {"frames": 4, "messages": 4 * 4 * 3, "gaps": []}
+    assert r == {"frames": 4, "messages": 4 * 4 * 3, "gaps": [], "same_number": []}
     contents = BagContents()
     msgs = list(read_bag(bag, contents=contents))
     assert contents.complete and not contents.problems and "rig.yaml" in contents.attachments
@@ -96,6 +96,26 @@ def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_di
     r = capture_to_bag(stills, tmp_path / "s.mcap", rate=10.0)
     assert r["gaps"] == [] and np.allclose(np.diff([m.log_time for m in read_bag(
         tmp_path / "s.mcap", topics=["/cam0/image_raw"])]) / 1e9, [0.1, 0.1])
+
+
+def test_frame_names_of_one_number_are_stamped_by_order_and_said(cap_dir, tmp_path, capsys):
+    """Frames 1, 01, 3, 4 (1 and 01 one number): by number two frame sets would share a stamp, so all are
+    stamped by order, 1 / rate apart, and the note names the pair; no gap is claimed."""
+    import shutil
+
+    names = {"000000": "1", "000001": "01", "000002": "3", "000003": "4"}
+    cap = tmp_path / "twice"
+    shutil.copytree(cap_dir, cap)
+    for f in sorted(cap.rglob("0000*.png")) + sorted(cap.rglob("0000*.npz")):
+        f.rename(f.with_name(names[f.stem] + f.suffix))
+    bag = tmp_path / "t.mcap"
+    assert main(["capture-to-bag", str(cap), "-o", str(bag), "--rate", "10"]) == 0
+    err = capsys.readouterr().err
+    assert ("note: frame names give one number twice (01 = 1): every frame stamped by order, 1 / 10 s apart "
+            "(gaps in the numbers are not kept)") in err, err
+    assert "skip numbers" not in err, err
+    stamps = [m.log_time for m in read_bag(bag, topics=["/cam0/image_raw"])]
+    assert np.allclose(np.diff(stamps) / 1e9, [0.1, 0.1, 0.1]), stamps
 
 
 def test_unpadded_frame_numbers_keep_their_order(cap_dir, tmp_path):

@@ -638,6 +638,11 @@ def cmd_capture_to_bag(args) -> int:
         print(f"note: frame names skip numbers ({shown}): stamped by number ({args.rate:g} a second), so the "
               f"stamps keep the gaps (process and the node restart a stream where one is longer than "
               f"seed_max_gap)", file=sys.stderr)
+    if r["same_number"]:
+        shown = ", ".join(r["same_number"][:3]) + (f" and {len(r['same_number']) - 3} more"
+                                                   if len(r["same_number"]) > 3 else "")
+        print(f"note: frame names give one number twice ({shown}): every frame stamped by order, 1 / {args.rate:g} "
+              f"s apart (gaps in the numbers are not kept)", file=sys.stderr)
     return 0
 
 

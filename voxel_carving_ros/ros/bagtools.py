@@ -58,10 +58,11 @@ def _png(rgb: np.ndarray) -> bytes:
 
 def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = None, masks: bool = False,
                    compression: str = "zstd", start_ns: int = DEFAULT_START_NS, progress=None) -> dict:
-    """Write a capture folder as a bag; returns counts, and `gaps`: the neighbouring frame names ('a -> b')
-    whose numbers skip some. `compressed` is None, 'jpeg' or 'png'. Frames named by numbers are stamped
-    by number (frame n at n / rate after the first), so a gap in the names is a gap in time, to which
-    process and the node apply seed_max_gap as to a live stream's; other names are stamped by order."""
+    """Write a capture folder as a bag; returns counts, `gaps`: the neighbouring frame names ('a -> b')
+    whose numbers skip some, and `same_number`: those that give one number ('1 = 01'). `compressed` is
+    None, 'jpeg' or 'png'. Frames named by numbers are stamped by number (frame n at n / rate after the
+    first), so a gap in the names is a gap in time, to which process and the node apply seed_max_gap as
+    to a live stream's; other names, and numbers given twice, are stamped by order."""
     cap = capture if isinstance(capture, Capture) else Capture(capture)
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
         raise InputError(f"--rate: expected a frame rate from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:,.0f} Hz, got {rate!r}")
@@ -69,8 +70,11 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
         raise InputError(f"--compressed: expected jpeg or png, got {compressed!r}")
     frames = {}
     numbers = [int(f) for f in cap.frames] if all(f.isdecimal() for f in cap.frames) else None
-    if numbers is not None and any(b <= a for a, b in zip(numbers, numbers[1:])):
-        numbers = None  # (two names of one number, 1 and 01: by order)
+    # two names of one number (1 and 01; the capture lists them side by side): by order, said
+    same = [f"{a} = {b}" for a, b, na, nb in zip(cap.frames, cap.frames[1:], numbers or [], (numbers or [])[1:])
+            if na == nb]
+    if same:
+        numbers = None
     gaps = [f"{a} -> {b}" for a, b, na, nb in zip(cap.frames, cap.frames[1:], numbers or [], (numbers or [])[1:])
             if nb - na != 1]
     with BagWriter(out, compression=compression) as w:
@@ -107,7 +111,7 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
                 progress(i + 1, len(cap.frames))
         w.attach(FRAMES_ATTACHMENT, yaml.safe_dump(frames).encode(), start_ns)
         count = w.count
-    return {"frames": len(frames), "messages": count, "gaps": gaps}
+    return {"frames": len(frames), "messages": count, "gaps": gaps, "same_number": same}
 
 
 @dataclass
