@@ -1256,12 +1256,16 @@ print(json.dumps(sorted(k for k, n in signatures().items() if n > before.get(k, 
 
 
 @pytest.mark.parametrize("params", [{"method": "gvc", "silhouettes": "masks"},
-                                    {"method": "visual_hull", "silhouettes": "background"}])
+                                    {"method": "visual_hull", "silhouettes": "background"},
+                                    # the grid's corner in no camera's view (as the Middlebury dino's)
+                                    {"method": "gvc", "silhouettes": "masks", "volume_min": [-4.0, -4.0, -4.0]}])
 def test_after_warmup_the_frame_sets_compile_nothing(synth_capture, params):
     """Reconstructor.warmup runs every kernel a stream's frame sets reach, so a node's first frame sets
     do not stall on a compile (a kernel it missed took 2 s on a first run, with 20 sets dropped): in a
     process of its own (numba's signatures are per process), the frame sets after warm-up add none.
-    Misses found: the surface list of rows of whole words (the warm-up grid is 2^3), kept colours."""
+    Misses found: the surface list of rows of whole words (the warm-up grid is 2^3), kept colours, and every
+    photo test kernel where the warm-up carved the grid's corner and no camera saw it (54 s on the first
+    frame of the Middlebury dino: it now carves the grid's middle)."""
     import json
     import subprocess
     import sys

@@ -101,6 +101,23 @@ STAGES = ("silhouettes", "carve", "photo", "colour")
 PARTS = {"hull": "carve", "views": "photo", "cast": "photo", "calibrate": "photo", "seed": "photo"}
 
 
+def _seen_block(grid: VoxelGrid, cameras) -> VoxelGrid:
+    """The warm-up's grid: 2^3 voxels of the real grid (never beyond it: voxel coloring's depth-order check
+    runs on it too) where the most cameras image it, of a 5^3 lattice of places. At the grid's corner,
+    which no camera saw on the Middlebury dino, no voxel was tested, and the first frame set compiled the
+    photo test's kernels (54 s)."""
+    shape = tuple(min(2, n) for n in grid.shape)
+    lattice = np.stack(np.meshgrid(*[np.linspace(0, n - m, 5).round() for n, m in zip(grid.shape, shape)],
+                                   indexing="ij"), axis=-1).reshape(-1, 3)
+    centres = grid.centres(lattice + 0.5 * (np.array(shape) - 1))
+    seen = np.zeros(len(lattice), np.int64)
+    for cam in cameras:
+        _, _, inside = cam.pixel_of(centres)
+        seen += inside
+    corner = lattice[int(np.argmax(seen))].astype(int)  # the first best: the corner when all are alike
+    return VoxelGrid(tuple(o + c * grid.voxel_size for o, c in zip(grid.origin, corner)), grid.voxel_size, shape)
+
+
 @dataclass
 class Reconstruction:
     occupancy: np.ndarray                 # uint8 [nx, ny, nz]; the stream's own (the next frame set is
@@ -217,8 +234,7 @@ class Reconstructor:
         cams = self.rig.cameras
         masks = [np.ones((c.height, c.width), np.uint8) for c in cams]
         stack = SilhouetteStack.build(self.rig.projections(), masks)
-        # a corner of the real grid (never beyond it: voxel coloring's depth-order check runs on it too)
-        tiny = VoxelGrid(self.grid.origin, self.grid.voxel_size, tuple(min(2, n) for n in self.grid.shape))
+        tiny = _seen_block(self.grid, cams)
         occ, _ = visual_hull_octree(stack, tiny, self.params.outside)
         visual_hull_dense(stack, tiny, self.params.outside)
         colour_voxels(tiny, np.zeros((1, 3), np.int64), stack.P, [np.zeros((c.height, c.width, 3), np.uint8)
