@@ -178,15 +178,30 @@ def test_bad_captures_give_one_line_errors(synth_capture, tmp_path, capsys):
     assert "no <frame>.npz" in msg
 
 
-def test_incomplete_frame_set_skipped_with_warning(synth_capture, tmp_path, capsys):
-    cap = synth_capture("moving", n_cameras=3, frames=2)
+def test_a_frame_lacking_a_cameras_image_is_an_unusable_frame(synth_capture, tmp_path, capsys):
+    """reconstruct treats a frame one camera has no image of as it treats a corrupt image: it stops in one
+    line naming the folder and frame (nothing written, exit 2), or with --keep-going skips it, lists it in
+    metrics.json and exits 1 (it was left out with a warning and exit 0: a lost frame a long run's log
+    hid). capture-to-bag, which has no --keep-going, still leaves it out with the warning."""
+    cap = synth_capture("moving", n_cameras=3, frames=3)
     dst = tmp_path / "cap"
     shutil.copytree(cap, dst)
     (dst / "images" / "cam1" / "000001.png").unlink()
     out = tmp_path / "out"
-    assert main(["reconstruct", str(dst), "--out", str(out)]) == 0
-    assert "frame '000001' has no image for camera(s) cam1; skipped" in capsys.readouterr().err
-    assert [p.stem for p in out.glob("*.npz")] == ["000000"]
+    assert main(["reconstruct", str(dst), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err == (f"voxel-carving reconstruct: error: frame 000001: {dst / 'images' / 'cam1'}: no image for frame "
+                   f"'000001' (the other cameras have one); nothing written (--keep-going skips such frames and "
+                   f"keeps the rest)"), err
+    assert not out.exists()
+    assert main(["reconstruct", str(dst), "--out", str(out), "--keep-going"]) == 1
+    assert "1 of 3 frame(s) skipped for unusable input (000001)" in capsys.readouterr().err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert [s["frame"] for s in metrics["skipped"]] == ["000001"]
+    assert sorted(p.stem for p in out.glob("*.npz")) == ["000000", "000002"]
+    assert main(["capture-to-bag", str(dst), "-o", str(tmp_path / "c.mcap")]) == 0
+    got = capsys.readouterr()
+    assert "frame '000001' has no image for camera(s) cam1; skipped" in got.err and ": 2 frame sets" in got.out, got
 
 
 def test_a_long_warm_up_says_the_kernels_are_compiling(synth_capture, tmp_path, capsys, monkeypatch):

@@ -83,7 +83,9 @@ def _frames_in(folder: Path) -> dict[str, Path]:
 class Capture:
     """A capture folder opened for reading, checked against its rig."""
 
-    def __init__(self, root, rig: Rig | None = None, warn=None):
+    def __init__(self, root, rig: Rig | None = None, warn=None, partial: bool = False):
+        """partial: list the frames that lack some camera's image too (`incomplete` names them, and image()
+        refuses theirs), for a caller that treats them as unusable frames; else they are left out, warned."""
         self.root = Path(root)
         warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
         if not self.root.is_dir():
@@ -112,18 +114,24 @@ class Capture:
             raise CaptureError(f"{images}: no PNG/JPEG frames for camera(s) {', '.join(empty)}")
         common = set.intersection(*(set(v) for v in self.image_paths.values()))
         union = set.union(*(set(v) for v in self.image_paths.values()))
-        for f in sorted(union - common):
-            lacking = [n for n in rig.names if f not in self.image_paths[n]]
-            warn(f"{images}: frame '{f}' has no image for camera(s) {', '.join(lacking)}; skipped")
+        self.incomplete = {f: [n for n in rig.names if f not in self.image_paths[n]] for f in sorted(union - common)}
+        if not partial:
+            for f, lacking in self.incomplete.items():
+                warn(f"{images}: frame '{f}' has no image for camera(s) {', '.join(lacking)}; skipped")
         if not common:
             raise CaptureError(f"{images}: no frame name is present for every camera")
+        listed = union if partial else common
         # names that are all numbers in their numbers' order (8, 9, 10, not 10, 8, 9: unpadded names sorted
         # as text put a sequence out of order), others as text
-        numbered = all(f.isdecimal() for f in common)
-        self.frames = sorted(common, key=(lambda f: (int(f), f)) if numbered else None)
+        numbered = all(f.isdecimal() for f in listed)
+        self.frames = sorted(listed, key=(lambda f: (int(f), f)) if numbered else None)
 
     def image(self, camera: str, frame: str) -> np.ndarray:
-        path = self.image_paths[camera][frame]
+        path = self.image_paths[camera].get(frame)
+        if path is None and frame in self.incomplete:
+            raise CaptureError(f"{self.root / 'images' / camera}: no image for frame '{frame}' (the other cameras "
+                               f"have one)")
+        path = self.image_paths[camera][frame]  # (a frame of no camera: the caller's bug, a KeyError)
         img = read_rgb(path)
         self._check(img, camera, path)
         return img

@@ -253,7 +253,7 @@ def cmd_synth(args) -> int:
 
 def cmd_reconstruct(args) -> int:
     params = _params_from(args)
-    cap = Capture(args.capture)
+    cap = Capture(args.capture, partial=True)  # a frame lacking a camera's image is an unusable frame (below)
     frames = select_frames(cap.frames, args.frames)
     if not frames:
         raise CaptureError(f"--frames {args.frames}: selects no frame of {len(cap.frames)}")
