@@ -77,6 +77,25 @@ def test_camera_that_does_not_see_the_volume_and_volume_outside_every_view(cap):
     assert "carves the whole volume" in next(f.text for f in r.findings if f.cause == "no_view")
 
 
+def test_a_rig_and_volume_in_different_units_are_named(cap):
+    """Translations in millimetres read as metres (the cameras kilometres from a 1 m volume), and a volume
+    given in millimetres to a metre rig (hundreds of times the rig): both carve nothing, which said only
+    'no voxel occupied'; each is named with the units to check. The rig as it is has no such finding."""
+    images, masks = frame(cap)
+    assert "units" not in [f.cause for f in Reconstructor(cap.rig, CarverParams(resolution=16)).reconstruct(
+        images, masks).findings]
+    huge = dict(volume_min=[-500.0, -500.0, 0.0], volume_max=[500.0, 500.0, 1000.0])
+    r = Reconstructor(cap.rig, CarverParams(resolution=16, **huge)).reconstruct(images, masks)
+    text = next(f.text for f in r.findings if f.cause == "units")
+    assert text.startswith("the working volume is 1732 across, over 50 times the rig's size (its cameras span "), text
+    for cam in cap.rig.cameras:
+        cam.t = 1000.0 * cam.t  # the centres -R^T t move 1000 times as far
+    r = Reconstructor(cap.rig, CarverParams(resolution=16)).reconstruct(images, masks)
+    text = next(f.text for f in r.findings if f.cause == "units")
+    assert text.startswith("the cameras are ") and "from the working volume, which is 1.73 across (over 100 times " \
+        "its size): are the rig's translations and the volume in the same units (metres)?" in text, text
+
+
 def test_carve_votes_more_than_cameras_is_refused(cap):
     with pytest.raises(ParamError, match="carve_votes: 7 is more than the 6 cameras"):
         Reconstructor(cap.rig, CarverParams(resolution=16, carve_votes=7))

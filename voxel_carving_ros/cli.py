@@ -385,9 +385,10 @@ def _refuse_a_volume_no_camera_sees(rig, grid, params) -> None:
 
     sizes = np.array([(c.width, c.height) for c in rig.cameras])
     findings = geometry_findings(rig.names, rig.projections(), sizes, grid, params.outside)
+    units = "".join(f"; {f.text}" for f in findings if f.cause == "units")
     for f in findings:
         if f.cause == "outside_every_view":
-            raise InputError(f"{f.text} (here: --bounds, or the rig file's volume)")
+            raise InputError(f"{f.text} (here: --bounds, or the rig file's volume){units}")
     blind = [f.camera for f in findings if f.cause == "no_view"]
     # (without silhouettes no camera carves by its view: a photo method starts from the whole volume)
     if params.outside == "carve" and params.silhouettes != "none" and len(blind) >= params.carve_votes:

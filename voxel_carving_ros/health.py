@@ -15,12 +15,18 @@ import numpy as np
 from .grid import VoxelGrid, box_corners
 
 ALL_FOREGROUND = 0.98  # a silhouette covering this share of its image carves nothing
+# Cameras farther from the working volume than FAR_SIZES times its size, or a volume more than
+# HOLDS_SIZES times the span of the camera centres: the rig's translations and the volume are in
+# different units (millimetres read as metres), not a rig (a turntable's cameras are 3-10 sizes away,
+# a room's volume about the size of the rig)
+FAR_SIZES = 100.0
+HOLDS_SIZES = 50.0
 
 
 @dataclass(frozen=True)
 class Finding:
-    cause: str   # "no_view", "outside_every_view", "empty_silhouette", "full_silhouette", "nothing_occupied",
-    #              "volume_filled"
+    cause: str   # "no_view", "outside_every_view", "units", "empty_silhouette", "full_silhouette",
+    #              "nothing_occupied", "volume_filled"
     camera: str  # "" when it is not one camera's
     text: str
 
@@ -52,17 +58,36 @@ def volume_seen(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> np.ndarray
 def geometry_findings(names: list, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid, outside: str) -> list:
     """What the rig and the volume make of every frame set: cameras that do not image the volume."""
     seen = volume_seen(P, sizes, grid)
+    out = units_findings(P, grid)
     if not seen.any():
         return [Finding("outside_every_view", "", f"the working volume {grid.min.round(3).tolist()} .. "
                                                   f"{grid.max.round(3).tolist()} lies outside every camera's view: "
-                                                  f"check volume_min/volume_max and the rig's extrinsics")]
-    out = []
+                                                  f"check volume_min/volume_max and the rig's extrinsics")] + out
     effect = "it carves the whole volume (outside: carve)" if outside == "carve" else "it never votes (outside: keep)"
     for name, share, (w, h) in zip(names, seen, sizes):
         if share == 0:
             out.append(Finding("no_view", name, f"camera '{name}': the working volume does not project into its "
                                                 f"{w}x{h} image: {effect}; check its extrinsics and the volume"))
     return out
+
+
+def units_findings(P: np.ndarray, grid: VoxelGrid) -> list:
+    """The cameras kilometres from a metre-sized volume, or a volume hundreds of times larger than the
+    rig: the translations and the volume are in different units (FAR_SIZES, HOLDS_SIZES)."""
+    P = np.asarray(P, float)
+    centres = np.array([-np.linalg.solve(p[:, :3], p[:, 3]) for p in P])  # P [C | 1] = 0
+    size = float(np.linalg.norm(grid.max - grid.min))
+    far = np.linalg.norm(centres - 0.5 * (grid.min + grid.max), axis=1)
+    ask = ("are the rig's translations and the volume in the same units (metres)? import-video takes --units; "
+           "--bounds and volume_min/volume_max are in the rig's units")
+    if np.median(far) > FAR_SIZES * size:
+        return [Finding("units", "", f"the cameras are {far.min():.4g} to {far.max():.4g} from the working volume, "
+                                     f"which is {size:.3g} across (over {FAR_SIZES:g} times its size): {ask}")]
+    span = max((float(np.linalg.norm(a - b)) for a in centres for b in centres), default=0.0)
+    if len(centres) > 1 and size > HOLDS_SIZES * span:
+        return [Finding("units", "", f"the working volume is {size:.4g} across, over {HOLDS_SIZES:g} times the "
+                                     f"rig's size (its cameras span {span:.3g}): {ask}")]
+    return []
 
 
 def silhouette_findings(names: list, foreground: np.ndarray, pixels: np.ndarray, votes: int) -> list:
