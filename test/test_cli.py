@@ -91,7 +91,7 @@ def test_a_capture_without_masks_falls_back_to_its_backgrounds(synth_capture, tm
     assert json.loads((tmp_path / "auto" / "metrics.json").read_text())["params"]["silhouettes"] == "background"
     capsys.readouterr()
     assert main(["reconstruct", str(cap), "--out", str(tmp_path / "m"), "--silhouettes", "masks"]) == 2
-    assert "no mask for frame" in capsys.readouterr().err
+    assert f"error: {cap}: no masks/ folder for silhouettes: masks; --silhouettes background" in capsys.readouterr().err
     # visual_hull never seeds: no seeding figures in its summary
     assert main(["reconstruct", str(cap), "--out", str(tmp_path / "vh"), "--resolution", "32"]) == 0
     out, err = capsys.readouterr()
@@ -172,6 +172,14 @@ def test_bad_captures_give_one_line_errors(synth_capture, tmp_path, capsys):
     no_masks = copy("no_masks")  # (nor backgrounds, which the default would fall back to)
     shutil.rmtree(no_masks / "masks")
     shutil.rmtree(no_masks / "background", ignore_errors=True)
+    msg = _bad(capsys, ["reconstruct", str(no_masks), "--out", out])
+    # said once for the capture (it was a per-frame error offering --keep-going, which would skip them all)
+    assert msg == (f"voxel-carving reconstruct: error: {no_masks}: no masks/ folder for silhouettes: masks (the "
+                   f"default); --silhouettes background needs background/<camera>.png, threshold suits a dark "
+                   f"backdrop, none carves by colour alone"), msg
+    shutil.copytree(good / "masks", no_masks / "masks")
+    for f in (no_masks / "masks" / "cam0").iterdir():
+        f.unlink()
     msg = _bad(capsys, ["reconstruct", str(no_masks), "--out", out])
     assert "no mask" in msg and "cam0" in msg
     msg = _bad(capsys, ["eval", str(tmp_path / "empty_dir"), "--truth", str(good)])

@@ -265,6 +265,11 @@ def cmd_reconstruct(args) -> int:
         params = params.replace(silhouettes="background")
         fallback = (f"{cap.root} has no masks/: silhouettes from background subtraction of its background/ "
                     f"(--silhouettes threshold for a dark backdrop)")
+    if params.silhouettes == "masks" and not (cap.root / "masks").is_dir():  # (not a per-frame error for each)
+        raise CaptureError(f"{cap.root}: no masks/ folder for silhouettes: masks"
+                           f"{'' if _given(args, 'silhouettes', args.silhouettes) else ' (the default)'}; "
+                           f"--silhouettes background needs background/<camera>.png, threshold suits a dark "
+                           f"backdrop, none carves by colour alone")
     if params.silhouettes == "background":
         backgrounds = {n: cap.background(n) for n in cap.rig.names}
     if params.silhouettes == "mask_topic":
