@@ -254,3 +254,19 @@ def test_eval_warns_when_the_results_were_carved_from_another_capture(synth_capt
     assert main(["eval", str(tmp_path / "r"), "--truth", str(b)]) == 0
     err = capsys.readouterr().err
     assert f"warning: {tmp_path / 'r'} was carved from {a} (its metrics.json), not from {b}" in err
+
+
+def test_a_photo_method_without_silhouettes_says_its_test_is_not_calibrated(synth_capture, tmp_path, capsys):
+    """Without silhouettes the photo test has no rim to calibrate on and photo_threshold alone decides (on
+    the Middlebury dino the default carved most of the object away, with no word): a note says so; with
+    silhouettes, or for the visual hull, no such note."""
+    cap = synth_capture("thin", n_cameras=4)
+    run = ["reconstruct", str(cap), "--resolution", "16", "--method", "gvc"]
+    assert main(run + ["--out", str(tmp_path / "a"), "--silhouettes", "none"]) == 0
+    err = capsys.readouterr().err
+    assert ("note: gvc without silhouettes: the photo test is not calibrated (photo_calibrate needs the hull's rim); "
+            "photo_threshold 8 alone decides what is carved") in err and "no silhouettes," in err, err
+    assert main(run + ["--out", str(tmp_path / "f"), "--silhouettes", "none", "--set", "consistency=ftest"]) == 0
+    assert "; f_threshold 2 alone decides" in capsys.readouterr().err
+    assert main(run + ["--out", str(tmp_path / "b")]) == 0
+    assert "not calibrated" not in capsys.readouterr().err

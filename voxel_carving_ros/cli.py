@@ -291,12 +291,20 @@ def cmd_reconstruct(args) -> int:
         out.mkdir(parents=True)
         g = rec.grid
         print(f"grid {g.shape[0]}x{g.shape[1]}x{g.shape[2]} voxels of {g.voxel_size:.4g} m, {len(cap.rig.cameras)} "
-              f"cameras, {len(frames)} frame(s), silhouettes from {params.silhouettes}, "
+              f"cameras, {len(frames)} frame(s), "
+              f"{'no silhouettes' if params.silhouettes == 'none' else 'silhouettes from ' + params.silhouettes}, "
               f"{'octree' if params.octree else 'dense'}, "
               f"{'dynamic' if params.dynamic and photo else 'each frame from scratch'}",
               file=sys.stderr)
         if fallback:
             print(fallback, file=sys.stderr)
+        if params.method != "visual_hull" and params.silhouettes == "none" and params.photo_calibrate:
+            # (the calibration reads the hull's rim: without silhouettes there is none, and photo_threshold
+            # alone decides; on the Middlebury dino the default carved most of the object away)
+            limit = (f"f_threshold {params.f_threshold:g}" if params.consistency == "ftest"
+                     else f"photo_threshold {params.photo_threshold:g}")
+            print(f"note: {params.method} without silhouettes: the photo test is not calibrated (photo_calibrate "
+                  f"needs the hull's rim); {limit} alone decides what is carved", file=sys.stderr)
         unused = sorted({i.split("=", 1)[0].strip() for i in args.set or []} & LIVE_ONLY)
         if unused:  # (a params file shared with the node may hold them: said only for --set)
             print(f"note: --set {', '.join(unused)}: the live node's, not used by reconstruct", file=sys.stderr)
