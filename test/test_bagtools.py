@@ -83,7 +83,9 @@ def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_di
     assert main(["capture-to-bag", str(gapped), "-o", str(bag), "--rate", "10"]) == 0
     err = capsys.readouterr().err
     assert ("note: frame names skip numbers (000001 -> 000003): stamped by number (10 a second), so the stamps "
-            "keep the gaps (process and the node restart a stream where one is longer than seed_max_gap)") in err, err
+            "keep the gaps (process and the node restart a stream where one is longer than seed_max_gap); 1 of them, "
+            "up to 0.2 s, are within seed_max_gap's 0.5 s: process seeds across those where reconstruct on the "
+            "capture restarts (--set seed_max_gap=0.15 restarts at every skip)") in err, err
     stamps = [m.log_time for m in read_bag(bag, topics=["/cam0/image_raw"])]
     assert np.allclose(np.diff(stamps) / 1e9, [0.1, 0.2]), stamps
     p = CarverParams(resolution=32, method="gvc", silhouettes="background", seed_max_gap=0.15)
