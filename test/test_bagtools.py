@@ -41,7 +41,7 @@ def cap_dir(tmp_path_factory):
 def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
     bag = tmp_path / "c.mcap"
     r = capture_to_bag(cap_dir, bag, rate=15.0, compressed=compressed, masks=True)
-    assert r == {"frames": 4, "messages": 4 * 4 * 3, "gaps": [], "same_number": []}
+    assert r == {"frames": 4, "messages": 4 * 4 * 3, "gaps": [], "gap_seconds": [], "same_number": []}
     contents = BagContents()
     msgs = list(read_bag(bag, contents=contents))
     assert contents.complete and not contents.problems and "rig.yaml" in contents.attachments

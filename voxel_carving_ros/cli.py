@@ -635,10 +635,9 @@ def cmd_fastdds_profile(args) -> int:
     return 0
 
 
-def _gap_against_reconstruct(gaps: list[str], rate: float) -> str:
+def _gap_against_reconstruct(skips: list[float], rate: float) -> str:
     """Where process on the bag and reconstruct on the capture start streams differently: reconstruct at
-    every skip in the numbers, process only past seed_max_gap (its default here)."""
-    skips = [(int(b) - int(a)) / rate for a, b in (g.split(" -> ") for g in gaps)]
+    every skip in the numbers, process only past seed_max_gap (its default here). skips: seconds."""
     limit = CarverParams().seed_max_gap
     within = [t for t in skips if t <= limit]
     if not within:
@@ -666,7 +665,7 @@ def cmd_capture_to_bag(args) -> int:
         shown = ", ".join(r["gaps"][:3]) + (f" and {len(r['gaps']) - 3} more" if len(r["gaps"]) > 3 else "")
         print(f"note: frame names skip numbers ({shown}): stamped by number ({args.rate:g} a second), so the "
               f"stamps keep the gaps (process and the node restart a stream where one is longer than "
-              f"seed_max_gap){_gap_against_reconstruct(r['gaps'], args.rate)}", file=sys.stderr)
+              f"seed_max_gap){_gap_against_reconstruct(r['gap_seconds'], args.rate)}", file=sys.stderr)
     if r["same_number"]:
         shown = ", ".join(r["same_number"][:3]) + (f" and {len(r['same_number']) - 3} more"
                                                    if len(r["same_number"]) > 3 else "")

@@ -56,7 +56,8 @@ def volume_seen(P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid) -> np.ndarray
 
 
 def geometry_findings(names: list, P: np.ndarray, sizes: np.ndarray, grid: VoxelGrid, outside: str) -> list:
-    """What the rig and the volume make of every frame set: cameras that do not image the volume."""
+    """What the rig and the volume make of every frame set: cameras that do not image the volume, and a
+    rig and volume in different units."""
     seen = volume_seen(P, sizes, grid)
     out = units_findings(P, grid)
     if not seen.any():

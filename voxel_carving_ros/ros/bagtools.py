@@ -59,10 +59,11 @@ def _png(rgb: np.ndarray) -> bytes:
 def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = None, masks: bool = False,
                    compression: str = "zstd", start_ns: int = DEFAULT_START_NS, progress=None) -> dict:
     """Write a capture folder as a bag; returns counts, `gaps`: the neighbouring frame names ('a -> b')
-    whose numbers skip some, and `same_number`: those that give one number ('1 = 01'). `compressed` is
-    None, 'jpeg' or 'png'. Frames named by numbers are stamped by number (frame n at n / rate after the
-    first), so a gap in the names is a gap in time, to which process and the node apply seed_max_gap as
-    to a live stream's; other names, and numbers given twice, are stamped by order."""
+    whose numbers skip some (`gap_seconds`: the time between them), and `same_number`: those that give
+    one number ('1 = 01'). `compressed` is None, 'jpeg' or 'png'. Frames named by numbers are stamped
+    by number (frame n at n / rate after the first), so a gap in the names is a gap in time, to which
+    process and the node apply seed_max_gap as to a live stream's; other names, and numbers given
+    twice, are stamped by order."""
     cap = capture if isinstance(capture, Capture) else Capture(capture)
     if not (isinstance(rate, (int, float)) and math.isfinite(rate) and MIN_RATE_HZ <= rate <= MAX_RATE_HZ):
         raise InputError(f"--rate: expected a frame rate from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:,.0f} Hz, got {rate!r}")
@@ -75,8 +76,9 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
             if na == nb]
     if same:
         numbers = None
-    gaps = [f"{a} -> {b}" for a, b, na, nb in zip(cap.frames, cap.frames[1:], numbers or [], (numbers or [])[1:])
-            if nb - na != 1]
+    named = list(zip(cap.frames, cap.frames[1:], numbers or [], (numbers or [])[1:]))
+    skips = [(a, b, (nb - na) / rate) for a, b, na, nb in named if nb - na != 1]
+    gaps = [f"{a} -> {b}" for a, b, _ in skips]
     with BagWriter(out, compression=compression) as w:
         w.attach(RIG_ATTACHMENT, yaml.safe_dump(cap.rig.to_dict(), sort_keys=False).encode(), start_ns)
         for cam in cap.rig.cameras:
@@ -111,7 +113,8 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
                 progress(i + 1, len(cap.frames))
         w.attach(FRAMES_ATTACHMENT, yaml.safe_dump(frames).encode(), start_ns)
         count = w.count
-    return {"frames": len(frames), "messages": count, "gaps": gaps, "same_number": same}
+    return {"frames": len(frames), "messages": count, "gaps": gaps, "gap_seconds": [t for _, _, t in skips],
+            "same_number": same}
 
 
 @dataclass
