@@ -207,19 +207,24 @@ def test_process_reports_bad_messages_and_carries_on(cap_dir, tmp_path):
     assert st["clouds"] == 3  # the other three frame sets are carved
 
 
-def test_process_drops_a_message_stamped_before_1970_and_carries_on(cap_dir, tmp_path, capfd):
+@pytest.mark.parametrize("sec, nsec, why", [
+    (-5, 0, "header.stamp -5.000 s is negative"), (0, 0, "header.stamp is 0: the driver does not stamp its images")])
+def test_process_drops_a_message_stamped_before_1970_or_unstamped_and_carries_on(cap_dir, tmp_path, capfd, sec,
+                                                                                 nsec, why):
+    """A stamp before 1970, or none (0: the driver never filled it in; one such camera stopped every frame
+    set of a live rig, named nowhere), is dropped and named; the other frame sets are carved."""
     import struct
 
     src = tmp_path / "in.mcap"
     capture_to_bag(cap_dir, src)
     first = min(x.log_time for x in read_bag(src, topics=["/cam1/image_raw"]))
-    # header.stamp.sec is the int32 after the 4-byte CDR encapsulation header
-    neg = rewrite_bag(src, tmp_path / "neg.mcap", lambda m: m.data[:4] + struct.pack("<i", -5) + m.data[8:]
+    # header.stamp is sec (int32) and nanosec (uint32) after the 4-byte CDR encapsulation header
+    neg = rewrite_bag(src, tmp_path / "neg.mcap", lambda m: m.data[:4] + struct.pack("<iI", sec, nsec) + m.data[12:]
                       if m.topic == "/cam1/image_raw" and m.log_time == first else m.data)
     st = process_bag(neg, tmp_path / "out.mcap", CarverParams(resolution=48), report=print)
     assert st["clouds"] == 3 and st["bad_messages"] == {"cam1": 1}  # the other three frame sets are carved
     err = capfd.readouterr().err
-    assert "/cam1/image_raw: header.stamp -5.000 s is negative" in err, err
+    assert f"/cam1/image_raw: {why}" in err, err
 
 
 @pytest.mark.parametrize("keep", [0.0, 0.3])

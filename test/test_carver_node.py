@@ -1038,6 +1038,39 @@ def test_diagnostics_warn_when_camera_messages_form_no_frame_set(env, small_capt
     assert len(h.clouds) == 1
 
 
+def test_a_camera_whose_stamps_are_off_is_named_in_the_log_and_diagnostics(env, small_capture):
+    """One camera stamped 20 ms after the others, sync_slop 10 ms: no frame set forms, and the node says
+    whose stamps are off, by how much and what to do, in /diagnostics and in its log (it said only that
+    messages form no frame set, naming no camera, and logged nothing)."""
+    import time
+
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, small_capture, sync_slop=0.01)
+    logged = []
+    real = h.node._warn_once
+    h.node._warn_once = lambda key, text, *a, **kw: (logged.append(text), real(key, text, *a, **kw))
+    off = h.cap.rig.names[1]
+    # (20 ms ahead at 30 Hz is 13 ms behind the next frame: the nearer is said first)
+    want = (f"{off}'s stamps run about 13 ms behind the other cameras' (or 20 ms ahead, a frame away), beyond the "
+            f"10 ms sync_slop: raise sync_slop, or fix that camera's stamps")
+    deadline = time.monotonic() + 20  # the set rate's window (2 s) has to pass without a set
+    i = 0
+    while True:
+        h.frame(i, jitter={off: 20_000_000})
+        i += 1
+        env.spin_until(lambda: False, timeout=0.1)
+        h.node._poll()
+        sync = next(s for s in carver_diagnostics(h.node).status if s.name.endswith("synchronisation"))
+        if sync.level == DiagnosticStatus.WARN and any(want in t for t in logged):
+            break
+        assert time.monotonic() < deadline, (sync.message, logged)
+    assert sync.message.startswith("camera messages arrive but form no frame set (") and want in sync.message
+    assert not h.clouds
+
+
 def test_two_workers_a_set_dropped_early_does_not_let_later_ones_overtake(env, small_capture, monkeypatch):
     """The first set carves slowly; the second is dropped (invalid) while it does. The third must still
     be published after the first, not as soon as the second gave up its turn."""

@@ -458,3 +458,28 @@ def test_rate_meter_reads_the_rate_and_falls_when_the_source_stops():
         meter.tick()
     now[0] = 20.5
     assert meter.rate() <= 19 / 0.5 + 1e-9
+
+
+@pytest.mark.parametrize("offset_ms, side, other", [(40, "ahead of", "behind"), (-40, "behind", "ahead")])
+def test_a_camera_whose_stamps_are_off_is_named(offset_ms, side, other):
+    """One camera of four stamped 40 ms off the others at 10 Hz (auto slop 25 ms): no set can form, and
+    off_clock names that camera, the side, the offset and the slop (the node logs it; /diagnostics said
+    only that messages form no frame set). In step, or before any drop, it names none."""
+    chans = ["cam0", "cam1", "cam2", "cam3"]
+    clock = Clock()
+    sync = ApproxTimeSync(chans, slop=0, queue_size=5, clock=clock)
+    assert sync.off_clock() == ""
+    ev = [(a + (offset_ms / 1e3 if c == "cam2" else 0.0), c, st + (offset_ms * MS if c == "cam2" else 0))
+          for a, c, st in frames(chans, 40, period_ms=100)]
+    assert feed(sync, ev, clock) == []
+    # (40 ms ahead is also 60 ms behind the next frame: both are said, the nearer first)
+    assert sync.off_clock() == (f"cam2's stamps run about 40 ms {side} the other cameras' (or 60 ms {other}, a frame "
+                                f"away), beyond the 25 ms sync_slop: raise sync_slop, or fix that camera's stamps (its "
+                                f"clock, or stamping on arrival)")
+    pair = ApproxTimeSync(["cam0", "cam2"], slop=0, queue_size=5, clock=clock)
+    assert feed(pair, [e for e in ev if e[1] in ("cam0", "cam2")], clock) == []
+    assert pair.off_clock().startswith(f"cam2's stamps run about 40 ms {side} cam0's (or 60 ms {other}, a frame "
+                                       f"away), beyond the 25 ms sync_slop")
+    good = ApproxTimeSync(chans, slop=0, queue_size=5, clock=clock)
+    assert len(feed(good, frames(chans, 40, period_ms=100, jitter_ms=3), clock)) == 40
+    assert good.off_clock() == ""

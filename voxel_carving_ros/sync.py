@@ -41,7 +41,7 @@ from __future__ import annotations
 import bisect
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 from .errors import InputError
@@ -51,6 +51,8 @@ AUTO_FRACTION = 0.25     # auto slop = this x the smallest frame period (why: mo
 FALLBACK_SLOP_S = 0.010  # auto slop until a period is known (the old default: fine below 50 Hz)
 RATE_WINDOW = 16         # stamp differences per channel for its period (median: robust to a lost frame)
 RATE_MIN = 3             # differences needed before a channel's period counts as known
+OFF_CLOCK_WINDOW = 32    # latest too-old drops off_clock() reads
+OFF_CLOCK_SHARE = 0.8    # of which one camera must be in this share (as the pivot or the one dropped)
 
 
 @dataclass
@@ -117,6 +119,8 @@ class ApproxTimeSync:
         self._last_popped = {c: -1 for c in self.channels}
         self._last_set = -1
         self._prev = {c: -1 for c in self.channels}  # each channel's last stamp received, used or not
+        # the latest drops of messages too old for the pivot: (pivot's channel, dropped channel, gap ns)
+        self._too_old: deque = deque(maxlen=OFF_CLOCK_WINDOW)
         # per channel, its messages in a row behind the last set since one went behind its own last stamp
         self._back = {c: 0 for c in self.channels}
         # recent stamps per channel, for its frame period; cleared too: a looped bag repeats stamps
@@ -221,6 +225,33 @@ class ApproxTimeSync:
             return []
         return [c for c in self.channels if now - max(self._last_arrival[c], self._stream_start) > self.timeout]
 
+    def off_clock(self) -> str:
+        """Which camera's stamps sit outside the slop of the others' ('' where the latest drops of messages
+        too old to match say none): the camera in nearly every such drop, as the pivot (its stamp ahead)
+        or as the one dropped (behind), and by how much (with two cameras, the second against the first)."""
+        recent = list(self._too_old)
+        if len(recent) < 4:
+            return ""
+        slop = self._slop_in_use_ns() / 1e6
+        advice = (f"beyond the {slop:.0f} ms sync_slop: raise sync_slop, or fix that camera's stamps (its clock, "
+                  f"or stamping on arrival)")
+        if len(self.channels) == 2:  # one against the other: which is off cannot be told
+            name, others = self.channels[1], f"{self.channels[0]}'s"
+        else:
+            name, n = Counter(c for p, d, _ in recent for c in {p, d}).most_common(1)[0]
+            others = "the other cameras'"
+            if n < OFF_CLOCK_SHARE * len(recent):
+                return ""
+        # its gaps as the pivot (its stamp ahead) and as the one dropped (behind): at a camera's offset o
+        # from the others' frames, both o and period - o turn up
+        ahead = sorted(g for p, d, g in recent if p == name)
+        behind = sorted(g for p, d, g in recent if d == name)
+        typical = sorted((xs[len(xs) // 2] / 1e6, side) for xs, side in ((ahead, "ahead of"), (behind, "behind")) if xs)
+        (gap, side), rest = typical[0], typical[1:]
+        # (o ahead is also period - o behind the next frame: which one, the stamps cannot tell)
+        other = f" (or {rest[0][0]:.0f} ms {rest[0][1].split()[0]}, a frame away)" if rest else ""
+        return f"{name}'s stamps run about {gap:.0f} ms {side} {others}{other}, {advice}"
+
     def queued(self, channel) -> int:
         return len(self._stamps[channel])
 
@@ -278,6 +309,7 @@ class ApproxTimeSync:
             too_old = [c for c in live if heads[c] < tp - slop]
             if too_old:
                 for c in too_old:
+                    self._too_old.append((pivot, c, tp - heads[c]))
                     self._drop(c, "unmatched")
                 continue
             start, chosen = self._best_set(live, tp, slop)

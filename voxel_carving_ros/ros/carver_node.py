@@ -331,9 +331,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
             if not channel.endswith(MASK) or not self._image_subscriptions:  # a camera's rate: its images,
                 self.rates[cam].tick()                                          # or its masks where no images come
             stamp = cdr.stamp_ns(msg) if isinstance(msg, bytes) else stamp_ns(msg.header)
-            if stamp < 0:  # no header (a truncated message), or a stamp before 1970
+            if stamp <= 0:  # no header (a truncated message), a stamp before 1970, or none set (0)
                 self.bad[cam] += 1
                 why = (f"message of {len(msg)} bytes has no header" if isinstance(msg, bytes) and len(msg) < 12
+                       else "header.stamp is 0: the driver does not stamp its images (expected each image's capture "
+                            "time, seconds since 1970 or sim time)" if stamp == 0
                        else f"header.stamp {stamp / 1e9:.3f} s is negative (expected seconds since 1970 or sim time)")
                 self._warn_once(("bad", cam), f"{topic}: {why}; dropped")
                 return
@@ -358,6 +360,9 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 self._submit(s)
             dead = set(self.sync.dead())
             received = {ch: st.received for ch, st in self.sync.stats.items()}
+            off = self.sync.off_clock() if self.set_rate.since_last() > self.set_rate.window else ""
+        if off:  # messages arrive and are dropped as too far apart: whose stamps, in the log too
+            self._warn_once("off_clock", f"no frame set forms: {off}", period=10.0)
         # a camera logged silent stays so until it sends again: the whole stream pausing (every camera
         # silent: no camera is dead then) brings none back (it logged "messages again" for cameras that
         # never published)

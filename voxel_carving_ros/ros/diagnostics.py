@@ -92,8 +92,9 @@ def carver_diagnostics(node) -> DiagnosticArray:
     elif unformed:
         s.level = WARN
         why = ", ".join(f"{n} {cause}" for cause, n in fresh.most_common())
+        off = sync.off_clock()
         s.message = (f"camera messages arrive but form no frame set ({why} since the last report)"
-                     + (f": {STALE_HINT}" if fresh.most_common(1)[0][0] == "stale" else ""))
+                     + (f": {STALE_HINT}" if fresh.most_common(1)[0][0] == "stale" else f": {off}" if off else ""))
     arr.status.append(s)
 
     r = DiagnosticStatus(name=f"{name}: reconstruction", hardware_id=node.rig.source)
