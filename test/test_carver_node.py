@@ -1071,6 +1071,34 @@ def test_a_camera_whose_stamps_are_off_is_named_in_the_log_and_diagnostics(env, 
     assert not h.clouds
 
 
+def test_a_camera_whose_every_message_is_rejected_is_named_in_the_reconstruction_status(env, small_capture):
+    """One camera of four sends only images of an encoding the node refuses: the others are carved (degraded
+    continue), and the reconstruction status says so, naming the camera, as for a silent one (it stayed
+    'ok' while every cloud lacked that camera); with all four sending, it is OK again."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+    from sensor_msgs.msg import Image
+
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, small_capture)
+    names = h.cap.rig.names
+    bad = names[3]
+    c = h.cap.rig.camera(bad)
+    for i in range(2):
+        h.pub.publish(h.cap.frames[i], 10**9 + i * 33_000_000, cameras=names[:3])
+        msg = Image(header=header(10**9 + i * 33_000_000, bad), height=c.height, width=c.width, encoding="yuv422",
+                    step=2 * c.width, data=bytes(2 * c.width * c.height))
+        h.pub.image_pubs[bad].publish(msg)
+        assert h.wait(i + 1, timeout=10), f"{len(h.clouds)} clouds"
+    rec = next(s for s in carver_diagnostics(h.node).status if s.name.endswith("reconstruction"))
+    assert rec.level == DiagnosticStatus.WARN and rec.message.startswith(
+        f"carving with 3 of 4 cameras: without {bad} (silent, or its messages rejected"), rec.message
+    h.frame(2)
+    assert h.wait(3, timeout=10)
+    rec = next(s for s in carver_diagnostics(h.node).status if s.name.endswith("reconstruction"))
+    assert rec.level == DiagnosticStatus.OK, rec.message
+
+
 def test_two_workers_a_set_dropped_early_does_not_let_later_ones_overtake(env, small_capture, monkeypatch):
     """The first set carves slowly; the second is dropped (invalid) while it does. The third must still
     be published after the first, not as soon as the second gave up its turn."""

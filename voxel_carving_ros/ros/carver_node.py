@@ -105,6 +105,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.out_rate = RateMeter()
         self.error_rate = RateMeter(ERROR_WINDOW)  # /diagnostics is ERROR while sets fail, not forever after one
         self.findings: list = []  # degenerate inputs or result of the last frame set (health.py)
+        self.carved_without: list = []  # the rig's cameras the last published frame set was carved without
         # the frame set's stages, then the parts of carve and photo (pipeline.PARTS) where a method has them
         self.timing = {k: Samples() for k in ("convert", *STAGES, "messages", "total", "latency", *PARTS)}
         self.occupied = 0
@@ -700,6 +701,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
                                "threshold_scale": r.photo.test.scale if r.photo.test is not None else 1.0}
         self._count_seeding(r.seed)
         self.findings = r.findings
+        self.carved_without = [n for n in self.rig.names if n not in rec.rig.names]  # silent, or rejected
         for f in r.findings:
             self._warn_once(("finding",) + f.key, f.text, period=30.0)
         tm["messages"].add(times["messages"])

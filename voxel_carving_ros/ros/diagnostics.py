@@ -134,6 +134,12 @@ def carver_diagnostics(node) -> DiagnosticArray:
         # clock that is off: the latency then measures that, not the node
         r.message += (f" (frame set stamps are {lag['median']:.3g} s {'behind' if lag['median'] > 0 else 'ahead of'} "
                       f"the node's clock: latency_ms measures that)")
+    if r.level == OK and node.carved_without:  # a camera silent, or every message of it rejected
+        r.level = WARN
+        r.message = (f"carving with {len(node.rig.names) - len(node.carved_without)} of {len(node.rig.names)} "
+                     f"cameras: without {', '.join(node.carved_without)} (silent, or its messages rejected: see "
+                     f"the synchronisation status and the log)")
+    r.values.append(_kv("carved_without", ", ".join(node.carved_without)))
     for f in node.findings:  # degenerate inputs or result of the last frame set, each naming its camera
         r.values.append(_kv(f"warning.{f.cause}" + (f".{f.camera}" if f.camera else ""), f.text))
     if node.findings and r.level == OK:
