@@ -227,6 +227,44 @@ def test_process_drops_a_message_stamped_before_1970_or_unstamped_and_carries_on
     assert f"/cam1/image_raw: {why}" in err, err
 
 
+@pytest.mark.parametrize("transport", ["raw", "compressed"])
+def test_process_reads_one_transport_of_masks_recorded_both_ways(cap_dir, tmp_path, transport):
+    """A recording of silhouette nodes holds each mask raw and PNG-compressed: process reads the one
+    mask_transport names, once (each mask was fed twice and the second copy counted stale: 'messages
+    dropped by the synchroniser' for every mask), and says which; the clouds are those of the raw bag."""
+    import cv2
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import CompressedImage, Image
+
+    from voxel_carving_ros.bag import BagWriter
+
+    src = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, src, masks=True)
+    both = tmp_path / "both.mcap"
+    contents = BagContents()
+    with BagWriter(both) as w:
+        for m in read_bag(src, contents=contents):
+            w.write(m.topic, m.type_name, m.data, m.log_time)
+            if m.topic.endswith("/mask"):
+                raw = deserialize_message(m.data, Image)
+                png = cv2.imencode(".png", np.frombuffer(bytes(raw.data), np.uint8).reshape(raw.height, raw.width))[1]
+                msg = CompressedImage(header=raw.header, format="mono8; png compressed", data=png.tobytes())
+                w.write(m.topic + "/compressed", "sensor_msgs/msg/CompressedImage", serialize_message(msg), m.log_time)
+        for name, blob in contents.attachments.items():
+            w.attach(name, blob)
+    p = CarverParams(resolution=32, silhouettes="mask_topic", mask_transport=transport)
+    said = []
+    ref = process_bag(src, tmp_path / "ref.mcap", p.replace(mask_transport="raw"), report=print)
+    st = process_bag(both, tmp_path / "out.mcap", p, report=print, info=said.append)
+    assert not any("mask" in c for c in st["sync_drops"]), st["sync_drops"]
+    assert st["clouds"] == ref["clouds"] == 4
+    want = "/cam0/mask/compressed" if transport == "compressed" else "/cam0/mask"
+    assert f"/cam0/mask is recorded raw and compressed: reading {want} (mask_transport: {transport})" in said, said
+    outs = (tmp_path / "ref.mcap", tmp_path / "out.mcap")
+    clouds = [[m.data for m in read_bag(b, topics=["/voxel_carver/occupancy"])] for b in outs]
+    assert [len(c) for c in clouds[0]] == [len(c) for c in clouds[1]]
+
+
 @pytest.mark.parametrize("keep", [0.0, 0.3])
 def test_process_on_a_damaged_bag_says_so_first(cap_dir, tmp_path, keep):
     """An empty file, or one cut inside its first chunk, loses its rig and topics with the damage: the

@@ -166,6 +166,22 @@ def _camera_topics(rig: Rig) -> dict:
     return m
 
 
+def _one_transport(topics: dict, have: set, p: CarverParams, report) -> dict:
+    """topics (_camera_topics) less, where a bag holds a camera's images or masks both raw and compressed
+    (a silhouette_node publishes both), the one the transport parameter does not name: each frame would
+    be fed twice (the second copy dropped as stale, and counted so)."""
+    out = dict(topics)
+    for topic, (cam, kind) in topics.items():
+        if kind == "info" or topic.endswith("/compressed") or not {topic, topic + "/compressed"} <= have:
+            continue
+        name = "mask_transport" if kind == "mask" else "image_transport"
+        keep, drop = ((topic + "/compressed", topic) if getattr(p, name) == "compressed" else
+                      (topic, topic + "/compressed"))
+        del out[drop]
+        report(f"{topic} is recorded raw and compressed: reading {keep} ({name}: {getattr(p, name)})")
+    return out
+
+
 def _decode(bm, cls, report, bad: dict):
     try:
         return deserialize_message(bm.data, cls)
@@ -356,7 +372,7 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
     if p.silhouettes == "background" and not p.background_dir and missing:
         raise BagError(f"{path}: silhouettes 'background' but no background attachment for {', '.join(missing)}; "
                        f"set background_dir or use another silhouette source")
-    topics = _camera_topics(meta.rig)
+    topics = _one_transport(_camera_topics(meta.rig), _bag_topics(path), p, info or (lambda line: None))
     overrides = [Parameter(k, value=v) for k, v in p.to_dict().items() if k != "rig_file"
                  and not (isinstance(v, list) and not v)]
     bag_now = [0.0]
