@@ -281,6 +281,38 @@ def test_process_on_a_damaged_bag_says_so_first(cap_dir, tmp_path, keep):
         assert why.startswith(f"{cut}: ") and ("the file ends inside" in why or "only 0 bytes" in why), why
 
 
+def test_process_carves_from_the_masks_of_cameras_whose_images_it_lacks(cap_dir, tmp_path):
+    """Masks for cam0-cam2, an image topic for cam0 alone, nothing of cam3: every frame set is carved, from
+    the three cameras' masks, uncoloured (the synchroniser waited for cam1's and cam2's images, which never
+    came: no cloud from a short bag; on a long one, once they timed out, sets carved without those cameras'
+    masks too). Checked voxel by voxel against a plain projection of each centre into the three masks."""
+    from voxel_carving_ros.capture import Capture
+    from voxel_carving_ros.pipeline import grid_for
+
+    src = tmp_path / "in.mcap"
+    capture_to_bag(cap_dir, src, masks=True)
+    keep = ("/cam0/", "/cam1/mask", "/cam2/mask", "/cam1/camera_info", "/cam2/camera_info")
+    cut = rewrite_bag(src, tmp_path / "cut.mcap", lambda m: m.data if m.topic.startswith(keep) else None)
+    lines = []
+    p = CarverParams(resolution=32, silhouettes="mask_topic", output_voxels="all")
+    st = process_bag(cut, tmp_path / "out.mcap", p, report=lines.append)
+    assert f"{cut}: camera 'cam1' has no image topic (/cam1/image_raw or /cam1/image_raw/compressed): the clouds are " \
+           f"not coloured" in lines, lines
+    assert st["clouds"] == 4 and not st["sync_drops"] and not st["left_incomplete"], st
+    cap = Capture(cap_dir)
+    out = read_bag(tmp_path / "out.mcap", topics=["/voxel_carver/occupancy"])
+    clouds = [deserialize_message(m.data, PointCloud2) for m in out]
+    grid = grid_for(cap.rig, p)
+    centres = grid.all_centres()
+    for frame, cloud in zip(cap.frames, clouds):
+        inside = np.ones(len(centres), bool)
+        for name in ("cam0", "cam1", "cam2"):
+            col, row, ok = cap.rig.camera(name).pixel_of(centres)
+            inside &= ok & (cap.mask(name, frame)[np.where(ok, row, 0), np.where(ok, col, 0)] > 0)
+        got = grid.occupancy_of(read_pointcloud2(cloud)[0]).astype(bool)
+        assert inside.any() and np.array_equal(got, inside.reshape(grid.shape)), (frame, got.sum(), inside.sum())
+
+
 def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):
     """A bag without one rig camera's image topic: said up front, naming the camera and the topics
     looked for, and the frame sets are carved with the other cameras."""

@@ -354,6 +354,8 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
     absent, uncoloured = absent_cameras(path, meta.rig, p)
     for why in uncoloured.values():  # carved from its masks; colours need every camera's image
         report(f"{path}: {why}: the clouds are not coloured")
+    if uncoloured:  # so no image is waited for: the synchroniser held every set for the images that never came
+        p = p.replace(colour=False)
     if absent:  # known for the whole bag: carve every set with the others (live, such a camera times out)
         if p.degraded_mode == "wait" or len(absent) == len(meta.rig.cameras):
             whys = list(absent.values())
