@@ -96,6 +96,26 @@ def test_a_rig_and_volume_in_different_units_are_named(cap):
         "its size): are the rig's translations and the volume in the same units (metres)?" in text, text
 
 
+def test_a_grey_camera_against_a_colour_background_is_named(cap):
+    """A camera sending mono8 (grey, as the node converts it) against its colour background: its
+    silhouette is degenerate, and the warning says why and what to do (it named only 'mask source,
+    background, exposure?'); the other cameras, and colour images, get no such words."""
+    import cv2
+
+    images, _ = frame(cap)
+    bgs = {c: cap.background(c) for c in cap.rig.names}
+    grey = cv2.cvtColor(cv2.cvtColor(images["cam1"], cv2.COLOR_RGB2GRAY), cv2.COLOR_GRAY2RGB)
+    r = Reconstructor(cap.rig, CarverParams(resolution=16, silhouettes="background"), bgs).reconstruct(
+        dict(images, cam1=grey))
+    texts = {f.camera: f.text for f in r.findings}
+    assert "cam1" in texts and texts["cam1"].endswith(
+        "its images are grey (mono) and its background in colour: learn a background from its own images "
+        "(~/capture_background) or publish colour"), texts
+    assert not any("grey" in t for c, t in texts.items() if c != "cam1")
+    r = Reconstructor(cap.rig, CarverParams(resolution=16, silhouettes="background"), bgs).reconstruct(images)
+    assert not any("grey" in f.text for f in r.findings)
+
+
 def test_carve_votes_more_than_cameras_is_refused(cap):
     with pytest.raises(ParamError, match="carve_votes: 7 is more than the 6 cameras"):
         Reconstructor(cap.rig, CarverParams(resolution=16, carve_votes=7))

@@ -110,6 +110,29 @@ def silhouette_findings(names: list, foreground: np.ndarray, pixels: np.ndarray,
     return out
 
 
+def _grey(img: np.ndarray) -> bool:
+    """Whether an RGB image is grey (its channels equal, on every 7th row and column: a mono camera's image
+    as the node converts it)."""
+    sample = np.asarray(img)[::7, ::7]
+    return sample.ndim == 2 or bool((sample[..., 0] == sample[..., 1]).all()
+                                    and (sample[..., 1] == sample[..., 2]).all())
+
+
+def grey_against_colour(findings: list, images: dict, backgrounds: dict) -> list:
+    """The silhouette findings, each of a camera whose image is grey (mono8) while its background is in
+    colour told so: the subtraction then reads every pixel as changed, or none."""
+    out = []
+    for f in findings:
+        img, bg = images.get(f.camera), backgrounds.get(f.camera)
+        if f.cause in ("empty_silhouette", "full_silhouette") and img is not None and bg is not None \
+                and _grey(img) and not _grey(bg):
+            f = Finding(f.cause, f.camera, f"{f.text}; its images are grey (mono) and its background in colour: "
+                                           f"learn a background from its own images (~/capture_background) or "
+                                           f"publish colour")
+        out.append(f)
+    return out
+
+
 FILLED_SHARE = 0.5  # a result filling more of the volume than this, and reaching FILLED_FACES of its
 FILLED_FACES = 4    # faces, is the volume inside the object (or cutting it), not an object inside it
 

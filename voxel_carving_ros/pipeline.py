@@ -401,7 +401,10 @@ class Reconstructor:
                     self._unseen_count = np.array([0 if u is None else int(np.count_nonzero(u)) for u in unseen])
                 pixels = pixels - self._unseen_count
             fg = stack.count
-            findings += health.silhouette_findings(self.rig.names, fg, pixels, p.carve_votes)
+            found = health.silhouette_findings(self.rig.names, fg, pixels, p.carve_votes)
+            if p.silhouettes == "background" and found:  # (only then: a look at a sample of the pixels)
+                found = health.grey_against_colour(found, images, self.backgrounds)
+            findings += found
         views = None
         if photo:
             rgb = undistorted.all()
