@@ -170,3 +170,17 @@ def test_silhouette_node_takes_images_on_its_thread_and_learns_a_background(env,
     assert threads == {"vc_silhouette"}
     node.destroy_node()
     assert not node._taker._thread.is_alive()
+
+
+def test_each_camera_s_node_gets_a_name_of_its_own():
+    """Two silhouette nodes started as the README says (-p camera:=...) were both /silhouette: their
+    parameter services, ~/ topics and diagnostics collided. The default name is now silhouette_<camera>;
+    without the camera on the command line (a params file) it stays silhouette, and __node:= names it
+    either way (rcl applies the remap over it)."""
+    from voxel_carving_ros.ros.silhouette_node import node_name_for
+
+    assert node_name_for(["--ros-args", "-p", "rig_file:=r.yaml", "-p", "camera:=cam3"]) == "silhouette_cam3"
+    assert node_name_for(["--ros-args", "--param", "camera:=left_1"]) == "silhouette_left_1"
+    assert node_name_for(["--ros-args", "--params-file", "p.yaml"]) == "silhouette"
+    assert node_name_for(["-p", "camera:=cam3"]) == "silhouette"  # not ROS arguments
+    assert node_name_for(["--ros-args", "-p", "camera:=cam-3"]) == "silhouette"  # not a valid node name part

@@ -213,8 +213,22 @@ class SilhouetteNode(parameters.NamesUndeclared, Node):
         self.pub_diag.publish(arr)
 
 
+def node_name_for(argv: list) -> str:
+    """The node's default name: silhouette_<camera> where the command line sets `-p camera:=<name>`, so that
+    one node per camera gets names (and parameter services, diagnostics) of its own; `silhouette` where
+    it does not (a params file; `-r __node:=...` names it either way)."""
+    ros = argv[argv.index("--ros-args") + 1:] if "--ros-args" in argv else []
+    for flag, value in zip(ros, ros[1:]):
+        if flag in ("-p", "--param") and value.startswith("camera:="):
+            camera = value.split(":=", 1)[1].strip()
+            if camera and all(ch.isalnum() or ch == "_" for ch in camera):
+                return f"silhouette_{camera}"
+    return "silhouette"
+
+
 def main(args=None) -> int:
-    return run_node(SilhouetteNode, "silhouette_node", args, usage=parameters.usage(
+    argv = sys.argv[1:] if args is None else list(args)
+    return run_node(lambda: SilhouetteNode(node_name_for(argv)), "silhouette_node", args, usage=parameters.usage(
         "silhouette_node", "One camera's images in, its mono8 silhouette out on the camera's mask_topic (raw and "
                            "/compressed); rig_file and camera are required.",
         {"camera": ("", "camera name in rig_file (its topics and background file name)"),
