@@ -1099,6 +1099,35 @@ def test_a_camera_whose_every_message_is_rejected_is_named_in_the_reconstruction
     assert rec.level == DiagnosticStatus.OK, rec.message
 
 
+def test_overload_turns_the_reconstruction_status_to_warn(env, small_capture):
+    """Frame sets dropped because every worker was carving (more than a tenth of those formed in the last
+    10 s) turn the reconstruction status to WARN with the carving time against the time between sets
+    (at 80 Hz a reviewer saw 28 % dropped and an OK status); a few drops do not."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, small_capture)
+    for i in range(3):
+        h.frame(i)
+        assert h.wait(i + 1, timeout=10)
+
+    def status():
+        return next(s for s in carver_diagnostics(h.node).status if s.name.endswith("reconstruction"))
+
+    assert status().level == DiagnosticStatus.OK, status().message
+    h.node.set_rate.rate = lambda: 80.0  # 800 sets formed in the window
+    for _ in range(50):
+        h.node.busy_rate.tick()
+    assert status().level == DiagnosticStatus.OK  # 6 %
+    for _ in range(200):
+        h.node.busy_rate.tick()
+    r = status()
+    assert r.level == DiagnosticStatus.WARN and r.message.startswith(
+        "overloaded: 250 of about 800 frame sets formed in the last 10 s dropped, every worker busy; a set takes ") \
+        and "ms to carve, against 12.5 ms between sets: lower the rate" in r.message, r.message
+
+
 def test_two_workers_a_set_dropped_early_does_not_let_later_ones_overtake(env, small_capture, monkeypatch):
     """The first set carves slowly; the second is dropped (invalid) while it does. The third must still
     be published after the first, not as soon as the second gave up its turn."""

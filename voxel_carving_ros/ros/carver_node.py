@@ -104,6 +104,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.set_rate = RateMeter()
         self.out_rate = RateMeter()
         self.error_rate = RateMeter(ERROR_WINDOW)  # /diagnostics is ERROR while sets fail, not forever after one
+        self.busy_rate = RateMeter(ERROR_WINDOW)  # sets dropped because every worker was carving (overload)
         self.findings: list = []  # degenerate inputs or result of the last frame set (health.py)
         self.carved_without: list = []  # the rig's cameras the last published frame set was carved without
         # the frame set's stages, then the parts of carve and photo (pipeline.PARTS) where a method has them
@@ -403,7 +404,10 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 # busy: every worker is carving, and sets come faster than they carve; burst: a worker
                 # waits, but more sets came at once than the queue holds (messages that arrived late
                 # together, or held for a camera until it was declared dead)
-                self.drops["busy" if self._carving >= len(self._workers) else "burst"] += 1
+                busy = self._carving >= len(self._workers)
+                self.drops["busy" if busy else "burst"] += 1
+                if busy:
+                    self.busy_rate.tick()
             self._pending.append(fs)
             self._cond.notify_all()  # not notify(): it could wake a worker waiting for its turn, not an idle one
 

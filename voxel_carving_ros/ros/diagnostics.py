@@ -11,6 +11,7 @@ STALE_HINT = ("stamps no later than the last set's; if the source restarted by l
               "synchroniser's 1 s jump (a short bag replayed again), call ~/reset")
 CLOCK = time.monotonic  # of the windows below (a test moves it on)
 STAMP_LAG_S = 60.0  # stamps further than this from the node's clock are not live ones
+OVERLOAD_SHARE = 0.1  # frame sets dropped as busy, of those formed in the window, that make the node WARN
 
 
 def _recent(node, key, total: int, window: float) -> bool:
@@ -134,6 +135,15 @@ def carver_diagnostics(node) -> DiagnosticArray:
         # clock that is off: the latency then measures that, not the node
         r.message += (f" (frame set stamps are {lag['median']:.3g} s {'behind' if lag['median'] > 0 else 'ahead of'} "
                       f"the node's clock: latency_ms measures that)")
+    busy, formed = node.busy_rate.recent(), node.busy_rate.window * node.set_rate.rate()
+    if r.level == OK and busy and busy > OVERLOAD_SHARE * max(formed, 1.0):  # sets come faster than they carve
+        carving = node.timing["total"].summary()
+        r.level = WARN
+        r.message = (f"overloaded: {busy} of about {max(formed, busy):.0f} frame sets formed in the last "
+                     f"{node.busy_rate.window:g} s dropped, every worker busy; a set takes "
+                     f"{1e3 * carving['median'] if carving['n'] else float('nan'):.1f} ms to carve, against "
+                     f"{1e3 / max(node.set_rate.rate(), 1e-9):.1f} ms between sets: lower the rate, resolution or "
+                     f"cameras, or a cheaper method")
     if r.level == OK and node.carved_without:  # a camera silent, or every message of it rejected
         r.level = WARN
         r.message = (f"carving with {len(node.rig.names) - len(node.carved_without)} of {len(node.rig.names)} "
