@@ -992,6 +992,28 @@ def _two_workers_fed(env, small_capture, n):
     return h
 
 
+def test_stopping_does_not_wait_for_a_worker_that_carves_for_long(env, small_capture, monkeypatch):
+    """A worker still in its frame set (a method changed at runtime compiles its kernels there, for up to a
+    minute) does not hold up destroy_node beyond WORKER_JOIN_S: Ctrl-C took 5 s and more (a reviewer)."""
+    import threading
+    import time
+
+    from voxel_carving_ros.ros import carver_node
+
+    release = threading.Event()
+    _patch_reconstruct(monkeypatch, lambda k: release.wait(30))
+    h = Harness(env, small_capture, threaded=True)
+    h.frame(0)
+    assert env.spin_until(lambda: h.node._carving, timeout=10), "the worker never started carving"
+    env.executor.remove_node(h.node)
+    env.nodes.remove(h.node)
+    t0 = time.monotonic()
+    h.node.destroy_node()
+    took = time.monotonic() - t0
+    release.set()
+    assert took < carver_node.WORKER_JOIN_S + 0.5, took
+
+
 def test_two_workers_survive_a_failing_set_and_keep_the_order(env, small_capture, monkeypatch):
     """With workers: 2, a set whose carving raises is counted and logged, and the sets after it are not
     held up waiting for its turn."""

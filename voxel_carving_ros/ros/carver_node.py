@@ -55,6 +55,10 @@ MASK = "/mask"  # channel suffix of a camera's mask topic in the synchroniser
 
 AWAIT_LOG_S = 5.0     # a node with no input says what it awaits after this long, then every 30 s
 ERROR_WINDOW = 10.0  # seconds: failed frame sets in this window make /diagnostics ERROR
+# seconds a stopping node waits for its workers to finish the frame set they carve: more than any carve,
+# less than a compile (a method changed at runtime compiles its kernels on the worker: Ctrl-C then
+# waited 5 s)
+WORKER_JOIN_S = 1.0
 
 
 class Stopped(Exception):
@@ -824,8 +828,13 @@ class CarverNode(parameters.NamesUndeclared, Node):
         with self._cond:
             self._stop = True
             self._cond.notify_all()
+        deadline = time.monotonic() + WORKER_JOIN_S
         for t in self._workers:
-            t.join(timeout=5.0)
+            t.join(timeout=max(deadline - time.monotonic(), 0.0))
+        busy = [t.name for t in self._workers if t.is_alive()]
+        if busy:  # a daemon: it ends with the process (after a method change it may compile for a minute)
+            self.get_logger().info(f"not waiting for {', '.join(busy)}: still carving a frame set (numba compiling "
+                                   f"a method's kernels?)")
         return super().destroy_node()
 
 
