@@ -119,6 +119,30 @@ def test_live_node_serves_qos_events_on_the_taker(env, synth_capture):
     assert set(seen) == {"vc_taker"}
 
 
+def test_a_publisher_that_can_never_match_is_said_in_diagnostics(env, synth_capture):
+    """A reliable camera subscription whose publisher is best effort never gets a message: the
+    synchronisation status, waiting for that topic, says why (only the log did)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    cap_dir = synth_capture("moving", n_cameras=3, frames=2)
+    node = make_node(env, cap_dir, resolution=24, image_reliability="reliable")
+    link = next(iter(node.links.values()))
+    tester = env.add(Node("tester", context=env.context))
+    tester.create_publisher(Image, link.topic, QoSProfile(depth=5, reliability=ReliabilityPolicy.BEST_EFFORT))
+
+    def said():
+        node._check_links()
+        sync = next(s for s in carver_diagnostics(node).status if s.name.endswith("synchronisation"))
+        return f"({link.topic}: 1 best-effort publisher(s) never reach this reliable subscription " \
+               f"(image_reliability: reliable); use auto or best_effort)" in sync.message and sync.message
+    assert env.spin_until(said, timeout=10), next(
+        s for s in carver_diagnostics(node).status if s.name.endswith("synchronisation")).message
+    assert said().startswith("waiting for the first message on ")
+
+
 # --- deterministic (threaded=False) node tests: every set is processed inside the callback -----------
 class Harness:
     """A carver node plus a tester node publishing a capture and collecting the outputs."""

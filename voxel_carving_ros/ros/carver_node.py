@@ -275,11 +275,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
         for link in self.links.values():
             link.follow(self, self.params)
             bad = link.incompatible(self)
+            link.qos_problem = (f"{bad} best-effort publisher(s) never reach this reliable subscription "
+                                f"(image_reliability: {self.params.image_reliability}); use auto or best_effort"
+                                if bad else "")  # (the synchronisation status says it too)
             if bad:
-                self._warn_once(("qos", link.topic), f"{link.topic}: {bad} best-effort publisher(s) never reach this "
-                                                     f"reliable subscription (image_reliability: "
-                                                     f"{self.params.image_reliability}); use auto or best_effort",
-                                period=30.0)
+                self._warn_once(("qos", link.topic), f"{link.topic}: {link.qos_problem}", period=30.0)
 
     def _say_what_is_awaited(self) -> None:
         """Cameras that never published are logged (and WARNed in /diagnostics), by topic: at once again

@@ -79,6 +79,10 @@ def carver_diagnostics(node) -> DiagnosticArray:
         s.level = WARN
         s.message = f"waiting for the first message on {', '.join(never[:4])}" + (
             f" and {len(never) - 4} more" if len(never) > 4 else "")
+        qos = [f"{link.topic}: {link.qos_problem}" for link in getattr(node, "links", {}).values()
+               if link.qos_problem and link.topic in never]
+        if qos:  # why they never will
+            s.message += f" ({qos[0]}" + (f"; and {len(qos) - 1} more such topic(s))" if len(qos) > 1 else ")")
     elif dead:
         s.level = WARN
         s.message = (f"no messages from {', '.join(dead)} for over {node.params.camera_timeout} s: "

@@ -39,6 +39,7 @@ class CameraLink:
         self.sub = None
         self.reliability, self.why = "", ""
         self.lost = 0
+        self.qos_problem = ""  # why its publishers can never reach it ('' when none)
         self.seen = False  # a publisher was seen on the topic
 
     def wanted(self, node, setting: str) -> tuple[str, str]:
