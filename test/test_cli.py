@@ -199,14 +199,26 @@ def test_a_frame_lacking_a_cameras_image_is_an_unusable_frame(synth_capture, tmp
     assert main(["reconstruct", str(dst), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err == (f"voxel-carving reconstruct: error: frame 000001: {dst / 'images' / 'cam1'}: no image for frame "
-                   f"'000001' (the other cameras have one); nothing written (--keep-going skips such frames and "
-                   f"keeps the rest)"), err
+                   f"'000001' (camera(s) cam1 lack it, cam0, cam2 have it); nothing written (--keep-going skips such "
+                   f"frames and keeps the rest)"), err
     assert not out.exists()
     assert main(["reconstruct", str(dst), "--out", str(out), "--keep-going"]) == 1
     assert "1 of 3 frame(s) skipped for unusable input (000001)" in capsys.readouterr().err
     metrics = json.loads((out / "metrics.json").read_text())
     assert [s["frame"] for s in metrics["skipped"]] == ["000001"]
     assert sorted(p.stem for p in out.glob("*.npz")) == ["000000", "000002"]
+    # a stray file whose name is not a frame's (a number among numbers) is still left out, warned: it changes
+    # neither the frames' order nor dynamic (it turned the capture into stills, and failed the run)
+    stray = dst / "images" / "cam0" / "3_old.png"
+    shutil.copy(dst / "images" / "cam0" / "000000.png", stray)
+    shutil.rmtree(out)
+    assert main(["reconstruct", str(dst), "--out", str(out), "--keep-going", "--method", "gvc"]) == 1
+    err = capsys.readouterr().err
+    assert "frame '3_old' has no image for camera(s) cam1, cam2; skipped" in err and "not numbers" not in err, err
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert [f["frame"] for f in metrics["frames"]] == ["000000", "000002"] and metrics["frames"][1]["seed"]["reason"] \
+        == "the frame before, 000001, was skipped (unusable input)", metrics["frames"]
+    stray.unlink()
     assert main(["capture-to-bag", str(dst), "-o", str(tmp_path / "c.mcap")]) == 0
     got = capsys.readouterr()
     assert "frame '000001' has no image for camera(s) cam1; skipped" in got.err and ": 2 frame sets" in got.out, got

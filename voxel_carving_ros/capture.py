@@ -84,8 +84,9 @@ class Capture:
     """A capture folder opened for reading, checked against its rig."""
 
     def __init__(self, root, rig: Rig | None = None, warn=None, partial: bool = False):
-        """partial: list the frames that lack some camera's image too (`incomplete` names them, and image()
-        refuses theirs), for a caller that treats them as unusable frames; else they are left out, warned."""
+        """partial: list the frames that lack some camera's image too, where their names fit the others'
+        (`incomplete`: frame -> the cameras lacking it; image() refuses theirs), for a caller that treats
+        them as unusable frames; else they are left out, warned."""
         self.root = Path(root)
         warn = warn or (lambda msg: print(f"warning: {msg}", file=sys.stderr))
         if not self.root.is_dir():
@@ -114,23 +115,26 @@ class Capture:
             raise CaptureError(f"{images}: no PNG/JPEG frames for camera(s) {', '.join(empty)}")
         common = set.intersection(*(set(v) for v in self.image_paths.values()))
         union = set.union(*(set(v) for v in self.image_paths.values()))
-        self.incomplete = {f: [n for n in rig.names if f not in self.image_paths[n]] for f in sorted(union - common)}
-        if not partial:
-            for f, lacking in self.incomplete.items():
-                warn(f"{images}: frame '{f}' has no image for camera(s) {', '.join(lacking)}; skipped")
         if not common:
             raise CaptureError(f"{images}: no frame name is present for every camera")
-        listed = union if partial else common
         # names that are all numbers in their numbers' order (8, 9, 10, not 10, 8, 9: unpadded names sorted
-        # as text put a sequence out of order), others as text
-        numbered = all(f.isdecimal() for f in listed)
-        self.frames = sorted(listed, key=(lambda f: (int(f), f)) if numbered else None)
+        # as text put a sequence out of order), others as text; decided by the complete frames
+        numbered = all(f.isdecimal() for f in common)
+        lacking = {f: [n for n in rig.names if f not in self.image_paths[n]] for f in sorted(union - common)}
+        # partial: a frame some camera lacks is listed (an unusable frame) where its name fits the others'
+        # (a number among numbers); a stray file (cam0/3_old.png among 0..11) is still left out
+        self.incomplete = {f: c for f, c in lacking.items() if partial and (f.isdecimal() or not numbered)}
+        for f, cams in lacking.items():
+            if f not in self.incomplete:
+                warn(f"{images}: frame '{f}' has no image for camera(s) {', '.join(cams)}; skipped")
+        self.frames = sorted(common | set(self.incomplete), key=(lambda f: (int(f), f)) if numbered else None)
 
     def image(self, camera: str, frame: str) -> np.ndarray:
         path = self.image_paths[camera].get(frame)
         if path is None and frame in self.incomplete:
-            raise CaptureError(f"{self.root / 'images' / camera}: no image for frame '{frame}' (the other cameras "
-                               f"have one)")
+            others = [n for n in self.rig.names if n not in self.incomplete[frame]]
+            raise CaptureError(f"{self.root / 'images' / camera}: no image for frame '{frame}' (camera(s) "
+                               f"{', '.join(self.incomplete[frame])} lack it, {', '.join(others)} have it)")
         path = self.image_paths[camera][frame]  # (a frame of no camera: the caller's bug, a KeyError)
         img = read_rgb(path)
         self._check(img, camera, path)
