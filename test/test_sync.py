@@ -478,8 +478,39 @@ def test_a_camera_whose_stamps_are_off_is_named(offset_ms, side, other):
                                 f"clock, or stamping on arrival)")
     pair = ApproxTimeSync(["cam0", "cam2"], slop=0, queue_size=5, clock=clock)
     assert feed(pair, [e for e in ev if e[1] in ("cam0", "cam2")], clock) == []
-    assert pair.off_clock().startswith(f"cam2's stamps run about 40 ms {side} cam0's (or 60 ms {other}, a frame "
-                                       f"away), beyond the 25 ms sync_slop")
+    # two cameras: which one is off cannot be told, and neither is blamed
+    assert pair.off_clock() == ("cam0's and cam2's stamps are about 40 ms apart (60 ms the other way, a frame away), "
+                                "beyond the 25 ms sync_slop: raise sync_slop, or fix the stamps of the camera that is "
+                                "off (its clock, or stamping on arrival)")
+    # a camera's image and mask channels are one camera (mask_topic mode: two cameras, four channels)
+    masks = ApproxTimeSync(["cam0", "cam0/mask", "cam2", "cam2/mask"], slop=0, queue_size=5, clock=clock)
+    both = [(a, c + m, st) for a, c, st in ev if c in ("cam0", "cam2") for m in ("", "/mask")]
+    assert feed(masks, both, clock) == []
+    assert masks.off_clock(camera_of=lambda ch: ch.split("/")[0]).startswith(
+        "cam0's and cam2's stamps are about 40 ms apart")
     good = ApproxTimeSync(chans, slop=0, queue_size=5, clock=clock)
     assert len(feed(good, frames(chans, 40, period_ms=100, jitter_ms=3), clock)) == 40
     assert good.off_clock() == ""
+
+
+def test_a_camera_that_arrives_too_late_for_the_queues_is_named_as_late_not_off_clock():
+    """cam2 stamps right but its messages arrive 300 ms after the others' (30 Hz, queue_size 5: 167 ms): the
+    others' queues overflow, dropping the frames cam2's would match. That is said as lateness, with
+    queue_size to raise (raising sync_slop, as for a camera whose stamps are off, would pair frames five
+    periods apart); and once sets form again, what was dropped before is forgotten."""
+    chans = ["cam0", "cam1", "cam2", "cam3"]
+    clock = Clock()
+    sync = ApproxTimeSync(chans, slop=0, queue_size=5, clock=clock)
+    ev = [(a + (0.3 if c == "cam2" else 0.0), c, st) for a, c, st in frames(chans, 60, period_ms=1000 / 30)]
+    feed(sync, [e for e in ev if e[0] < 2.5], clock)  # while the cameras stream (at the end the last sets form)
+    assert sync.off_clock() == ("cam2's messages arrive later than the others' by more than their queues hold "
+                                "(queue_size 5: 167 ms at this rate), which drop the frames its messages would match: "
+                                "raise queue_size, or find the delay (network, driver)")
+    late = ApproxTimeSync(chans, slop=0, queue_size=20, clock=clock)  # the queues hold 667 ms: every set forms
+    assert len(feed(late, ev, clock)) >= 55 and late.off_clock() == ""
+    # sets forming again clear the evidence: a camera that lost frames early says nothing later
+    once = ApproxTimeSync(chans, slop=0, queue_size=5, clock=clock)
+    early = [(a + (0.3 if c == "cam2" and a < 1.2 else 0.0), c, st)
+             for a, c, st in frames(chans, 60, period_ms=1000 / 30)]
+    feed(once, early, clock)
+    assert once.sets_emitted > 20 and once.off_clock() == ""

@@ -119,8 +119,10 @@ class ApproxTimeSync:
         self._last_popped = {c: -1 for c in self.channels}
         self._last_set = -1
         self._prev = {c: -1 for c in self.channels}  # each channel's last stamp received, used or not
-        # the latest drops of messages too old for the pivot: (pivot's channel, dropped channel, gap ns)
+        # since the last set, the latest drops of messages too old for the pivot (pivot's channel, dropped
+        # channel, gap ns) and of overflowing queues (channel): off_clock's evidence
         self._too_old: deque = deque(maxlen=OFF_CLOCK_WINDOW)
+        self._overflowed: deque = deque(maxlen=OFF_CLOCK_WINDOW)
         # per channel, its messages in a row behind the last set since one went behind its own last stamp
         self._back = {c: 0 for c in self.channels}
         # recent stamps per channel, for its frame period; cleared too: a looped bag repeats stamps
@@ -164,6 +166,7 @@ class ApproxTimeSync:
         if len(stamps) > self.queue_size:
             self._pop(channel)
             st.drops["overflow"] += 1
+            self._overflowed.append(channel)
             out += self._match()
         return out
 
@@ -225,32 +228,49 @@ class ApproxTimeSync:
             return []
         return [c for c in self.channels if now - max(self._last_arrival[c], self._stream_start) > self.timeout]
 
-    def off_clock(self) -> str:
-        """Which camera's stamps sit outside the slop of the others' ('' where the latest drops of messages
-        too old to match say none): the camera in nearly every such drop, as the pivot (its stamp ahead)
-        or as the one dropped (behind), and by how much (with two cameras, the second against the first)."""
-        recent = list(self._too_old)
+    def off_clock(self, camera_of=None) -> str:
+        """Why messages that arrive form no set, where the latest drops of messages too old to match say
+        ('' where they do not): a camera whose stamps sit outside the slop of the others' (in nearly every
+        such drop, as the pivot: its stamp ahead, or as the one dropped: behind), or one whose messages
+        arrive too late for the others' queues (dropped behind while theirs overflow). camera_of: channel
+        -> camera (a camera's image and mask channels are one camera; default: the channel)."""
+        camera_of = camera_of or (lambda c: c)
+        recent = [(camera_of(p), camera_of(d), g) for p, d, g in self._too_old if camera_of(p) != camera_of(d)]
         if len(recent) < 4:
             return ""
+        cameras = list(dict.fromkeys(camera_of(c) for c in self.channels))
+        behind_count = Counter(d for _, d, _ in recent)
+        late, n = behind_count.most_common(1)[0]
+        overflowed = sum(1 for c in self._overflowed if camera_of(c) != late)
+        # (the others' overflowing queues also drop among themselves: a majority, not nearly all)
+        if n >= len(recent) // 2 and overflowed >= len(recent) // 2:
+            period = min((p for p in self._period_ns.values() if p), default=0) / 1e6
+            held = f": {self.queue_size * period:.0f} ms at this rate" if period else ""
+            return (f"{late}'s messages arrive later than the others' by more than their queues hold "
+                    f"(queue_size {self.queue_size}{held}), which drop the frames its messages would match: raise "
+                    f"queue_size, or find the delay (network, driver)")
         slop = self._slop_in_use_ns() / 1e6
-        advice = (f"beyond the {slop:.0f} ms sync_slop: raise sync_slop, or fix that camera's stamps (its clock, "
-                  f"or stamping on arrival)")
-        if len(self.channels) == 2:  # one against the other: which is off cannot be told
-            name, others = self.channels[1], f"{self.channels[0]}'s"
+        if len(cameras) == 2:  # one against the other: which one is off cannot be told
+            name, first = cameras[1], cameras[0]
         else:
-            name, n = Counter(c for p, d, _ in recent for c in {p, d}).most_common(1)[0]
-            others = "the other cameras'"
+            name, n = Counter(c for p, d, _ in recent for c in (p, d)).most_common(1)[0]
             if n < OFF_CLOCK_SHARE * len(recent):
                 return ""
         # its gaps as the pivot (its stamp ahead) and as the one dropped (behind): at a camera's offset o
-        # from the others' frames, both o and period - o turn up
+        # from the others' frames, both o and period - o turn up (which one, the stamps cannot tell)
         ahead = sorted(g for p, d, g in recent if p == name)
         behind = sorted(g for p, d, g in recent if d == name)
         typical = sorted((xs[len(xs) // 2] / 1e6, side) for xs, side in ((ahead, "ahead of"), (behind, "behind")) if xs)
         (gap, side), rest = typical[0], typical[1:]
-        # (o ahead is also period - o behind the next frame: which one, the stamps cannot tell)
+        beyond = f"beyond the {slop:.0f} ms sync_slop: raise sync_slop, or fix"
+        fix = "(its clock, or stamping on arrival)"
+        if len(cameras) == 2:
+            other = f" ({rest[0][0]:.0f} ms the other way, a frame away)" if rest else ""
+            return (f"{first}'s and {name}'s stamps are about {gap:.0f} ms apart{other}, {beyond} the stamps of the "
+                    f"camera that is off {fix}")
         other = f" (or {rest[0][0]:.0f} ms {rest[0][1].split()[0]}, a frame away)" if rest else ""
-        return f"{name}'s stamps run about {gap:.0f} ms {side} {others}{other}, {advice}"
+        return (f"{name}'s stamps run about {gap:.0f} ms {side} the other cameras'{other}, {beyond} that camera's "
+                f"stamps {fix}")
 
     def queued(self, channel) -> int:
         return len(self._stamps[channel])
@@ -325,6 +345,8 @@ class ApproxTimeSync:
             for c in dead:
                 self.stats[c].drops["missing"] += 1
             fs = FrameSet(start, items, stamps, tuple(c for c in self.channels if c in dead))
+            self._too_old.clear()  # sets form: what was dropped before says nothing of now
+            self._overflowed.clear()
             self._last_set = fs.stamp_ns
             self.sets_emitted += 1
             out.append(fs)

@@ -53,6 +53,11 @@ from .diagnostics import carver_diagnostics
 MASK = "/mask"  # channel suffix of a camera's mask topic in the synchroniser
 
 
+def camera_of(channel: str) -> str:
+    """The camera a synchroniser channel belongs to (its images, or its masks)."""
+    return channel[: -len(MASK)] if channel.endswith(MASK) else channel
+
+
 AWAIT_LOG_S = 5.0     # a node with no input says what it awaits after this long, then every 30 s
 ERROR_WINDOW = 10.0  # seconds: failed frame sets in this window make /diagnostics ERROR
 # seconds a stopping node waits for its workers to finish the frame set they carve: more than any carve,
@@ -67,6 +72,8 @@ class Stopped(Exception):
 
 class CarverNode(parameters.NamesUndeclared, Node):
     """The live carver. `threaded=False` processes every set inline (deterministic, for bag processing)."""
+
+    camera_of = staticmethod(camera_of)  # (diagnostics reads it: a synchroniser channel's camera)
 
     def __init__(self, node_name: str = "voxel_carver", *, threaded: bool = True, rig: Rig | None = None,
                  sync_clock=None, now_ns=None, backgrounds: dict | None = None, cost_by_work: bool = False,
@@ -331,7 +338,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
     def _image_cb(self, channel: str, topic: str, cls=Image):
         """Callback for an Image or CompressedImage (`cls`) topic: serialized bytes (raw subscriptions),
         or a message object (bag processing)."""
-        cam = channel[: -len(MASK)] if channel.endswith(MASK) else channel
+        cam = camera_of(channel)
 
         def cb(msg):
             if not channel.endswith(MASK) or not self._image_subscriptions:  # a camera's rate: its images,
@@ -366,7 +373,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 self._submit(s)
             dead = set(self.sync.dead())
             received = {ch: st.received for ch, st in self.sync.stats.items()}
-            off = self.sync.off_clock() if self.set_rate.since_last() > self.set_rate.window else ""
+            off = self.sync.off_clock(camera_of) if self.set_rate.since_last() > self.set_rate.window else ""
         if off:  # messages arrive and are dropped as too far apart: whose stamps, in the log too
             self._warn_once("off_clock", f"no frame set forms: {off}", period=10.0)
         # a camera logged silent stays so until it sends again: the whole stream pausing (every camera
@@ -532,7 +539,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         images, masks, rejected = {}, {}, []
         for channel, (topic, cls, msg) in fs.items.items():
             is_mask = channel.endswith(MASK)
-            cam_name = channel[: -len(MASK)] if is_mask else channel
+            cam_name = camera_of(channel)
             cam = self.rig.camera(cam_name)
             compressed = isinstance(msg, CompressedImage) if cls is None else cls is CompressedImage
             try:

@@ -97,7 +97,7 @@ def carver_diagnostics(node) -> DiagnosticArray:
     elif unformed:
         s.level = WARN
         why = ", ".join(f"{n} {cause}" for cause, n in fresh.most_common())
-        off = sync.off_clock()
+        off = sync.off_clock(node.camera_of)
         s.message = (f"camera messages arrive but form no frame set ({why} since the last report)"
                      + (f": {STALE_HINT}" if fresh.most_common(1)[0][0] == "stale" else f": {off}" if off else ""))
     arr.status.append(s)
