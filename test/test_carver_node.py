@@ -1031,11 +1031,16 @@ def test_stopping_does_not_wait_for_a_worker_that_carves_for_long(env, small_cap
     assert env.spin_until(lambda: h.node._carving, timeout=10), "the worker never started carving"
     env.executor.remove_node(h.node)
     env.nodes.remove(h.node)
+    errors = []
+    h.node._warn_once = lambda key, text, error=False, **kw: errors.append(text) if error else None
     t0 = time.monotonic()
     h.node.destroy_node()
     took = time.monotonic() - t0
-    release.set()
     assert took < carver_node.WORKER_JOIN_S + 0.5, took
+    worker = h.node._workers[0]
+    release.set()  # the abandoned worker finishes its set: it publishes nothing and logs no error
+    worker.join(timeout=10)
+    assert not worker.is_alive() and not errors and h.node.processed == 0, errors
 
 
 def test_two_workers_survive_a_failing_set_and_keep_the_order(env, small_capture, monkeypatch):

@@ -480,7 +480,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         except Stopped:  # the node is shutting down: the set is abandoned
             return
         except Exception as e:  # one bad set must never kill the node
-            if not self.context.ok():  # shutting down (Ctrl-C, SIGTERM): nowhere left to publish it
+            if not self.context.ok() or self._stop:  # shutting down (Ctrl-C, SIGTERM): nowhere left to publish it
                 return
             with self._lock:
                 self.drops["error"] += 1
@@ -640,6 +640,8 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 self.drops["invalid"] += 1
             self._warn_once("invalid", str(e))
             return None
+        if self._stop:  # the node stopped while this set carved (destroy_node waits only WORKER_JOIN_S)
+            raise Stopped()
         t2 = time.perf_counter()
         header = Header(frame_id=self.frame_id)
         header.stamp.sec, header.stamp.nanosec = divmod(fs.stamp_ns, 1_000_000_000)
