@@ -1150,33 +1150,39 @@ def test_a_camera_whose_every_message_is_rejected_is_named_in_the_reconstruction
     assert rec.level == DiagnosticStatus.OK, rec.message
 
 
-def test_overload_turns_the_reconstruction_status_to_warn(env, small_capture):
+def test_overload_turns_the_reconstruction_status_to_warn(env, small_capture, monkeypatch):
     """Frame sets dropped because every worker was carving (more than a tenth of those formed in the last
     10 s) turn the reconstruction status to WARN with the carving time against the time between sets
-    (at 80 Hz a reviewer saw 28 % dropped and an OK status); a few drops do not."""
+    (at 80 Hz a reviewer saw 28 % dropped and an OK status). Driven for real: the worker held on its first
+    set, ten sets come, the queue holds one. Once the stream stops it is not overloaded."""
+    import threading
+
     from diagnostic_msgs.msg import DiagnosticStatus
 
     from voxel_carving_ros.ros.diagnostics import carver_diagnostics
 
-    h = Harness(env, small_capture)
-    for i in range(3):
-        h.frame(i)
-        assert h.wait(i + 1, timeout=10)
+    release = threading.Event()
+    _patch_reconstruct(monkeypatch, lambda k: release.wait(30) if k == 1 else None)
+    h = Harness(env, small_capture, threaded=True, worker_queue=1)
 
     def status():
         return next(s for s in carver_diagnostics(h.node).status if s.name.endswith("reconstruction"))
 
-    assert status().level == DiagnosticStatus.OK, status().message
-    h.node.set_rate.rate = lambda: 80.0  # 800 sets formed in the window
-    for _ in range(50):
-        h.node.busy_rate.tick()
-    assert status().level == DiagnosticStatus.OK  # 6 %
-    for _ in range(200):
-        h.node.busy_rate.tick()
+    for i in range(10):
+        h.frame(i)
+        assert env.spin_until(lambda: h.node.sync.sets_emitted >= i, timeout=5)
+    assert env.spin_until(lambda: h.node.drops["busy"] >= 7, timeout=10), dict(h.node.drops)
+    h.node.out_rate.since_last = lambda: 0.0  # (not "none published": the worker is held, not the stream)
     r = status()
+    busy, formed = h.node.drops["busy"], h.node.sync.sets_emitted
     assert r.level == DiagnosticStatus.WARN and r.message.startswith(
-        "overloaded: 250 of about 800 frame sets formed in the last 10 s dropped, every worker busy; a set takes ") \
-        and "ms to carve, against 12.5 ms between sets: lower the rate" in r.message, r.message
+        f"overloaded: {busy} of {formed} frame sets formed in the last 10 s dropped, every worker busy; a set "
+        f"takes ") and "ms between sets: lower the rate, resolution or cameras, or a cheaper method" in r.message, \
+        r.message
+    release.set()
+    assert h.wait(2, timeout=10)
+    h.node.set_rate.rate = lambda: 0.0  # the stream stopped (its rate falls to 0 within 2 s)
+    assert not status().message.startswith("overloaded"), status().message
 
 
 def test_two_workers_a_set_dropped_early_does_not_let_later_ones_overtake(env, small_capture, monkeypatch):

@@ -116,6 +116,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.out_rate = RateMeter()
         self.error_rate = RateMeter(ERROR_WINDOW)  # /diagnostics is ERROR while sets fail, not forever after one
         self.busy_rate = RateMeter(ERROR_WINDOW)  # sets dropped because every worker was carving (overload)
+        self.formed_rate = RateMeter(ERROR_WINDOW)  # and the sets formed, over the same window
         self.findings: list = []  # degenerate inputs or result of the last frame set (health.py)
         self.carved_without: list = []  # the rig's cameras the last published frame set was carved without
         # the frame set's stages, then the parts of carve and photo (pipeline.PARTS) where a method has them
@@ -406,6 +407,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
 
     def _submit(self, fs: FrameSet) -> None:
         self.set_rate.tick()
+        self.formed_rate.tick()
         if not self._threaded:
             self._process_safely(fs)
             return

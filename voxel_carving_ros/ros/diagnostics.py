@@ -139,15 +139,17 @@ def carver_diagnostics(node) -> DiagnosticArray:
         # clock that is off: the latency then measures that, not the node
         r.message += (f" (frame set stamps are {lag['median']:.3g} s {'behind' if lag['median'] > 0 else 'ahead of'} "
                       f"the node's clock: latency_ms measures that)")
-    busy, formed = node.busy_rate.recent(), node.busy_rate.window * node.set_rate.rate()
-    if r.level == OK and busy and busy > OVERLOAD_SHARE * max(formed, 1.0):  # sets come faster than they carve
+    # sets come faster than they carve (while they come: a stream that stopped is not overloaded)
+    busy, formed, rate = node.busy_rate.recent(), node.formed_rate.recent(), node.set_rate.rate()
+    if r.level == OK and busy and rate > 0 and busy > OVERLOAD_SHARE * formed:
         carving = node.timing["total"].summary()
+        workers = max(len(getattr(node, "_workers", ())), 1)
+        each = f" on each of {workers} workers" if workers > 1 else ""
         r.level = WARN
-        r.message = (f"overloaded: {busy} of about {max(formed, busy):.0f} frame sets formed in the last "
-                     f"{node.busy_rate.window:g} s dropped, every worker busy; a set takes "
-                     f"{1e3 * carving['median'] if carving['n'] else float('nan'):.1f} ms to carve, against "
-                     f"{1e3 / max(node.set_rate.rate(), 1e-9):.1f} ms between sets: lower the rate, resolution or "
-                     f"cameras, or a cheaper method")
+        r.message = (f"overloaded: {busy} of {formed} frame sets formed in the last {node.busy_rate.window:g} s "
+                     f"dropped, every worker busy; a set takes "
+                     f"{1e3 * carving['median'] if carving['n'] else float('nan'):.1f} ms to carve{each}, against "
+                     f"{1e3 / rate:.1f} ms between sets: lower the rate, resolution or cameras, or a cheaper method")
     if r.level == OK and node.carved_without:  # a camera silent, or every message of it rejected
         r.level = WARN
         r.message = (f"carving with {len(node.rig.names) - len(node.carved_without)} of {len(node.rig.names)} "
