@@ -208,7 +208,8 @@ def test_process_reports_bad_messages_and_carries_on(cap_dir, tmp_path):
 
 
 @pytest.mark.parametrize("sec, nsec, why", [
-    (-5, 0, "header.stamp -5.000 s is negative"), (0, 0, "header.stamp is 0: the driver does not stamp its images")])
+    (-5, 0, "header.stamp -5.000 s is negative"),
+    (0, 0, "header.stamp is 0: the driver does not stamp its images, or a simulation")])
 def test_process_drops_a_message_stamped_before_1970_or_unstamped_and_carries_on(cap_dir, tmp_path, capfd, sec,
                                                                                  nsec, why):
     """A stamp before 1970, or none (0: the driver never filled it in; one such camera stopped every frame
@@ -233,8 +234,8 @@ def test_process_reads_one_transport_of_masks_recorded_both_ways(cap_dir, tmp_pa
     mask_transport names, once (each mask was fed twice and the second copy counted stale: 'messages
     dropped by the synchroniser' for every mask), and says which; the clouds are those of the raw bag."""
     import cv2
-    from rclpy.serialization import deserialize_message, serialize_message
-    from sensor_msgs.msg import CompressedImage, Image
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import CompressedImage
 
     from voxel_carving_ros.bag import BagWriter
 
@@ -261,8 +262,10 @@ def test_process_reads_one_transport_of_masks_recorded_both_ways(cap_dir, tmp_pa
     want = "/cam0/mask/compressed" if transport == "compressed" else "/cam0/mask"
     assert f"/cam0/mask is recorded raw and compressed: reading {want} (mask_transport: {transport})" in said, said
     outs = (tmp_path / "ref.mcap", tmp_path / "out.mcap")
-    clouds = [[m.data for m in read_bag(b, topics=["/voxel_carver/occupancy"])] for b in outs]
-    assert [len(c) for c in clouds[0]] == [len(c) for c in clouds[1]]
+    clouds = [[read_pointcloud2(deserialize_message(m.data, PointCloud2)) for m in
+               read_bag(b, topics=["/voxel_carver/occupancy"])] for b in outs]
+    for (xyz, rgb), (xyz2, rgb2) in zip(*clouds):  # PNG is lossless: the same points and colours
+        assert np.array_equal(xyz, xyz2) and np.array_equal(rgb, rgb2)
 
 
 @pytest.mark.parametrize("keep", [0.0, 0.3])

@@ -109,8 +109,8 @@ def test_a_grey_camera_against_a_colour_background_is_named(cap):
         dict(images, cam1=grey))
     texts = {f.camera: f.text for f in r.findings}
     assert "cam1" in texts and texts["cam1"].endswith(
-        "its images are grey (mono) and its background in colour: learn a background from its own images "
-        "(~/capture_background) or publish colour"), texts
+        "its images are grey (mono) and its background in colour: take the background from its own images "
+        "(background/<camera>.png offline, ~/capture_background live) or send colour"), texts
     assert not any("grey" in t for c, t in texts.items() if c != "cam1")
     r = Reconstructor(cap.rig, CarverParams(resolution=16, silhouettes="background"), bgs).reconstruct(images)
     assert not any("grey" in f.text for f in r.findings)

@@ -183,4 +183,4 @@ def test_each_camera_s_node_gets_a_name_of_its_own():
     assert node_name_for(["--ros-args", "--param", "camera:=left_1"]) == "silhouette_left_1"
     assert node_name_for(["--ros-args", "--params-file", "p.yaml"]) == "silhouette"
     assert node_name_for(["-p", "camera:=cam3"]) == "silhouette"  # not ROS arguments
-    assert node_name_for(["--ros-args", "-p", "camera:=cam-3"]) == "silhouette"  # not a valid node name part
+    assert node_name_for(["--ros-args", "-p", "camera:=cam-3"]) == "silhouette_cam_3"  # a node name's characters

@@ -127,8 +127,8 @@ def grey_against_colour(findings: list, images: dict, backgrounds: dict) -> list
         if f.cause in ("empty_silhouette", "full_silhouette") and img is not None and bg is not None \
                 and _grey(img) and not _grey(bg):
             f = Finding(f.cause, f.camera, f"{f.text}; its images are grey (mono) and its background in colour: "
-                                           f"learn a background from its own images (~/capture_background) or "
-                                           f"publish colour")
+                                           f"take the background from its own images (background/<camera>.png "
+                                           f"offline, ~/capture_background live) or send colour")
         out.append(f)
     return out
 

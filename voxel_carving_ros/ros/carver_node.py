@@ -348,8 +348,9 @@ class CarverNode(parameters.NamesUndeclared, Node):
             if stamp <= 0:  # no header (a truncated message), a stamp before 1970, or none set (0)
                 self.bad[cam] += 1
                 why = (f"message of {len(msg)} bytes has no header" if isinstance(msg, bytes) and len(msg) < 12
-                       else "header.stamp is 0: the driver does not stamp its images (expected each image's capture "
-                            "time, seconds since 1970 or sim time)" if stamp == 0
+                       else "header.stamp is 0: the driver does not stamp its images, or a simulation has not "
+                            "started its clock yet (expected each image's capture time, seconds since 1970 or sim "
+                            "time)" if stamp == 0
                        else f"header.stamp {stamp / 1e9:.3f} s is negative (expected seconds since 1970 or sim time)")
                 self._warn_once(("bad", cam), f"{topic}: {why}; dropped")
                 return

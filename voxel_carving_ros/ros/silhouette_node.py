@@ -220,8 +220,10 @@ def node_name_for(argv: list) -> str:
     ros = argv[argv.index("--ros-args") + 1:] if "--ros-args" in argv else []
     for flag, value in zip(ros, ros[1:]):
         if flag in ("-p", "--param") and value.startswith("camera:="):
-            camera = value.split(":=", 1)[1].strip()
-            if camera and all(ch.isalnum() or ch == "_" for ch in camera):
+            # a node name takes letters, digits and _: cam-3 names silhouette_cam_3
+            camera = "".join(ch if ch.isascii() and (ch.isalnum() or ch == "_") else "_"
+                             for ch in value.split(":=", 1)[1].strip().strip("'\""))
+            if camera:
                 return f"silhouette_{camera}"
     return "silhouette"
 
