@@ -60,7 +60,15 @@ def test_node_help_prints_usage_not_a_rig_error(capsys, module, extra):
     assert node.main(["--help"]) == 0
     out = capsys.readouterr()
     assert out.out.startswith(f"usage: {module} [--ros-args") and out.err == ""
-    for name in [f.name for f in CarverParams.__dataclass_fields__.values()] + list(extra):
+    fields = [f.name for f in CarverParams.__dataclass_fields__.values()]
+    if module == "silhouette_node":  # what it reads, not the carver's 45 others (a reviewer: "method" there)
+        from voxel_carving_ros.ros.silhouette_node import READS
+
+        assert set(READS) <= set(fields), set(READS) - set(fields)
+        for name in set(fields) - set(READS):
+            assert not re.search(rf"^  {name} ", out.out, re.M), name
+        fields = list(READS)
+    for name in fields + list(extra):
         assert re.search(rf"^  {name} ", out.out, re.M), name
 
 

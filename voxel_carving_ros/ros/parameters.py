@@ -160,9 +160,10 @@ def refuse_undeclared(node) -> None:
         raise ParamError(f"{node.get_name()}: unknown parameter(s) {', '.join(_hints(node, extra))}")
 
 
-def usage(program: str, summary: str, extra: dict | None = None) -> str:
-    """`PROGRAM --help`: how to run the node and every parameter it takes (extra: name -> (default, doc))."""
-    rows = [(f.name, _default(f), f.metadata["doc"]) for f in FIELDS.values()]
+def usage(program: str, summary: str, extra: dict | None = None, names=None) -> str:
+    """`PROGRAM --help`: how to run the node and every parameter it takes (extra: name -> (default, doc));
+    names: only those of the CarverParams fields (the ones the node reads)."""
+    rows = [(f.name, _default(f), f.metadata["doc"]) for f in FIELDS.values() if names is None or f.name in names]
     rows += [(name, default, doc) for name, (default, doc) in (extra or {}).items()]
     width = max(len(r[0]) for r in rows)
     lines = [f"usage: {program} [--ros-args [-p NAME:=VALUE ...] [--params-file FILE] [-r FROM:=TO ...]]", "",

@@ -33,6 +33,12 @@ from .convert import (ConversionError, compressed_to_rgb, image_to_rgb, mono_to_
 
 
 AWAIT_LOG_S = 5.0  # a node with no input says so after this long, then every 30 s
+# the CarverParams fields it reads (--help lists these; the carver's others are taken and unused, so that
+# one params file serves both nodes)
+READS = ("rig_file", "silhouettes", "bg_threshold", "bg_noise_k", "bg_shadow_min", "bg_chroma_threshold", "morph_open",
+         "morph_close", "dark_threshold", "chroma_key", "chroma_threshold", "dark_dilate", "dark_erode",
+         "image_transport", "image_reliability", "image_qos_depth", "background_frames", "background_dir",
+         "diagnostics_period")
 
 
 class SilhouetteNode(parameters.NamesUndeclared, Node):
@@ -232,9 +238,10 @@ def main(args=None) -> int:
     argv = sys.argv[1:] if args is None else list(args)
     return run_node(lambda: SilhouetteNode(node_name_for(argv)), "silhouette_node", args, usage=parameters.usage(
         "silhouette_node", "One camera's images in, its mono8 silhouette out on the camera's mask_topic (raw and "
-                           "/compressed); rig_file and camera are required.",
+                           "/compressed); rig_file and camera are required. The carver's other parameters are "
+                           "taken and unused (one params file serves both).",
         {"camera": ("", "camera name in rig_file (its topics and background file name)"),
-         "colour_scale": (0.0, "also publish ~/colour, the image scaled by this factor (0 = off)")}))
+         "colour_scale": (0.0, "also publish ~/colour, the image scaled by this factor (0 = off)")}, names=READS))
 
 
 if __name__ == "__main__":
