@@ -8,6 +8,7 @@ lack of time), and the outputs are written with the input stamps. Same bag in, s
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -278,10 +279,18 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) ->
 
 
 def _bag_topics(path) -> set:
+    """The topics a bag holds; read once per file as it is (process asks three times: each read scans the
+    file, 0.1 s for 14 MB)."""
+    st = Path(path).stat()
+    return set(_topics_of(str(Path(path).resolve()), st.st_size, st.st_mtime_ns))
+
+
+@functools.lru_cache(maxsize=8)
+def _topics_of(path: str, size: int, mtime_ns: int) -> frozenset:
     contents = BagContents()
     for _ in read_bag(path, topics=(), contents=contents):
         pass
-    return {ch.topic for ch in contents.channels.values()}
+    return frozenset(ch.topic for ch in contents.channels.values())
 
 
 def _has_mask_topics(path, rig: Rig) -> bool:
