@@ -774,11 +774,21 @@ def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_captur
     """The live (threaded) node: a warning, then frame sets that fail on bad input and on a bug, each
     logged (the input's in one line, the bug with its traceback), and the worker thread carries on and
     carves the next frame set. (rclpy refuses a second severity from one logging call site: a shared
-    warn/error line once raised there and killed the worker.)"""
+    warn/error line once raised there and killed the worker.) What the node logs is read where it
+    hands it to rclpy's logger (its own call sites, unchanged): now and then one line of a worker
+    thread's never reached the captured stderr (1 run in about 30, the first error line), though the
+    logger was called with it."""
     from voxel_carving_ros.errors import InputError
 
     h = Harness(env, small_capture, threaded=True)
     h.node._warn_once("before", "a warning first")
+    logged, real_warn = [], h.node._warn_once
+
+    def warn_once(key, text, error=False, period=5.0):
+        real_warn(key, text, error, period)  # (raises if rclpy refuses the call)
+        logged.append((text, error))
+
+    monkeypatch.setattr(h.node, "_warn_once", warn_once)
     rec = h.node._reconstructor(tuple(h.cap.rig.names))
     real = rec.reconstruct
     failures = iter([InputError("background of camera 'cam2': image is 100x80, camera 'cam2' expects 160x120"),
@@ -789,19 +799,19 @@ def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_captur
 
     monkeypatch.setattr(rec, "reconstruct", failing)
     h.frame(0)
-    assert env.spin_until(lambda: h.node.drops["error"] == 1, timeout=10)
+    assert env.spin_until(lambda: h.node.drops["error"] == 1 and len(logged) == 1, timeout=10)
     h.frame(1)  # within the rate limit's 5 s, but another failure: logged too
-    assert env.spin_until(lambda: h.node.drops["error"] == 2, timeout=10)
+    assert env.spin_until(lambda: h.node.drops["error"] == 2 and len(logged) == 2, timeout=10)
     monkeypatch.setattr(rec, "reconstruct", real)
     h.frame(2)
     assert h.wait(1), "the worker stopped after the failures"
     assert all(t.is_alive() for t in h.node._workers)
+    (bad, bad_error), (bug, bug_error) = logged
+    assert bad_error and bug_error
+    assert "failed: background of camera 'cam2'" in bad and "expects 160x120" in bad and "\n" not in bad
+    assert "a bug" in bug and "Traceback" in bug and "ZeroDivisionError" in bug
     err = capfd.readouterr().err
-    line = next(ln for ln in err.splitlines() if "expects 160x120" in ln)
-    assert "failed: background of camera 'cam2'" in line
-    bug = err[err.index("a bug"):]
-    assert "Traceback" in bug and "ZeroDivisionError" in bug
-    assert "Traceback" not in err[:err.index("a bug")]
+    assert "failed:" in err and "a warning first" in err  # (and they reach the console)
 
 
 def test_reset_while_background_is_learned_is_not_overwritten(env, small_capture):
