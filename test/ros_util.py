@@ -77,8 +77,10 @@ class CapturePublisher:
             self.cache[key] = self.cap.image(cam, frame)
         return self.cache[key]
 
-    def publish(self, frame: str, stamp_ns: int, cameras=None, encoding="rgb8", jitter=None, masks=False):
-        """masks: also each camera's mask (mono8) on its mask_topic (default /<camera>/mask)."""
+    def publish(self, frame: str, stamp_ns: int, cameras=None, encoding="rgb8", jitter=None, masks=False,
+                images=None):
+        """masks: also each camera's mask (mono8) on its mask_topic (default /<camera>/mask); images: the
+        cameras whose image goes out (default: every one published)."""
         for c in self.cap.rig.cameras:
             if cameras is not None and c.name not in cameras:
                 continue
@@ -86,7 +88,8 @@ class CapturePublisher:
             h = header(s, c.name)
             if c.name in self.info_pubs:
                 self.info_pubs[c.name].publish(camera_info_msg(c, h))
-            self.image_pubs[c.name].publish(rgb_to_image_msg(self.image(c.name, frame), h, encoding))
+            if images is None or c.name in images:
+                self.image_pubs[c.name].publish(rgb_to_image_msg(self.image(c.name, frame), h, encoding))
             if masks:
                 if c.name not in self.mask_pubs:
                     self.mask_pubs[c.name] = self.node.create_publisher(Image, c.mask_topic or f"/{c.name}/mask",

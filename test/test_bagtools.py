@@ -286,9 +286,10 @@ def test_process_on_a_damaged_bag_says_so_first(cap_dir, tmp_path, keep):
 
 def test_process_carves_from_the_masks_of_cameras_whose_images_it_lacks(cap_dir, tmp_path):
     """Masks for cam0-cam2, an image topic for cam0 alone, nothing of cam3: every frame set is carved, from
-    the three cameras' masks, uncoloured (the synchroniser waited for cam1's and cam2's images, which never
-    came: no cloud from a short bag; on a long one, once they timed out, sets carved without those cameras'
-    masks too). Checked voxel by voxel against a plain projection of each centre into the three masks."""
+    the three cameras' masks, and coloured from cam0's images (cam1's and cam2's are not waited for: the
+    synchroniser once held every set for them, and the clouds went uncoloured). Checked voxel by voxel
+    against a plain projection of each centre into the three masks; without cam0's images too, nothing
+    is coloured, and it says so."""
     from voxel_carving_ros.capture import Capture
     from voxel_carving_ros.pipeline import grid_for
 
@@ -299,8 +300,8 @@ def test_process_carves_from_the_masks_of_cameras_whose_images_it_lacks(cap_dir,
     lines = []
     p = CarverParams(resolution=32, silhouettes="mask_topic", output_voxels="all")
     st = process_bag(cut, tmp_path / "out.mcap", p, report=lines.append)
-    assert f"{cut}: camera 'cam1' has no image topic (/cam1/image_raw or /cam1/image_raw/compressed): the clouds are " \
-           f"not coloured" in lines, lines
+    assert f"{cut}: camera 'cam1' has no image topic (/cam1/image_raw or /cam1/image_raw/compressed): carved from " \
+           f"its masks, coloured from the other cameras" in lines, lines
     assert st["clouds"] == 4 and not st["sync_drops"] and not st["left_incomplete"], st
     cap = Capture(cap_dir)
     out = read_bag(tmp_path / "out.mcap", topics=["/voxel_carver/occupancy"])
@@ -312,8 +313,27 @@ def test_process_carves_from_the_masks_of_cameras_whose_images_it_lacks(cap_dir,
         for name in ("cam0", "cam1", "cam2"):
             col, row, ok = cap.rig.camera(name).pixel_of(centres)
             inside &= ok & (cap.mask(name, frame)[np.where(ok, row, 0), np.where(ok, col, 0)] > 0)
-        got = grid.occupancy_of(read_pointcloud2(cloud)[0]).astype(bool)
+        xyz, rgb = read_pointcloud2(cloud)
+        got = grid.occupancy_of(xyz).astype(bool)
         assert inside.any() and np.array_equal(got, inside.reshape(grid.shape)), (frame, got.sum(), inside.sum())
+        # coloured, from cam0's image: the colour at each coloured point's projection there
+        lit = rgb.max(axis=1) > 0
+        col, row, ok = cap.rig.camera("cam0").pixel_of(xyz[lit].astype(np.float64))
+        seen = cap.image("cam0", frame)[row[ok], col[ok]].astype(int)
+        assert lit.mean() > 0.3 and ok.mean() > 0.9, (frame, lit.mean(), ok.mean())
+        assert np.median(np.abs(rgb[lit][ok].astype(int) - seen)) <= 10, frame
+    masks_only = rewrite_bag(src, tmp_path / "masks_only.mcap",
+                             lambda m: m.data if m.topic.startswith(keep[1:]) or "/cam0/mask" in m.topic
+                             or "/cam0/camera_info" in m.topic else None)
+    lines = []
+    st = process_bag(masks_only, tmp_path / "out2.mcap", p, report=lines.append)
+    assert f"{masks_only}: camera 'cam0' has no image topic (/cam0/image_raw or /cam0/image_raw/compressed): the " \
+           f"clouds are not coloured" in lines, lines
+    assert st["clouds"] == 4
+    cloud = deserialize_message(next(iter(read_bag(tmp_path / "out2.mcap", topics=["/voxel_carver/occupancy"]))).data,
+                                PointCloud2)
+    rgb = read_pointcloud2(cloud)[1]
+    assert rgb is None or len(np.unique(rgb, axis=0)) == 1  # one flat colour
 
 
 def test_process_names_a_camera_whose_topic_the_bag_lacks(cap_dir, tmp_path):

@@ -352,6 +352,43 @@ class _Log:
         return lambda msg, *a, **k: self.lines.append((level, msg))
 
 
+def test_a_camera_that_sends_only_masks_carves_and_the_others_colour(env, small_capture):
+    """silhouettes mask_topic with colour: cam3 sends its masks and no images. Once its image topic times
+    out, every frame set is carved from all four cameras' masks (checked voxel by voxel against a plain
+    projection of each centre into them) and coloured from the other three; the log and /diagnostics say
+    that only the colour goes without it."""
+    from voxel_carving_ros.ros.diagnostics import carver_diagnostics
+
+    h = Harness(env, small_capture, silhouettes="mask_topic", colour=True, camera_timeout=0.3, resolution=32)
+    log = _Log()
+    h.node.get_logger = lambda: log
+    names = h.cap.rig.names
+    said = []
+    for i in range(30):
+        h.pub.publish(h.cap.frames[i % 2], 10**9 + i * 33_000_000, masks=True, images=names[:3])
+        env.spin_for(0.03)
+        if h.node.sync.dead():
+            said.append(carver_diagnostics(h.node).status[0].message)
+    assert h.wait(3)
+    went = [m for lv, m in log.lines if lv == "warning" and "no message for over" in m]
+    assert went == ["/cam3/image_raw: no message for over 0.3 s while the other cameras publish: colouring without "
+                    "it (its masks still carve)"], log.lines
+    assert said and all("cam3" in m and "colouring without it" in m for m in said), said
+    grid = h.node._reconstructor(tuple(names)).grid
+    centres = grid.all_centres()
+    last = h.clouds[-1]
+    i = round((last.header.stamp.sec * 10**9 + last.header.stamp.nanosec - 10**9) / 33_000_000)
+    frame = h.cap.frames[i % 2]  # the last cloud's frame set
+    inside = np.ones(len(centres), bool)
+    for name in names:
+        col, row, ok = h.cap.rig.camera(name).pixel_of(centres)
+        inside &= ok & (h.cap.mask(name, frame)[np.where(ok, row, 0), np.where(ok, col, 0)] > 0)
+    xyz, rgb = read_pointcloud2(last)
+    got = grid.occupancy_of(xyz).astype(bool)
+    assert inside.any() and np.array_equal(got, inside.reshape(grid.shape)), (got.sum(), inside.sum())
+    assert rgb is not None and (rgb.reshape(len(xyz), -1).max(axis=1) > 0).mean() > 0.5  # coloured
+
+
 def test_dead_camera_continue_and_wait(env, small_capture):
     from voxel_carving_ros.ros.diagnostics import carver_diagnostics
 

@@ -460,9 +460,11 @@ class Reconstructor:
             # (so no rule resets it either: a gap or a ~/reset changes nothing here)
             seed = SeedReport(False, "visual_hull: the octree carves from scratch, cheaper than seeding",
                               start_voxels=n_hull)
-            if p.colour and all(n in images for n in self.rig.names):
-                result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P,
-                                                   undistorted.all(),
+            # from the cameras whose images came: one that sends only masks carves, and colours nothing
+            seen = [c for c, cam in enumerate(self.rig.cameras) if cam.name in images]
+            if p.colour and seen:
+                result.surface_rgb = colour_voxels(self.grid, result.surface(), self._P[seen],
+                                                   [undistorted[self.rig.cameras[c].name] for c in seen],
                                                    buffers=self._colour_buffers)
                 timings["colour"] = time.perf_counter() - t2
         result.seed = seed

@@ -361,9 +361,12 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
     meta = bag_attachments(path, rig_file)
     p = resolve_silhouettes(path, meta, params or CarverParams(), info, masks_asked)
     absent, uncoloured = absent_cameras(path, meta.rig, p)
-    for why in uncoloured.values():  # carved from its masks; colours need every camera's image
-        report(f"{path}: {why}: the clouds are not coloured")
-    if uncoloured:  # so no image is waited for: the synchroniser held every set for the images that never came
+    # carved from its masks, its images neither subscribed nor waited for (the node's imageless)
+    blind = bool(uncoloured) and len(uncoloured) == len(meta.rig.cameras) - len(absent)  # none to colour from
+    for why in uncoloured.values():
+        report(f"{path}: {why}: " + ("the clouds are not coloured" if blind
+                                     else "carved from its masks, coloured from the other cameras"))
+    if blind:
         p = p.replace(colour=False)
     if absent:  # known for the whole bag: carve every set with the others (live, such a camera times out)
         if p.degraded_mode == "wait" or len(absent) == len(meta.rig.cameras):
@@ -398,7 +401,8 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
         node = CarverNode(context=ctx, threaded=False, rig=meta.rig, sync_clock=lambda: bag_now[0],
                           now_ns=lambda: int(round(bag_now[0] * 1e9)),
                           backgrounds={c: bg for c, bg in meta.backgrounds.items() if c in meta.rig.names},
-                          parameter_overrides=overrides, cost_by_work=True)  # same bag in, same clouds out
+                          parameter_overrides=overrides, cost_by_work=True,  # same bag in, same clouds out
+                          imageless=() if not p.colour else set(uncoloured))
         rig_yaml = yaml.safe_dump(meta.rig.to_dict(), sort_keys=False).encode()
         writer.attach(RIG_ATTACHMENT, rig_yaml)
         for name, data in (attachments or {}).items():

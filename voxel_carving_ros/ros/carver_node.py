@@ -77,14 +77,18 @@ class CarverNode(parameters.NamesUndeclared, Node):
 
     def __init__(self, node_name: str = "voxel_carver", *, threaded: bool = True, rig: Rig | None = None,
                  sync_clock=None, now_ns=None, backgrounds: dict | None = None, cost_by_work: bool = False,
-                 **node_kwargs):
+                 imageless=(), **node_kwargs):
         """`rig` replaces rig_file; `sync_clock` (seconds) replaces the wall clock of the camera
         timeouts, and `now_ns` (nanoseconds) the node's clock for latency and /diagnostics stamps, e.g.
         with bag time when processing a recording; `backgrounds` (camera -> RGB) are empty-scene images
         from elsewhere (a bag's attachments); background_dir overrides them; cost_by_work: Reconstructor's
-        (for a recording: its clouds then depend on the bag alone, not on the machine's speed)."""
+        (for a recording: its clouds then depend on the bag alone, not on the machine's speed); imageless:
+        cameras known to send masks and no images (a recording without their image topics): their images
+        are neither subscribed nor waited for, and they carve from their masks (images only colour then:
+        silhouettes mask_topic, method visual_hull)."""
         super().__init__(node_name, **node_kwargs)
         self._cost_by_work = cost_by_work
+        self._imageless = frozenset(imageless)
         self._sync_clock = sync_clock or time.monotonic
         self.now_ns = now_ns or (lambda: self.get_clock().now().nanoseconds)
         self.on_output = None  # called with (frame set, outputs) after each publication
@@ -152,7 +156,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self._subs = []
         for cam in self.rig.cameras:
             img_topic = cam.image_topic or f"/{cam.name}/image_raw"
-            if self._image_subscriptions:
+            if self._image_subscriptions and cam.name not in self._imageless:
                 cls = CompressedImage if p.image_transport == "compressed" else Image
                 topic = img_topic + "/compressed" if cls is CompressedImage else img_topic
                 self._link(cam.name, topic, cls)
@@ -253,7 +257,8 @@ class CarverNode(parameters.NamesUndeclared, Node):
     def _channels(self) -> list[str]:
         p = self.params
         if p.silhouettes == "mask_topic":
-            return [c + MASK for c in self.rig.names] + (self.rig.names if self._image_subscriptions else [])
+            images = [c for c in self.rig.names if c not in self._imageless] if self._image_subscriptions else []
+            return [c + MASK for c in self.rig.names] + images
         return list(self.rig.names)
 
     def _make_sync(self) -> None:
@@ -342,8 +347,8 @@ class CarverNode(parameters.NamesUndeclared, Node):
         cam = camera_of(channel)
 
         def cb(msg):
-            if not channel.endswith(MASK) or not self._image_subscriptions:  # a camera's rate: its images,
-                self.rates[cam].tick()                                          # or its masks where no images come
+            if not channel.endswith(MASK) or not self._image_subscriptions or cam in self._imageless:
+                self.rates[cam].tick()  # a camera's rate: its images, or its masks where no images come
             stamp = cdr.stamp_ns(msg) if isinstance(msg, bytes) else stamp_ns(msg.header)
             if stamp <= 0:  # no header (a truncated message), a stamp before 1970, or none set (0)
                 self.bad[cam] += 1
@@ -386,15 +391,24 @@ class CarverNode(parameters.NamesUndeclared, Node):
             for ch in sorted(dead - set(self._dead_logged)):
                 self.get_logger().warning(f"{self._channel_topic(ch)}: no message for over "
                                           f"{self.params.camera_timeout:g} s while the other cameras publish: "
-                                          f"{self.without_a_camera()}")
+                                          f"{self.without_a_camera([ch])}")
             for ch in sorted(set(self._dead_logged) - dead):
                 if ch in received:
                     self.get_logger().info(f"{self._channel_topic(ch)}: messages again")
             self._dead_logged = {ch: self._dead_logged.get(ch, received.get(ch)) for ch in dead}
 
-    def without_a_camera(self) -> str:
-        """What the node does while a camera is dead (degraded_mode), in the words of its log and status."""
-        return "carving without it" if self.params.degraded_mode == "continue" else "waiting for it"
+    def without_a_camera(self, channels=()) -> str:
+        """What the node does while a camera is dead (degraded_mode), in the words of its log and status;
+        channels: the dead ones, when only their images stopped and they serve colour alone (its masks
+        carve: silhouettes mask_topic, method visual_hull)."""
+        p = self.params
+        if p.degraded_mode != "continue":
+            return "waiting for it"
+        dead = set(self.sync.dead())
+        if (channels and p.silhouettes == "mask_topic" and p.method not in PHOTO_METHODS
+                and all(not ch.endswith(MASK) and ch + MASK not in dead for ch in channels)):
+            return "colouring without it (its masks still carve)"
+        return "carving without it"
 
     def _channel_topic(self, channel: str) -> str:
         """The topic a synchroniser channel listens on (the channel's name where none is linked)."""
@@ -799,6 +813,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
             result.reason = (f"{what} needs the camera images, which this node does not subscribe to (it started "
                              f"with silhouettes: mask_topic, colour: false, method visual_hull): restart it with "
                              f"the new values")
+        if result.successful and self._imageless and (new.method in PHOTO_METHODS or new.silhouettes != "mask_topic"):
+            what = f"method {new.method}" if new.method in PHOTO_METHODS else f"silhouettes: {new.silhouettes}"
+            result.successful = False
+            result.reason = (f"{what} needs every camera's images, and {', '.join(sorted(self._imageless))} sends "
+                             f"none (only masks)")
         if result.successful and new.carve_votes > len(self.rig.cameras):
             result.successful = False
             result.reason = (f"carve_votes: {new.carve_votes} is more than the {len(self.rig.cameras)} cameras of "

@@ -83,10 +83,13 @@ def carver_diagnostics(node) -> DiagnosticArray:
                if link.qos_problem and link.topic in never]
         if qos:  # why they never will
             s.message += f" ({qos[0]}" + (f"; and {len(qos) - 1} more such topic(s))" if len(qos) > 1 else ")")
+        gone = [ch for ch, st in sync.stats.items() if st.received == 0 and ch in dead]
+        if gone and len(gone) == len(never):  # timed out, while the others' sets are carved
+            s.message += f": {node.without_a_camera(gone)}"
     elif dead:
         s.level = WARN
         s.message = (f"no messages from {', '.join(dead)} for over {node.params.camera_timeout} s: "
-                     f"{node.without_a_camera()}")
+                     f"{node.without_a_camera(dead)}")
     elif bad:
         s.level, s.message = WARN, f"rejected messages from {', '.join(bad)} in the last {window:g} s"
     elif lost:
