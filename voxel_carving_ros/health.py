@@ -16,7 +16,7 @@ from .grid import VoxelGrid, box_corners
 
 ALL_FOREGROUND = 0.98  # a silhouette covering this share of its image carves nothing
 # Cameras farther from the working volume than FAR_SIZES times its size, or a volume more than
-# HOLDS_SIZES times the span of the camera centres: the rig's translations and the volume are in
+# HOLDS_SIZES times the span of the camera centres that holds them: the rig's translations and the volume are in
 # different units (millimetres read as metres), not a rig (a turntable's cameras are 3-10 sizes away,
 # a room's volume about the size of the rig)
 FAR_SIZES = 100.0
@@ -85,9 +85,12 @@ def units_findings(P: np.ndarray, grid: VoxelGrid) -> list:
         return [Finding("units", "", f"the cameras are {far.min():.4g} to {far.max():.4g} from the working volume, "
                                      f"which is {size:.3g} across (over {FAR_SIZES:g} times its size): {ask}")]
     span = max((float(np.linalg.norm(a - b)) for a in centres for b in centres), default=0.0)
-    if len(centres) > 1 and size > HOLDS_SIZES * span:
+    # with the cameras inside it: a compact head (cameras 2 cm apart) watching a room-sized volume from
+    # outside sees it whole, as a rig does; a volume in millimetres holds a metre rig
+    inside = np.all((centres >= grid.min) & (centres <= grid.max), axis=1)
+    if len(centres) > 1 and size > HOLDS_SIZES * span and np.median(inside) > 0.5:
         return [Finding("units", "", f"the working volume is {size:.4g} across, over {HOLDS_SIZES:g} times the "
-                                     f"rig's size (its cameras span {span:.3g}): {ask}")]
+                                     f"rig's size (its cameras span {span:.3g}) and holding its cameras: {ask}")]
     return []
 
 
