@@ -285,17 +285,17 @@ def test_process_on_a_damaged_bag_says_so_first(cap_dir, tmp_path, keep):
 
 
 def test_process_carves_from_the_masks_of_cameras_whose_images_it_lacks(cap_dir, tmp_path):
-    """Masks for cam0-cam2, an image topic for cam0 alone, nothing of cam3: every frame set is carved, from
-    the three cameras' masks, and coloured from cam0's images (cam1's and cam2's are not waited for: the
+    """Masks for cam0-cam2, an image topic for cam2 alone, nothing of cam3: every frame set is carved, from
+    the three cameras' masks, and coloured from cam2's images (cam1's and cam2's are not waited for: the
     synchroniser once held every set for them, and the clouds went uncoloured). Checked voxel by voxel
-    against a plain projection of each centre into the three masks; without cam0's images too, nothing
-    is coloured, and it says so."""
+    against a plain projection of each centre into the three masks, and each coloured point against its
+    pixel in cam2; without cam2's images too, nothing is coloured, and it says so."""
     from voxel_carving_ros.capture import Capture
     from voxel_carving_ros.pipeline import grid_for
 
     src = tmp_path / "in.mcap"
     capture_to_bag(cap_dir, src, masks=True)
-    keep = ("/cam0/", "/cam1/mask", "/cam2/mask", "/cam1/camera_info", "/cam2/camera_info")
+    keep = ("/cam2/", "/cam0/mask", "/cam1/mask", "/cam0/camera_info", "/cam1/camera_info")
     cut = rewrite_bag(src, tmp_path / "cut.mcap", lambda m: m.data if m.topic.startswith(keep) else None)
     lines = []
     p = CarverParams(resolution=32, silhouettes="mask_topic", output_voxels="all")
@@ -316,18 +316,23 @@ def test_process_carves_from_the_masks_of_cameras_whose_images_it_lacks(cap_dir,
         xyz, rgb = read_pointcloud2(cloud)
         got = grid.occupancy_of(xyz).astype(bool)
         assert inside.any() and np.array_equal(got, inside.reshape(grid.shape)), (frame, got.sum(), inside.sum())
-        # coloured, from cam0's image: the colour at each coloured point's projection there
-        lit = rgb.max(axis=1) > 0
-        col, row, ok = cap.rig.camera("cam0").pixel_of(xyz[lit].astype(np.float64))
-        seen = cap.image("cam0", frame)[row[ok], col[ok]].astype(int)
-        assert lit.mean() > 0.3 and ok.mean() > 0.9, (frame, lit.mean(), ok.mean())
-        assert np.median(np.abs(rgb[lit][ok].astype(int) - seen)) <= 10, frame
+        # coloured, from cam2's image: each surface voxel (a 6-neighbour empty; the interior takes its
+        # neighbours' colours) has the colour of its centre's pixel there
+        pad = np.pad(got, 1)
+        shell = got & ~(pad[:-2, 1:-1, 1:-1] & pad[2:, 1:-1, 1:-1] & pad[1:-1, :-2, 1:-1] & pad[1:-1, 2:, 1:-1]
+                        & pad[1:-1, 1:-1, :-2] & pad[1:-1, 1:-1, 2:])
+        ijk = np.floor((xyz - np.asarray(grid.origin)) / grid.voxel_size).astype(int)
+        on = shell[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+        col, row, ok = cap.rig.camera("cam2").pixel_of(xyz[on].astype(np.float64))
+        seen = cap.image("cam2", frame)[row[ok], col[ok]].astype(int)
+        assert on.sum() > 50 and ok.all(), (frame, on.sum(), ok.mean())
+        assert np.median(np.abs(rgb[on].astype(int) - seen).max(axis=1)) <= 10, frame
     masks_only = rewrite_bag(src, tmp_path / "masks_only.mcap",
-                             lambda m: m.data if m.topic.startswith(keep[1:]) or "/cam0/mask" in m.topic
-                             or "/cam0/camera_info" in m.topic else None)
+                             lambda m: m.data if m.topic.startswith(keep[1:]) or "/cam2/mask" in m.topic
+                             or "/cam2/camera_info" in m.topic else None)
     lines = []
     st = process_bag(masks_only, tmp_path / "out2.mcap", p, report=lines.append)
-    assert f"{masks_only}: camera 'cam0' has no image topic (/cam0/image_raw or /cam0/image_raw/compressed): the " \
+    assert f"{masks_only}: camera 'cam2' has no image topic (/cam2/image_raw or /cam2/image_raw/compressed): the " \
            f"clouds are not coloured" in lines, lines
     assert st["clouds"] == 4
     cloud = deserialize_message(next(iter(read_bag(tmp_path / "out2.mcap", topics=["/voxel_carver/occupancy"]))).data,

@@ -353,27 +353,33 @@ class _Log:
 
 
 def test_a_camera_that_sends_only_masks_carves_and_the_others_colour(env, small_capture):
-    """silhouettes mask_topic with colour: cam3 sends its masks and no images. Once its image topic times
-    out, every frame set is carved from all four cameras' masks (checked voxel by voxel against a plain
-    projection of each centre into them) and coloured from the other three; the log and /diagnostics say
-    that only the colour goes without it."""
+    """silhouettes mask_topic with colour: cam0 sends its masks and no images, and cam1's images come at
+    the wrong size (rejected). Once cam0's image topic times out, every frame set is carved from all four
+    cameras' masks (checked voxel by voxel against a plain projection of each centre into them) and
+    coloured from cam2 and cam3 (each coloured point has the colour of its projection in one of them);
+    the log and /diagnostics say that only the colour goes without cam0, and its rate counts its masks."""
     from voxel_carving_ros.ros.diagnostics import carver_diagnostics
 
     h = Harness(env, small_capture, silhouettes="mask_topic", colour=True, camera_timeout=0.3, resolution=32)
     log = _Log()
     h.node.get_logger = lambda: log
     names = h.cap.rig.names
+    small = {"cam1": np.zeros((40, 50, 3), np.uint8)}  # not the camera's 160x120 (nor its aspect)
+    real_image = h.pub.image
+    h.pub.image = lambda cam, frame: small.get(cam, real_image(cam, frame))
     said = []
     for i in range(30):
-        h.pub.publish(h.cap.frames[i % 2], 10**9 + i * 33_000_000, masks=True, images=names[:3])
+        h.pub.publish(h.cap.frames[i % 2], 10**9 + i * 33_000_000, masks=True, images=names[1:])
         env.spin_for(0.03)
         if h.node.sync.dead():
             said.append(carver_diagnostics(h.node).status[0].message)
     assert h.wait(3)
     went = [m for lv, m in log.lines if lv == "warning" and "no message for over" in m]
-    assert went == ["/cam3/image_raw: no message for over 0.3 s while the other cameras publish: colouring without "
+    assert went == ["/cam0/image_raw: no message for over 0.3 s while the other cameras publish: colouring without "
                     "it (its masks still carve)"], log.lines
-    assert said and all("cam3" in m and "colouring without it" in m for m in said), said
+    assert said and all("cam0" in m and "colouring without it" in m for m in said), said
+    assert any("/cam1/image_raw: image is 50x40" in m for _, m in log.lines), log.lines
+    assert h.node.rates["cam0"].rate() > 10  # its masks, at about 30 Hz
     grid = h.node._reconstructor(tuple(names)).grid
     centres = grid.all_centres()
     last = h.clouds[-1]
@@ -386,7 +392,46 @@ def test_a_camera_that_sends_only_masks_carves_and_the_others_colour(env, small_
     xyz, rgb = read_pointcloud2(last)
     got = grid.occupancy_of(xyz).astype(bool)
     assert inside.any() and np.array_equal(got, inside.reshape(grid.shape)), (got.sum(), inside.sum())
-    assert rgb is not None and (rgb.reshape(len(xyz), -1).max(axis=1) > 0).mean() > 0.5  # coloured
+    # each surface voxel (a 6-neighbour empty; the interior takes its neighbours' colours) has the colour
+    # of its centre's pixel in cam2 or cam3, whichever is nearer to it
+    pad = np.pad(got, 1)
+    shell = got & ~(pad[:-2, 1:-1, 1:-1] & pad[2:, 1:-1, 1:-1] & pad[1:-1, :-2, 1:-1] & pad[1:-1, 2:, 1:-1]
+                    & pad[1:-1, 1:-1, :-2] & pad[1:-1, 1:-1, 2:])
+    ijk = np.floor((xyz - np.asarray(grid.origin)) / grid.voxel_size).astype(int)
+    on = shell[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
+    near = np.full(int(on.sum()), np.inf)
+    for name in ("cam2", "cam3"):
+        col, row, ok = h.cap.rig.camera(name).pixel_of(xyz[on].astype(np.float64))
+        diff = np.abs(h.cap.image(name, frame)[np.where(ok, row, 0), np.where(ok, col, 0)].astype(int)
+                      - rgb[on].astype(int)).max(axis=1)
+        near = np.minimum(near, np.where(ok, diff, np.inf))
+    assert on.sum() > 50 and np.median(near) <= 12, (on.sum(), np.median(near))
+
+
+def test_a_camera_without_images_refuses_what_needs_them(env, small_capture):
+    """A node told a camera sends no images (imageless, as process is for a bag without its image topic)
+    subscribes none of its images, refuses a method that needs every camera's images, naming it, and a
+    name that is not the rig's; the dead-channel words name who only loses colour and who is not carved."""
+    from rclpy.parameter import Parameter as P
+
+    h = Harness(env, small_capture, silhouettes="mask_topic", colour=True)
+    names = h.cap.rig.names
+    node = CarverNode(context=env.context, threaded=False, imageless={"cam2"}, parameter_overrides=[
+        P("rig_file", value=str(small_capture / "rig.yaml")), P("silhouettes", value="mask_topic"),
+        P("colour", value=True), P("resolution", value=16)])
+    env.add(node)
+    assert "/cam2/image_raw" not in {link.topic for link in node.links.values()}
+    assert "cam2" not in node.sync.channels and "cam2/mask" in node.sync.channels
+    res = node.set_parameters([P("method", value="gvc")])[0]
+    assert not res.successful and res.reason == "method gvc needs every camera's images, and cam2 sends none (only " \
+        "masks)", res.reason
+    with pytest.raises(ValueError, match="imageless: cam9 not among the rig's cameras"):
+        CarverNode(context=env.context, threaded=False, imageless={"cam9"}, parameter_overrides=[
+            P("rig_file", value=str(small_capture / "rig.yaml")), P("silhouettes", value="mask_topic")])
+    words = h.node.without_a_camera
+    assert words(["cam2"]) == "colouring without it (its masks still carve)"
+    assert words(["cam1", "cam2"]) == "colouring without cam1, cam2 (their masks still carve)"
+    assert names and words(["cam3/mask"]) == "carving without it"
 
 
 def test_dead_camera_continue_and_wait(env, small_capture):
@@ -822,8 +867,10 @@ def test_the_worker_survives_failing_frame_sets_after_warnings(env, small_captur
     logged, real_warn = [], h.node._warn_once
 
     def warn_once(key, text, error=False, period=5.0):
+        before = h.node._warned.get(key)
         real_warn(key, text, error, period)  # (raises if rclpy refuses the call)
-        logged.append((text, error))
+        if h.node._warned.get(key) != before:  # logged, not held back by the rate limit
+            logged.append((text, error))
 
     monkeypatch.setattr(h.node, "_warn_once", warn_once)
     rec = h.node._reconstructor(tuple(h.cap.rig.names))

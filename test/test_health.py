@@ -88,7 +88,7 @@ def test_a_rig_and_volume_in_different_units_are_named(cap):
     r = Reconstructor(cap.rig, CarverParams(resolution=16, **huge)).reconstruct(images, masks)
     text = next(f.text for f in r.findings if f.cause == "units")
     assert text.startswith("the working volume is 1732 across, over 50 times the rig's size (its cameras span "), text
-    assert "and holding its cameras" in text, text
+    assert "with its cameras in it or at its edge" in text, text
     # a compact head, its cameras 2 cm apart, watching a 2 m volume from outside it: no units finding;
     # the same volume around the head: the finding
     from voxel_carving_ros.grid import VoxelGrid
@@ -101,7 +101,10 @@ def test_a_rig_and_volume_in_different_units_are_named(cap):
     ahead = c0 + 2.0 * R[2]  # 2 m along the optical axis
     assert not units_findings(head, VoxelGrid(tuple(ahead - 1.0), 2.0 / 16, (16, 16, 16)))
     around = units_findings(head, VoxelGrid(tuple(c0 - 1.0), 2.0 / 16, (16, 16, 16)))
-    assert around and "holding its cameras" in around[0].text
+    assert around and "with its cameras in it or at its edge" in around[0].text
+    # a millimetre volume with the metre rig at its corner (its origin a board's): the finding too
+    corner = units_findings(head, VoxelGrid(tuple(c0 + 0.001), 500.0 / 16, (16, 16, 16)))
+    assert corner and "with its cameras in it or at its edge" in corner[0].text
     for cam in cap.rig.cameras:
         cam.t = 1000.0 * cam.t  # the centres -R^T t move 1000 times as far
     r = Reconstructor(cap.rig, CarverParams(resolution=16)).reconstruct(images, masks)

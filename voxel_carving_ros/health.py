@@ -16,11 +16,12 @@ from .grid import VoxelGrid, box_corners
 
 ALL_FOREGROUND = 0.98  # a silhouette covering this share of its image carves nothing
 # Cameras farther from the working volume than FAR_SIZES times its size, or a volume more than
-# HOLDS_SIZES times the span of the camera centres that holds them: the rig's translations and the volume are in
-# different units (millimetres read as metres), not a rig (a turntable's cameras are 3-10 sizes away,
-# a room's volume about the size of the rig)
+# HOLDS_SIZES times the span of the camera centres that holds them (or has them at its edge): the rig's
+# translations and the volume are in different units (millimetres read as metres), not a rig (a
+# turntable's cameras are 3-10 sizes away, a room's volume about the size of the rig)
 FAR_SIZES = 100.0
 HOLDS_SIZES = 50.0
+NEAR_EDGE = 0.01
 
 
 @dataclass(frozen=True)
@@ -85,12 +86,14 @@ def units_findings(P: np.ndarray, grid: VoxelGrid) -> list:
         return [Finding("units", "", f"the cameras are {far.min():.4g} to {far.max():.4g} from the working volume, "
                                      f"which is {size:.3g} across (over {FAR_SIZES:g} times its size): {ask}")]
     span = max((float(np.linalg.norm(a - b)) for a in centres for b in centres), default=0.0)
-    # with the cameras inside it: a compact head (cameras 2 cm apart) watching a room-sized volume from
-    # outside sees it whole, as a rig does; a volume in millimetres holds a metre rig
-    inside = np.all((centres >= grid.min) & (centres <= grid.max), axis=1)
-    if len(centres) > 1 and size > HOLDS_SIZES * span and np.median(inside) > 0.5:
+    # with the cameras in it or at its edge (within NEAR_EDGE of its size): a volume in millimetres holds a
+    # metre rig, or has it at a corner (its origin at a board's); a compact head (cameras 2 cm apart)
+    # watching a room-sized volume from outside sees it whole, as a rig does
+    gap = np.linalg.norm(np.maximum(np.maximum(grid.min - centres, centres - grid.max), 0.0), axis=1)
+    if len(centres) > 1 and size > HOLDS_SIZES * span and np.mean(gap <= NEAR_EDGE * size) >= 0.5:
         return [Finding("units", "", f"the working volume is {size:.4g} across, over {HOLDS_SIZES:g} times the "
-                                     f"rig's size (its cameras span {span:.3g}) and holding its cameras: {ask}")]
+                                     f"rig's size (its cameras span {span:.3g}) with its cameras in it or at its "
+                                     f"edge: {ask}")]
     return []
 
 

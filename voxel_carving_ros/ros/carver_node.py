@@ -89,6 +89,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         super().__init__(node_name, **node_kwargs)
         self._cost_by_work = cost_by_work
         self._imageless = frozenset(imageless)
+        self._dead_logged: dict = {}  # dead channels as logged -> their messages received when logged
         self._sync_clock = sync_clock or time.monotonic
         self.now_ns = now_ns or (lambda: self.get_clock().now().nanoseconds)
         self.on_output = None  # called with (frame set, outputs) after each publication
@@ -97,6 +98,10 @@ class CarverNode(parameters.NamesUndeclared, Node):
         if self.params.silhouettes == "masks":  # live, masks can only come from each camera's mask topic
             self.params = self.params.replace(silhouettes="mask_topic")
         self.rig = rig or self._load_rig(self.params.rig_file)
+        unknown = sorted(self._imageless - set(self.rig.names))
+        if unknown:
+            raise ValueError(f"imageless: {', '.join(unknown)} not among the rig's cameras "
+                             f"({', '.join(self.rig.names)})")
         if self.params.carve_votes > len(self.rig.cameras):
             raise ParamError(f"carve_votes: {self.params.carve_votes} is more than the {len(self.rig.cameras)} cameras "
                              f"of {self.rig.source}")
@@ -182,7 +187,6 @@ class CarverNode(parameters.NamesUndeclared, Node):
         self.create_timer(p.diagnostics_period, self._publish_diagnostics)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
-        self._dead_logged: dict = {}  # dead channels as logged -> their messages received when logged
         self._pending: deque = deque()  # frame sets waiting for the workers (at most worker_queue)
         self._cond = threading.Condition()
         self._stop = False
@@ -347,8 +351,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
         cam = camera_of(channel)
 
         def cb(msg):
-            if not channel.endswith(MASK) or not self._image_subscriptions or cam in self._imageless:
-                self.rates[cam].tick()  # a camera's rate: its images, or its masks where no images come
+            # a camera's rate: its images, or its masks where no images come (none subscribed, or its image
+            # topic logged silent)
+            if not channel.endswith(MASK) or not self._image_subscriptions or cam in self._imageless or \
+                    cam in self._dead_logged:
+                self.rates[cam].tick()
             stamp = cdr.stamp_ns(msg) if isinstance(msg, bytes) else stamp_ns(msg.header)
             if stamp <= 0:  # no header (a truncated message), a stamp before 1970, or none set (0)
                 self.bad[cam] += 1
@@ -399,16 +406,22 @@ class CarverNode(parameters.NamesUndeclared, Node):
 
     def without_a_camera(self, channels=()) -> str:
         """What the node does while a camera is dead (degraded_mode), in the words of its log and status;
-        channels: the dead ones, when only their images stopped and they serve colour alone (its masks
-        carve: silhouettes mask_topic, method visual_hull)."""
+        channels: the dead ones. A camera whose images stopped and whose masks come still carves where
+        images only colour (silhouettes mask_topic, method visual_hull)."""
         p = self.params
         if p.degraded_mode != "continue":
             return "waiting for it"
         dead = set(self.sync.dead())
-        if (channels and p.silhouettes == "mask_topic" and p.method not in PHOTO_METHODS
-                and all(not ch.endswith(MASK) and ch + MASK not in dead for ch in channels)):
+        colour_only = (p.silhouettes == "mask_topic" and p.method not in PHOTO_METHODS)
+        paint = [ch for ch in channels if colour_only and not ch.endswith(MASK) and ch + MASK not in dead]
+        if not paint:
+            return "carving without it"
+        if len(channels) == 1:
             return "colouring without it (its masks still carve)"
-        return "carving without it"
+        gone = sorted({camera_of(ch) for ch in channels if ch not in paint} - set(paint))
+        said = f"colouring without {', '.join(paint)} (" + ("its masks" if len(paint) == 1 else "their masks") + \
+            " still carve)"
+        return said + (f"; carving without {', '.join(gone)}" if gone else "")
 
     def _channel_topic(self, channel: str) -> str:
         """The topic a synchroniser channel listens on (the channel's name where none is linked)."""
@@ -677,7 +690,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         """The frame set's images and masks, the cameras it carves with and their reconstructor (None: the
         set is dropped, and counted)."""
         t0 = time.perf_counter()
-        images, masks, rejected = self._convert(fs)
+        images, masks, _ = self._convert(fs)
         t_convert = time.perf_counter() - t0
         with self._lock:  # ~/reset and ~/capture_background replace it from the executor thread
             learner = self.learner
@@ -691,10 +704,11 @@ class CarverNode(parameters.NamesUndeclared, Node):
                     self.learner = None
                     self.get_logger().info(f"background learned for {', '.join(sorted(bgs))}")
         # a camera counts when it brought what carving needs: its mask (mask_topic), its image (silhouettes
-        # from images, and the photo methods, which test colours in every view they carve with)
+        # from images, and the photo methods, which test colours in every view they carve with); an image
+        # rejected where images only colour leaves its mask to carve (a rejected message is in neither dict)
         needs_image = p.silhouettes != "mask_topic" or p.method in PHOTO_METHODS
-        present = [n for n in self.rig.names if n not in rejected and
-                   (p.silhouettes != "mask_topic" or n in masks) and (not needs_image or n in images)]
+        present = [n for n in self.rig.names
+                   if (p.silhouettes != "mask_topic" or n in masks) and (not needs_image or n in images)]
         if len(present) < len(self.rig.names) and (p.degraded_mode == "wait" or not present):
             with self._lock:
                 self.drops["incomplete"] += 1
@@ -813,11 +827,10 @@ class CarverNode(parameters.NamesUndeclared, Node):
             result.reason = (f"{what} needs the camera images, which this node does not subscribe to (it started "
                              f"with silhouettes: mask_topic, colour: false, method visual_hull): restart it with "
                              f"the new values")
-        if result.successful and self._imageless and (new.method in PHOTO_METHODS or new.silhouettes != "mask_topic"):
-            what = f"method {new.method}" if new.method in PHOTO_METHODS else f"silhouettes: {new.silhouettes}"
+        if result.successful and self._imageless and new.method in PHOTO_METHODS:  # (silhouettes: never live)
             result.successful = False
-            result.reason = (f"{what} needs every camera's images, and {', '.join(sorted(self._imageless))} sends "
-                             f"none (only masks)")
+            result.reason = (f"method {new.method} needs every camera's images, and "
+                             f"{', '.join(sorted(self._imageless))} sends none (only masks)")
         if result.successful and new.carve_votes > len(self.rig.cameras):
             result.successful = False
             result.reason = (f"carve_votes: {new.carve_votes} is more than the {len(self.rig.cameras)} cameras of "
