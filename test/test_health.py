@@ -193,3 +193,26 @@ def test_bool_masks_with_distortion_and_zero_one_decided_once(cap):
         m[0, 0] = 1  # a 0/255 stream's nearly empty frame with one faint pixel: not a 0/1 mask now
     r = rec.reconstruct(images, faint)
     assert r.occupancy.sum() == 0 and causes(r) == []
+
+
+@pytest.mark.parametrize("layout, method, collapsed", [("dome", "gvc", True), ("ring", "gvc", False)])
+def test_a_photo_hull_carved_through_the_object_is_named(synth_capture, layout, method, collapsed):
+    """`wave` at 64 voxels from 8 cameras 320x240: under the dome `gvc` refutes true surface and carves
+    through the person (against the analytic truth an IoU near 0, of a visual hull near 0.8), which
+    said nothing; it is named, with the threshold to raise. Around the ring the same method keeps the
+    person (IoU near 0.8) and nothing is said."""
+    from voxel_carving_ros.metrics import compare, resample
+
+    cap = Capture(synth_capture("wave", n_cameras=8, frames=1, size=(320, 240), layout=layout))
+    images, masks = frame(cap)
+    r = Reconstructor(cap.rig, CarverParams(silhouettes="masks", resolution=64, method=method,
+                                            dynamic=False)).reconstruct(images, masks)
+    truth, tgrid, _ = cap.truth(cap.frames[0])
+    iou = compare(r.occupancy, resample(truth, tgrid, r.grid))["iou"]
+    said = [f.text for f in r.findings if f.cause == "photo_carved_most"]
+    if collapsed:
+        assert iou < 0.1, iou
+        assert len(said) == 1 and said[0].startswith(f"gvc kept {r.occupied} of the visual hull's ") and \
+            "raise photo_threshold (now 8)" in said[0], said
+    else:
+        assert iou > 0.7 and not said, (iou, said)

@@ -27,7 +27,7 @@ NEAR_EDGE = 0.01
 @dataclass(frozen=True)
 class Finding:
     cause: str   # "no_view", "outside_every_view", "units", "empty_silhouette", "full_silhouette",
-    #              "nothing_occupied", "volume_filled"
+    #              "nothing_occupied", "volume_filled", "photo_carved_most"
     camera: str  # "" when it is not one camera's
     text: str
 
@@ -147,6 +147,25 @@ def faces_reached(occ: np.ndarray) -> list[str]:
     """The faces of the grid (x-, x+, y-, y+, z-, z+) that occupied voxels touch."""
     sides = {"x-": occ[0], "x+": occ[-1], "y-": occ[:, 0], "y+": occ[:, -1], "z-": occ[:, :, 0], "z+": occ[:, :, -1]}
     return [name for name, face in sides.items() if face.any()]
+
+
+# A photo method that keeps under PHOTO_KEPT of the visual hull refuted true surface: one wrong carve
+# opens the shape, and the views then see the far side through it, so the carving eats through the
+# object (a photo hull is most of the hull on real scenes: 0.6-0.95 on the synthetic ones)
+PHOTO_KEPT = 0.25
+PHOTO_MIN_HULL = 100  # hull voxels below which nothing is said (a speck)
+
+
+def photo_findings(method: str, occupied: int, hull_voxels: int, threshold: str, scale: float) -> list:
+    """The photo hull a small share of the visual hull: the photo test too strict for these images at
+    this resolution. threshold: the setting that bounds the test (e.g. 'photo_threshold 10')."""
+    if hull_voxels < PHOTO_MIN_HULL or occupied >= PHOTO_KEPT * hull_voxels:
+        return []
+    how = f"its calibration raised it {scale:.2f} times" if scale > 1.0 else "its calibration did not raise it"
+    return [Finding("photo_carved_most", "", f"{method} kept {occupied} of the visual hull's {hull_voxels} voxels "
+                                             f"({occupied / hull_voxels:.0%}): the photo test refuted true surface "
+                                             f"and the carving went through the object; raise {threshold} ({how}) "
+                                             f"or the resolution, or use visual_hull")]
 
 
 def result_findings(occupied: int, any_foreground: bool, occupancy: np.ndarray | None = None) -> list:

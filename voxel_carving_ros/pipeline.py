@@ -471,6 +471,11 @@ class Reconstructor:
         result.occupied = n_hull if result.occupancy is hull else int(np.count_nonzero(result.occupancy))
         if sils is not None:
             findings += health.result_findings(result.occupied, bool(fg.any()), result.occupancy)
+            if photo:
+                limit = {"stddev": "photo_threshold", "r_consistent": "photo_threshold", "ftest": "f_threshold"}
+                name = limit.get(p.consistency, "photo_threshold")
+                findings += health.photo_findings(p.method, result.occupied, n_hull,
+                                                  f"{name} (now {getattr(p, name):g})", result.photo.test.scale)
         result.findings = findings
         # the views of the frame set before this one are read by nobody now: the next frame set's go there
         self._spare_views = self.stream.views if self.stream.views is not views else None
