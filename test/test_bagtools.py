@@ -41,7 +41,8 @@ def cap_dir(tmp_path_factory):
 def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
     bag = tmp_path / "c.mcap"
     r = capture_to_bag(cap_dir, bag, rate=15.0, compressed=compressed, masks=True)
-    assert r == {"frames": 4, "messages": 4 * 4 * 3, "gaps": [], "gap_seconds": [], "same_number": []}
+    assert r == {"frames": 4, "messages": 4 * 4 * 3, "gaps": [], "gap_seconds": [], "same_number": [], "masks": 16,
+                 "mask_slots": 16}
     contents = BagContents()
     msgs = list(read_bag(bag, contents=contents))
     assert contents.complete and not contents.problems and "rig.yaml" in contents.attachments
@@ -67,6 +68,27 @@ def test_capture_bag_capture_round_trip(cap_dir, tmp_path, compressed):
         for a, b in zip(rig.cameras, cap.rig.cameras):
             assert np.array_equal(a.P, b.P) and np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t), a.name
     assert (out / "truth" / "000003.npz").is_file()
+
+
+def test_capture_to_bag_masks_of_a_capture_without_them(cap_dir, tmp_path, capsys):
+    """--masks on a capture without masks/ is refused, naming the folder (it wrote the bag without mask
+    topics and said nothing); masks missing for some frames are counted in a note."""
+    import shutil
+
+    bare = tmp_path / "bare"
+    shutil.copytree(cap_dir, bare, ignore=shutil.ignore_patterns("masks"))
+    assert main(["capture-to-bag", str(bare), "-o", str(tmp_path / "b.mcap"), "--masks"]) == 2
+    err = capsys.readouterr().err
+    assert f"--masks: {bare} has no masks (masks/<camera>/<frame>.png): no mask topic to write" in err, err
+    assert not (tmp_path / "b.mcap").exists()
+    some = tmp_path / "some"
+    shutil.copytree(cap_dir, some)
+    for p in (some / "masks" / "cam1").iterdir():
+        p.unlink()
+    assert main(["capture-to-bag", str(some), "-o", str(tmp_path / "s.mcap"), "--masks"]) == 0
+    out, err = capsys.readouterr()
+    assert ", 12 masks, " in out and f"note: --masks: 4 of 16 camera frames have no mask in {some}/masks" in err, \
+        (out, err)
 
 
 def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_dir, tmp_path, capsys):

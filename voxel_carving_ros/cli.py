@@ -659,8 +659,12 @@ def cmd_capture_to_bag(args) -> int:
                            compression=args.compression,
                            progress=lambda i, n: (setattr(bar, "total", n), bar.update(i)))
     size = Path(args.out).stat().st_size
-    print(f"wrote {args.out}: {r['frames']} frame sets, {r['messages']} messages, {size / 1e6:.2f} MB, "
+    with_masks = f", {r['masks']} masks" if args.masks else ""
+    print(f"wrote {args.out}: {r['frames']} frame sets, {r['messages']} messages{with_masks}, {size / 1e6:.2f} MB, "
           f"rig attached")
+    if args.masks and r["masks"] < r["mask_slots"]:  # (process then waits for the missing ones, or times them out)
+        print(f"note: --masks: {r['mask_slots'] - r['masks']} of {r['mask_slots']} camera frames have no mask in "
+              f"{args.capture}/masks: their mask topics skip those frame sets", file=sys.stderr)
     if r["gaps"]:
         shown = ", ".join(r["gaps"][:3]) + (f" and {len(r['gaps']) - 3} more" if len(r["gaps"]) > 3 else "")
         print(f"note: frame names skip numbers ({shown}): stamped by number ({args.rate:g} a second), so the "

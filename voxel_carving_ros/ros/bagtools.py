@@ -70,7 +70,9 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
         raise InputError(f"--rate: expected a frame rate from {MIN_RATE_HZ:g} to {MAX_RATE_HZ:,.0f} Hz, got {rate!r}")
     if compressed not in (None, "jpeg", "png"):
         raise InputError(f"--compressed: expected jpeg or png, got {compressed!r}")
-    frames = {}
+    if masks and not any(cap.mask_path(c.name, f) for c in cap.rig.cameras for f in cap.frames):
+        raise InputError(f"--masks: {cap.root} has no masks (masks/<camera>/<frame>.png): no mask topic to write")
+    frames, n_masks = {}, 0
     numbers = [int(f) for f in cap.frames] if all(f.isdecimal() for f in cap.frames) else None
     # two names of one number (1 and 01; the capture lists them side by side): by order, said
     same = [f"{a} = {b}" for a, b, na, nb in zip(cap.frames, cap.frames[1:], numbers or [], (numbers or [])[1:])
@@ -107,6 +109,7 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
                     w.write(mask_topic, "sensor_msgs/msg/Image",
                             serialize_message(rgb_to_image_msg(cap.mask(cam.name, frame), h, "mono8")), stamp,
                             qos=SENSOR_QOS)
+                    n_masks += 1
             truth = cap.root / "truth" / f"{frame}.npz"
             if truth.is_file():
                 w.attach(f"truth/{frame}.npz", truth.read_bytes(), stamp, "application/x-npz")
@@ -115,7 +118,7 @@ def capture_to_bag(capture, out, rate: float = 30.0, compressed: str | None = No
         w.attach(FRAMES_ATTACHMENT, yaml.safe_dump(frames).encode(), start_ns)
         count = w.count
     return {"frames": len(frames), "messages": count, "gaps": gaps, "gap_seconds": [t for _, _, t in skips],
-            "same_number": same}
+            "same_number": same, "masks": n_masks, "mask_slots": len(frames) * len(cap.rig.cameras) if masks else 0}
 
 
 @dataclass
