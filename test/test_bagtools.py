@@ -91,6 +91,34 @@ def test_capture_to_bag_masks_of_a_capture_without_them(cap_dir, tmp_path, capsy
         (out, err)
 
 
+def test_bag_to_capture_refuses_a_rig_of_other_image_sizes(cap_dir, tmp_path):
+    """bag-to-capture --rig with a rig whose camera images are of another size than the bag's: refused,
+    naming the topic, the camera and both sizes (it wrote a capture every command then refused); of the
+    same aspect (a silhouette node's quarter-size colour), the images are scaled to the rig's, as the
+    node scales them, and the capture reads back."""
+    import yaml
+
+    bag = tmp_path / "c.mcap"
+    capture_to_bag(cap_dir, bag)
+    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
+    other = tmp_path / "other.yaml"
+    rig["cameras"][1]["width"] = 200  # 200x120: another aspect
+    other.write_text(yaml.safe_dump(rig))
+    with pytest.raises(BagError, match=r"/cam1/image_raw: image is 160x120, camera 'cam1' of .*other.yaml is 200x120: "
+                                       r"that rig is not this bag's \(--rig\)"):
+        bag_to_capture(bag, tmp_path / "out", rig_file=other)
+    assert not (tmp_path / "out").exists()
+    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
+    for cam in rig["cameras"]:  # twice the size: K scaled, the same aspect
+        cam["width"], cam["height"] = 320, 240
+        cam["K"] = (np.array(cam["K"], float).reshape(3, 3) * [[2], [2], [1]]).ravel().tolist()
+    double = tmp_path / "double.yaml"
+    double.write_text(yaml.safe_dump(rig))
+    bag_to_capture(bag, tmp_path / "big", rig_file=double)
+    back = Capture(tmp_path / "big")
+    assert back.image("cam0", back.frames[0]).shape == (240, 320, 3)
+
+
 def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_dir, tmp_path, capsys):
     """Frames 000000, 000001, 000003 (000002 missing): stamped by number, 0.1 s apart at 10 Hz and 0.2 s
     across the gap, and said once; process then applies seed_max_gap to the gap as to a live stream's (here

@@ -254,6 +254,7 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) ->
             report(f"{e}; skipped")
             bad[bm.topic] = bad.get(bm.topic, 0) + 1
             continue
+        arr = _check_size(path, bm.topic, arr, rig.camera(cam_name), rig, resize=kind != "mask")
         for fs in sync.add(cam_name + ("/mask" if kind == "mask" else ""), stamp, arr):
             write_set(fs)
     for fs in sync.flush():  # the end of the bag: a set held for a better match is final now
@@ -273,12 +274,27 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) ->
         raise BagError(f"{path}: no intrinsics for camera(s) {', '.join(lacking)}: the rig gives only their poses and "
                        f"the bag has no CameraInfo on {', '.join(_topics(rig.camera(c))[1] for c in lacking[:3])}"
                        f"{' ...' if len(lacking) > 3 else ''}; give a rig file with intrinsics (--rig)")
+    backgrounds = {cam: bg for cam, bg in meta.backgrounds.items() if cam in rig.names}  # (the rig's cameras')
+    for cam, bg in backgrounds.items():
+        backgrounds[cam] = _check_size(path, f"background/{cam}.png", bg, rig.camera(cam), rig, resize=True)
     out.mkdir(parents=True, exist_ok=True)
     rig.save(out / "rig.yaml")
-    for cam, bg in meta.backgrounds.items():
+    for cam, bg in backgrounds.items():
         write_rgb(out / "background" / f"{cam}.png", bg)
     return {"frames": n_sets, "skipped_messages": sum(bad.values()), "sync_drops": sync_drops,
             "left_incomplete": left, "bad_messages": dict(bad)}
+
+
+def _check_size(path, what: str, arr: np.ndarray, cam, rig: Rig, resize: bool = False) -> np.ndarray:
+    """The bag image at its rig camera's size: of the same aspect (within a pixel) and resize, scaled
+    as the node scales it (a silhouette node's quarter-size colour beside full-size masks); of another,
+    the rig is not the bag's (a capture written with it could not be read back: every image refused)."""
+    if not cam.has_intrinsics or arr.shape[:2] == (cam.height, cam.width):
+        return arr
+    if resize and abs(arr.shape[1] * cam.height - arr.shape[0] * cam.width) <= max(cam.width, cam.height):
+        return cv2.resize(arr, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
+    raise BagError(f"{path}: {what}: image is {arr.shape[1]}x{arr.shape[0]}, camera '{cam.name}' of {rig.source} is "
+                   f"{cam.width}x{cam.height}: that rig is not this bag's (--rig)")
 
 
 def _bag_topics(path) -> set:
