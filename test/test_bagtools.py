@@ -119,6 +119,30 @@ def test_bag_to_capture_refuses_a_rig_of_other_image_sizes(cap_dir, tmp_path):
     assert back.image("cam0", back.frames[0]).shape == (240, 320, 3)
 
 
+def test_a_rig_file_other_than_the_bags_own_is_said(cap_dir, tmp_path):
+    """process and bag-to-capture with --rig of other poses than the rig the bag carries: said up front,
+    naming the camera and how far it moved (a rig of another scene gave clouds of a tenth of the points
+    and said nothing); the bag's own rig file again: nothing said."""
+    import yaml
+
+    bag = tmp_path / "c.mcap"
+    capture_to_bag(cap_dir, bag)
+    rig = yaml.safe_load((cap_dir / "rig.yaml").read_text())
+    cam = rig["cameras"][2]
+    R, t = np.array(cam["R"], float).reshape(3, 3), np.array(cam["t"], float)
+    cam["t"] = (t - R @ np.array([0.25, 0.0, 0.0])).tolist()  # its centre 0.25 along world x
+    moved = tmp_path / "moved.yaml"
+    moved.write_text(yaml.safe_dump(rig))
+    lines = []
+    process_bag(bag, tmp_path / "o.mcap", CarverParams(resolution=16), rig_file=moved, report=lines.append)
+    said = [ln for ln in lines if "is not the rig the bag carries" in ln]
+    assert said == [f"{bag}: {moved} is not the rig the bag carries: camera 'cam2' moved 0.25: "
+                    f"carving with {moved}"], lines
+    lines = []
+    bag_to_capture(bag, tmp_path / "cap", rig_file=cap_dir / "rig.yaml", report=lines.append)
+    assert not any("is not the rig" in ln for ln in lines), lines
+
+
 def test_capture_to_bag_keeps_a_gap_in_the_frame_numbers_as_a_gap_in_time(cap_dir, tmp_path, capsys):
     """Frames 000000, 000001, 000003 (000002 missing): stamped by number, 0.1 s apart at 10 Hz and 0.2 s
     across the gap, and said once; process then applies seed_max_gap to the gap as to a live stream's (here

@@ -130,6 +130,30 @@ class BagRig:
     truth: dict = field(default_factory=dict)   # frame name -> npz bytes
     frames: dict = field(default_factory=dict)  # frame name -> stamp ns
     problems: list = field(default_factory=list)  # the container's damage (truncated, bad CRC...), found reading it
+    rig_differs: str = ""  # how a rig file given for the bag differs from the one it carries ('' the same)
+
+
+def rig_difference(rig: Rig, own: Rig) -> str:
+    """How `rig` differs from the rig a bag carries, `own`, in a few words ('' where it does not)."""
+    only = sorted(set(rig.names) - set(own.names))
+    if only:
+        return (f"camera(s) {', '.join(only)} of {rig.source} are not in the rig the bag carries "
+                f"({', '.join(own.names)})")
+    moved = []
+    for cam in rig.cameras:
+        other = own.camera(cam.name)
+        shift = float(np.linalg.norm(cam.centre - other.centre))
+        turn = float(np.degrees(np.arccos(np.clip((np.trace(cam.R @ other.R.T) - 1) / 2, -1.0, 1.0))))
+        how = ([f"moved {shift:.3g}"] if shift > 1e-6 * max(1.0, float(np.linalg.norm(other.centre))) else []) + \
+            ([f"turned {turn:.2g} degrees"] if turn > 1e-4 else [])
+        if how:
+            moved.append(f"'{cam.name}' {' and '.join(how)}")
+        elif cam.has_intrinsics and other.has_intrinsics and not np.allclose(cam.K, other.K, rtol=1e-6, atol=1e-9):
+            moved.append(f"'{cam.name}' with other intrinsics")
+    if not moved:
+        return ""
+    return (f"{rig.source} is not the rig the bag carries: camera {moved[0]}"
+            + (f", and {len(moved) - 1} more camera(s) differ" if len(moved) > 1 else ""))
 
 
 def bag_attachments(path, rig_file=None) -> BagRig:
@@ -148,6 +172,13 @@ def bag_attachments(path, rig_file=None) -> BagRig:
     else:
         raise BagError(f"{path}: no {RIG_ATTACHMENT} attachment; give the rig file (--rig RIG.yaml)")
     out = BagRig(rig, problems=list(contents.problems))
+    if rig_file and RIG_ATTACHMENT in att:  # said, not refused: a corrected calibration is a reason to give one
+        try:
+            own = Rig.from_dict(yaml.safe_load(att[RIG_ATTACHMENT].decode()), source=f"{path}:{RIG_ATTACHMENT}",
+                                require_intrinsics=False)
+        except InputError:
+            own = None
+        out.rig_differs = "" if own is None else rig_difference(rig, own)
     for name, data in att.items():
         if name.startswith("background/") and name.endswith(".png"):
             img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
@@ -202,6 +233,8 @@ def bag_to_capture(path, out, rig_file=None, slop: float = 0.0, report=print) ->
     was not written by channel and cause (the keys of process_bag's: sync_drops, left_incomplete,
     bad_messages)."""
     meta = bag_attachments(path, rig_file)
+    if meta.rig_differs:
+        report(f"{path}: {meta.rig_differs}: the capture gets {rig_file}")
     rig = meta.rig
     out = Path(out)
     topics = _camera_topics(rig)
@@ -378,6 +411,8 @@ def process_bag(path, out, params: CarverParams | None = None, rig_file=None, co
     from .diagnostics import carver_diagnostics
 
     meta = bag_attachments(path, rig_file)
+    if meta.rig_differs:
+        report(f"{path}: {meta.rig_differs}: carving with {rig_file}")
     p = resolve_silhouettes(path, meta, params or CarverParams(), info, masks_asked)
     absent, uncoloured = absent_cameras(path, meta.rig, p)
     # carved from its masks, its images neither subscribed nor waited for (the node's imageless)
