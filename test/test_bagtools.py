@@ -356,6 +356,7 @@ def test_process_on_a_damaged_bag_says_so_first(cap_dir, tmp_path, keep):
             process_bag(cut, tmp_path / "out.mcap", CarverParams(resolution=32), rig_file=rig, report=lambda line: None)
         why = str(e.value)
         assert why.startswith(f"{cut}: ") and ("the file ends inside" in why or "only 0 bytes" in why), why
+        assert why.count(str(cut)) == 1, why  # named once (an empty file was named twice over)
 
 
 def test_process_carves_from_the_masks_of_cameras_whose_images_it_lacks(cap_dir, tmp_path):

@@ -609,8 +609,22 @@ def test_set_rig_file_is_refused_not_ignored(capfd, synth_capture, tmp_path):
     by name, not ignored."""
     cap = synth_capture("moving", n_cameras=3, frames=1)
     one_error(capfd, ["reconstruct", str(cap), "--out", str(tmp_path / "o"), "--set", "rig_file=other.yaml"],
-              "--set rig_file", "rig.yaml")
+              "--set rig_file", "this command takes the rig from the capture's rig.yaml")
     assert not (tmp_path / "o").exists()
+    # demo has no --rig: it is not offered (it was)
+    err = one_error(capfd, ["demo", "--set", "rig_file=other.yaml"], "this command takes the rig from the bag's "
+                    "rig.yaml attachment")
+    assert "--rig" not in err, err
+
+
+def test_bounds_are_named_as_given(capfd, synth_capture, tmp_path):
+    """--bounds with a minimum above its maximum: named as given, not as volume_min/volume_max (the
+    parameters it sets, which the user never typed)."""
+    cap = synth_capture("moving", n_cameras=3, frames=1)
+    argv = ["reconstruct", str(cap), "--out", str(tmp_path / "o"), "--bounds", "0", "1", "0", "1", "0", "1"]
+    err = one_error(capfd, argv, "--bounds 0 1 0 1 0 1: expected XMIN YMIN ZMIN XMAX YMAX ZMAX, each minimum below "
+                    "its maximum (not so along y)")
+    assert "volume_min" not in err, err
 
 
 def test_a_file_that_is_not_a_result_and_a_missing_truth_are_named(capfd, result, tmp_path):

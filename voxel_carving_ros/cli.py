@@ -214,6 +214,10 @@ def _params_from(args, **defaults) -> CarverParams:
             flags[name] = (f"--{flag.replace('_', '-')} {getattr(args, flag)}", getattr(args, flag))
     if getattr(args, "bounds", None):
         given = "--bounds " + " ".join(f"{v:g}" for v in args.bounds)
+        flat = [a for a, lo, hi in zip("xyz", args.bounds[:3], args.bounds[3:]) if not lo < hi]
+        if flat:  # (named as given, not as the parameters it sets)
+            raise ParamError(f"{given}: expected XMIN YMIN ZMIN XMAX YMAX ZMAX, each minimum below its maximum "
+                             f"(not so along {', '.join(flat)})")
         flags["volume_min"], flags["volume_max"] = (given, list(args.bounds[:3])), (given, list(args.bounds[3:]))
     if getattr(args, "dense", False):
         flags["octree"] = ("--dense", False)
@@ -229,8 +233,9 @@ def _params_from(args, **defaults) -> CarverParams:
                          f"give one of them")
     unknown_parameters(changes, "--set")
     if "rig_file" in changes:  # (in a params file it is the node's, shared with it, and left alone)
-        raise ParamError("--set rig_file: the node's parameter; the commands take the rig from the capture's rig.yaml, "
-                         "or from the bag's attachment or --rig FILE where they read bags")
+        source = ("the bag's rig.yaml attachment, or --rig FILE" if hasattr(args, "rig") else
+                  "the capture's rig.yaml" if hasattr(args, "capture") else "the bag's rig.yaml attachment")
+        raise ParamError(f"--set rig_file: the node's parameter; this command takes the rig from {source}")
     return dataclasses.replace(base, **changes).validate()
 
 

@@ -167,7 +167,7 @@ def bag_attachments(path, rig_file=None) -> BagRig:
         rig = Rig.from_dict(yaml.safe_load(att[RIG_ATTACHMENT].decode()), source=f"{path}:{RIG_ATTACHMENT}",
                             require_intrinsics=False)
     elif contents.problems:  # a damaged file: its damage is the news, not the attachment it lost with it
-        raise BagError(f"{path}: {contents.problems[0]}; no {RIG_ATTACHMENT} attachment could be read "
+        raise BagError(f"{contents.problems[0]}; no {RIG_ATTACHMENT} attachment could be read "  # (it names the file)
                        f"(give the rig file with --rig to use what is left)")
     else:
         raise BagError(f"{path}: no {RIG_ATTACHMENT} attachment; give the rig file (--rig RIG.yaml)")
