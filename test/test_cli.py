@@ -158,7 +158,7 @@ def test_bad_captures_give_one_line_errors(synth_capture, tmp_path, capsys):
     assert "20x10" in msg and "cam2" in msg and "160x120" in msg
 
     msg = _bad(capsys, ["reconstruct", str(good), "--out", out, "--bounds", "0", "0", "0", "1", "0", "1"])
-    assert "volume_min" in msg
+    assert "--bounds 0 0 0 1 0 1" in msg and "not so along y" in msg
     msg = _bad(capsys, ["reconstruct", str(good), "--out", out, "--voxel-size", "5", "--bounds", "0", "0", "0",
                         "1", "1", "1"])
     assert "empty grid" in msg

@@ -31,7 +31,7 @@ from .carving.photo import PhotoTest, PhotoViews
 from .carving.projection import focal_lengths
 from .carving.voxel_coloring import check_ordinal_visibility
 from .carving.visual_hull import MAX_CAMERAS, SilhouetteStack, in_stack, visual_hull_dense, visual_hull_octree
-from .temporal import WORK_PER_CARVE, SeedReport, SeededStart, StreamState
+from .temporal import SeedReport, SeededStart, StreamState, carving_work
 
 
 # voxel_coloring's one sweep visits every voxel of its start in depth order, so a seeded start saves it
@@ -199,7 +199,7 @@ class Reconstructor:
     def __init__(self, rig: Rig, params: CarverParams | None = None, backgrounds: dict | None = None,
                  cost_by_work: bool = False):
         """A stream pauses seeding while it costs more than carving from scratch, by the carving's time (the
-        live node), or with cost_by_work by its work (temporal.WORK_PER_CARVE), which the input alone
+        live node), or with cost_by_work by its work (temporal.carving_work), which the input alone
         decides: the same input, the same result, whatever the machine's speed (reconstruct, process)."""
         self.rig = rig
         self.params = (params or CarverParams()).validate()
@@ -450,7 +450,8 @@ class Reconstructor:
             # (not a reset's time, nor that of a seeding given up for the unexplained share: neither is
             # what carving from scratch costs)
             if p.dynamic and not seed.reset and p.method in SEEDED_METHODS:
-                work = carved.tested + WORK_PER_CARVE * carved.carved
+                work = carving_work(seed.seeded, carved.tested, carved.carved, carved.rounds, self.grid.size,
+                                    views.gate.size)
                 self.stream.timed(seed.seeded, work if self.stream.by_work else timings["photo"])
             if not p.colour:
                 result.surface_rgb = None

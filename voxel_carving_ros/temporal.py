@@ -112,9 +112,9 @@ class StreamState:
                 self.probe, self.probing = False, True
                 return "from scratch once, to weigh seeding's cost against", False
             if self.by_work:
-                return (f"seeding paused ({self.pause} more frame sets): its carving did {self.cost[True]:.0f} units "
-                        f"of work a frame set (voxel tests, {WORK_PER_CARVE} a re-cast), from scratch "
-                        f"{self.cost[False]:.0f}"), False
+                return (f"seeding paused ({self.pause} more frame sets): it did {self.cost[True]:.0f} units of work "
+                        f"a frame set (voxel tests; re-casts, rounds and the seeded start counted in them: "
+                        f"carving_work), from scratch {self.cost[False]:.0f}"), False
             return (f"seeding paused ({self.pause} more frame sets): it took {1e3 * self.cost[True]:.1f} ms a frame "
                     f"set, from scratch {1e3 * self.cost[False]:.1f}"), False
         return "", False
@@ -286,10 +286,24 @@ PAUSE = 16
 COST_WEIGHT = 0.3
 COST_MARGIN = 1.1
 REPROBE = 32  # seeded frame sets in a row after which one is carved from scratch to weigh again
-# Offline (by_work) a frame set's cost is its carving's work: voxels tested, and WORK_PER_CARVE for each
-# voxel carved (its pixels re-cast: about 2.5 us against 0.5 us a test on `wave` at 128^3)
-WORK_PER_CARVE = 5
 REPROBE_FIRST = 4  # the first such run of a stream (then doubled, up to REPROBE)
+# Offline (by_work) a frame set's cost is its carving's work, in voxel tests (about 0.5 us each on `wave` at
+# 128^3): WORK_PER_CARVE for each voxel carved (its pixels re-cast: about 2.5 us), WORK_PER_ROUND for each
+# round (the calls' own cost: about 0.2 ms), and what the mode alone pays: the seeded start (mostly
+# fixed, about 6 ms, and 0.66 ns a voxel of the grid) or the hull's item buffers from scratch (1.3 ms and
+# 1.8 ns a pixel). Counting the tests alone, offline seeding was never paused where it cost more (`wave`
+# at 96^3 from 8 x 320x240: seeded 19.1 ms a frame set, from scratch 13.7).
+WORK_PER_CARVE = 5
+WORK_PER_ROUND = 400
+START_WORK, START_VOXELS_PER_WORK = 12_000, 760
+CAST_WORK, CAST_PIXELS_PER_WORK = 2_600, 280
+
+
+def carving_work(seeded: bool, tested: int, carved: int, rounds: int, voxels: int, pixels: int) -> float:
+    """A photo frame set's work (by_work: the input alone decides it), in voxel tests."""
+    fixed = (START_WORK + voxels / START_VOXELS_PER_WORK) if seeded else (CAST_WORK + pixels / CAST_PIXELS_PER_WORK)
+    return tested + WORK_PER_CARVE * carved + WORK_PER_ROUND * rounds + fixed
+
 
 # A verdict is carried over only when it is clear: a voxel kept with an inconsistency above KEPT_DOUBT
 # (1 carves), or carved with one of at most CARVED_DOUBT, is tested again every frame set, because
