@@ -58,7 +58,12 @@ def test_import_video_gives_the_frames_and_cameras_it_was_made_from(videos, tmp_
     lo, hi = cap.rig.volume
     assert main(["import-video", str(src), str(out), "--units", "mm", "--frames", "1:4",
                  "--volume", *map(str, [*lo, *hi])]) == 0
-    assert "4 camera(s) (cam0, cam1, cam2, cam3), 3 frame set(s)" in capsys.readouterr().out
+    out_text = capsys.readouterr().out
+    assert "4 camera(s) (cam0, cam1, cam2, cam3), 3 frame set(s)" in out_text and "note: --frames" not in out_text
+    # a range past the videos' end: noted (it gave fewer frames silently)
+    assert main(["import-video", str(src), str(tmp_path / "past"), "--units", "mm", "--frames", "2:9",
+                 "--volume", *map(str, [*lo, *hi])]) == 0
+    assert "note: --frames 2:9 asks for 7 frames; the videos end after 2 of them" in capsys.readouterr().out
     got = Capture(out)
     assert got.frames == ["000001", "000002", "000003"]  # named by index: consecutive frames stream
     for cam in cap.rig.cameras:
@@ -94,7 +99,7 @@ def test_import_video_errors_name_the_input(videos, tmp_path, capsys):
             assert w in err[-1], (w, err)
 
     refused(["import-video", src, tmp_path / "o1", "--frames", "10:20"], "no frame in 10..19", "video.avi",
-            "it holds 4 frames")
+            "decodes: its header says it holds 4 frames")
     refused(["import-video", src, tmp_path / "o2", "--frames", "5"], "START:STOP")
     (src / "cam2" / "config.xml").unlink()
     refused(["import-video", src, tmp_path / "o3"], "cam2", "no calibration config.xml")

@@ -975,6 +975,11 @@ def cmd_import_video(args) -> int:
     if len(set(r["per_camera"].values())) > 1:
         print(f"note: the videos hold different frame counts in that range ({r['per_camera']}): kept the frames "
               f"every camera has")
+    asked = len(args.frames) if args.frames.stop < VIDEO_END else None
+    if asked is not None and max(r["per_camera"].values()) < asked:  # the range ran past the videos' end
+        print(f"note: --frames {args.frames.start}:{args.frames.stop}"
+              + (f":{args.frames.step}" if args.frames.step != 1 else "")
+              + f" asks for {asked} frames; the videos end after {max(r['per_camera'].values())} of them")
     print(f"volume {np.round(lo, 4).tolist()} .. {np.round(hi, 4).tolist()} ({r['volume_how']}"
           + ("; give --volume to set it)" if r["volume_how"] != "given" else ")"))
     return 0

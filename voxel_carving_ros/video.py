@@ -151,8 +151,9 @@ def import_video(src, out, frames: range = range(0, END), *, video: str = "video
             written[folder.name].add(i)
         if not written[folder.name]:
             upto = "the end" if frames.stop >= END else frames.stop - 1
-            raise VideoError(f"{folder / video}: no frame in {frames.start}..{upto} (step {frames.step}): it "
-                             f"holds {_frame_count(folder / video)}")
+            raise VideoError(f"{folder / video}: no frame in {frames.start}..{upto} (step {frames.step}) decodes: "
+                             f"its header says it holds {_frame_count(folder / video)} (frames past the last "
+                             f"that decodes do not count)")
         if background:
             bg_video = folder / background
             if bg_video.is_file():
