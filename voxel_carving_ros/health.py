@@ -151,14 +151,15 @@ def faces_reached(occ: np.ndarray) -> list[str]:
 
 # A photo method that keeps under PHOTO_KEPT of the visual hull refuted true surface: one wrong carve
 # opens the shape, and the views then see the far side through it, so the carving eats through the
-# object (a photo hull is most of the hull on real scenes: 0.6-0.95 on the synthetic ones)
+# object (a photo hull is most of the hull: 0.54-0.96 of it on the synthetic scenes at 64^3, the bowl's
+# concavity the least)
 PHOTO_KEPT = 0.25
 PHOTO_MIN_HULL = 100  # hull voxels below which nothing is said (a speck)
 
 
 def photo_findings(method: str, occupied: int, hull_voxels: int, threshold: str, scale: float) -> list:
     """The photo hull a small share of the visual hull: the photo test too strict for these images at
-    this resolution. threshold: the setting that bounds the test (e.g. 'photo_threshold 10')."""
+    this resolution. threshold: the setting that bounds the test, as said (e.g. 'photo_threshold (now 8)')."""
     if hull_voxels < PHOTO_MIN_HULL or occupied >= PHOTO_KEPT * hull_voxels:
         return []
     how = f"its calibration raised it {scale:.2f} times" if scale > 1.0 else "its calibration did not raise it"
