@@ -451,7 +451,7 @@ class Reconstructor:
             # what carving from scratch costs)
             if p.dynamic and not seed.reset and p.method in SEEDED_METHODS:
                 work = carving_work(seed.seeded, carved.tested, carved.carved, carved.rounds, self.grid.size,
-                                    views.gate.size)
+                                    views.gate.size, seed.unexplained_pixels)
                 self.stream.timed(seed.seeded, work if self.stream.by_work else timings["photo"])
             if not p.colour:
                 result.surface_rgb = None

@@ -49,6 +49,7 @@ class SeedReport:
     unexplained_share: float = 0.0  # unexplained silhouette (or changed) cells / silhouette cells
     detections: int = 0             # hull voxels new in the silhouettes, or added for unexplained pixels
     start_voxels: int = 0           # voxels the carving started from
+    unexplained_pixels: int = 0     # foreground pixels whose ray missed the start (before within_reach)
 
 
 class StreamState:
@@ -290,18 +291,25 @@ REPROBE_FIRST = 4  # the first such run of a stream (then doubled, up to REPROBE
 # Offline (by_work) a frame set's cost is its carving's work, in voxel tests (about 0.5 us each on `wave` at
 # 128^3): WORK_PER_CARVE for each voxel carved (its pixels re-cast: about 2.5 us), WORK_PER_ROUND for each
 # round (the calls' own cost: about 0.2 ms), and what the mode alone pays: the seeded start (mostly
-# fixed, about 6 ms, and 0.66 ns a voxel of the grid) or the hull's item buffers from scratch (1.3 ms and
-# 1.8 ns a pixel). Counting the tests alone, offline seeding was never paused where it cost more (`wave`
-# at 96^3 from 8 x 320x240: seeded 19.1 ms a frame set, from scratch 13.7).
+# fixed, about 6 ms, 0.66 ns a voxel of the grid, and 1.6 us for each foreground pixel whose ray missed
+# the start: the detections' blocks, reach and second buffer update, which real video's noisy silhouettes
+# keep busy, 6,800 such pixels a frame set on the Utrecht recordings at 96^3) or the hull's item buffers
+# from scratch (1.3 ms and 1.8 ns a pixel). Counting the tests alone, offline seeding was never paused
+# where it cost more (`wave` at 96^3 from 8 x 320x240: seeded 19.1 ms a frame set, from scratch 13.7).
 WORK_PER_CARVE = 5
 WORK_PER_ROUND = 400
-START_WORK, START_VOXELS_PER_WORK = 12_000, 760
+START_WORK, START_VOXELS_PER_WORK, WORK_PER_MISSED_PIXEL = 12_000, 760, 3.2
 CAST_WORK, CAST_PIXELS_PER_WORK = 2_600, 280
 
 
-def carving_work(seeded: bool, tested: int, carved: int, rounds: int, voxels: int, pixels: int) -> float:
-    """A photo frame set's work (by_work: the input alone decides it), in voxel tests."""
-    fixed = (START_WORK + voxels / START_VOXELS_PER_WORK) if seeded else (CAST_WORK + pixels / CAST_PIXELS_PER_WORK)
+def carving_work(seeded: bool, tested: int, carved: int, rounds: int, voxels: int, pixels: int,
+                 missed: int = 0) -> float:
+    """A photo frame set's work (by_work: the input alone decides it), in voxel tests. missed: the seeded
+    start's foreground pixels whose ray missed it (SeedReport.unexplained_pixels)."""
+    if seeded:
+        fixed = START_WORK + voxels / START_VOXELS_PER_WORK + WORK_PER_MISSED_PIXEL * missed
+    else:
+        fixed = CAST_WORK + pixels / CAST_PIXELS_PER_WORK
     return tested + WORK_PER_CARVE * carved + WORK_PER_ROUND * rounds + fixed
 
 
@@ -410,6 +418,7 @@ class SeededStart:
         bad, n_bad, total = seeding.unexplained(foreground, bufs.owner, box, state.pixels("bad", foreground.shape),
                                                 written)
         state.pixels_written("bad", written)  # within_reach and the rest only clear pixels of it
+        missed = int(n_bad)
         if n_bad:
             bad = seeding.within_reach(bad, surface_indices(hull, rows), views.P, views.sizes, grid)
             n_bad = np.count_nonzero(bad)
@@ -443,7 +452,8 @@ class SeededStart:
         self.carry = Carry(todo, dirty, state.colours, state.ratios, state.spare, more)
         self.start, self.bufs = start, bufs
         carved_again = min(float(np.count_nonzero(blocks & candidates)) * seeding.BLOCK ** 3 / grid.size, 1.0)
-        self.report = SeedReport(True, "", False, carved_again, share, added + int(counts[:, 1].sum()), n_start)
+        self.report = SeedReport(True, "", False, carved_again, share, added + int(counts[:, 1].sum()), n_start,
+                                 missed)
 
 
 def _empty_spans(shape: tuple) -> np.ndarray:
