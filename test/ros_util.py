@@ -108,3 +108,12 @@ def pose_only_rig(cap_dir, tmp_path):
     rig_file = tmp_path / "pose_only.yaml"
     rig_file.write_text(yaml.safe_dump(rig))
     return rig_file
+
+
+def shell_of(occ: np.ndarray) -> np.ndarray:
+    """The occupied voxels with an empty 6-neighbour (the grid's outside empty): plain numpy, for tests
+    that check surface colours without the kernels' own surface rule."""
+    pad = np.pad(occ.astype(bool), 1)
+    inner = (pad[:-2, 1:-1, 1:-1] & pad[2:, 1:-1, 1:-1] & pad[1:-1, :-2, 1:-1] & pad[1:-1, 2:, 1:-1]
+             & pad[1:-1, 1:-1, :-2] & pad[1:-1, 1:-1, 2:])
+    return occ.astype(bool) & ~inner

@@ -8,7 +8,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from ros_util import RosEnv, pose_only_rig  # noqa: E402
+from ros_util import RosEnv, pose_only_rig, shell_of  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import CameraInfo, Image, PointCloud2  # noqa: E402
@@ -393,9 +393,7 @@ def test_process_carves_from_the_masks_of_cameras_whose_images_it_lacks(cap_dir,
         assert inside.any() and np.array_equal(got, inside.reshape(grid.shape)), (frame, got.sum(), inside.sum())
         # coloured, from cam2's image: each surface voxel (a 6-neighbour empty; the interior takes its
         # neighbours' colours) has the colour of its centre's pixel there
-        pad = np.pad(got, 1)
-        shell = got & ~(pad[:-2, 1:-1, 1:-1] & pad[2:, 1:-1, 1:-1] & pad[1:-1, :-2, 1:-1] & pad[1:-1, 2:, 1:-1]
-                        & pad[1:-1, 1:-1, :-2] & pad[1:-1, 1:-1, 2:])
+        shell = shell_of(got)
         ijk = np.floor((xyz - np.asarray(grid.origin)) / grid.voxel_size).astype(int)
         on = shell[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
         col, row, ok = cap.rig.camera("cam2").pixel_of(xyz[on].astype(np.float64))

@@ -4,7 +4,7 @@ import pytest
 
 pytest.importorskip("rclpy")
 
-from ros_util import CapturePublisher, RosEnv, header, pose_only_rig  # noqa: E402
+from ros_util import CapturePublisher, RosEnv, header, pose_only_rig, shell_of  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from sensor_msgs.msg import PointCloud2  # noqa: E402
@@ -394,9 +394,7 @@ def test_a_camera_that_sends_only_masks_carves_and_the_others_colour(env, small_
     assert inside.any() and np.array_equal(got, inside.reshape(grid.shape)), (got.sum(), inside.sum())
     # each surface voxel (a 6-neighbour empty; the interior takes its neighbours' colours) has the colour
     # of its centre's pixel in cam2 or cam3, whichever is nearer to it
-    pad = np.pad(got, 1)
-    shell = got & ~(pad[:-2, 1:-1, 1:-1] & pad[2:, 1:-1, 1:-1] & pad[1:-1, :-2, 1:-1] & pad[1:-1, 2:, 1:-1]
-                    & pad[1:-1, 1:-1, :-2] & pad[1:-1, 1:-1, 2:])
+    shell = shell_of(got)
     ijk = np.floor((xyz - np.asarray(grid.origin)) / grid.voxel_size).astype(int)
     on = shell[ijk[:, 0], ijk[:, 1], ijk[:, 2]]
     near = np.full(int(on.sum()), np.inf)

@@ -179,6 +179,12 @@ class Camera:
         interp = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
         return cv2.remap(image, maps[..., 0], maps[..., 1], interp, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
 
+    def same_aspect(self, image: np.ndarray) -> bool:
+        """Whether an image of another size has this camera's aspect to within a pixel (a colour image
+        sent at a quarter of the size beside full-size masks): it can be scaled to the camera's size."""
+        h, w = image.shape[:2]
+        return abs(w * self.height - h * self.width) <= max(self.width, self.height)
+
     def check_image(self, image: np.ndarray, what: str) -> None:
         """Raise ValueError naming `what` when an image does not match this camera's size."""
         h, w = image.shape[:2]

@@ -324,7 +324,7 @@ def _check_size(path, what: str, arr: np.ndarray, cam, rig: Rig, resize: bool = 
     the rig is not the bag's (a capture written with it could not be read back: every image refused)."""
     if not cam.has_intrinsics or arr.shape[:2] == (cam.height, cam.width):
         return arr
-    if resize and abs(arr.shape[1] * cam.height - arr.shape[0] * cam.width) <= max(cam.width, cam.height):
+    if resize and cam.same_aspect(arr):
         return cv2.resize(arr, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
     raise BagError(f"{path}: {what}: image is {arr.shape[1]}x{arr.shape[0]}, camera '{cam.name}' of {rig.source} is "
                    f"{cam.width}x{cam.height}: that rig is not this bag's (--rig)")

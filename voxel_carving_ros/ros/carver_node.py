@@ -584,8 +584,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 if cam.name in self._info_cameras:
                     self._adopt_camera_info(cam, arr.shape)
                 if cam.has_intrinsics and arr.shape[:2] != (cam.height, cam.width):
-                    if not is_mask and self.params.silhouettes == "mask_topic" and \
-                            abs(arr.shape[1] * cam.height - arr.shape[0] * cam.width) <= max(cam.width, cam.height):
+                    if not is_mask and self.params.silhouettes == "mask_topic" and cam.same_aspect(arr):
                         arr = cv2.resize(arr, (cam.width, cam.height), interpolation=cv2.INTER_LINEAR)
                     else:
                         raise ConversionError(f"{topic}: image is {arr.shape[1]}x{arr.shape[0]}, camera "
