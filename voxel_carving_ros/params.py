@@ -189,6 +189,11 @@ class CarverParams:
                              f"on every axis")
         return self
 
+    @property
+    def threshold_name(self) -> str:
+        """The parameter that bounds the photo test this consistency uses."""
+        return "f_threshold" if self.consistency == "ftest" else "photo_threshold"
+
     def replace(self, **changes) -> "CarverParams":
         return dataclasses.replace(self, **changes).validate()
 

@@ -473,8 +473,7 @@ class Reconstructor:
         if sils is not None:
             findings += health.result_findings(result.occupied, bool(fg.any()), result.occupancy)
             if photo:
-                limit = {"stddev": "photo_threshold", "r_consistent": "photo_threshold", "ftest": "f_threshold"}
-                name = limit.get(p.consistency, "photo_threshold")
+                name = p.threshold_name
                 findings += health.photo_findings(p.method, result.occupied, n_hull,
                                                   f"{name} (now {getattr(p, name):g})", result.photo.test.scale)
         result.findings = findings

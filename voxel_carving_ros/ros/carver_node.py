@@ -564,9 +564,9 @@ class CarverNode(parameters.NamesUndeclared, Node):
                 self._note_reset(f"intrinsics of camera '{cam.name}' changed")
             self.get_logger().info(f"camera '{cam.name}': intrinsics from {topic} (fx {K[0, 0]:.1f}, {w}x{h})")
 
-    def _convert(self, fs: FrameSet) -> tuple[dict, dict, list]:
-        """RGB images and mono masks by camera; cameras whose message was rejected are listed."""
-        images, masks, rejected = {}, {}, []
+    def _convert(self, fs: FrameSet) -> tuple[dict, dict]:
+        """RGB images and mono masks by camera; a rejected message is in neither (and counted)."""
+        images, masks = {}, {}
         for channel, (topic, cls, msg) in fs.items.items():
             is_mask = channel.endswith(MASK)
             cam_name = camera_of(channel)
@@ -592,10 +592,9 @@ class CarverNode(parameters.NamesUndeclared, Node):
             except ConversionError as e:
                 self.bad[cam_name] += 1
                 self._warn_once(("bad", cam_name), f"{e}; message dropped")
-                rejected.append(cam_name)
                 continue
             (masks if is_mask else images)[cam_name] = arr
-        return images, masks, rejected
+        return images, masks
 
     def _update_state(self, extra: str | None = None) -> str:
         p = self.params
@@ -689,7 +688,7 @@ class CarverNode(parameters.NamesUndeclared, Node):
         """The frame set's images and masks, the cameras it carves with and their reconstructor (None: the
         set is dropped, and counted)."""
         t0 = time.perf_counter()
-        images, masks, _ = self._convert(fs)
+        images, masks = self._convert(fs)
         t_convert = time.perf_counter() - t0
         with self._lock:  # ~/reset and ~/capture_background replace it from the executor thread
             learner = self.learner
